@@ -1,0 +1,35 @@
+# Two commands on a fresh machine: `make demo` and `make test` (each creates .venv when needed).
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+DEMO   ?= demo
+
+.PHONY: demo test lint bench clean install
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## demo: synthesise a 30 s drive of the rig (ROS1 bag, calib, truth) and print what was written
+demo: $(STAMP)
+	$(BIN)/thermalbench synth $(DEMO)/drive --format ros1 --duration 30 --seed 0 --overwrite
+
+## test: the whole test suite (pytest's "no tests collected" counts as a failure)
+test: $(STAMP)
+	@$(BIN)/python -m pytest -q; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test: no tests were collected"; exit 1; fi; exit $$rc
+
+lint: $(STAMP)
+	$(BIN)/ruff check thermalbench baselines tests tools benchmarks
+
+## bench: speed benchmarks (scripts, not timed tests); see benchmarks/README.md
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_synth.py
+
+clean:
+	rm -rf $(VENV) $(DEMO) .pytest_cache

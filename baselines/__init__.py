@@ -1,0 +1,1 @@
+"""Methods scored by thermalbench (DarkSLAM and the baselines); torch lives here."""

@@ -1,0 +1,41 @@
+"""Shared fixtures: small synthetic drives written by the library itself."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from thermalbench.synth import SynthConfig, synthesize
+
+REPO = Path(__file__).resolve().parents[1]
+REALDATA = REPO.parent / "shared" / "realdata"
+
+# Small but complete drives: every sensor, FFC freezes, GNSS degradation and outage.
+SMALL = dict(duration_s=4.0, width=160, height=120, seed=3)
+
+
+def realdata(sub: str) -> Path:
+    """Path of a real fixture under ../shared/realdata, or skip the test when it is absent."""
+    path = REALDATA / sub
+    if not path.exists():
+        pytest.skip(f"real data {sub} not found at {path} (../shared/realdata is absent)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def small_drives(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    """One small drive per format, written once per test session."""
+    out = {}
+    for fmt in ("ros1", "ros2", "mcap"):
+        d = tmp_path_factory.mktemp(f"synth_{fmt}")
+        out[fmt] = synthesize(d, SynthConfig(format=fmt, **SMALL))
+    return out
+
+
+@pytest.fixture(scope="session")
+def warp_drive(tmp_path_factory: pytest.TempPathFactory):
+    """A 2.5 s drive at 320x240 for the photometric consistency and depth checks."""
+    d = tmp_path_factory.mktemp("synth_warp")
+    return synthesize(d, SynthConfig(format="ros1", duration_s=2.5, width=320, height=240, seed=5,
+                                     thermal_drop_prob=0.0, duplicate_prob=0.0, truth_depth_every=5))

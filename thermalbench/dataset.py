@@ -1,0 +1,422 @@
+"""Dataset format v1: reading (and writing) a thermalbench dataset on disk.
+
+Layout (see docs/dataset-format.md)::
+
+    DATASET/dataset.json
+    DATASET/<sequence>/calib.yaml, frames.csv, poses.tum, loops.csv, manifest.json
+    DATASET/<sequence>/thermal/raw/<index:06d>.png        uint16 raw counts
+    DATASET/<sequence>/thermal/enhanced/<index:06d>.png   uint8 enhanced
+    DATASET/<sequence>/rgb/<index:06d>.png                rgb8 (saved as PNG, RGB order on read)
+    DATASET/<sequence>/lidar/<index:06d>.bin              float32 (N, 6): x y z intensity ring t
+    DATASET/<sequence>/depth/<index:06d>.png              uint16 metres x 256, 0 invalid
+
+Every file is written under a temporary name and renamed; ``manifest.json`` lists the
+sha256 of every file and is written last, so a sequence without a manifest is incomplete.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from thermalbench import __version__
+from thermalbench.calib import Calib
+from thermalbench.errors import DatasetError
+from thermalbench.fileio import atomic_path, atomic_write_bytes, atomic_write_json, atomic_write_text, sha256_file
+from thermalbench.geometry import PoseFileError, Trajectory, read_tum, write_tum
+
+DATASET_FORMAT = "thermalbench-dataset"
+FORMAT_VERSION = 1
+DEPTH_SCALE = 256.0
+LIDAR_COLUMNS = ("x", "y", "z", "intensity", "ring", "t")
+
+# frames.csv: column -> (kind, required). Integer columns may be empty where marked optional.
+FRAME_COLUMNS: dict[str, tuple[str, bool]] = {
+    "index": ("int", True),
+    "thermal_stamp_ns": ("int", True),
+    "rgb_stamp_ns": ("int", False),
+    "lidar_stamp_ns": ("int", False),
+    "frozen": ("flag", True),
+    "duplicate": ("flag", True),
+    "gap_before": ("flag", True),
+    "pose_valid": ("flag", True),
+    "gnss_status": ("int", False),
+    "pos_std_m": ("float", False),
+    "orientation_derived": ("flag", True),
+    "depth_valid_px": ("int", False),
+}
+MISSING_INT = np.iinfo(np.int64).min
+
+
+@dataclass(frozen=True)
+class FrameTable:
+    """The frame table of one sequence: one numpy array per column of ``frames.csv``.
+
+    Optional integer columns hold :data:`MISSING_INT` where empty; optional floats hold NaN;
+    flags are bool. Extra columns written by newer tools are kept in ``extra`` as strings.
+    """
+
+    columns: dict[str, NDArray[Any]]
+    extra: dict[str, list[str]] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.columns["index"])
+
+    def __getitem__(self, name: str) -> NDArray[Any]:
+        return self.columns[name]
+
+    @property
+    def stamps_ns(self) -> NDArray[np.int64]:
+        return self.columns["thermal_stamp_ns"]
+
+    @classmethod
+    def read(cls, path: Path) -> FrameTable:
+        """Parse ``frames.csv``; errors name the file, line and column."""
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise DatasetError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+        reader = csv.DictReader(io.StringIO(text))
+        header = reader.fieldnames or []
+        missing = [c for c in FRAME_COLUMNS if c not in header]
+        if missing:
+            raise DatasetError(f"{path}: missing column(s) {', '.join(missing)}")
+        raw: dict[str, list[Any]] = {c: [] for c in FRAME_COLUMNS}
+        extra_names = [c for c in header if c not in FRAME_COLUMNS]
+        extra: dict[str, list[str]] = {c: [] for c in extra_names}
+        for lineno, row in enumerate(reader, 2):
+            for col, (kind, required) in FRAME_COLUMNS.items():
+                val = (row.get(col) or "").strip()
+                if val == "":
+                    if required:
+                        raise DatasetError(f"{path}:{lineno}: column '{col}' is empty")
+                    raw[col].append(MISSING_INT if kind == "int" else np.nan)
+                    continue
+                try:
+                    if kind == "int":
+                        raw[col].append(int(val))
+                    elif kind == "float":
+                        raw[col].append(float(val))
+                    else:
+                        if val not in ("0", "1"):
+                            raise ValueError(val)
+                        raw[col].append(val == "1")
+                except ValueError as exc:
+                    raise DatasetError(f"{path}:{lineno}: column '{col}' has invalid value {val!r}") from exc
+            for c in extra_names:
+                extra[c].append(row.get(c) or "")
+        dtypes = {"int": np.int64, "float": np.float64, "flag": bool}
+        cols = {c: np.asarray(v, dtype=dtypes[FRAME_COLUMNS[c][0]]) for c, v in raw.items()}
+        n = len(cols["index"])
+        if not np.array_equal(cols["index"], np.arange(n)):
+            bad = int(np.flatnonzero(cols["index"] != np.arange(n))[0])
+            raise DatasetError(f"{path}:{bad + 2}: index must count 0, 1, 2, ... (got {cols['index'][bad]})")
+        st = cols["thermal_stamp_ns"]
+        if n > 1 and np.any(np.diff(st) <= 0):
+            bad = int(np.flatnonzero(np.diff(st) <= 0)[0]) + 1
+            raise DatasetError(f"{path}:{bad + 2}: thermal_stamp_ns is not increasing")
+        return cls(cols, extra)
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        names = list(FRAME_COLUMNS) + list(self.extra)
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(names)
+        for i in range(len(self)):
+            row = []
+            for c in FRAME_COLUMNS:
+                v = self.columns[c][i]
+                kind = FRAME_COLUMNS[c][0]
+                if kind == "flag":
+                    row.append("1" if v else "0")
+                elif kind == "int":
+                    row.append("" if v == MISSING_INT else str(int(v)))
+                else:
+                    row.append("" if not np.isfinite(v) else f"{float(v):.6g}")
+            row.extend(self.extra[c][i] for c in self.extra)
+            w.writerow(row)
+        return buf.getvalue()
+
+    @classmethod
+    def from_records(cls, records: Iterable[Mapping[str, Any]]) -> FrameTable:
+        """Build a table from per-frame mappings; absent optional columns become missing."""
+        recs = list(records)
+        cols: dict[str, NDArray[Any]] = {}
+        for c, (kind, required) in FRAME_COLUMNS.items():
+            vals = []
+            for i, r in enumerate(recs):
+                v = r.get(c)
+                if v is None or v == "":
+                    if required and kind != "flag":
+                        raise DatasetError(f"frame {i}: column '{c}' is required")
+                    v = False if kind == "flag" else (MISSING_INT if kind == "int" else np.nan)
+                vals.append(v)
+            cols[c] = np.asarray(vals, dtype={"int": np.int64, "float": np.float64, "flag": bool}[kind])
+        return cls(cols)
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """``manifest.json`` of a sequence: provenance, resolved config and per-file checksums."""
+
+    data: dict[str, Any]
+
+    @property
+    def files(self) -> dict[str, str]:
+        return dict(self.data.get("files", {}))
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return dict(self.data.get("config", {}))
+
+    @property
+    def enu_origin(self) -> dict[str, float] | None:
+        return self.data.get("enu_origin")
+
+
+class Sequence:
+    """One sequence of a dataset; files are read on demand.
+
+    Args:
+        root: the sequence folder.
+    """
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.name = self.root.name
+        if not (self.root / "frames.csv").is_file():
+            raise DatasetError(f"{self.root}: not a sequence (no frames.csv)")
+        self.frames = FrameTable.read(self.root / "frames.csv")
+        self._calib: Calib | None = None
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __repr__(self) -> str:
+        return f"Sequence({self.name!r}, {len(self)} frames)"
+
+    @property
+    def stamps_ns(self) -> NDArray[np.int64]:
+        """``(N,)`` thermal capture stamps (int64 ns, UTC)."""
+        return self.frames.stamps_ns
+
+    @property
+    def calib(self) -> Calib:
+        if self._calib is None:
+            self._calib = Calib.load(self.root / "calib.yaml")
+        return self._calib
+
+    @property
+    def manifest(self) -> Manifest:
+        path = self.root / "manifest.json"
+        if not path.is_file():
+            raise DatasetError(f"{path}: missing: the sequence is incomplete")
+        try:
+            return Manifest(json.loads(path.read_text()))
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{path}: not valid JSON: {exc}") from exc
+
+    def poses(self) -> Trajectory:
+        """Ground truth ``T_world_thermal`` at the stamps of frames with a valid pose."""
+        try:
+            return read_tum(self.root / "poses.tum")
+        except PoseFileError as exc:
+            raise DatasetError(str(exc)) from exc
+
+    def _path(self, kind: str, index: int, ext: str) -> Path:
+        if not 0 <= index < len(self):
+            raise DatasetError(f"{self.name}: frame index {index} out of range [0, {len(self)})")
+        return self.root / kind / f"{index:06d}{ext}"
+
+    @staticmethod
+    def _read_png(path: Path, flags: int) -> NDArray[Any]:
+        img = cv2.imread(str(path), flags)
+        if img is None:
+            raise DatasetError(f"{path}: missing or unreadable image")
+        return img
+
+    def thermal_raw(self, index: int) -> NDArray[np.uint16]:
+        """``(H, W)`` uint16 raw counts of frame ``index``."""
+        return self._read_png(self._path("thermal/raw", index, ".png"), cv2.IMREAD_UNCHANGED)
+
+    def thermal_enhanced(self, index: int) -> NDArray[np.uint8]:
+        """``(H, W)`` uint8 enhanced frame ``index``."""
+        return self._read_png(self._path("thermal/enhanced", index, ".png"), cv2.IMREAD_UNCHANGED)
+
+    def rgb(self, index: int) -> NDArray[np.uint8] | None:
+        """``(H, W, 3)`` RGB image matched to frame ``index``, or None when none matched."""
+        path = self._path("rgb", index, ".png")
+        if not path.exists():
+            return None
+        return cv2.cvtColor(self._read_png(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+    def lidar(self, index: int) -> NDArray[np.float32] | None:
+        """``(N, 6)`` float32 sweep (x y z intensity ring t) matched to frame ``index``, or None."""
+        path = self._path("lidar", index, ".bin")
+        if not path.exists():
+            return None
+        data = np.fromfile(path, dtype=np.float32)
+        if data.size % len(LIDAR_COLUMNS):
+            raise DatasetError(f"{path}: size is not a multiple of {len(LIDAR_COLUMNS)} float32 values")
+        return data.reshape(-1, len(LIDAR_COLUMNS))
+
+    def depth(self, index: int, product: str = "depth") -> NDArray[np.float32] | None:
+        """``(H, W)`` float32 depth in metres (0 = invalid) of frame ``index``, or None if absent."""
+        path = self._path(product, index, ".png")
+        if not path.exists():
+            return None
+        d = self._read_png(path, cv2.IMREAD_UNCHANGED)
+        if d.dtype != np.uint16:
+            raise DatasetError(f"{path}: depth must be uint16, got {d.dtype}")
+        return d.astype(np.float32) / DEPTH_SCALE
+
+    def loops(self) -> list[dict[str, str]]:
+        """Rows of ``loops.csv`` (query, match, stamps, distance, heading, event id, direction)."""
+        path = self.root / "loops.csv"
+        if not path.exists():
+            return []
+        return list(csv.DictReader(io.StringIO(path.read_text())))
+
+
+class Dataset:
+    """A dataset folder with ``dataset.json``.
+
+    Raises:
+        DatasetError: when ``dataset.json`` is missing, of another format or version, or names
+            a sequence that does not exist.
+    """
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        meta_path = self.root / "dataset.json"
+        try:
+            meta = json.loads(meta_path.read_text())
+        except FileNotFoundError as exc:
+            raise DatasetError(f"{self.root}: not a thermalbench dataset (no dataset.json)") from exc
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DatasetError(f"{meta_path}: unreadable: {exc}") from exc
+        if not isinstance(meta, dict) or meta.get("format") != DATASET_FORMAT:
+            raise DatasetError(f"{meta_path}: 'format' must be {DATASET_FORMAT!r}")
+        if meta.get("version") != FORMAT_VERSION:
+            raise DatasetError(f"{meta_path}: unsupported version {meta.get('version')!r} (this tool reads {FORMAT_VERSION})")
+        seqs = meta.get("sequences")
+        if not isinstance(seqs, list) or not all(isinstance(s, str) for s in seqs):
+            raise DatasetError(f"{meta_path}: 'sequences' must be a list of names")
+        self.meta = meta
+        self.sequences: list[str] = seqs
+        self.split: dict[str, list[str]] = {k: list(v) for k, v in (meta.get("split") or {}).items()}
+        for part, names in self.split.items():
+            unknown = [n for n in names if n not in seqs]
+            if unknown:
+                raise DatasetError(f"{meta_path}: split '{part}' names unknown sequence(s) {', '.join(unknown)}")
+
+    def __repr__(self) -> str:
+        return f"Dataset({str(self.root)!r}, sequences={self.sequences})"
+
+    def sequence(self, name: str) -> Sequence:
+        if name not in self.sequences:
+            raise DatasetError(f"{self.root}: no sequence {name!r} (have: {', '.join(self.sequences) or 'none'})")
+        return Sequence(self.root / name)
+
+
+def write_dataset_json(root: Path, sequences: list[str], split: dict[str, list[str]] | None = None,
+                       name: str | None = None) -> None:
+    """Write ``dataset.json`` (atomically) for the given sequences and split."""
+    atomic_write_json(root / "dataset.json", {
+        "format": DATASET_FORMAT, "version": FORMAT_VERSION, "name": name or root.name,
+        "sequences": sequences, "split": split or {}, "tool": {"name": "thermalbench", "version": __version__},
+    })
+
+
+class SequenceWriter:
+    """Writes one sequence file by file (memory bounded), each atomically, manifest last.
+
+    Args:
+        root: the sequence folder (created).
+        config: the resolved settings that made the sequence (recorded in the manifest).
+        sources: input files (recorded with their sha256).
+        enu_origin: the ENU origin of the poses, if any.
+    """
+
+    def __init__(self, root: Path, config: Mapping[str, Any] | None = None, sources: Iterable[Path] = (),
+                 enu_origin: Mapping[str, float] | None = None) -> None:
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.config = dict(config or {})
+        self.sources = [Path(p) for p in sources]
+        self.enu_origin = dict(enu_origin) if enu_origin else None
+        (self.root / "manifest.json").unlink(missing_ok=True)  # incomplete until finish()
+
+    def _png(self, rel: str, img: NDArray[Any]) -> None:
+        path = self.root / rel
+        ok, buf = cv2.imencode(".png", img)
+        if not ok:
+            raise DatasetError(f"{path}: PNG encoding failed")
+        atomic_write_bytes(path, buf.tobytes())
+
+    def thermal(self, index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint8]) -> None:
+        if raw.dtype != np.uint16 or enhanced.dtype != np.uint8:
+            raise DatasetError(f"frame {index}: raw must be uint16 and enhanced uint8")
+        self._png(f"thermal/raw/{index:06d}.png", raw)
+        self._png(f"thermal/enhanced/{index:06d}.png", enhanced)
+
+    def rgb(self, index: int, img: NDArray[np.uint8]) -> None:
+        self._png(f"rgb/{index:06d}.png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+
+    def lidar(self, index: int, points: NDArray[np.float32]) -> None:
+        pts = np.ascontiguousarray(points, dtype=np.float32)
+        if pts.ndim != 2 or pts.shape[1] != len(LIDAR_COLUMNS):
+            raise DatasetError(f"frame {index}: lidar points must be (N, {len(LIDAR_COLUMNS)}), got {pts.shape}")
+        atomic_write_bytes(self.root / f"lidar/{index:06d}.bin", pts.tobytes())
+
+    def depth(self, index: int, depth_m: NDArray[np.floating], product: str = "depth") -> None:
+        d = np.asarray(depth_m, dtype=np.float64)
+        ok = np.isfinite(d) & (d > 0) & (d < 65535 / DEPTH_SCALE)
+        self._png(f"{product}/{index:06d}.png", np.where(ok, np.rint(d * DEPTH_SCALE), 0).astype(np.uint16))
+
+    def calib(self, calib: Calib) -> None:
+        calib.save(self.root / "calib.yaml")
+
+    def poses(self, stamps_ns: NDArray[np.int64], poses: NDArray[np.float64]) -> None:
+        write_tum(self.root / "poses.tum", stamps_ns, poses)
+
+    def frames(self, table: FrameTable) -> None:
+        atomic_write_text(self.root / "frames.csv", table.to_csv())
+
+    def loops(self, rows: list[Mapping[str, Any]], fields: list[str]) -> None:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+        atomic_write_text(self.root / "loops.csv", buf.getvalue())
+
+    def finish(self) -> Manifest:
+        """Checksum every file and write ``manifest.json`` last."""
+        files = {}
+        for path in sorted(self.root.rglob("*")):
+            if path.is_file() and path.name != "manifest.json" and not path.name.endswith(".partial"):
+                files[path.relative_to(self.root).as_posix()] = sha256_file(path)
+        data = {
+            "format": DATASET_FORMAT, "version": FORMAT_VERSION, "sequence": self.root.name,
+            "tool": {"name": "thermalbench", "version": __version__},
+            "config": self.config,
+            "sources": [{"path": p.name, "sha256": sha256_file(p) if p.is_file() else None} for p in self.sources],
+            "enu_origin": self.enu_origin,
+            "files": files,
+        }
+        atomic_write_json(self.root / "manifest.json", data)
+        return Manifest(data)
+
+
+__all__ = ["Dataset", "FrameTable", "Manifest", "Sequence", "SequenceWriter", "atomic_path", "write_dataset_json"]

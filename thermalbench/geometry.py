@@ -1,0 +1,256 @@
+"""Rigid transforms, quaternions and the TUM pose file format.
+
+Conventions (used everywhere in thermalbench):
+
+* A transform is a 4x4 homogeneous matrix named ``T_dest_src`` so that
+  ``p_dest = T_dest_src @ p_src``.
+* Quaternions are ``(qx, qy, qz, qw)``, Hamilton convention, scalar last (TUM order).
+* Timestamps are int64 nanoseconds; TUM files hold seconds with nine decimals, so a
+  round trip through a TUM file keeps every nanosecond.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from thermalbench.errors import ConfigError, ThermalBenchError
+
+FloatArray = NDArray[np.float64]
+
+
+class PoseFileError(ThermalBenchError, ValueError):
+    """A pose file cannot be parsed; the message names the file and line."""
+
+
+def make_transform(R: ArrayLike, t: ArrayLike) -> FloatArray:
+    """Build ``(..., 4, 4)`` transforms from rotations ``(..., 3, 3)`` and translations ``(..., 3)``."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def invert(T: ArrayLike) -> FloatArray:
+    """Invert rigid transforms ``(..., 4, 4)`` exactly (R^T, -R^T t)."""
+    T = np.asarray(T, dtype=np.float64)
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    Rt = np.swapaxes(R, -1, -2)
+    return make_transform(Rt, -np.einsum("...ij,...j->...i", Rt, t))
+
+
+def transform_points(T: ArrayLike, points: ArrayLike) -> FloatArray:
+    """Apply ``T (4, 4)`` to ``points (N, 3)``; returns ``(N, 3)``."""
+    T = np.asarray(T, dtype=np.float64)
+    p = np.asarray(points, dtype=np.float64)
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def rot_x(a: ArrayLike) -> FloatArray:
+    """Rotation about x by ``a`` radians, shape ``(..., 3, 3)``."""
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([o, z, z, z, c, -s, z, s, c], -1).reshape(a.shape + (3, 3))
+
+
+def rot_y(a: ArrayLike) -> FloatArray:
+    """Rotation about y by ``a`` radians, shape ``(..., 3, 3)``."""
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([c, z, s, z, o, z, -s, z, c], -1).reshape(a.shape + (3, 3))
+
+
+def rot_z(a: ArrayLike) -> FloatArray:
+    """Rotation about z by ``a`` radians, shape ``(..., 3, 3)``."""
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(a.shape + (3, 3))
+
+
+def is_rotation(R: ArrayLike, tol: float = 1e-6) -> bool:
+    """True when ``R (3, 3)`` is orthonormal with determinant +1 within ``tol``."""
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        return False
+    return bool(np.abs(R.T @ R - np.eye(3)).max() <= tol and abs(np.linalg.det(R) - 1.0) <= tol)
+
+
+def quat_to_rot(q: ArrayLike) -> FloatArray:
+    """Quaternions ``(..., 4)`` as ``(qx, qy, qz, qw)`` to rotations ``(..., 3, 3)``; normalises first."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    R = np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        -1,
+    )
+    return R.reshape(q.shape[:-1] + (3, 3))
+
+
+def rot_to_quat(R: ArrayLike) -> FloatArray:
+    """Rotations ``(..., 3, 3)`` to unit quaternions ``(..., 4)`` ``(qx, qy, qz, qw)`` with ``qw >= 0``."""
+    R = np.asarray(R, dtype=np.float64)
+    m = R.reshape(-1, 3, 3)
+    out = np.empty((m.shape[0], 4))
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    # Shepperd's method: pick the largest of (w, x, y, z) for numerical stability.
+    diag = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], -1)
+    k = np.argmax(diag, axis=-1)
+    for case in range(4):
+        sel = k == case
+        if not np.any(sel):
+            continue
+        a = m[sel]
+        if case == 0:
+            s = np.sqrt(1.0 + tr[sel]) * 2
+            q = [(a[:, 2, 1] - a[:, 1, 2]) / s, (a[:, 0, 2] - a[:, 2, 0]) / s, (a[:, 1, 0] - a[:, 0, 1]) / s, s / 4]
+        elif case == 1:
+            s = np.sqrt(1.0 + a[:, 0, 0] - a[:, 1, 1] - a[:, 2, 2]) * 2
+            q = [s / 4, (a[:, 0, 1] + a[:, 1, 0]) / s, (a[:, 0, 2] + a[:, 2, 0]) / s, (a[:, 2, 1] - a[:, 1, 2]) / s]
+        elif case == 2:
+            s = np.sqrt(1.0 + a[:, 1, 1] - a[:, 0, 0] - a[:, 2, 2]) * 2
+            q = [(a[:, 0, 1] + a[:, 1, 0]) / s, s / 4, (a[:, 1, 2] + a[:, 2, 1]) / s, (a[:, 0, 2] - a[:, 2, 0]) / s]
+        else:
+            s = np.sqrt(1.0 + a[:, 2, 2] - a[:, 0, 0] - a[:, 1, 1]) * 2
+            q = [(a[:, 0, 2] + a[:, 2, 0]) / s, (a[:, 1, 2] + a[:, 2, 1]) / s, s / 4, (a[:, 1, 0] - a[:, 0, 1]) / s]
+        out[sel] = np.stack(q, -1)
+    out /= np.linalg.norm(out, axis=-1, keepdims=True)
+    out[out[:, 3] < 0] *= -1
+    return out.reshape(R.shape[:-2] + (4,))
+
+
+def slerp_rotations(R0: ArrayLike, R1: ArrayLike, alpha: ArrayLike) -> FloatArray:
+    """Spherical interpolation between rotations ``(N, 3, 3)`` with weights ``alpha (N,)`` in [0, 1]."""
+    q0 = rot_to_quat(R0)
+    q1 = rot_to_quat(R1)
+    alpha = np.asarray(alpha, dtype=np.float64)[..., None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    small = theta < 1e-8
+    sin_t = np.where(small, 1.0, np.sin(theta))
+    w0 = np.where(small, 1.0 - alpha, np.sin((1.0 - alpha) * theta) / sin_t)
+    w1 = np.where(small, alpha, np.sin(alpha * theta) / sin_t)
+    return quat_to_rot(w0 * q0 + w1 * q1)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Timestamped poses ``T_world_frame``.
+
+    Attributes:
+        stamps_ns: ``(N,)`` int64 nanoseconds, strictly increasing.
+        poses: ``(N, 4, 4)`` float64 transforms.
+    """
+
+    stamps_ns: NDArray[np.int64]
+    poses: FloatArray
+
+    def __post_init__(self) -> None:
+        if self.stamps_ns.ndim != 1 or self.poses.shape != (len(self.stamps_ns), 4, 4):
+            raise ConfigError(
+                f"trajectory needs stamps (N,) and poses (N, 4, 4), got {self.stamps_ns.shape} and {self.poses.shape}"
+            )
+
+    def __len__(self) -> int:
+        return len(self.stamps_ns)
+
+    @property
+    def positions(self) -> FloatArray:
+        """``(N, 3)`` translations."""
+        return self.poses[:, :3, 3]
+
+
+def write_tum(path: str | os.PathLike[str], stamps_ns: ArrayLike, poses: ArrayLike) -> None:
+    """Write poses ``(N, 4, 4)`` at ``stamps_ns (N,)`` as a TUM file, atomically.
+
+    Stamps are printed as seconds with nine decimals (exact for int64 nanoseconds).
+    """
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    P = np.asarray(poses, dtype=np.float64)
+    q = rot_to_quat(P[:, :3, :3])
+    t = P[:, :3, 3]
+    lines = []
+    for s, ti, qi in zip(stamps.tolist(), t, q):
+        sec, ns = divmod(int(s), 1_000_000_000)
+        lines.append(
+            f"{sec}.{ns:09d} {ti[0]:.9f} {ti[1]:.9f} {ti[2]:.9f} {qi[0]:.9f} {qi[1]:.9f} {qi[2]:.9f} {qi[3]:.9f}\n"
+        )
+    from thermalbench.fileio import atomic_write_text
+
+    atomic_write_text(Path(path), "".join(lines))
+
+
+def parse_stamp_ns(text: str) -> int:
+    """Parse a decimal seconds string into int64 nanoseconds without float rounding."""
+    text = text.strip()
+    neg = text.startswith("-")
+    if neg:
+        text = text[1:]
+    if "e" in text.lower():
+        value = int(round(float(text) * 1e9))
+        return -value if neg else value
+    whole, _, frac = text.partition(".")
+    if not whole.isdigit() and whole != "":
+        raise ValueError(f"not a timestamp: {text!r}")
+    if frac and not frac.isdigit():
+        raise ValueError(f"not a timestamp: {text!r}")
+    frac = (frac + "000000000")[:9]
+    value = int(whole or "0") * 1_000_000_000 + int(frac)
+    return -value if neg else value
+
+
+def read_tum(path: str | os.PathLike[str]) -> Trajectory:
+    """Read a TUM file (``t tx ty tz qx qy qz qw``; ``#`` comments allowed).
+
+    Raises:
+        PoseFileError: naming the file and line on a malformed row, a non-finite value,
+            a zero quaternion or non-increasing stamps.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise PoseFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    stamps: list[int] = []
+    rows: list[list[float]] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.replace(",", " ").split()
+        if len(parts) != 8:
+            raise PoseFileError(f"{path}:{lineno}: expected 8 columns (t tx ty tz qx qy qz qw), got {len(parts)}")
+        try:
+            stamp = parse_stamp_ns(parts[0])
+            vals = [float(p) for p in parts[1:]]
+        except ValueError as exc:
+            raise PoseFileError(f"{path}:{lineno}: not a number: {exc}") from exc
+        if not all(np.isfinite(vals)):
+            raise PoseFileError(f"{path}:{lineno}: non-finite value")
+        if np.linalg.norm(vals[3:]) < 1e-9:
+            raise PoseFileError(f"{path}:{lineno}: zero quaternion")
+        if stamps and stamp <= stamps[-1]:
+            raise PoseFileError(f"{path}:{lineno}: timestamp {parts[0]} is not after the previous one")
+        stamps.append(stamp)
+        rows.append(vals)
+    arr = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
+    poses = make_transform(quat_to_rot(arr[:, 3:]) if len(arr) else np.zeros((0, 3, 3)), arr[:, :3])
+    return Trajectory(np.asarray(stamps, dtype=np.int64), poses)

@@ -1,0 +1,345 @@
+"""``thermalbench synth``: write a synthetic drive of the rig as a real recording plus truth."""
+
+from __future__ import annotations
+
+import csv
+import heapq
+import io
+import json
+import logging
+import shutil
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from thermalbench import __version__
+from thermalbench.errors import SynthError
+from thermalbench.fileio import atomic_write_json
+from thermalbench.geodesy import EnuOrigin, enu_to_geodetic
+from thermalbench.geometry import write_tum
+from thermalbench.synth.config import (FRAME_IDS, TOPIC_GNSS, TOPIC_LIDAR, TOPIC_RGB, TOPIC_THERMAL,
+                                       SynthConfig)
+from thermalbench.synth.recorder import MSGTYPE_CLOUD, MSGTYPE_FIX, MSGTYPE_IMAGE, Recorder, recording_path
+from thermalbench.synth.render import Renderer, World
+from thermalbench.synth.route import Route
+from thermalbench.synth.truth import RevisitEvent, revisit_events
+
+log = logging.getLogger(__name__)
+
+THERMAL_LATENCY_MS = 18.0
+RGB_LATENCY_MS = 12.0
+LIDAR_LATENCY_MS = 35.0
+GNSS_LATENCY_MS = 45.0
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    topic: str
+    msgtype: str
+    count: int
+    rate_hz: float
+
+
+@dataclass
+class SynthResult:
+    """What :func:`synthesize` wrote."""
+
+    out_dir: Path
+    recording: Path
+    format: str
+    duration_s: float
+    topics: list[TopicSummary]
+    size_bytes: int
+    elapsed_s: float
+    sensor_seconds: dict[str, float]
+    revisits: dict[str, int]
+    truth_depth_frames: int
+    settings: dict[str, Any] = field(repr=False, default_factory=dict)
+
+    def summary(self) -> str:
+        """A human-readable table of what was written."""
+        lines = [f"wrote {self.recording} ({self.format}, {self.duration_s:.1f} s, {self.size_bytes / 1e6:.1f} MB)"]
+        lines.append(f"  {'topic':<26} {'type':<28} {'count':>7} {'rate Hz':>8}")
+        for t in self.topics:
+            lines.append(f"  {t.topic:<26} {t.msgtype:<28} {t.count:>7} {t.rate_hz:>8.2f}")
+        lines.append(f"  truth: {self.truth_depth_frames} depth maps, revisit events {self.revisits}")
+        cost = ", ".join(f"{k} {v:.1f} s" for k, v in self.sensor_seconds.items())
+        lines.append(f"  took {self.elapsed_s:.1f} s wall; work per sensor, summed over workers: {cost}")
+        return "\n".join(lines)
+
+
+class _Clock:
+    """Header stamps (capture + constant delay + jitter) and bag record times (+ latency)."""
+
+    def __init__(self, start_ns: int, delay_ns: int, jitter_ms: float, latency_ms: float, rng: np.random.Generator) -> None:
+        self.start_ns, self.delay_ns, self.jitter_ms, self.latency_ms, self.rng = start_ns, delay_ns, jitter_ms, latency_ms, rng
+        self._last_record = -1
+
+    def stamps(self, t: float) -> tuple[int, int, int]:
+        capture = self.start_ns + int(round(t * 1e9))
+        header = capture + self.delay_ns + int(round(self.rng.normal(0.0, self.jitter_ms) * 1e6))
+        record = header + int(round((self.latency_ms + self.rng.exponential(2.0)) * 1e6))
+        record = max(record, self._last_record + 1)
+        self._last_record = record
+        return capture, header, record
+
+
+def _schedule(duration: float, phase: float, period: float) -> np.ndarray:
+    return np.arange(phase, duration, period)
+
+
+def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, progress: bool = False,
+               jobs: int = 1) -> SynthResult:
+    """Generate a drive and write ``out/recording.*``, ``out/calib.yaml`` and ``out/truth/``.
+
+    Args:
+        out: output folder (created).
+        cfg: generator settings.
+        overwrite: replace an earlier output in ``out``.
+        progress: show a progress bar on stderr.
+        jobs: worker processes that render frames (the bytes written do not depend on it).
+
+    Raises:
+        SynthError: when ``out`` cannot be written or already holds a recording.
+    """
+    t_begin = time.perf_counter()
+    out = Path(out)
+    rec_path = recording_path(out, cfg.format)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise SynthError(f"cannot write to {out}: {exc.strerror or exc}") from exc
+    existing = [p for p in (recording_path(out, f) for f in ("ros1", "ros2", "mcap")) if p.exists()]
+    if existing and not overwrite:
+        raise SynthError(f"{out} already holds a recording ({existing[0].name}); pass --overwrite to replace it")
+
+    if jobs < 1:
+        raise SynthError(f"jobs must be >= 1, got {jobs}")
+    world = World(cfg)
+    route, rig, thermal, gnss, spacing = world.route, world.rig, world.thermal, world.gnss, world.spacing
+    events_rng, clock_rng = world.rngs[6], world.rngs[7]
+    origin = EnuOrigin(cfg.origin_lat_deg, cfg.origin_lon_deg, cfg.origin_height_m)
+
+    truth_tmp = out / ".truth.partial"
+    if truth_tmp.exists():
+        shutil.rmtree(truth_tmp)
+    (truth_tmp / "depth").mkdir(parents=True)
+    # per-sensor seconds outside rendering (noise, truth files, message building); rendering is added at the end
+    cost = {"thermal": 0.0, "rgb": 0.0, "lidar": 0.0, "gnss": 0.0, "write": 0.0}
+    rec: Recorder | None = None
+    renderer: Renderer | None = None
+    try:
+        renderer = Renderer(world, jobs)
+        rec = Recorder(cfg.format, rec_path)
+        for topic, msgtype in ((TOPIC_THERMAL, MSGTYPE_IMAGE), (TOPIC_RGB, MSGTYPE_IMAGE),
+                               (TOPIC_LIDAR, MSGTYPE_CLOUD), (TOPIC_GNSS, MSGTYPE_FIX)):
+            rec.add_topic(topic, msgtype)
+
+        # ---------------------------------------------------------- thermal
+        t_period = (1.0 / cfg.thermal_rate_hz) * (1.0 + cfg.thermal_period_ppm * 1e-6)
+        t_caps = _schedule(cfg.duration_s, 0.0131, t_period)
+        ffc = []
+        t_next = events_rng.uniform(0.2, 0.6) * min(cfg.ffc_interval_s[0], cfg.duration_s)  # short drives get one too
+        while t_next < cfg.duration_s:
+            ffc.append((float(t_next), int(events_rng.integers(cfg.ffc_freeze_frames[0], cfg.ffc_freeze_frames[1] + 1))))
+            t_next += events_rng.uniform(*cfg.ffc_interval_s)
+        frozen = np.zeros(len(t_caps), bool)
+        for tf, nf in ffc:
+            k0 = int(np.searchsorted(t_caps, tf))
+            frozen[k0:k0 + nf] = True
+        frozen[0] = False
+        t_drop = events_rng.random(len(t_caps)) < cfg.thermal_drop_prob
+        t_dup = (events_rng.random(len(t_caps)) < cfg.duplicate_prob) & ~t_drop
+        thermal_rows: list[dict[str, Any]] = []
+        thermal_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["thermal"], cfg.header_jitter_ms, THERMAL_LATENCY_MS, clock_rng)
+        true_poses = route.body_poses(t_caps) @ rig.T_body_thermal
+
+        need_depth = np.arange(len(t_caps)) % cfg.truth_depth_every == 0
+        to_render = [k for k in range(len(t_caps)) if not frozen[k] or need_depth[k]]
+
+        def thermal_stream() -> Iterator[tuple[int, int, str, Any]]:
+            last_img = None
+            last_ffc = 0.0
+            rendered = renderer.ordered(("thermal", k, float(t_caps[k]), t_period) for k in to_render)
+            for k, t in enumerate(t_caps):
+                c0 = time.perf_counter()
+                capture, header, record = thermal_clock.stamps(float(t))
+                if any(tf <= t < tf + 0.001 + nf * t_period for tf, nf in ffc):
+                    last_ffc = max(tf for tf, _ in ffc if tf <= t)
+                if not frozen[k] or need_depth[k]:
+                    c_wait = time.perf_counter()
+                    t_app, depth = next(rendered)
+                    c0 += time.perf_counter() - c_wait
+                    if need_depth[k]:
+                        d16 = np.where((depth > 0) & (depth < 255.99), np.rint(depth * 256.0), 0).astype(np.uint16)
+                        cv2.imwrite(str(truth_tmp / "depth" / f"{capture}.png"), d16)
+                    if not frozen[k]:
+                        last_img = thermal.counts(t_app, float(t), float(t) - last_ffc)
+                img = last_img
+                published = 0 if t_drop[k] else (2 if t_dup[k] else 1)
+                thermal_rows.append({"index": k, "capture_ns": capture, "header_ns": header if published else "",
+                                     "published": published, "frozen": int(frozen[k]),
+                                     "truth_depth": int(need_depth[k])})
+                cost["thermal"] += time.perf_counter() - c0
+                for d in range(published):
+                    msg = rec.image(TOPIC_THERMAL, header, FRAME_IDS["thermal"], img, "mono16")
+                    yield (record + d * 1_000_000, 0, TOPIC_THERMAL, msg)
+
+        # -------------------------------------------------------------- rgb
+        r_period = 1.0 / cfg.rgb_rate_hz
+        r_caps = _schedule(cfg.duration_s, 0.0072, r_period)
+        r_drop = events_rng.random(len(r_caps)) < cfg.rgb_drop_prob
+        rgb_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["rgb"], cfg.header_jitter_ms * 3, RGB_LATENCY_MS, clock_rng)
+
+        def rgb_stream() -> Iterator[tuple[int, int, str, Any]]:
+            kept = [k for k in range(len(r_caps)) if not r_drop[k]]
+            rendered = renderer.ordered(("rgb", k, float(r_caps[k]), r_period) for k in kept)
+            for k in kept:
+                c0 = time.perf_counter()
+                _, header, record = rgb_clock.stamps(float(r_caps[k]))
+                c_wait = time.perf_counter()
+                img = next(rendered)
+                c0 += time.perf_counter() - c_wait
+                cost["rgb"] += time.perf_counter() - c0
+                yield (record, 1, TOPIC_RGB, rec.image(TOPIC_RGB, header, FRAME_IDS["rgb"], img, "rgb8"))
+
+        # ------------------------------------------------------------ lidar
+        l_period = 1.0 / cfg.lidar_rate_hz
+        l_starts = _schedule(cfg.duration_s - l_period, 0.0213, l_period)
+        lidar_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["lidar"], 0.0, LIDAR_LATENCY_MS, clock_rng)
+
+        def lidar_stream() -> Iterator[tuple[int, int, str, Any]]:
+            rendered = renderer.ordered(("lidar", k, float(t), l_period) for k, t in enumerate(l_starts))
+            for t in l_starts:
+                c0 = time.perf_counter()
+                capture, header, _ = lidar_clock.stamps(float(t))
+                record = header + int(round((l_period * 1e3 + LIDAR_LATENCY_MS) * 1e6))  # published after the sweep
+                c_wait = time.perf_counter()
+                cloud = next(rendered)
+                c0 += time.perf_counter() - c_wait
+                cloud["timestamp"] += header / 1e9  # absolute, on the LiDAR's clock
+                cost["lidar"] += time.perf_counter() - c0
+                yield (record, 2, TOPIC_LIDAR, rec.cloud(TOPIC_LIDAR, header, FRAME_IDS["lidar"], cloud))
+
+        # ------------------------------------------------------------- gnss
+        epochs = gnss.epochs(0.0)
+        g_lla = enu_to_geodetic(np.array([e.enu for e in epochs]), origin)
+        gnss_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["gnss"], 0.0, GNSS_LATENCY_MS, clock_rng)
+
+        def gnss_stream() -> Iterator[tuple[int, int, str, Any]]:
+            for e, lla in zip(epochs, g_lla):
+                capture, header, record = gnss_clock.stamps(e.t)
+                if not e.published:
+                    continue
+                yield (record, 3, TOPIC_GNSS, rec.navsatfix(TOPIC_GNSS, header, FRAME_IDS["gnss"], e.status, lla, e.std))
+
+        total = int(t_caps.size * (1 - cfg.thermal_drop_prob) + r_caps.size + l_starts.size + len(epochs))
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total, unit="msg", desc="synth", leave=False)
+        for record, _, topic, msg in heapq.merge(thermal_stream(), rgb_stream(), lidar_stream(), gnss_stream(),
+                                                 key=lambda item: (item[0], item[1])):
+            c0 = time.perf_counter()
+            rec.write(topic, record, msg)
+            cost["write"] += time.perf_counter() - c0
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+
+        # ------------------------------------------------------------ truth
+        write_tum(truth_tmp / "poses.tum", cfg.start_ns + np.rint(t_caps * 1e9).astype(np.int64), true_poses)
+        _write_csv(truth_tmp / "thermal_frames.csv", thermal_rows)
+        _write_csv(truth_tmp / "gnss.csv", [
+            {"epoch_ns": cfg.start_ns + int(round(e.t * 1e9)), "published": int(e.published), "status": e.status,
+             "true_e": f"{e.true_enu[0]:.6f}", "true_n": f"{e.true_enu[1]:.6f}", "true_u": f"{e.true_enu[2]:.6f}"}
+            for e in epochs])
+        events = drive_revisits(cfg, route)
+        _write_csv(truth_tmp / "revisits.csv", [e.__dict__ for e in events], fields=[
+            "event_id", "direction", "query_start_ns", "query_end_ns", "match_start_ns", "match_end_ns",
+            "min_distance_m", "length_m"])
+        revisits = {"same": sum(e.direction == "same" for e in events),
+                    "opposite": sum(e.direction == "opposite" for e in events)}
+        if not events:
+            log.warning("the drive of %.1f s contains no revisit (drives of 25 s or more do)", cfg.duration_s)
+        settings = {
+            "generator": "thermalbench.synth", "thermalbench_version": __version__, "config": cfg.to_dict(),
+            "start_ns": cfg.start_ns, "enu_origin": origin.to_dict(), "block_spacing_m": spacing,
+            "path_length_m": float(route.arc_length(np.array([cfg.duration_s]))[0]),
+            "time_offsets_ns": rig.time_offsets_ns,
+            "latency_ms": {"thermal": THERMAL_LATENCY_MS, "rgb": RGB_LATENCY_MS, "lidar": LIDAR_LATENCY_MS,
+                           "gnss": GNSS_LATENCY_MS},
+            "thermal_period_s": t_period, "ffc_events": [{"t_s": tf, "frozen_frames": nf} for tf, nf in ffc],
+            "gnss_degraded_s": list(gnss.degraded), "gnss_outage_s": list(gnss.outage),
+            "gnss_outage_silent_s": [gnss.outage[0], 0.5 * (gnss.outage[0] + gnss.outage[1])],
+            "T_body_thermal": rig.T_body_thermal.tolist(), "T_body_lidar": rig.T_body_lidar.tolist(),
+            "T_body_gnss": rig.T_body_gnss.tolist(), "T_body_rgb": rig.T_body_rgb.tolist(),
+            "rgb_render_scale": 0.5, "revisits": revisits,
+        }
+        atomic_write_json(truth_tmp / "settings.json", settings)
+        rig.calib().save(out / "calib.yaml")
+        truth_final = out / "truth"
+        if truth_final.exists():
+            shutil.rmtree(truth_final)
+        truth_tmp.replace(truth_final)
+        for sensor, seconds in renderer.seconds.items():
+            cost[sensor] += seconds
+        renderer.close()
+        c0 = time.perf_counter()
+        final = rec.finish()
+        cost["write"] += time.perf_counter() - c0
+    except BaseException as exc:
+        if renderer is not None:
+            renderer.close()
+        if rec is not None:
+            rec.abort()
+        shutil.rmtree(truth_tmp, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise SynthError(f"cannot write the recording in {out}: {exc.strerror or exc}") from exc
+        raise
+    size = sum(p.stat().st_size for p in ([final] if final.is_file() else final.rglob("*")) if p.is_file())
+    topics = [TopicSummary(t, rec.connections[t].msgtype, rec.counts[t], _rate(rec.counts[t], cfg.duration_s))
+              for t in (TOPIC_THERMAL, TOPIC_RGB, TOPIC_LIDAR, TOPIC_GNSS)]
+    result = SynthResult(out, final, cfg.format, cfg.duration_s, topics, size, time.perf_counter() - t_begin,
+                         cost, revisits, int(sum(r["truth_depth"] for r in thermal_rows)), settings)
+    log.info("%s", result.summary())
+    return result
+
+
+def drive_revisits(cfg: SynthConfig, route: Route | None = None) -> list[RevisitEvent]:
+    """The true revisit events of the drive ``cfg`` describes (no rendering needed)."""
+    if route is None:
+        route = World.route_only(cfg)
+    t_dense = np.arange(0.0, cfg.duration_s, 0.1)
+    body = route.body_poses(t_dense)
+    return revisit_events(cfg.start_ns + np.rint(t_dense * 1e9).astype(np.int64), body[:, :3, 3],
+                          np.arctan2(body[:, 1, 0], body[:, 0, 0]), route.arc_length(t_dense), cfg.revisit_radius_m)
+
+
+def _rate(count: int, duration: float) -> float:
+    return count / duration if duration > 0 else 0.0
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str] | None = None) -> None:
+    buf = io.StringIO()
+    names = fields or (list(rows[0].keys()) if rows else [])
+    w = csv.DictWriter(buf, fieldnames=names, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    path.write_text(buf.getvalue())
+
+
+def settings_of(out: str | Path) -> dict[str, Any]:
+    """Read ``truth/settings.json`` of a synthetic output folder."""
+    return json.loads((Path(out) / "truth" / "settings.json").read_text())

@@ -1,0 +1,185 @@
+"""The drive: a tour over a grid of roads, smoothed corners, a speed profile, and body motion.
+
+World frame: local ENU (x east, y north, z up), metres. Vehicle body frame: x forward,
+y left, z up, origin on the road surface below the rear axle.
+
+The tour (grid nodes, one block = one cell) repeats five laps: two counter-clockwise
+around block A, two around block B south of it (each ends along A's first edge in the
+opposite direction), and one around block C west of A that leads back into A without a
+U-turn. Driven on the right-hand lane, 120 s at about 10 m/s contain two same-direction
+revisits (laps 2 and 4) and an opposite-direction pass (lap 3). The block spacing shrinks
+for short drives so that even they contain one revisit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from thermalbench.geometry import make_transform, rot_x, rot_y, rot_z
+
+LANE_OFFSET_M = 2.0  # right-hand lane centre from the road centre line
+CORNER_RADIUS_M = 10.0
+V_MIN, V_MAX = 5.0, 15.0
+A_LAT_MAX = 2.5
+A_LON_MAX = 2.0
+
+# Tour over grid nodes (i, j) -> position (i*S, j*S); A = cell (0,0)-(1,1), B = (0,-1)-(1,0).
+_LAP_A = [(0, 0), (1, 0), (1, 1), (0, 1)]
+_LAP_B = [(0, 0), (0, -1), (1, -1), (1, 0)]
+_LAP_C = [(0, 0), (-1, 0), (-1, 1), (0, 1)]
+_PATTERN = _LAP_A + _LAP_A + _LAP_B + _LAP_B + _LAP_C
+
+
+def block_spacing(duration_s: float) -> float:
+    """Grid spacing (metres) for a drive of ``duration_s``: 60 m from 120 s on, down to 30 m.
+
+    About 7.5 m/s on average (corners are slow), so 120 s cover about 15 block edges: the
+    first three laps and the start of the fourth.
+    """
+    distance = 7.5 * duration_s
+    return float(np.clip(distance / 15.0, 30.0, 60.0))
+
+
+@dataclass(frozen=True)
+class _Piece:
+    """A line (``radius == 0``) or circular arc of the path, parametrised by arc length."""
+
+    s0: float
+    length: float
+    start: NDArray[np.float64]  # (2,)
+    heading0: float  # radians, direction of travel at the start
+    curvature: float  # 1/m, positive = left turn
+
+
+class Route:
+    """The vehicle's true motion as a smooth function of time.
+
+    Args:
+        spacing: grid spacing in metres.
+        duration_s: how long the drive lasts.
+        rng: random generator for the speed profile and suspension phases.
+    """
+
+    def __init__(self, spacing: float, duration_s: float, rng: np.random.Generator) -> None:
+        self.spacing = spacing
+        self.duration_s = duration_s
+        nodes = self._tour_nodes()
+        self._pieces = self._build_path(nodes)
+        self.path_length = self._pieces[-1].s0 + self._pieces[-1].length
+        self._phase = rng.uniform(0, 2 * np.pi, size=8)
+        self._build_timing(rng)
+
+    # ----------------------------------------------------------------- path
+    def _tour_nodes(self) -> list[tuple[int, int]]:
+        pattern_length = 4 * self.spacing * 5
+        repeats = int(np.ceil(self.duration_s * V_MAX / pattern_length)) + 1
+        return _PATTERN * repeats
+
+    def _build_path(self, nodes: list[tuple[int, int]]) -> list[_Piece]:
+        S = self.spacing
+        pts = np.array(nodes, dtype=np.float64) * S
+        # start mid-way along the first edge; close with the first node repeated
+        pts = np.vstack([(pts[0] + pts[1]) / 2, pts[1:], pts[0], (pts[0] + pts[1]) / 2])
+        # lane offset: right of each segment's direction
+        seg = np.diff(pts, axis=0)
+        dirs = seg / np.linalg.norm(seg, axis=1, keepdims=True)
+        right = np.stack([dirs[:, 1], -dirs[:, 0]], -1)
+        lane = [pts[0] + LANE_OFFSET_M * right[0]]
+        for k in range(1, len(pts) - 1):
+            n_in, n_out = right[k - 1], right[k]
+            if np.allclose(n_in, n_out):
+                lane.append(pts[k] + LANE_OFFSET_M * n_in)
+            else:  # 90 degree corner: intersection of both offset lines
+                lane.append(pts[k] + LANE_OFFSET_M * (n_in + n_out))
+        lane.append(pts[-1] + LANE_OFFSET_M * right[-1])
+        lane_pts = np.array(lane)
+        pieces: list[_Piece] = []
+        s = 0.0
+        cur = lane_pts[0]
+        R = min(CORNER_RADIUS_M, 0.45 * (S - 2 * LANE_OFFSET_M))
+        for k in range(1, len(lane_pts)):
+            a, b = lane_pts[k - 1], lane_pts[k]
+            d = (b - a) / np.linalg.norm(b - a)
+            heading = float(np.arctan2(d[1], d[0]))
+            if k < len(lane_pts) - 1:
+                d2 = lane_pts[k + 1] - b
+                d2 = d2 / np.linalg.norm(d2)
+                cross = d[0] * d2[1] - d[1] * d2[0]
+                turn = float(np.arctan2(cross, np.dot(d, d2)))
+            else:
+                turn = 0.0
+            cut = R * np.tan(abs(turn) / 2) if abs(turn) > 1e-9 else 0.0
+            end_line = b - d * cut
+            L = float(np.linalg.norm(end_line - cur))
+            pieces.append(_Piece(s, L, cur.copy(), heading, 0.0))
+            s += L
+            if cut > 0:
+                arc_len = R * abs(turn)
+                pieces.append(_Piece(s, arc_len, end_line.copy(), heading, np.sign(turn) / R))
+                s += arc_len
+                cur = b + d2 * cut
+            else:
+                cur = end_line
+        return pieces
+
+    def _eval_path(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Positions ``(N, 2)``, headings ``(N,)`` and curvatures ``(N,)`` at arc lengths ``s``."""
+        s0 = np.array([p.s0 for p in self._pieces])
+        idx = np.clip(np.searchsorted(s0, s, side="right") - 1, 0, len(self._pieces) - 1)
+        ds = s - s0[idx]
+        start = np.array([p.start for p in self._pieces])[idx]
+        h0 = np.array([p.heading0 for p in self._pieces])[idx]
+        k = np.array([p.curvature for p in self._pieces])[idx]
+        straight = np.abs(k) < 1e-12
+        safe_k = np.where(straight, 1.0, k)
+        heading = h0 + k * ds
+        dx = np.where(straight, ds * np.cos(h0), (np.sin(heading) - np.sin(h0)) / safe_k)
+        dy = np.where(straight, ds * np.sin(h0), (np.cos(h0) - np.cos(heading)) / safe_k)
+        return start + np.stack([dx, dy], -1), heading, k
+
+    # --------------------------------------------------------------- timing
+    def _build_timing(self, rng: np.random.Generator) -> None:
+        ds = 0.25
+        s = np.arange(0.0, self.path_length, ds)
+        _, _, k = self._eval_path(s)
+        base = 10.5 + 3.5 * np.sin(2 * np.pi * s / 350.0 + self._phase[0]) * np.cos(2 * np.pi * s / 910.0 + self._phase[1])
+        v = np.minimum(base, np.sqrt(A_LAT_MAX / np.maximum(np.abs(k), 1e-6)))
+        v = np.clip(v, V_MIN, V_MAX)
+        # longitudinal acceleration limit: forward and backward passes
+        for i in range(1, len(v)):
+            v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2 * A_LON_MAX * ds))
+        for i in range(len(v) - 2, -1, -1):
+            v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2 * A_LON_MAX * ds))
+        v = np.clip(v, V_MIN, V_MAX)
+        dt = 2 * ds / (v[1:] + v[:-1])
+        t = np.concatenate([[0.0], np.cumsum(dt)])
+        self._t_table, self._s_table, self._v_table = t, s, v
+        if t[-1] < self.duration_s:
+            raise AssertionError("tour shorter than the drive")  # pragma: no cover - tour is long enough by design
+
+    def arc_length(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Distance travelled (m) at times ``t`` (s from the start), linear in the 0.25 m table."""
+        return np.interp(t, self._t_table, self._s_table)
+
+    def speed(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Speed (m/s) at times ``t``."""
+        return np.interp(t, self._t_table, self._v_table)
+
+    def body_poses(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """True ``T_world_body`` at times ``t`` (seconds from the start), shape ``(N, 4, 4)``.
+
+        Includes small suspension roll, pitch and heave so the camera's motion is not planar.
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        s = self.arc_length(t)
+        xy, heading, _ = self._eval_path(s)
+        ph = self._phase
+        roll = np.radians(0.4) * np.sin(2 * np.pi * 0.37 * t + ph[2]) + np.radians(0.15) * np.sin(2 * np.pi * 1.3 * t + ph[3])
+        pitch = np.radians(0.35) * np.sin(2 * np.pi * 0.29 * t + ph[4]) + np.radians(0.1) * np.sin(2 * np.pi * 1.7 * t + ph[5])
+        heave = 0.01 * np.sin(2 * np.pi * 1.1 * t + ph[6])
+        R = rot_z(heading) @ rot_y(pitch) @ rot_x(roll)
+        p = np.concatenate([xy, heave[:, None]], -1)
+        return make_transform(R, p)
