@@ -108,6 +108,8 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
         SynthError: when ``out`` cannot be written or already holds a recording.
     """
     t_begin = time.perf_counter()
+    if jobs < 1:
+        raise SynthError(f"jobs must be >= 1, got {jobs}")
     out = Path(out)
     rec_path = recording_path(out, cfg.format)
     try:
@@ -121,8 +123,6 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
     if existing and not overwrite:
         raise SynthError(f"{out} already holds a recording ({existing[0].name}); pass --overwrite to replace it")
 
-    if jobs < 1:
-        raise SynthError(f"jobs must be >= 1, got {jobs}")
     world = World(cfg)
     route, rig, thermal, gnss, spacing = world.route, world.rig, world.thermal, world.gnss, world.spacing
     events_rng, clock_rng = world.rngs[6], world.rngs[7]

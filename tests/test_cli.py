@@ -1,0 +1,117 @@
+"""The command line: one-line errors with exit code 2, and nothing half-written left behind."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from thermalbench import __version__
+from thermalbench.cli import main
+from thermalbench.errors import ConfigError, SynthError
+from thermalbench.synth import SynthConfig, synthesize
+from thermalbench.synth import generate as generate_mod
+from thermalbench.synth.recorder import Recorder
+
+TINY = ["--duration", "1", "--width", "64", "--height", "48", "--jobs", "1"]
+
+
+def _no_recording(out):
+    names = {p.name for p in out.iterdir()} if out.exists() else set()
+    return not names & {"recording.bag", "recording", "recording.mcap", "truth"}
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--format", "bag"], "unknown format 'bag'"),
+    (["--duration", "0"], r"duration must be in \(0, 3600\]"),
+    (["--duration", "-5"], r"duration must be in \(0, 3600\]"),
+    (["--width", "65", "--height", "48"], "width must be even, got 65"),
+    (["--width", "64", "--height", "47"], "height must be even, got 47"),
+    (["--time-of-day", "dusk"], "unknown time of day 'dusk'"),
+    (["--jobs", "0"], "--jobs must be >= 1"),
+    (["--duration", "soon"], "argument --duration: invalid float value"),
+])
+def test_bad_options_give_one_line_and_exit_2(tmp_path, capsys, args, match):
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) if "soon" in args else _nullcontext():
+        rc = main(["synth", str(out), *args])
+        assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    import re
+
+    assert re.search(match, err), err
+    assert _no_recording(out)
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+def test_unwritable_output_is_an_error(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["synth", str(blocker / "out"), *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write to" in err and str(blocker / "out") in err
+
+
+def test_existing_recording_needs_overwrite(tmp_path, capsys):
+    assert main(["-q", "synth", str(tmp_path), *TINY]) == 0
+    assert main(["-q", "synth", str(tmp_path), *TINY]) == 2
+    assert "already holds a recording" in capsys.readouterr().err
+    assert main(["-q", "synth", str(tmp_path), *TINY, "--overwrite"]) == 0
+
+
+def test_summary_printed(tmp_path, capsys):
+    assert main(["synth", str(tmp_path), "--format", "mcap", *TINY]) == 0
+    out = capsys.readouterr().out
+    for word in ("recording.mcap", "/magnity/image_raw", "/rslidar_points", "/gnss/fix", "rate Hz", "MB", "took"):
+        assert word in out
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])
+def test_failure_mid_write_leaves_nothing_that_looks_complete(tmp_path, monkeypatch, fmt):
+    real_write = Recorder.write
+    calls = {"n": 0}
+
+    def failing_write(self, topic, record_ns, msg):
+        calls["n"] += 1
+        if calls["n"] == 20:
+            raise OSError(28, "No space left on device")
+        return real_write(self, topic, record_ns, msg)
+
+    monkeypatch.setattr(Recorder, "write", failing_write)
+    with pytest.raises(SynthError, match="No space left on device"):
+        synthesize(tmp_path, SynthConfig(format=fmt, duration_s=1.0, width=64, height=48))
+    assert _no_recording(tmp_path)
+    assert not any(p.name.endswith(".partial") for p in tmp_path.iterdir())
+
+
+def test_config_validation_is_typed(tmp_path):
+    with pytest.raises(ConfigError, match="seed must be >= 0"):
+        SynthConfig(seed=-1)
+    with pytest.raises(ConfigError, match="thermal_drop_prob must be in"):
+        SynthConfig(thermal_drop_prob=0.9)
+    with pytest.raises(SynthError, match="jobs must be >= 1"):
+        generate_mod.synthesize(tmp_path / "never", SynthConfig(duration_s=1), jobs=0)
+    assert not (tmp_path / "never").exists()
+
+
+def test_version_and_help():
+    res = subprocess.run([sys.executable, "-m", "thermalbench", "--version"], capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.strip() == f"thermalbench {__version__}"
+    res = subprocess.run([sys.executable, "-m", "thermalbench", "synth", "--help"], capture_output=True, text=True)
+    assert res.returncode == 0 and "--time-of-day" in res.stdout
+
+
+def test_importing_thermalbench_never_imports_torch():
+    code = ("import sys, thermalbench, thermalbench.synth, thermalbench.dataset, thermalbench.cli; "
+            "print('torch' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "False"

@@ -1,0 +1,124 @@
+"""Transforms, quaternions, TUM files, the camera model and geodesy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from thermalbench.camera import CameraModel
+from thermalbench.errors import CalibError
+from thermalbench.geodesy import EnuOrigin, enu_to_geodetic, geodetic_to_enu
+from thermalbench.geometry import (PoseFileError, invert, is_rotation, make_transform, parse_stamp_ns,
+                                   quat_to_rot, read_tum, rot_to_quat, rot_x, rot_y, rot_z, slerp_rotations,
+                                   transform_points, write_tum)
+
+from .conftest import realdata
+
+
+def _random_rotations(n, seed=0):
+    q = np.random.default_rng(seed).standard_normal((n, 4))
+    return quat_to_rot(q)
+
+
+def test_quaternion_round_trip_and_convention():
+    R = _random_rotations(500)
+    assert all(is_rotation(r) for r in R)
+    q = rot_to_quat(R)
+    assert np.all(q[:, 3] >= 0)
+    np.testing.assert_allclose(quat_to_rot(q), R, atol=1e-12)
+    # 90 deg about z: (qx, qy, qz, qw) = (0, 0, sin 45, cos 45), TUM order, w last
+    np.testing.assert_allclose(rot_to_quat(rot_z(np.pi / 2)), [0, 0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-12)
+    np.testing.assert_allclose(rot_x(0.3) @ [0, 1, 0], [0, np.cos(0.3), np.sin(0.3)], atol=1e-12)
+    np.testing.assert_allclose(rot_y(0.3) @ [0, 0, 1], [np.sin(0.3), 0, np.cos(0.3)], atol=1e-12)
+
+
+def test_invert_and_naming_convention():
+    T_a_b = make_transform(rot_z(0.4) @ rot_x(0.1), [1.0, -2.0, 0.5])
+    p_b = np.array([[0.3, 0.2, 5.0]])
+    p_a = transform_points(T_a_b, p_b)
+    np.testing.assert_allclose(transform_points(invert(T_a_b), p_a), p_b, atol=1e-12)
+    np.testing.assert_allclose(invert(T_a_b) @ T_a_b, np.eye(4), atol=1e-12)
+
+
+def test_slerp_midpoint():
+    R = slerp_rotations(np.eye(3)[None], rot_z(1.0)[None], np.array([0.5]))[0]
+    np.testing.assert_allclose(R, rot_z(0.5), atol=1e-12)
+
+
+def test_tum_round_trip_keeps_every_nanosecond(tmp_path):
+    stamps = np.array([1_684_036_800_013_100_001, 1_684_036_800_113_085_999], np.int64)
+    poses = make_transform(_random_rotations(2, 1), [[1, 2, 3], [4, 5, 6]])
+    write_tum(tmp_path / "p.tum", stamps, poses)
+    tr = read_tum(tmp_path / "p.tum")
+    assert tr.stamps_ns.tolist() == stamps.tolist()
+    np.testing.assert_allclose(tr.poses, poses, atol=1e-8)
+    assert parse_stamp_ns("12.5") == 12_500_000_000
+    assert parse_stamp_ns("1e-9") == 1
+
+
+@pytest.mark.parametrize("text, match", [
+    ("1 2 3\n", r"p\.tum:1: expected 8 columns"),
+    ("1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n", r"p\.tum:2: timestamp .* not after"),
+    ("1 0 0 nan 0 0 0 1\n", r"p\.tum:1: non-finite"),
+    ("1 0 0 0 0 0 0 0\n", r"p\.tum:1: zero quaternion"),
+    ("x 0 0 0 0 0 0 1\n", r"p\.tum:1: not a number"),
+])
+def test_tum_errors_name_file_and_line(tmp_path, text, match):
+    (tmp_path / "p.tum").write_text(text)
+    with pytest.raises(PoseFileError, match=match):
+        read_tum(tmp_path / "p.tum")
+
+
+def test_tum_missing_file(tmp_path):
+    with pytest.raises(PoseFileError, match="cannot read"):
+        read_tum(tmp_path / "none.tum")
+
+
+def test_real_tum_file_reads(tmp_path):
+    """A real thermal dataset's TUM ground truth (Caltech aerial RGB-T, 20 Hz, identity quaternions)."""
+    path = realdata("caltech_rgbt_gt/NorthField-2022-07-26-10-39-11.txt")
+    tr = read_tum(path)
+    assert len(tr) > 1000
+    dt = np.diff(tr.stamps_ns) / 1e9
+    assert np.median(dt) == pytest.approx(0.05, rel=0.05)
+    np.testing.assert_allclose(tr.poses[:, :3, :3], np.broadcast_to(np.eye(3), (len(tr), 3, 3)), atol=1e-9)
+
+
+CAM = CameraModel(640, 480, 686.2, 686.2, 321.8, 237.5, "plumb_bob", (-0.16, 0.055, 0.0004, -0.0006, 0.0))
+
+
+def test_distortion_inverts_and_rays_project_to_pixel_centres():
+    xy = np.random.default_rng(0).uniform(-0.45, 0.45, (1000, 2))
+    np.testing.assert_allclose(CAM.undistort(CAM.distort(xy)), xy, atol=1e-9)
+    rays = CAM.pixel_rays()
+    uv, z = CAM.project(rays.reshape(-1, 3) * 7.0)
+    u, v = np.meshgrid(np.arange(640), np.arange(480))
+    np.testing.assert_allclose(uv[:, 0], u.reshape(-1), atol=1e-6)
+    np.testing.assert_allclose(uv[:, 1], v.reshape(-1), atol=1e-6)
+    np.testing.assert_allclose(z, 7.0)
+    uv, _ = CAM.project(np.array([[0.0, 0.0, -1.0]]))
+    assert np.isnan(uv).all()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(width=0), "size must be positive"),
+    (dict(fx=-1.0), "focal lengths"),
+    (dict(distortion_model="fisheye"), "unknown distortion model"),
+    (dict(distortion=(0.1,)), "needs 5 coefficients"),
+])
+def test_camera_model_errors(kwargs, match):
+    base = dict(width=64, height=48, fx=50.0, fy=50.0, cx=32.0, cy=24.0, distortion_model="plumb_bob",
+                distortion=(0.0,) * 5)
+    with pytest.raises(CalibError, match=match):
+        CameraModel(**{**base, **kwargs})
+
+
+def test_enu_round_trip_and_scale():
+    origin = EnuOrigin(28.22, 112.99, 45.0)
+    enu = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, 100.0, 0.0], [12.3, -45.6, 7.8]])
+    lla = enu_to_geodetic(enu, origin)
+    np.testing.assert_allclose(lla[0], [28.22, 112.99, 45.0], atol=1e-9)
+    np.testing.assert_allclose(geodetic_to_enu(lla, origin), enu, atol=1e-6)
+    # one degree of latitude is about 110.8 km at 28 deg N
+    north = geodetic_to_enu(np.array([[29.22, 112.99, 45.0]]), origin)[0]
+    assert north[1] == pytest.approx(110_800, rel=0.002) and abs(north[0]) < 1e-6

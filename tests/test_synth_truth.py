@@ -1,0 +1,138 @@
+"""The truth beside a synthetic recording is geometrically and photometrically right."""
+
+from __future__ import annotations
+
+import csv
+
+import cv2
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+from thermalbench.calib import Calib
+from thermalbench.geometry import invert, read_tum
+from thermalbench.synth import SynthConfig
+from thermalbench.synth.config import TOPIC_THERMAL
+from thermalbench.synth.generate import drive_revisits, settings_of
+from thermalbench.synth.render import World
+from thermalbench.synth.route import V_MAX, V_MIN
+
+
+def _frames(out):
+    return list(csv.DictReader(open(out / "truth" / "thermal_frames.csv")))
+
+
+def _thermal_images(recording):
+    imgs = {}
+    with AnyReader([recording], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        conns = [c for c in reader.connections if c.topic == TOPIC_THERMAL]
+        for conn, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            imgs[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = (
+                np.frombuffer(m.data, "<u2").reshape(m.height, m.width).astype(np.float32))
+    return imgs
+
+
+def _pixel_rays(cam):
+    u, v = np.meshgrid(np.arange(cam.width, dtype=float), np.arange(cam.height, dtype=float))
+    xn = cam.undistort(np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy], -1).reshape(-1, 2))
+    return np.concatenate([xn, np.ones((len(xn), 1))], 1)
+
+
+def test_truth_depth_matches_ground_plane_and_raycast(warp_drive):
+    out = warp_drive.out_dir
+    cam = Calib.load(out / "calib.yaml").thermal
+    traj = read_tum(out / "truth" / "poses.tum")
+    frames = _frames(out)
+    assert len(traj) == len(frames)
+    settings = settings_of(out)
+    world = World(SynthConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in settings["config"].items()}))
+    rays = _pixel_rays(cam)
+    checked = 0
+    for row in frames:
+        if row["truth_depth"] != "1":
+            continue
+        k = int(row["index"])
+        png = cv2.imread(str(out / "truth" / "depth" / f"{row['capture_ns']}.png"), cv2.IMREAD_UNCHANGED)
+        assert png.dtype == np.uint16 and png.shape == (cam.height, cam.width)
+        depth = png.astype(np.float64) / 256.0
+        T = traj.poses[k]
+        d_world = rays @ T[:3, :3].T
+        # (a) independent geometry: the road in front of the car is the plane z = 0 (markings 1 cm above)
+        t_ground = -T[2, 3] / d_world[:, 2]
+        rows = np.zeros((cam.height, cam.width), bool)
+        rows[int(0.85 * cam.height):, int(0.3 * cam.width):int(0.7 * cam.width)] = True
+        sel = rows.reshape(-1) & (d_world[:, 2] < 0)
+        err = np.abs(depth.reshape(-1)[sel] - t_ground[sel])
+        assert np.median(err) < 0.01 and np.mean(err < 0.05) > 0.95
+        # (b) the scene's geometry cast at the true capture time reproduces the PNG to its quantum
+        t_rel = (traj.stamps_ns[k] - settings["start_ns"]) / 1e9
+        hits = world.scene.cast(np.broadcast_to(T[:3, 3], d_world.shape), d_world, t_rel)
+        expect = np.where(np.isfinite(hits.t_hit) & (hits.t_hit < 255.99), np.rint(hits.t_hit * 256) / 256, 0)
+        same = np.abs(expect - depth.reshape(-1)) <= 1.01 / 256
+        assert same.mean() > 0.999
+        assert (depth == 0).mean() > 0.05  # the sky is invalid (0), not a huge depth
+        checked += 1
+    assert checked >= 2
+
+
+def test_warping_with_true_depth_and_pose_explains_the_next_frame(warp_drive):
+    """Brightness constancy: world-anchored texture keeps its value from a nearby pose."""
+    out = warp_drive.out_dir
+    cam = Calib.load(out / "calib.yaml").thermal
+    traj = read_tum(out / "truth" / "poses.tum")
+    frames = _frames(out)
+    imgs = _thermal_images(warp_drive.recording)
+    rays = _pixel_rays(cam)
+    results = []
+    for k in range(len(frames) - 1):
+        a, b = frames[k], frames[k + 1]
+        if a["truth_depth"] != "1" or "1" in (a["frozen"], b["frozen"]) or "" in (a["header_ns"], b["header_ns"]):
+            continue
+        depth = cv2.imread(str(out / "truth" / "depth" / f"{a['capture_ns']}.png"), cv2.IMREAD_UNCHANGED) / 256.0
+        I_a, I_b = imgs[int(a["header_ns"])], imgs[int(b["header_ns"])]
+        P = rays * depth.reshape(-1, 1)
+        T_b_a = invert(traj.poses[k + 1]) @ traj.poses[k]
+        Pb = P @ T_b_a[:3, :3].T + T_b_a[:3, 3]
+        uv, z = cam.project(Pb)
+        valid = (depth.reshape(-1) > 0) & (z > 0.5) & (uv[:, 0] > 1) & (uv[:, 0] < cam.width - 2) \
+            & (uv[:, 1] > 1) & (uv[:, 1] < cam.height - 2)
+        warped = cv2.remap(I_b, uv[:, 0].reshape(cam.height, cam.width).astype(np.float32),
+                           uv[:, 1].reshape(cam.height, cam.width).astype(np.float32), cv2.INTER_LINEAR)
+        mae_warp = np.abs(warped.reshape(-1) - I_a.reshape(-1))[valid].mean()
+        mae_none = np.abs(I_b.reshape(-1) - I_a.reshape(-1))[valid].mean()
+        results.append((mae_warp, mae_none))
+    assert len(results) >= 2
+    for mae_warp, mae_none in results:
+        # noise (3 counts) and fixed pattern (about 7) do not warp; texture and edges do
+        assert mae_warp < 0.5 * mae_none, results
+
+
+def test_drive_has_the_promised_revisits_and_speeds():
+    ev = drive_revisits(SynthConfig(duration_s=120))
+    assert sum(e.direction == "same" for e in ev) >= 2
+    assert sum(e.direction == "opposite" for e in ev) >= 1
+    for d in (25, 30, 60):
+        assert any(e.direction == "same" for e in drive_revisits(SynthConfig(duration_s=d))), d
+    route = World.route_only(SynthConfig(duration_s=120))
+    v = route.speed(np.arange(0, 120, 0.05))
+    assert v.min() >= V_MIN - 1e-9 and v.max() <= V_MAX + 1e-9
+
+
+def test_revisit_truth_file_matches_the_summary(small_drives):
+    res = small_drives["ros1"]
+    rows = list(csv.DictReader(open(res.out_dir / "truth" / "revisits.csv")))
+    assert len(rows) == sum(res.revisits.values())
+    assert (res.out_dir / "truth" / "gnss.csv").exists()
+
+
+def test_truth_poses_are_thermal_camera_poses(warp_drive):
+    """poses.tum holds T_world_thermal: the optical axis looks along the direction of travel."""
+    traj = read_tum(warp_drive.out_dir / "truth" / "poses.tum")
+    fwd = traj.poses[:, :3, 2]  # optical z axis in the world
+    motion = np.diff(traj.positions, axis=0)
+    cos = np.sum(fwd[:-1] * motion, 1) / np.linalg.norm(motion, axis=1)
+    assert np.median(cos) > 0.98
+    assert np.all(np.diff(traj.stamps_ns) > 0)
+    assert traj.positions[:, 2].mean() == pytest.approx(1.55, abs=0.05)  # camera height
