@@ -9,8 +9,7 @@ import pytest
 import yaml
 
 from thermalbench.calib import Calib
-from thermalbench.dataset import (MISSING_INT, Dataset, FrameTable, Sequence, SequenceWriter,
-                                  write_dataset_json)
+from thermalbench.dataset import MISSING_INT, Dataset, FrameTable, Sequence, SequenceWriter, write_dataset_json
 from thermalbench.errors import CalibError, DatasetError
 from thermalbench.geometry import make_transform, rot_z
 from thermalbench.synth import SynthConfig
@@ -117,7 +116,7 @@ def test_incomplete_sequence_has_no_manifest(tmp_path):
     _write_sequence(tmp_path / "s")
     SequenceWriter(tmp_path / "s")  # a new writer on the same folder: incomplete until finish()
     with pytest.raises(DatasetError, match="missing: the sequence is incomplete"):
-        Sequence(tmp_path / "s").manifest
+        _ = Sequence(tmp_path / "s").manifest
 
 
 @pytest.mark.parametrize("meta, match", [

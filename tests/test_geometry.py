@@ -8,9 +8,22 @@ import pytest
 from thermalbench.camera import CameraModel
 from thermalbench.errors import CalibError
 from thermalbench.geodesy import EnuOrigin, enu_to_geodetic, geodetic_to_enu
-from thermalbench.geometry import (PoseFileError, invert, is_rotation, make_transform, parse_stamp_ns,
-                                   quat_to_rot, read_tum, rot_to_quat, rot_x, rot_y, rot_z, slerp_rotations,
-                                   transform_points, write_tum)
+from thermalbench.geometry import (
+    PoseFileError,
+    invert,
+    is_rotation,
+    make_transform,
+    parse_stamp_ns,
+    quat_to_rot,
+    read_tum,
+    rot_to_quat,
+    rot_x,
+    rot_y,
+    rot_z,
+    slerp_rotations,
+    transform_points,
+    write_tum,
+)
 
 from .conftest import realdata
 

@@ -22,8 +22,7 @@ from thermalbench.errors import SynthError
 from thermalbench.fileio import atomic_write_json
 from thermalbench.geodesy import EnuOrigin, enu_to_geodetic
 from thermalbench.geometry import write_tum
-from thermalbench.synth.config import (FRAME_IDS, TOPIC_GNSS, TOPIC_LIDAR, TOPIC_RGB, TOPIC_THERMAL,
-                                       SynthConfig)
+from thermalbench.synth.config import FRAME_IDS, TOPIC_GNSS, TOPIC_LIDAR, TOPIC_RGB, TOPIC_THERMAL, SynthConfig
 from thermalbench.synth.recorder import MSGTYPE_CLOUD, MSGTYPE_FIX, MSGTYPE_IMAGE, Recorder, recording_path
 from thermalbench.synth.render import Renderer, World
 from thermalbench.synth.route import Route

@@ -41,6 +41,7 @@ class Recorder:
         self.path = path
         self.ros1 = fmt == "ros1"
         self.ts = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.ROS2_HUMBLE)
+        path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = path.parent / f".{path.name}.partial"
         self._cleanup_tmp()
         if self.ros1:

@@ -13,9 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from thermalbench.camera import CameraModel
+from thermalbench.synth import _kernels
 from thermalbench.synth.config import SynthConfig
 from thermalbench.synth.route import Route
-from thermalbench.synth import _kernels
 from thermalbench.synth.scene import MATERIALS, Hits, Scene
 
 C0_COUNTS = 7000.0  # raw counts at 0 deg C apparent temperature
