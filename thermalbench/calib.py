@@ -6,7 +6,9 @@ A GNSS receiver that stamps in GPS time has an offset of about -18 s (GPS is ahe
 
 Extrinsics follow ``T_dest_src``: ``T_thermal_lidar`` maps LiDAR-frame points into the
 thermal camera's optical frame; ``T_thermal_gnss`` holds the antenna phase centre (the
-lever arm) in the thermal frame.
+lever arm) in the thermal frame. The optional ``T_body_thermal`` places the camera in the
+vehicle frame (x forward, y left, z up); ingestion uses it to turn a GNSS track's heading into
+camera orientation.
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ CALIB_FORMAT = "thermalbench-calib"
 CALIB_VERSION = 1
 SENSORS = ("thermal", "rgb", "lidar", "gnss")
 EXTRINSICS = ("T_thermal_lidar", "T_thermal_rgb", "T_thermal_gnss")
+# The vehicle frame (x forward along the direction of travel, y left, z up) in the thermal frame's
+# terms; used to derive orientation from a GNSS track. Optional: a level, forward-looking camera.
+_R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+DEFAULT_T_BODY_THERMAL = np.block([[_R_BODY_OPTICAL, np.zeros((3, 1))], [np.zeros((1, 3)), np.ones((1, 1))]])
 
 
 @dataclass(frozen=True)
@@ -49,6 +55,7 @@ class Calib:
     T_thermal_gnss: NDArray[np.float64]
     time_offsets_ns: dict[str, int]
     frame_ids: dict[str, str] = field(default_factory=dict)
+    T_body_thermal: NDArray[np.float64] = field(default_factory=lambda: DEFAULT_T_BODY_THERMAL.copy())
 
     def to_dict(self) -> dict[str, Any]:
         """The ``calib.yaml`` content as plain Python objects."""
@@ -56,7 +63,8 @@ class Calib:
             "format": CALIB_FORMAT,
             "version": CALIB_VERSION,
             "cameras": {"thermal": self.thermal.to_dict(), "rgb": self.rgb.to_dict()},
-            "extrinsics": {name: np.asarray(getattr(self, name)).round(12).tolist() for name in EXTRINSICS},
+            "extrinsics": {name: np.asarray(getattr(self, name)).round(12).tolist()
+                           for name in (*EXTRINSICS, "T_body_thermal")},
             "time_offsets_ns": {k: int(self.time_offsets_ns[k]) for k in SENSORS},
             "frame_ids": dict(self.frame_ids),
         }
@@ -124,7 +132,10 @@ class Calib:
                 raise CalibError(f"{source}: '{where}' holds a non-numeric value: {exc}") from exc
         ext = need(data, "extrinsics", "")
         mats = {}
-        for name in EXTRINSICS:
+        for name in (*EXTRINSICS, "T_body_thermal"):
+            if name == "T_body_thermal" and name not in ext:
+                mats[name] = DEFAULT_T_BODY_THERMAL.copy()
+                continue
             raw = need(ext, name, "extrinsics")
             try:
                 T = np.asarray(raw, dtype=np.float64)
@@ -150,4 +161,5 @@ class Calib:
         if not isinstance(frame_ids, dict):
             raise CalibError(f"{source}: 'frame_ids' must be a mapping")
         return cls(models["thermal"], models["rgb"], mats["T_thermal_lidar"], mats["T_thermal_rgb"],
-                   mats["T_thermal_gnss"], offsets, {str(k): str(v) for k, v in frame_ids.items()})
+                   mats["T_thermal_gnss"], offsets, {str(k): str(v) for k, v in frame_ids.items()},
+                   mats["T_body_thermal"])

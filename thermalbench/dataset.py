@@ -53,6 +53,7 @@ FRAME_COLUMNS: dict[str, tuple[str, bool]] = {
     "gnss_status": ("int", False),
     "pos_std_m": ("float", False),
     "orientation_derived": ("flag", True),
+    "blank": ("flag", True),
     "depth_valid_px": ("int", False),
 }
 MISSING_INT = np.iinfo(np.int64).min
@@ -344,7 +345,7 @@ class SequenceWriter:
     Args:
         root: the sequence folder (created).
         config: the resolved settings that made the sequence (recorded in the manifest).
-        sources: input files (recorded with their sha256).
+        sources: input files (recorded with their sha256; a folder by the digest of its files).
         enu_origin: the ENU origin of the poses, if any.
     """
 
@@ -354,6 +355,7 @@ class SequenceWriter:
         self.root.mkdir(parents=True, exist_ok=True)
         self.config = dict(config or {})
         self.sources = [Path(p) for p in sources]
+        self.source_records: list[dict[str, Any]] | None = None  # precomputed [{path, sha256}], if any
         self.enu_origin = dict(enu_origin) if enu_origin else None
         (self.root / "manifest.json").unlink(missing_ok=True)  # incomplete until finish()
 
@@ -411,7 +413,8 @@ class SequenceWriter:
             "format": DATASET_FORMAT, "version": FORMAT_VERSION, "sequence": self.root.name,
             "tool": {"name": "thermalbench", "version": __version__},
             "config": self.config,
-            "sources": [{"path": p.name, "sha256": sha256_file(p) if p.is_file() else None} for p in self.sources],
+            "sources": self.source_records if self.source_records is not None else
+            [{"path": p.name, "sha256": sha256_file(p) if p.is_file() else None} for p in self.sources],
             "enu_origin": self.enu_origin,
             "files": files,
         }

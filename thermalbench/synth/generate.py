@@ -245,7 +245,7 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=total, unit="msg", desc="synth", leave=False)
+            bar = tqdm(total=total, unit="msg", desc="synth", leave=False, disable=None)  # off when not a tty
         for record, _, topic, msg in heapq.merge(thermal_stream(), rgb_stream(), lidar_stream(), gnss_stream(),
                                                  key=lambda item: (item[0], item[1])):
             c0 = time.perf_counter()

@@ -68,4 +68,5 @@ class Rig:
             T_thermal_gnss=T_thermal_body @ self.T_body_gnss,
             time_offsets_ns=dict(self.time_offsets_ns),
             frame_ids=dict(FRAME_IDS),
+            T_body_thermal=self.T_body_thermal.copy(),
         )

@@ -1,0 +1,208 @@
+"""Ingestion of synthetic drives in each format, scored against the generator's truth."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from thermalbench.dataset import Dataset
+from thermalbench.errors import DatasetError
+from thermalbench.geometry import read_tum
+from thermalbench.ingest import IngestConfig, ingest
+from thermalbench.ingest.config import GnssConfig
+from thermalbench.synth import SynthConfig, synthesize
+from thermalbench.verify import verify
+
+
+def _config_for(src):
+    o = json.loads((src / "truth" / "settings.json").read_text())["enu_origin"]
+    return IngestConfig(gnss=GnssConfig(origin=[o["lat_deg"], o["lon_deg"], o["height_m"]]))
+
+
+@pytest.fixture(scope="session", params=["ros1", "ros2", "mcap"])
+def ingested(request, tmp_path_factory):
+    fmt = request.param
+    src = tmp_path_factory.mktemp(f"drive_{fmt}")
+    res = synthesize(src, SynthConfig(format=fmt, duration_s=30.0, width=64, height=48, seed=11))
+    out = tmp_path_factory.mktemp(f"ds_{fmt}")
+    r = ingest([res.recording], src / "calib.yaml", out, "seq", _config_for(src))
+    return src, out, r
+
+
+def _truth_frames(src):
+    return list(csv.DictReader(open(src / "truth" / "thermal_frames.csv")))
+
+
+def test_ground_truth_accuracy_and_stamps(ingested):
+    src, out, r = ingested
+    seq = Dataset(out).sequence("seq")
+    truth = read_tum(src / "truth" / "poses.tum")
+    est = seq.poses()
+    assert len(est) > 0.6 * len(seq)
+    j = np.searchsorted(truth.stamps_ns, est.stamps_ns)
+    j = np.clip(j, 1, len(truth) - 1)
+    j = np.where(np.abs(truth.stamps_ns[j - 1] - est.stamps_ns) < np.abs(truth.stamps_ns[j] - est.stamps_ns), j - 1, j)
+    # thermal stamps (header + calibrated offset) within 1 ms of the true capture
+    assert np.abs(truth.stamps_ns[j] - est.stamps_ns).max() < 1_000_000
+    err = np.linalg.norm(est.positions - truth.positions[j], axis=1)
+    rmse = float(np.sqrt(np.mean(err**2)))
+    horizontal = float(np.sqrt(np.mean(np.sum((est.positions - truth.positions[j])[:, :2] ** 2, 1))))
+    # measured 2026-12-13: 3D 0.031 m, horizontal 0.024 m on the 40 s drive; the 3D floor is the
+    # car's unobservable roll and pitch (+-0.4 deg) times the 2.3 m camera-antenna lever arm
+    assert horizontal < 0.03, (rmse, horizontal)
+    assert rmse < 0.04, (rmse, horizontal)
+    assert err.max() < 0.15
+
+
+def test_every_dropped_duplicated_and_frozen_frame_is_flagged(ingested):
+    src, out, r = ingested
+    seq = Dataset(out).sequence("seq")
+    truth = _truth_frames(src)
+    published = [t for t in truth if t["published"] != "0"]
+    assert len(seq) == len(published)
+    by_stamp = {int(t["header_ns"]) - 12_300_000: t for t in published}
+    st = seq.stamps_ns
+    # rows follow the published frames one to one (stamps within the 0.5 ms jitter)
+    caps = np.array([int(t["capture_ns"]) for t in published])
+    assert np.abs(caps - st).max() < 1_000_000
+    dropped_after = {k + 1 for k, t in enumerate(truth) if t["published"] == "0"}
+    for row, t in enumerate(published):
+        k = int(t["index"])
+        assert seq.frames["duplicate"][row] == (t["published"] == "2"), row
+        assert seq.frames["gap_before"][row] == (k in dropped_after), row
+        prev_published = k > 0 and truth[k - 1]["published"] != "0"
+        if t["frozen"] == "1" and prev_published:
+            assert seq.frames["frozen"][row], row
+        if t["frozen"] == "0":
+            assert not seq.frames["frozen"][row], row
+    assert len(by_stamp) == len(published)
+
+
+def test_degraded_and_outage_stretches_are_masked(ingested):
+    src, out, r = ingested
+    s = json.loads((src / "truth" / "settings.json").read_text())
+    seq = Dataset(out).sequence("seq")
+    t = (seq.stamps_ns - s["start_ns"]) / 1e9
+    for lo, hi in (s["gnss_degraded_s"], s["gnss_outage_s"]):
+        inside = (t >= lo + 0.3) & (t < hi - 0.3)
+        assert inside.sum() > 5
+        assert not seq.frames["pose_valid"][inside].any()
+    rtk = (t > 2) & (t < s["gnss_degraded_s"][0] - 1)
+    assert seq.frames["pose_valid"][rtk].all()
+    assert (seq.frames["gnss_status"][seq.frames["pose_valid"]] == 2).all()
+    assert seq.frames["orientation_derived"][seq.frames["pose_valid"]].all()
+
+
+def test_association_and_files(ingested):
+    src, out, r = ingested
+    seq = Dataset(out).sequence("seq")
+    rgb = seq.frames["rgb_stamp_ns"]
+    has = rgb != np.iinfo(np.int64).min
+    assert has.mean() > 0.98
+    assert np.abs(rgb[has] - seq.stamps_ns[has]).max() <= 17_000_000  # half the 30 Hz period
+    lid = seq.frames["lidar_stamp_ns"]
+    has_l = lid != np.iinfo(np.int64).min
+    assert has_l.mean() > 0.95 and np.abs(lid[has_l] - seq.stamps_ns[has_l]).max() <= 51_000_000
+    i = int(np.flatnonzero(has & has_l)[0])
+    assert seq.rgb(i).shape == (48, 64, 3) and seq.thermal_raw(i).dtype == np.uint16
+    pts = seq.lidar(i)
+    assert pts.shape[1] == 6 and np.isfinite(pts).all() and -1e-6 < pts[:, 5].min() and pts[:, 5].max() < 0.1  # float64 seconds: 0.2 us
+    m = seq.manifest
+    assert m.data["sources"][0]["sha256"] and m.enu_origin is not None
+    assert m.config["ingest"]["topics"]["thermal"] == "/magnity/image_raw"
+    assert verify(out).ok
+
+
+def test_gps_time_offset_is_applied(tmp_path):
+    src = tmp_path / "src"
+    res = synthesize(src, SynthConfig(duration_s=8.0, width=64, height=48, gps_time=True))
+    r = ingest([res.recording], src / "calib.yaml", tmp_path / "ds", "s", _config_for(src))
+    assert r.gnss["valid_poses"] > 15  # 8 s: the degraded stretch and the outage mask the rest
+    truth = read_tum(src / "truth" / "poses.tum")
+    est = Dataset(tmp_path / "ds").sequence("s").poses()
+    j = np.searchsorted(truth.stamps_ns, est.stamps_ns - 500_000)
+    assert np.linalg.norm(est.positions - truth.positions[j], axis=1).max() < 0.15
+
+
+def _tree_digest(root):
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            h.update(p.relative_to(root).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    src = tmp_path_factory.mktemp("resume_src")
+    synthesize(src, SynthConfig(duration_s=12.0, width=160, height=120, seed=2))
+    return src
+
+
+def test_same_input_same_bytes_and_jobs_do_not_matter(drive, tmp_path):
+    a = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "a", "s", _config_for(drive))
+    b = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "b", "s", _config_for(drive), jobs=2)
+    assert a.frames == b.frames
+    assert _tree_digest(tmp_path / "a" / "s") == _tree_digest(tmp_path / "b" / "s")
+
+
+def test_resume_after_kill_9(drive, tmp_path):
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "thermalbench", "-q", "ingest", str(drive / "recording.bag"), "--calib",
+           str(drive / "calib.yaml"), "--out", str(out), "--sequence", "s"]
+    proc = subprocess.Popen(cmd)
+    raw = out / "s" / "thermal" / "raw"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not raw.exists() or len(list(raw.glob("*.png"))) < 30):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "s" / "manifest.json").exists()
+    assert not verify_ok(out)
+    done_before = len(list(raw.glob("*.png")))
+    with pytest.raises(DatasetError, match="pass --resume"):
+        ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s")
+    r = ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s", resume=True)
+    assert r.skipped >= done_before - 1 and r.written + r.skipped == r.frames
+    assert verify(out).ok
+    clean = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "clean", "s")
+    assert clean.frames == r.frames
+    assert _tree_digest(out / "s") == _tree_digest(tmp_path / "clean" / "s")
+
+
+def verify_ok(out):
+    try:
+        return verify(out).ok
+    except DatasetError:
+        return False
+
+
+def test_resume_refuses_changed_config(drive, tmp_path):
+    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path, "s")
+    changed = IngestConfig(write_lidar=False)
+    with pytest.raises(DatasetError, match="cannot resume: the inputs, config"):
+        ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path, "s", changed, resume=True)
+
+
+def test_verify_names_what_is_wrong(drive, tmp_path):
+    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path, "s")
+    seq = tmp_path / "s"
+    (seq / "thermal" / "raw" / "000003.png").write_bytes(b"corrupt")
+    (seq / "rgb" / "000004.png").unlink()
+    shutil.copy(seq / "frames.csv", seq / "extra.csv")
+    res = verify(tmp_path)
+    text = "\n".join(res.problems)
+    assert "000003.png: checksum differs" in text
+    assert "000004.png: listed in the manifest but missing" in text
+    assert "extra.csv: not listed in the manifest" in text

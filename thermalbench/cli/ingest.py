@@ -1,0 +1,55 @@
+"""``thermalbench ingest``, ``verify`` and ``dump-config``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("ingest", help="convert a drive's recordings into a dataset sequence",
+                       description="Convert recordings (ROS1 bags, rosbag2 folders, MCAP, frame folders, GPX) "
+                                   "into a dataset v1 sequence.")
+    p.add_argument("recordings", nargs="+", help="recording files or folders of one drive")
+    p.add_argument("--calib", required=True, help="calib.yaml of the rig")
+    p.add_argument("--out", required=True, help="dataset folder (created; dataset.json is updated)")
+    p.add_argument("--sequence", required=True, help="sequence name")
+    p.add_argument("--config", help="ingestion config YAML (see dump-config)")
+    p.add_argument("--frame-timestamps", help="timestamps file for a frame folder")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes for decoding and PNG encoding")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted ingestion")
+    p.set_defaults(run=run_ingest)
+
+    v = sub.add_parser("verify", help="re-check a dataset's checksums and consistency")
+    v.add_argument("dataset")
+    v.set_defaults(run=run_verify)
+
+    d = sub.add_parser("dump-config", help="write the default ingestion config")
+    d.add_argument("out", nargs="?", help="file to write (default: stdout)")
+    d.set_defaults(run=run_dump)
+
+
+def run_ingest(args: argparse.Namespace) -> int:
+    from thermalbench.ingest import IngestConfig, ingest
+
+    res = ingest(args.recordings, args.calib, args.out, args.sequence, IngestConfig.load(args.config),
+                 jobs=args.jobs, resume=args.resume, progress=not args.quiet, frame_timestamps=args.frame_timestamps)
+    if not args.quiet:
+        print(res.summary())
+    return 0
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    from thermalbench.verify import verify
+
+    res = verify(args.dataset)
+    print(res.summary())
+    return 0 if res.ok else 2
+
+
+def run_dump(args: argparse.Namespace) -> int:
+    from thermalbench.ingest import IngestConfig
+
+    text = IngestConfig().dump(args.out)
+    if args.out is None:
+        print(text, end="")
+    return 0

@@ -1,0 +1,143 @@
+"""Ingestion settings: a typed, frozen config with YAML override (``thermalbench dump-config``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from thermalbench.errors import ConfigError
+from thermalbench.fileio import atomic_write_text
+
+CONFIG_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TopicsConfig:
+    """Topic of each sensor; ``None`` auto-detects by message type (an error if ambiguous)."""
+
+    thermal: str | None = None
+    rgb: str | None = None
+    lidar: str | None = None
+    gnss: str | None = None
+
+
+@dataclass(frozen=True)
+class TimeConfig:
+    """Clock handling. Stamps are header stamps plus the calib offsets; the record time is only checked."""
+
+    use_header_stamp: bool = True
+    header_record_warn_ms: float = 500.0  # report topics whose header and record times differ more
+    gap_factor: float = 1.5  # a gap: more than gap_factor x the median frame period between frames
+    frozen_max_abs_diff: int = 0  # frames equal to the previous one within this many counts are frozen
+    rgb_tolerance_ms: float | None = None  # None: half the RGB period
+    lidar_tolerance_ms: float = 51.0  # half a 102 ms sweep (Argoverse's camera-LiDAR limit)
+    lidar_reference: str = "start"  # which sweep time is matched: "start" (header stamp) or "middle"
+
+
+@dataclass(frozen=True)
+class GnssConfig:
+    """GNSS to ground truth: gating, smoothing and interpolation."""
+
+    min_status: int = 0  # NavSatFix status at least this (-1 no fix, 0 fix, 1 SBAS, 2 GBAS/RTK)
+    max_horizontal_std_m: float = 0.25  # from the covariance; fixes without covariance pass
+    window_s: float = 0.5  # half-width of the local quadratic fit of the position at each thermal stamp
+    heading_window_s: float = 0.8  # half-width of the cubic fit that gives heading and yaw rate
+    pitch_window_s: float = 2.0  # half-width of the linear fit of height that gives the climb
+    max_gap_s: float = 0.5  # no interpolation across gaps between valid fixes longer than this
+    edge_margin_s: float = 0.5  # frames closer than this to the first/last fix of a run of valid fixes get no pose
+    min_speed_mps: float = 0.5  # below it the derived heading is held, not computed
+    origin: list[float] | None = None  # [lat, lon, height]; None = the first valid fix
+
+
+@dataclass(frozen=True)
+class EnhanceConfig:
+    """Thermal enhancement (see docs/ingestion.md): ``darkslam`` or a ``fixed`` counts window."""
+
+    method: str = "darkslam"
+    low_percentile: float = 1.0  # stretch bounds from the sequence's histogram (consistent over frames)
+    high_percentile: float = 99.0
+    window: list[int] | None = None  # [low, high] raw counts for method "fixed"
+    out_low: int = 16  # the linear transform maps the stretched range into [out_low, out_high]
+    out_high: int = 239
+    sigma_px: float = 8.0  # Gaussian that splits background and detail
+    background_sigma_px: float = 2.0  # extra smoothing of the background layer
+    detail_gain: float = 2.5
+    background_gain: float = 1.0
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    version: int = CONFIG_VERSION
+    topics: TopicsConfig = field(default_factory=TopicsConfig)
+    time: TimeConfig = field(default_factory=TimeConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    enhance: EnhanceConfig = field(default_factory=EnhanceConfig)
+    write_rgb: bool = True
+    write_lidar: bool = True
+
+    def __post_init__(self) -> None:
+        if self.version != CONFIG_VERSION:
+            raise ConfigError(f"config version {self.version} is not supported (this tool reads {CONFIG_VERSION})")
+        if self.enhance.method not in ("darkslam", "fixed"):
+            raise ConfigError(f"enhance.method must be darkslam or fixed, got {self.enhance.method!r}")
+        if self.enhance.method == "fixed" and (not self.enhance.window or len(self.enhance.window) != 2
+                                               or self.enhance.window[0] >= self.enhance.window[1]):
+            raise ConfigError("enhance.window must be [low, high] raw counts with low < high for method fixed")
+        if not 0 <= self.enhance.low_percentile < self.enhance.high_percentile <= 100:
+            raise ConfigError("enhance percentiles must satisfy 0 <= low < high <= 100")
+        if self.time.lidar_reference not in ("start", "middle"):
+            raise ConfigError("time.lidar_reference must be start or middle")
+        if self.gnss.window_s <= 0 or self.gnss.max_gap_s <= 0:
+            raise ConfigError("gnss.window_s and gnss.max_gap_s must be positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "config") -> IngestConfig:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: must be a YAML mapping")
+        parts = {"topics": TopicsConfig, "time": TimeConfig, "gnss": GnssConfig, "enhance": EnhanceConfig}
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in parts:
+                if not isinstance(value, dict):
+                    raise ConfigError(f"{source}: '{key}' must be a mapping")
+                known = {f.name for f in dataclasses.fields(parts[key])}
+                unknown = sorted(set(value) - known)
+                if unknown:
+                    raise ConfigError(f"{source}: unknown key '{key}.{unknown[0]}' (known: {', '.join(sorted(known))})")
+                kwargs[key] = parts[key](**value)
+            elif key in ("version", "write_rgb", "write_lidar"):
+                kwargs[key] = value
+            else:
+                raise ConfigError(f"{source}: unknown key '{key}'")
+        try:
+            return cls(**kwargs)
+        except TypeError as exc:
+            raise ConfigError(f"{source}: {exc}") from exc
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str] | None) -> IngestConfig:
+        if path is None:
+            return cls()
+        p = Path(path)
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+        return cls.from_dict(data, source=str(p))
+
+    def dump(self, path: str | os.PathLike[str] | None = None) -> str:
+        text = "# thermalbench ingestion config (thermalbench dump-config); null = auto / default\n"
+        text += yaml.safe_dump(self.to_dict(), sort_keys=False)
+        if path is not None:
+            atomic_write_text(Path(path), text)
+        return text

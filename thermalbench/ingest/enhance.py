@@ -1,0 +1,78 @@
+"""Thermal enhancement: 16-bit raw counts to 8-bit frames, consistent over a sequence.
+
+``darkslam`` (the seed paper's preprocessing, parameters in :class:`EnhanceConfig`):
+
+1. *stretch the brightness range*: ``x = (raw - lo) / (hi - lo)``, clipped to [0, 1], where ``lo``
+   and ``hi`` are the ``low_percentile`` / ``high_percentile`` of the whole sequence's histogram
+   (never per frame, so a hot object entering the view does not make the rest jump);
+2. *a linear transform that limits brightness to bounds*: ``y = out_low + (out_high - out_low) x``;
+3. *a Gaussian split*: background ``B = G(sigma_px) * y``, detail ``D = y - B``; the background is
+   smoothed further (``G(background_sigma_px)``) and the detail enhanced:
+   ``out = background_gain * B' + detail_gain * D``, clipped to [0, 255].
+
+``fixed``: the same steps with ``lo, hi`` = a fixed counts ``window`` for every sequence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from thermalbench.errors import ConfigError
+from thermalbench.ingest.config import EnhanceConfig
+
+
+class Histogram:
+    """A running 16-bit histogram of raw counts (subsampled 4x4), memory bounded."""
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(65536, np.int64)
+
+    def add(self, raw: NDArray[np.uint16]) -> None:
+        self.counts += np.bincount(raw[::4, ::4].ravel(), minlength=65536)
+
+    def percentile(self, p: float) -> int:
+        total = int(self.counts.sum())
+        if total == 0:
+            raise ConfigError("no thermal frames to fit the enhancement to")
+        c = np.cumsum(self.counts)
+        return int(np.searchsorted(c, p / 100.0 * total))
+
+
+@dataclass(frozen=True)
+class Enhancer:
+    """A fitted enhancement: apply it to any raw frame of the sequence."""
+
+    cfg: EnhanceConfig
+    lo: int
+    hi: int
+
+    @classmethod
+    def fit(cls, cfg: EnhanceConfig, hist: Histogram | None) -> Enhancer:
+        if cfg.method == "fixed":
+            lo, hi = cfg.window  # type: ignore[misc]
+        else:
+            if hist is None:
+                raise ConfigError("the darkslam enhancement needs the sequence histogram")
+            lo, hi = hist.percentile(cfg.low_percentile), hist.percentile(cfg.high_percentile)
+        if hi <= lo:
+            hi = lo + 1
+        return cls(cfg, int(lo), int(hi))
+
+    def __call__(self, raw: NDArray[np.uint16]) -> NDArray[np.uint8]:
+        """``(H, W)`` uint16 to ``(H, W)`` uint8."""
+        c = self.cfg
+        x = np.clip((raw.astype(np.float32) - self.lo) / float(self.hi - self.lo), 0.0, 1.0)
+        y = c.out_low + (c.out_high - c.out_low) * x
+        background = cv2.GaussianBlur(y, (0, 0), c.sigma_px, borderType=cv2.BORDER_REFLECT)
+        detail = y - background
+        if c.background_sigma_px > 0:
+            background = cv2.GaussianBlur(background, (0, 0), c.background_sigma_px, borderType=cv2.BORDER_REFLECT)
+        out = c.background_gain * background + c.detail_gain * detail
+        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+    def to_dict(self) -> dict[str, object]:
+        return {"method": self.cfg.method, "lo_counts": self.lo, "hi_counts": self.hi}

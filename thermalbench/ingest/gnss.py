@@ -1,0 +1,173 @@
+"""GNSS fixes to ground-truth poses of the thermal camera.
+
+1. Gate every fix: finite coordinates, ``status >= min_status``, horizontal std (from the
+   covariance, when known) at most ``max_horizontal_std_m``.
+2. WGS84 to a local ENU frame (pyproj) about the first valid fix, or a configured origin.
+3. At each thermal stamp, fit a quadratic in time to the valid antenna positions within
+   ``+-window_s`` (at least one fix on each side, none of the two neighbours further than
+   ``max_gap_s``): its value is the antenna position. Heading and yaw rate come from a cubic fit
+   over ``+-heading_window_s``, the climb from a line over ``+-pitch_window_s``; every window is
+   symmetric about the stamp, shrunk to fit inside the run of valid fixes. No extrapolation: a
+   stamp outside the valid fixes, inside a gap, or within ``edge_margin_s`` of a run's first or
+   last fix gets no pose.
+4. Orientation: derived from the velocity (yaw from the horizontal direction, pitch from the
+   climb, roll 0) for the vehicle frame, then ``T_world_thermal = T_world_body @ T_body_thermal``;
+   flagged ``orientation_derived``. The lever arm: ``p_body = p_antenna - R_world_body t_body_gnss``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from thermalbench.calib import Calib
+from thermalbench.errors import ThermalBenchError
+from thermalbench.geodesy import EnuOrigin, geodetic_to_enu
+from thermalbench.geometry import invert, make_transform, rot_y, rot_z
+from thermalbench.ingest.config import GnssConfig
+from thermalbench.io.decode import Fix
+
+
+class GroundTruthError(ThermalBenchError):
+    """The GNSS data cannot give any ground truth."""
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Poses at the thermal stamps and their quality columns (one entry per thermal frame)."""
+
+    poses: NDArray[np.float64]  # (N, 4, 4) T_world_thermal (identity where invalid)
+    valid: NDArray[np.bool_]  # (N,)
+    status: NDArray[np.int64]  # (N,) the worst status of the fixes used (MISSING where invalid)
+    std_m: NDArray[np.float64]  # (N,) horizontal 1-sigma of the fit's fixes (NaN if unknown)
+    derived: NDArray[np.bool_]  # (N,) orientation derived from the track
+    origin: EnuOrigin
+    fixes_total: int
+    fixes_valid: int
+    gated: dict[str, int]
+
+
+def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str, int]]:
+    """Per-fix validity and the counts of each reason for rejection."""
+    ok = np.ones(len(fixes), bool)
+    reasons = {"non_finite": 0, "status": 0, "std": 0}
+    for i, f in enumerate(fixes):
+        if not (np.isfinite(f.lat) and np.isfinite(f.lon) and abs(f.lat) <= 90 and abs(f.lon) <= 180):
+            ok[i] = False
+            reasons["non_finite"] += 1
+        elif f.status < cfg.min_status:
+            ok[i] = False
+            reasons["status"] += 1
+        elif f.cov_type > 0 and np.isfinite(f.cov[0]) and np.sqrt(max(f.cov[0], f.cov[4])) > cfg.max_horizontal_std_m:
+            ok[i] = False
+            reasons["std"] += 1
+    return ok, reasons
+
+
+def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, cfg: GnssConfig,
+                 gnss_offset_ns: int) -> GroundTruth:
+    """Poses ``T_world_thermal`` at ``stamps_ns`` from ``fixes`` (header stamps; the offset is added).
+
+    Raises:
+        GroundTruthError: when no fix passes the gate.
+    """
+    n = len(stamps_ns)
+    ok, reasons = gate(fixes, cfg)
+    if not ok.any():
+        raise GroundTruthError(f"no usable GNSS fix among {len(fixes)} (rejected: "
+                               + ", ".join(f"{k} {v}" for k, v in reasons.items()) + ")")
+    good = [f for f, g in zip(fixes, ok) if g]
+    t_fix = np.array([f.stamp_ns + gnss_offset_ns for f in good], np.int64)
+    order = np.argsort(t_fix, kind="stable")
+    good = [good[i] for i in order]
+    t_fix = t_fix[order]
+    keep = np.concatenate([[True], np.diff(t_fix) > 0])  # drop duplicate epochs
+    good = [f for f, k in zip(good, keep) if k]
+    t_fix = t_fix[keep]
+    lla = np.array([[f.lat, f.lon, f.alt if np.isfinite(f.alt) else 0.0] for f in good])
+    origin = EnuOrigin(*cfg.origin) if cfg.origin else EnuOrigin(*lla[0])
+    enu = geodetic_to_enu(lla, origin)
+    std = np.array([np.sqrt(max(f.cov[0], f.cov[4])) if f.cov_type > 0 and np.isfinite(f.cov[0]) else np.nan
+                    for f in good])
+    status = np.array([f.status for f in good], np.int64)
+
+    T_body_thermal = calib.T_body_thermal
+    t_body_gnss = (T_body_thermal @ calib.T_thermal_gnss)[:3, 3]
+    poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    valid = np.zeros(n, bool)
+    out_status = np.full(n, np.iinfo(np.int64).min, np.int64)
+    out_std = np.full(n, np.nan)
+    derived = np.zeros(n, bool)
+    tf = (t_fix - t_fix[0]) / 1e9
+    ts = (np.asarray(stamps_ns, np.int64) - t_fix[0]) / 1e9
+    yaw_prev: float | None = None
+    pitch_prev = 0.0
+    # runs of fixes without a gap longer than max_gap_s: first and last fix of each fix's run
+    breaks = np.concatenate([[0], np.flatnonzero(np.diff(tf) > cfg.max_gap_s) + 1, [len(tf)]])
+    run_start = np.repeat(breaks[:-1], np.diff(breaks))
+    run_end = np.repeat(breaks[1:] - 1, np.diff(breaks))
+    for i, t in enumerate(ts):
+        left = int(np.searchsorted(tf, t, side="right")) - 1  # last valid fix at or before t
+        right = int(np.searchsorted(tf, t, side="left"))  # first valid fix at or after t
+        if left < 0 or right >= len(tf) or tf[right] - tf[left] > cfg.max_gap_s:
+            continue  # outside the fixes (no extrapolation) or inside a gap
+        # symmetric windows inside the run of valid fixes around t keep the fits unbiased at t
+        room = min(t - tf[run_start[left]], tf[run_end[right]] - t)
+        if room < cfg.edge_margin_s - 1e-9:
+            continue  # too close to a gap or the end of the fixes for a two-sided fit
+        sel = _window(tf, t, min(cfg.window_s, room))
+        if sel.stop - sel.start < 2:
+            continue
+        p, _, _ = _poly(tf[sel] - t, enu[sel], 2)
+        hs = _window(tf, t, min(cfg.heading_window_s, room))
+        _, v, acc = _poly(tf[hs] - t, enu[hs], 3)
+        zs = _window(tf, t, min(cfg.pitch_window_s, room))
+        _, vz, _ = _poly(tf[zs] - t, enu[zs, 2:3], 1)
+        speed_h = float(np.hypot(v[0], v[1]))
+        if speed_h >= cfg.min_speed_mps:
+            # the antenna is not at the body origin: remove the lever arm's share of its velocity
+            omega = float(v[0] * acc[1] - v[1] * acc[0]) / speed_h**2
+            yaw = float(np.arctan2(v[1], v[0]))
+            for _ in range(2):
+                arm = rot_z(yaw) @ t_body_gnss
+                vb = v[:2] - omega * np.array([-arm[1], arm[0]])
+                yaw = float(np.arctan2(vb[1], vb[0]))
+            pitch = float(-np.arctan2(vz[0], speed_h))  # nose up = negative rotation about body y
+        elif yaw_prev is not None:
+            yaw, pitch = yaw_prev, pitch_prev
+        else:
+            continue  # no heading yet: standing still at the start
+        yaw_prev, pitch_prev = yaw, pitch
+        R_wb = rot_z(yaw) @ rot_y(pitch)
+        T_wb = make_transform(R_wb, p - R_wb @ t_body_gnss)
+        poses[i] = T_wb @ T_body_thermal
+        valid[i] = True
+        derived[i] = True
+        out_status[i] = int(status[sel].min())  # the worst fix the position rests on
+        s = std[sel]
+        out_std[i] = float(np.nanmax(s)) if np.isfinite(s).any() else np.nan
+    return GroundTruth(poses, valid, out_status, out_std, derived, origin, len(fixes), int(ok.sum()), reasons)
+
+
+def _window(tf: NDArray[np.float64], t: float, half: float) -> slice:
+    return slice(int(np.searchsorted(tf, t - half)), int(np.searchsorted(tf, t + half, "right")))
+
+
+def _poly(tt: NDArray[np.float64], y: NDArray[np.float64], degree: int) -> tuple[NDArray[np.float64], ...]:
+    """Least-squares polynomial in ``tt`` (centred on the query time): value, first and second derivative at 0."""
+    deg = min(degree, len(tt) - 1)
+    A = np.vander(tt, deg + 1, increasing=True)
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    zero = np.zeros(y.shape[1])
+    return coef[0], coef[1] if deg >= 1 else zero, 2 * coef[2] if deg >= 2 else zero
+
+
+def antenna_positions(gt: GroundTruth, calib: Calib) -> NDArray[np.float64]:
+    """``(N, 3)`` antenna positions implied by the poses (for checks against raw fixes)."""
+    T_thermal_gnss = calib.T_thermal_gnss
+    return (gt.poses @ T_thermal_gnss)[:, :3, 3]
+
+
+__all__ = ["GroundTruth", "GroundTruthError", "antenna_positions", "gate", "ground_truth", "invert"]

@@ -1,0 +1,129 @@
+"""The reader interface and the dispatcher that picks a reader per input path."""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from thermalbench.errors import RecordingError
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """A topic of a recording: name, message type (ROS 2 style, ``pkg/msg/Type``) and count."""
+
+    name: str
+    msgtype: str
+    count: int
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One message: its topic and type, the recording's own time (bag record time, ns) and the
+    deserialised message (a rosbags message object, or a thermalbench payload for frame folders
+    and GPX tracks)."""
+
+    topic: str
+    msgtype: str
+    record_ns: int
+    msg: Any
+    source: str
+
+
+class RecordingReader:
+    """Base class: a recording is a set of topics with time-ordered messages."""
+
+    paths: list[Path]
+
+    def topics(self) -> list[TopicInfo]:
+        raise NotImplementedError
+
+    def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
+        """Messages of ``topics`` in record-time order."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> RecordingReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def describe(self) -> str:
+        """``name (type) xcount`` per topic, for error messages that list what is present."""
+        return ", ".join(f"{t.name} ({t.msgtype}) x{t.count}" for t in self.topics()) or "no topics"
+
+
+class CompositeReader(RecordingReader):
+    """Several readers of one drive, merged by record time."""
+
+    def __init__(self, readers: Sequence[RecordingReader]) -> None:
+        self.readers = list(readers)
+        self.paths = [p for r in self.readers for p in r.paths]
+
+    def topics(self) -> list[TopicInfo]:
+        seen: dict[str, TopicInfo] = {}
+        for r in self.readers:
+            for t in r.topics():
+                if t.name in seen:
+                    prev = seen[t.name]
+                    if prev.msgtype != t.msgtype:
+                        raise RecordingError(f"topic {t.name} has type {prev.msgtype} in one input and {t.msgtype} in another")
+                    seen[t.name] = TopicInfo(t.name, t.msgtype, prev.count + t.count)
+                else:
+                    seen[t.name] = t
+        return list(seen.values())
+
+    def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
+        wanted = list(topics)
+        streams = [r.messages([t for t in wanted if t in {x.name for x in r.topics()}]) for r in self.readers]
+        return heapq.merge(*streams, key=lambda m: m.record_ns)
+
+    def close(self) -> None:
+        for r in self.readers:
+            r.close()
+
+
+def open_recording(paths: Sequence[str | Path], frame_timestamps: str | Path | None = None) -> RecordingReader:
+    """Open one drive given as one or more paths.
+
+    ROS1 ``.bag`` files, rosbag2 folders (with ``metadata.yaml``) and ``.mcap`` files are read
+    together by one bag reader (several bag files of one drive are merged by time); a folder of
+    frames (``.tif``/``.tiff``/``.png``/``.raw``) is a MAGNITY frame folder; ``.gpx`` is a GNSS track.
+
+    Raises:
+        RecordingError: naming the path that does not exist or is of no known kind.
+    """
+    from thermalbench.io.bag import BagReader
+    from thermalbench.io.frames import FrameFolderReader
+    from thermalbench.io.gpx import GpxReader
+
+    if not paths:
+        raise RecordingError("no recording given")
+    bags: list[Path] = []
+    readers: list[RecordingReader] = []
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists():
+            raise RecordingError(f"{p}: no such file or folder")
+        if p.is_file() and p.suffix in (".bag", ".mcap"):
+            bags.append(p)
+        elif p.is_dir() and (p / "metadata.yaml").is_file():
+            bags.append(p)
+        elif p.is_file() and p.suffix.lower() == ".gpx":
+            readers.append(GpxReader(p))
+        elif p.is_dir():
+            readers.append(FrameFolderReader(p, timestamps=frame_timestamps))
+        else:
+            raise RecordingError(f"{p}: not a recording (expected .bag, .mcap, a rosbag2 folder, a frame folder or .gpx)")
+    if bags:
+        readers.insert(0, BagReader(bags))
+    return readers[0] if len(readers) == 1 else CompositeReader(readers)
+
+
+__all__ = ["CompositeReader", "RawMessage", "RecordingError", "RecordingReader", "TopicInfo", "open_recording"]

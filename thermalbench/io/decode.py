@@ -1,0 +1,197 @@
+"""Message payloads to arrays: images, point clouds and GNSS fixes.
+
+Every decoder takes a :class:`~thermalbench.io.base.RawMessage` and raises
+:class:`~thermalbench.errors.RecordingError` naming the topic and the problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from thermalbench.errors import RecordingError
+from thermalbench.io.base import RawMessage
+from thermalbench.io.frames import FRAME_MSGTYPE, FrameFile
+from thermalbench.io.gpx import GPX_MSGTYPE
+
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
+CLOUD = "sensor_msgs/msg/PointCloud2"
+FIX = "sensor_msgs/msg/NavSatFix"
+IMAGE_TYPES = (IMAGE, COMPRESSED, FRAME_MSGTYPE)
+FIX_TYPES = (FIX, GPX_MSGTYPE)
+
+# encoding -> (numpy dtype, channels, conversion to the output layout)
+_ENCODINGS: dict[str, tuple[str, int, int | None]] = {
+    "mono16": ("u2", 1, None), "16uc1": ("u2", 1, None), "mono8": ("u1", 1, None), "8uc1": ("u1", 1, None),
+    "rgb8": ("u1", 3, None), "bgr8": ("u1", 3, cv2.COLOR_BGR2RGB), "bgra8": ("u1", 4, cv2.COLOR_BGRA2RGB),
+    "rgba8": ("u1", 4, cv2.COLOR_RGBA2RGB), "8uc3": ("u1", 3, None),
+}
+# PointField datatype -> numpy type
+_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+TIME_FIELDS = ("timestamp", "time", "t", "offset_time", "time_stamp")
+
+
+def header_ns(msg: Any) -> int:
+    """``header.stamp`` as int64 nanoseconds."""
+    st = msg.header.stamp
+    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+def decode_image(m: RawMessage) -> tuple[int, NDArray[Any]]:
+    """Header stamp (ns) and the image: ``(H, W)`` uint16/uint8 for mono, ``(H, W, 3)`` uint8 RGB for colour."""
+    if m.msgtype == FRAME_MSGTYPE:
+        return _decode_frame_file(m.msg)
+    msg = m.msg
+    stamp = header_ns(msg)
+    if m.msgtype == COMPRESSED:
+        buf = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, np.ndarray) else msg.data, np.uint8)
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise RecordingError(f"{m.topic}: CompressedImage ({msg.format!r}) does not decode")
+        if img.ndim == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+        return stamp, img
+    if m.msgtype != IMAGE:
+        raise RecordingError(f"{m.topic}: {m.msgtype} is not an image type")
+    enc = str(msg.encoding).lower()
+    if enc not in _ENCODINGS:
+        raise RecordingError(f"{m.topic}: unsupported image encoding {msg.encoding!r} "
+                             f"(supported: {', '.join(sorted(_ENCODINGS))})")
+    kind, ch, conv = _ENCODINGS[enc]
+    itemsize = np.dtype(kind).itemsize
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    row = w * ch * itemsize
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if step < row or data.size < step * (h - 1) + row:
+        raise RecordingError(f"{m.topic}: image {w}x{h} {enc} needs {row} bytes per row and {step * h} in all; "
+                             f"message has step {step} and {data.size} bytes")
+    rows = np.lib.stride_tricks.as_strided(data, shape=(h, row), strides=(step, 1))
+    dtype = np.dtype(kind).newbyteorder(">" if msg.is_bigendian else "<")
+    img = np.ascontiguousarray(rows).view(dtype).reshape((h, w, ch) if ch > 1 else (h, w))
+    img = img.astype(np.dtype(kind).newbyteorder("="), copy=False)
+    if conv is not None:
+        img = cv2.cvtColor(img, conv)
+    return stamp, img
+
+
+def _decode_frame_file(fr: FrameFile) -> tuple[int, NDArray[Any]]:
+    if fr.path.suffix.lower() == ".raw":
+        dtype = np.dtype(">u2" if fr.byte_order == "big" else "<u2")
+        data = np.fromfile(fr.path, dtype=dtype)
+        if data.size != fr.width * fr.height:
+            raise RecordingError(f"{fr.path}: {data.size} values, expected {fr.width}x{fr.height}")
+        return fr.stamp_ns, data.reshape(fr.height, fr.width).astype(np.uint16)
+    img = cv2.imread(str(fr.path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise RecordingError(f"{fr.path}: cannot read the frame")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return fr.stamp_ns, img
+
+
+@dataclass(frozen=True)
+class Cloud:
+    """A decoded sweep: ``points (N, 6)`` float32 [x y z intensity ring t], ``t`` in seconds after
+    the header stamp (0 when the cloud has no per-point time), and what was dropped."""
+
+    stamp_ns: int
+    points: NDArray[np.float32]
+    has_time: bool
+    dropped_nan: int
+
+
+def decode_cloud(m: RawMessage) -> Cloud:
+    """Decode a ``PointCloud2`` of any field layout, datatype, endianness and point step."""
+    if m.msgtype != CLOUD:
+        raise RecordingError(f"{m.topic}: {m.msgtype} is not sensor_msgs/PointCloud2")
+    msg = m.msg
+    stamp = header_ns(msg)
+    fields = {f.name: f for f in msg.fields}
+    for need in ("x", "y", "z"):
+        if need not in fields:
+            raise RecordingError(f"{m.topic}: PointCloud2 has no field {need!r} (fields: {', '.join(fields)})")
+    endian = ">" if msg.is_bigendian else "<"
+    names, formats, offsets = [], [], []
+    for f in msg.fields:
+        if f.datatype not in _FIELD_TYPES:
+            raise RecordingError(f"{m.topic}: field {f.name!r} has unknown datatype {f.datatype}")
+        if f.count != 1:
+            continue
+        names.append(f.name)
+        formats.append(endian + _FIELD_TYPES[f.datatype])
+        offsets.append(int(f.offset))
+    step = int(msg.point_step)
+    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step})
+    n = int(msg.width) * int(msg.height)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    row_step = int(msg.row_step) or step * int(msg.width)
+    need_bytes = row_step * (int(msg.height) - 1) + step * int(msg.width) if n else 0
+    if data.size < need_bytes or step <= 0:
+        raise RecordingError(f"{m.topic}: PointCloud2 of {n} points needs {need_bytes} bytes, has {data.size}")
+    if n == 0:
+        return Cloud(stamp, np.zeros((0, 6), np.float32), False, 0)
+    if row_step == step * int(msg.width):
+        pts = np.frombuffer(data[: n * step].tobytes(), dtype=dt)
+    else:  # padded rows
+        rows = [np.frombuffer(data[r * row_step: r * row_step + step * int(msg.width)].tobytes(), dtype=dt)
+                for r in range(int(msg.height))]
+        pts = np.concatenate(rows)
+    out = np.zeros((n, 6), np.float64)
+    out[:, 0], out[:, 1], out[:, 2] = pts["x"], pts["y"], pts["z"]
+    if "intensity" in fields:
+        out[:, 3] = pts["intensity"]
+    if "ring" in fields:
+        out[:, 4] = pts["ring"]
+    tname = next((t for t in TIME_FIELDS if t in names), None)
+    if tname is not None:
+        out[:, 5] = _relative_seconds(pts[tname], _FIELD_TYPES[fields[tname].datatype], stamp)
+    finite = np.all(np.isfinite(out[:, :3]), axis=1)
+    return Cloud(stamp, out[finite].astype(np.float32), tname is not None, int(n - finite.sum()))
+
+
+def _relative_seconds(t: NDArray[Any], kind: str, stamp_ns: int) -> NDArray[np.float64]:
+    """Per-point times to seconds after the header stamp, whatever the driver's convention.
+
+    Floats above 1e8 are absolute seconds (RoboSense, Velodyne), below it relative seconds;
+    integers above 1e15 are absolute nanoseconds, below it relative nanoseconds (Ouster, Livox).
+    """
+    if kind.startswith("f"):
+        t = t.astype(np.float64)
+        if np.nanmax(np.abs(t)) > 1e8:
+            sec, nsec = divmod(stamp_ns, 1_000_000_000)
+            return (t - sec) - nsec * 1e-9
+        return t
+    ti = t.astype(np.int64)
+    if np.abs(ti).max() > 10**15:
+        return (ti - stamp_ns).astype(np.float64) * 1e-9
+    return ti.astype(np.float64) * 1e-9
+
+
+@dataclass(frozen=True)
+class Fix:
+    """A GNSS fix: header stamp, NavSatFix status (-1..2), WGS84 position and covariance (m^2)."""
+
+    stamp_ns: int
+    status: int
+    lat: float
+    lon: float
+    alt: float
+    cov: NDArray[np.float64]
+    cov_type: int
+
+
+def decode_fix(m: RawMessage) -> Fix:
+    if m.msgtype == GPX_MSGTYPE:
+        g = m.msg
+        return Fix(g.stamp_ns, 0, g.latitude, g.longitude, g.altitude, np.full(9, np.nan), 0)
+    if m.msgtype != FIX:
+        raise RecordingError(f"{m.topic}: {m.msgtype} is not sensor_msgs/NavSatFix")
+    msg = m.msg
+    cov = np.asarray(msg.position_covariance, dtype=np.float64).reshape(9)
+    return Fix(header_ns(msg), int(msg.status.status), float(msg.latitude), float(msg.longitude),
+               float(msg.altitude), cov, int(msg.position_covariance_type))
