@@ -1,0 +1,420 @@
+"""Readers, decoders, enhancement and ingestion of real third-party data and of bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rosbags.rosbag1 import Writer as Ros1Writer
+from rosbags.typesys import Stores, get_typestore
+
+from thermalbench.cli import main
+from thermalbench.dataset import Dataset
+from thermalbench.errors import CalibError, RecordingError
+from thermalbench.ingest import IngestConfig, ingest
+from thermalbench.ingest.config import EnhanceConfig, GnssConfig
+from thermalbench.ingest.enhance import Enhancer, Histogram
+from thermalbench.ingest.gnss import GroundTruthError
+from thermalbench.io import open_recording
+from thermalbench.io.base import RawMessage
+from thermalbench.io.decode import decode_cloud, decode_fix, decode_image
+from thermalbench.synth import SynthConfig
+from thermalbench.synth.rig import Rig
+from thermalbench.verify import verify
+
+from .conftest import realdata
+
+TS = get_typestore(Stores.ROS1_NOETIC)
+T = TS.types
+W, H = 64, 48
+
+
+def _header(ns, seq=0, frame="f"):
+    return T["std_msgs/msg/Header"](seq=seq, stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                     frame_id=frame)
+
+
+def _image(ns, img, encoding, bigendian=0, pad=0):
+    h, w = img.shape[:2]
+    data = img.astype(img.dtype.newbyteorder(">" if bigendian else "<")).tobytes()
+    row = len(data) // h
+    if pad:
+        data = b"".join(data[r * row:(r + 1) * row] + b"\0" * pad for r in range(h))
+    return T["sensor_msgs/msg/Image"](header=_header(ns), height=h, width=w, encoding=encoding, is_bigendian=bigendian,
+                                      step=row + pad, data=np.frombuffer(data, np.uint8))
+
+
+def _fix(ns, lat, lon, status=2, std=0.02):
+    return T["sensor_msgs/msg/NavSatFix"](header=_header(ns), status=T["sensor_msgs/msg/NavSatStatus"](status=status, service=1),
+                                          latitude=lat, longitude=lon, altitude=45.0,
+                                          position_covariance=np.diag([std**2, std**2, std**2]).reshape(-1),
+                                          position_covariance_type=2)
+
+
+def _raw(msgtype, msg, topic="/t"):
+    return RawMessage(topic, msgtype, 0, msg, "test")
+
+
+def write_bag(path, n=40, thermal=None, fixes=True, encoding="mono16", fix_status=2, nan_fix=False, order=None):
+    """A tiny ROS1 bag: 10 Hz thermal frames and 10 Hz fixes along a straight eastward drive at 8 m/s."""
+    t0 = 1_700_000_000_000_000_000
+    rng = np.random.default_rng(0)
+    msgs = []
+    for k in range(n):
+        ns = t0 + k * 100_000_000
+        img = thermal(k) if thermal else rng.integers(7000, 9000, (H, W)).astype(np.uint16)
+        if encoding == "rgb8":
+            img = np.repeat((img >> 8).astype(np.uint8)[..., None], 3, 2)
+        msgs.append(("/thermal", "sensor_msgs/msg/Image", ns, _image(ns, img, encoding)))
+        if fixes:
+            lat = np.nan if nan_fix and k in (10, 11) else 28.22
+            msgs.append(("/fix", "sensor_msgs/msg/NavSatFix", ns + 3_000_000,
+                         _fix(ns + 3_000_000, lat, 112.99 + k * 0.8 / 98_000, fix_status)))
+    record = [ns + 20_000_000 for _, _, ns, _ in msgs]
+    if order is not None:  # messages arrive in this order, their header stamps unchanged
+        msgs = [msgs[i] for i in order(len(msgs))]
+    with Ros1Writer(path) as w:
+        conns = {}
+        for (topic, mt, _, msg), t_rec in zip(msgs, record):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, mt, typestore=TS)
+            w.write(conns[topic], t_rec, TS.serialize_ros1(msg, mt))
+    return path
+
+
+def _calib(tmp_path, w=W, h=H):
+    c = Rig.from_config(SynthConfig(width=w, height=h)).calib()
+    offsets = {"thermal": 0, "rgb": 0, "lidar": 0, "gnss": 0}
+    from dataclasses import replace
+
+    c = replace(c, time_offsets_ns=offsets)
+    c.save(tmp_path / "calib.yaml")
+    return tmp_path / "calib.yaml"
+
+
+# --------------------------------------------------------------- decoders
+@pytest.mark.parametrize("encoding, bigendian, pad", [("mono16", 0, 0), ("16UC1", 1, 0), ("mono16", 0, 6)])
+def test_decode_16bit_endianness_and_stride(encoding, bigendian, pad):
+    img = np.arange(W * H, dtype=np.uint16).reshape(H, W) * 7
+    stamp, out = decode_image(_raw("sensor_msgs/msg/Image", _image(123, img, encoding, bigendian, pad)))
+    assert stamp == 123 and out.dtype == np.uint16
+    np.testing.assert_array_equal(out, img)
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "bgra8", "mono8"])
+def test_decode_8bit_encodings(encoding):
+    rgb = np.random.default_rng(1).integers(0, 255, (H, W, 3), dtype=np.uint8)
+    if encoding == "rgb8":
+        src = rgb
+    elif encoding == "bgr8":
+        src = rgb[..., ::-1]
+    elif encoding == "bgra8":
+        src = np.concatenate([rgb[..., ::-1], np.full((H, W, 1), 255, np.uint8)], 2)
+    else:
+        src = rgb[..., 0]
+    _, out = decode_image(_raw("sensor_msgs/msg/Image", _image(0, np.ascontiguousarray(src), encoding)))
+    np.testing.assert_array_equal(out, rgb if encoding != "mono8" else rgb[..., 0])
+
+
+def test_decode_compressed_png16_and_jpeg():
+    import cv2
+
+    img16 = np.random.default_rng(2).integers(6000, 9000, (H, W)).astype(np.uint16)
+    ok, png = cv2.imencode(".png", img16)
+    msg = T["sensor_msgs/msg/CompressedImage"](header=_header(5), format="png", data=np.frombuffer(png.tobytes(), np.uint8))
+    _, out = decode_image(_raw("sensor_msgs/msg/CompressedImage", msg))
+    np.testing.assert_array_equal(out, img16)
+    ok, jpg = cv2.imencode(".jpg", np.full((H, W, 3), (10, 200, 30), np.uint8))  # BGR
+    msg = T["sensor_msgs/msg/CompressedImage"](header=_header(5), format="jpeg", data=np.frombuffer(jpg.tobytes(), np.uint8))
+    _, out = decode_image(_raw("sensor_msgs/msg/CompressedImage", msg))
+    assert abs(int(out[0, 0, 0]) - 30) < 4 and abs(int(out[0, 0, 2]) - 10) < 4  # RGB order
+
+
+def test_decode_errors_name_topic():
+    bad = _image(0, np.zeros((H, W), np.uint16), "mono16")
+    bad.encoding = "32FC1"
+    with pytest.raises(RecordingError, match=r"/t: unsupported image encoding '32FC1'"):
+        decode_image(_raw("sensor_msgs/msg/Image", bad))
+    short = _image(0, np.zeros((H, W), np.uint16), "mono16")
+    short.data = short.data[:100]
+    with pytest.raises(RecordingError, match=r"/t: image 64x48 mono16 needs 128 bytes per row"):
+        decode_image(_raw("sensor_msgs/msg/Image", short))
+
+
+def _cloud(points, fields, step, bigendian=False):
+    PF = T["sensor_msgs/msg/PointField"]
+    dt = np.dtype({"names": [f[0] for f in fields], "formats": [(">" if bigendian else "<") + f[2] for f in fields],
+                   "offsets": [f[1] for f in fields], "itemsize": step})
+    n = len(points["x"])
+    arr = np.zeros(n, dt)
+    for name in dt.names:
+        arr[name] = points[name]
+    codes = {"f4": 7, "f8": 8, "u2": 4, "u4": 6, "u1": 2}
+    return T["sensor_msgs/msg/PointCloud2"](header=_header(10**18), height=1, width=n,
+                                            fields=[PF(name=nm, offset=o, datatype=codes[k], count=1) for nm, o, k in fields],
+                                            is_bigendian=bigendian, point_step=step, row_step=step * n,
+                                            data=np.frombuffer(arr.tobytes(), np.uint8), is_dense=False)
+
+
+@pytest.mark.parametrize("layout, bigendian", [
+    ([("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4"), ("intensity", 12, "f4"), ("ring", 16, "u2"), ("timestamp", 24, "f8")], False),
+    ([("x", 0, "f8"), ("y", 8, "f8"), ("z", 16, "f8"), ("t", 24, "u4")], True),  # Ouster-like, relative ns
+    ([("z", 0, "f4"), ("x", 4, "f4"), ("y", 8, "f4")], False),  # no time, reordered fields
+])
+def test_decode_pointcloud_layouts(layout, bigendian):
+    n = 50
+    rng = np.random.default_rng(3)
+    pts = {"x": rng.normal(size=n), "y": rng.normal(size=n), "z": rng.normal(size=n),
+           "intensity": rng.uniform(0, 100, n), "ring": rng.integers(0, 16, n)}
+    rel = np.linspace(0, 0.099, n)
+    pts["timestamp"] = 1e9 + rel  # absolute seconds (header is 1e18 ns = 1e9 s)
+    pts["t"] = (rel * 1e9).astype(np.uint32)
+    pts["x"][3] = np.nan
+    step = max(o for _, o, _ in layout) + 8
+    cl = decode_cloud(_raw("sensor_msgs/msg/PointCloud2", _cloud(pts, layout, step, bigendian)))
+    assert cl.dropped_nan == 1 and len(cl.points) == n - 1
+    keep = np.isfinite(pts["x"])
+    np.testing.assert_allclose(cl.points[:, 0], pts["x"][keep], rtol=1e-6)
+    names = [f[0] for f in layout]
+    if "timestamp" in names or "t" in names:
+        assert cl.has_time
+        np.testing.assert_allclose(cl.points[:, 5], rel[keep], atol=1e-6)
+    else:
+        assert not cl.has_time and (cl.points[:, 5] == 0).all()
+
+
+# ------------------------------------------------------------ enhancement
+def test_enhancement_is_consistent_when_a_hot_object_enters():
+    rng = np.random.default_rng(4)
+    base = (7500 + 300 * np.sin(np.linspace(0, 6, W))[None, :] + rng.normal(0, 20, (H, W))).astype(np.uint16)
+    hot = base.copy()
+    hot[5:15, 5:15] = 20000
+    hist = Histogram()
+    for f in [base] * 50 + [hot]:  # the sequence: the hot object is in one frame of 51
+        hist.add(f)
+    enh = Enhancer.fit(EnhanceConfig(), hist)
+    a, b = enh(base), enh(hot)
+    far = np.ones((H, W), bool)
+    far[0:40, 0:40] = False  # beyond 3 sigma of the Gaussians around the hot patch
+    assert np.abs(a.astype(int) - b.astype(int))[far].max() <= 1
+    # a per-frame min-max stretch would have darkened everything else
+    per_frame = [((f - f.min()) / (f.max() - f.min()) * 255).astype(np.uint8) for f in (base, hot)]
+    assert np.abs(per_frame[0].astype(int) - per_frame[1].astype(int))[far].mean() > 20
+    assert a.dtype == np.uint8 and a.std() > 10
+
+
+def test_fixed_window_enhancement_and_config_errors():
+    enh = Enhancer.fit(EnhanceConfig(method="fixed", window=[7000, 9000], detail_gain=1.0, sigma_px=2.0,
+                                     background_sigma_px=0.0), None)
+    flat = np.full((H, W), 8000, np.uint16)
+    assert int(enh(flat)[0, 0]) == round(16 + (239 - 16) * 0.5)
+    from thermalbench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="enhance.window must be"):
+        IngestConfig(enhance=EnhanceConfig(method="fixed"))
+    with pytest.raises(ConfigError, match="unknown key 'gnss.radius'"):
+        IngestConfig.from_dict({"gnss": {"radius": 3}})
+
+
+def test_dump_config_round_trips(tmp_path, capsys):
+    assert main(["dump-config", str(tmp_path / "c.yaml")]) == 0
+    assert IngestConfig.load(tmp_path / "c.yaml") == IngestConfig()
+    assert main(["dump-config"]) == 0
+    assert "max_horizontal_std_m" in capsys.readouterr().out
+
+
+# -------------------------------------------------------------- real data
+def test_real_flir_16bit_tiff_folder_through_enhancement(tmp_path):
+    folder = realdata("flir_adas_16bit")
+    files = sorted(folder.glob("*.tiff"))
+    stamps = tmp_path / "timestamps.txt"
+    stamps.write_text("".join(f"{f.name} {1_600_000_000_000_000_000 + k * 100_000_000}\n" for k, f in enumerate(files)))
+    reader = open_recording([folder], frame_timestamps=stamps)
+    msgs = list(reader.messages(["/thermal/frames"]))
+    assert len(msgs) == 36
+    hist = Histogram()
+    frames = [decode_image(m)[1] for m in msgs]
+    assert frames[0].dtype == np.uint16 and frames[0].shape == (512, 640)
+    assert 5000 < np.median(frames[0]) < 9000  # FLIR Tau2 digital numbers
+    for f in frames:
+        hist.add(f)
+    enh = Enhancer.fit(EnhanceConfig(), hist)
+    out = enh(frames[0])
+    # enhancement stretches the narrow 16-bit range over the 8-bit range (141 levels between the 1st and
+    # 99th percentile on this frame, measured) where plain bit-shifting leaves a handful of levels
+    def spread(img):
+        return np.percentile(img, 99) - np.percentile(img, 1)
+
+    assert spread(out) > 100 and spread(out) > 10 * spread(frames[0] >> 8)
+    import cv2
+
+    fast = cv2.FastFeatureDetector_create(threshold=20)
+    for f in frames[::10]:
+        naive = ((f.astype(float) - f.min()) / np.ptp(f) * 255).astype(np.uint8)  # per-frame min-max
+        # measured: 1150 / 2027 / 867 / 1043 FAST corners against 142 / 45 / 9 / 104
+        assert len(fast.detect(enh(f))) > 4 * len(fast.detect(naive))
+
+
+def test_real_ros1_navsatfix_track_to_enu():
+    bag = realdata("husky_navsat_ros1/test1.bag")
+    reader = open_recording([bag])
+    fixes = [decode_fix(m) for m in reader.messages(["/fix"])]
+    assert len(fixes) == 989 and {f.status for f in fixes} == {1}
+    from thermalbench.geodesy import EnuOrigin, geodetic_to_enu
+
+    lla = np.array([[f.lat, f.lon, f.alt] for f in fixes])
+    enu = geodetic_to_enu(lla, EnuOrigin(*lla[0]))
+    path = np.linalg.norm(np.diff(enu[:, :2], axis=0), axis=1).sum()
+    assert path == pytest.approx(396, rel=0.05)  # the README's 396 m path
+    assert np.linalg.norm(enu[-1, :2] - enu[0, :2]) == pytest.approx(13, abs=3)
+    # interpolating the real track at camera-like stamps (10 Hz) with the ingestion code
+    from thermalbench.ingest.gnss import ground_truth
+
+    calib = Rig.from_config(SynthConfig()).calib()
+    t0, t1 = fixes[0].stamp_ns, fixes[-1].stamp_ns
+    stamps = np.arange(t0, t1, 100_000_000, dtype=np.int64)
+    # a consumer receiver (covariance of metres): the RTK gate must be opened for it
+    cfg = GnssConfig(max_gap_s=1.5, window_s=1.0, heading_window_s=2.0, max_horizontal_std_m=2.0)  # it reports 0.8 m
+    gt = ground_truth(fixes, stamps, calib, cfg, 0)
+    assert gt.valid.mean() > 0.8 and gt.origin.lat_deg == pytest.approx(fixes[0].lat)
+
+
+def test_real_rosbag2_and_mcap_from_other_tools():
+    folder = realdata("ros2_tf_example")
+    r = open_recording([folder])
+    assert {t.name: t.count for t in r.topics()} == {"/tf": 517, "/tf_static": 1}
+    n = sum(1 for _ in r.messages(["/tf"]))
+    assert n == 517
+    m = open_recording([folder / "nav2_turtlebot.mcap"])
+    counts = {t.name: (t.msgtype, t.count) for t in m.topics()}
+    assert counts["/odom"][0] == "nav_msgs/msg/Odometry" and counts["/odom"][1] > 1000
+    first = next(iter(m.messages(["/odom"])))
+    assert first.msg.header.frame_id
+
+
+def test_real_gpx_track_as_gnss_and_bogus_1901_times(tmp_path):
+    gpx = realdata("gpx_car_loop/around-visnjan-with-car.gpx")
+    r = open_recording([gpx])
+    fixes = [decode_fix(m) for m in r.messages(["/gpx"])]
+    assert len(fixes) == 104
+    assert (fixes[-1].stamp_ns - fixes[0].stamp_ns) / 1e9 == pytest.approx(514, abs=1)
+    with pytest.raises(RecordingError, match=r"Mojstrovka.gpx: track point 0 has time 1901-.*before the GPS epoch"):
+        open_recording([realdata("gpx_car_loop/Mojstrovka.gpx")])
+
+
+# ---------------------------------------------------------- bad input
+def _ingest_cli(tmp_path, bag, calib=None, capsys=None, extra=()):
+    calib = calib or _calib(tmp_path)
+    rc = main(["-q", "ingest", str(bag), "--calib", str(calib), "--out", str(tmp_path / "ds"), "--sequence", "s", *extra])
+    err = capsys.readouterr().err.strip() if capsys else ""
+    return rc, err
+
+
+def _not_complete(tmp_path):
+    try:
+        return not verify(tmp_path / "ds").ok
+    except Exception:
+        return True
+
+
+def test_small_bag_ingests(tmp_path):
+    bag = write_bag(tmp_path / "d.bag")
+    r = ingest([bag], _calib(tmp_path), tmp_path / "ds", "s")
+    assert r.frames == 40 and r.gnss["valid_poses"] > 25
+    assert verify(tmp_path / "ds").ok
+
+
+def test_truncated_bag(tmp_path, capsys):
+    bag = write_bag(tmp_path / "d.bag")
+    data = bag.read_bytes()
+    bag.write_bytes(data[: int(0.7 * len(data))])
+    rc, err = _ingest_cli(tmp_path, bag, capsys=capsys)
+    assert rc == 2 and "d.bag" in err and len(err.splitlines()) == 1
+    assert _not_complete(tmp_path)
+
+
+def test_no_gnss_at_all(tmp_path, capsys):
+    rc, err = _ingest_cli(tmp_path, write_bag(tmp_path / "d.bag", fixes=False), capsys=capsys)
+    assert rc == 2 and "no GNSS topic" in err and "/thermal (sensor_msgs/msg/Image) x40" in err
+    assert _not_complete(tmp_path)
+
+
+def test_status_minus_one_everywhere(tmp_path):
+    with pytest.raises(GroundTruthError, match=r"no usable GNSS fix among 40 \(rejected: non_finite 0, status 40"):
+        ingest([write_bag(tmp_path / "d.bag", fix_status=-1)], _calib(tmp_path), tmp_path / "ds", "s")
+    assert _not_complete(tmp_path)
+
+
+def test_nan_coordinates_are_gated_and_flagged(tmp_path):
+    r = ingest([write_bag(tmp_path / "d.bag", nan_fix=True)], _calib(tmp_path), tmp_path / "ds", "s")
+    assert r.gnss["gated"]["non_finite"] == 2 and r.gnss["fixes_valid"] == 38
+    seq = Dataset(tmp_path / "ds").sequence("s")
+    assert np.isfinite(seq.poses().positions).all()
+
+
+def test_all_zero_images_are_flagged(tmp_path):
+    bag = write_bag(tmp_path / "d.bag", thermal=lambda k: np.zeros((H, W), np.uint16) if k in (5, 6) else
+                    np.random.default_rng(k).integers(7000, 9000, (H, W)).astype(np.uint16))
+    r = ingest([bag], _calib(tmp_path), tmp_path / "ds", "s")
+    seq = Dataset(tmp_path / "ds").sequence("s")
+    assert r.flags["blank"] == 2 and seq.frames["blank"][[5, 6]].all() and not seq.frames["blank"][4]
+    assert seq.frames["frozen"][6]  # the second blank frame also repeats the first
+
+
+def test_wrong_encoding(tmp_path, capsys):
+    rc, err = _ingest_cli(tmp_path, write_bag(tmp_path / "d.bag", encoding="rgb8"), capsys=capsys)
+    assert rc == 2 and "no thermal image topic" in err
+
+
+def test_unsorted_stamps_are_sorted_and_reported(tmp_path):
+    def swap(n):
+        order = list(range(n))
+        order[20], order[22] = order[22], order[20]  # two thermal messages out of order
+        return order
+
+    r = ingest([write_bag(tmp_path / "d.bag", order=swap)], _calib(tmp_path), tmp_path / "ds", "s")
+    assert r.flags["reordered"] == 2 and any("out of stamp order" in w for w in r.warnings)
+    st = Dataset(tmp_path / "ds").sequence("s").stamps_ns
+    assert np.all(np.diff(st) > 0)
+
+
+def test_calib_missing_a_key(tmp_path, capsys):
+    calib = _calib(tmp_path)
+    calib.write_text(calib.read_text().replace("  T_thermal_gnss:", "  T_other:"))
+    rc, err = _ingest_cli(tmp_path, write_bag(tmp_path / "d.bag"), calib=calib, capsys=capsys)
+    assert rc == 2 and "missing key 'extrinsics.T_thermal_gnss'" in err and "calib.yaml" in err
+    with pytest.raises(CalibError):
+        ingest([tmp_path / "d.bag"], calib, tmp_path / "ds", "s")
+
+
+def test_unreadable_or_missing_file(tmp_path, capsys):
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"not a bag at all")
+    rc, err = _ingest_cli(tmp_path, junk, capsys=capsys)
+    assert rc == 2 and "junk.bag: cannot read" in err
+    rc, err = _ingest_cli(tmp_path, tmp_path / "missing.bag", capsys=capsys)
+    assert rc == 2 and "missing.bag: no such file" in err
+
+
+def test_resolution_mismatch_with_calib(tmp_path, capsys):
+    rc, err = _ingest_cli(tmp_path, write_bag(tmp_path / "d.bag"), calib=_calib(tmp_path, 640, 480), capsys=capsys)
+    assert rc == 2 and "frames are 64x48 but the calibration says 640x480" in err
+
+
+def test_split_drive_over_several_bags(tmp_path):
+    a = write_bag(tmp_path / "a.bag", n=40)
+    r_all = ingest([a], _calib(tmp_path), tmp_path / "one", "s")
+    # the same drive cut in two files at the 20th frame
+    from rosbags.rosbag1 import Reader
+
+    with Reader(a) as rd:
+        msgs = [(c.topic, c.msgtype, t, raw) for c, t, raw in rd.messages()]
+    for name, part in (("p1.bag", msgs[: len(msgs) // 2]), ("p2.bag", msgs[len(msgs) // 2:])):
+        with Ros1Writer(tmp_path / name) as w:
+            conns = {}
+            for topic, mt, t, raw in part:
+                if topic not in conns:
+                    conns[topic] = w.add_connection(topic, mt, typestore=TS)
+                w.write(conns[topic], t, raw)
+    r_split = ingest([tmp_path / "p1.bag", tmp_path / "p2.bag"], _calib(tmp_path), tmp_path / "two", "s")
+    assert r_split.frames == r_all.frames
+    assert (tmp_path / "one/s/poses.tum").read_text() == (tmp_path / "two/s/poses.tum").read_text()
