@@ -418,3 +418,23 @@ def test_split_drive_over_several_bags(tmp_path):
     r_split = ingest([tmp_path / "p1.bag", tmp_path / "p2.bag"], _calib(tmp_path), tmp_path / "two", "s")
     assert r_split.frames == r_all.frames
     assert (tmp_path / "one/s/poses.tum").read_text() == (tmp_path / "two/s/poses.tum").read_text()
+
+
+def test_plan_converts_several_drives_with_split(tmp_path, capsys):
+    write_bag(tmp_path / "a.bag")
+    write_bag(tmp_path / "b.bag", n=30)
+    _calib(tmp_path)
+    (tmp_path / "plan.yaml").write_text(
+        "calib: calib.yaml\n"
+        "drives:\n"
+        "  - {sequence: train_01, recordings: [a.bag], split: train}\n"
+        "  - {sequence: test_01, recordings: b.bag, split: test}\n")
+    assert main(["-q", "ingest", "--plan", str(tmp_path / "plan.yaml"), "--out", str(tmp_path / "ds")]) == 0
+    ds = Dataset(tmp_path / "ds")
+    assert ds.sequences == ["train_01", "test_01"] and ds.split == {"train": ["train_01"], "test": ["test_01"]}
+    assert len(ds.sequence("test_01")) == 30 and verify(tmp_path / "ds").ok
+    (tmp_path / "bad.yaml").write_text("drives:\n  - {sequence: x}\n")
+    assert main(["-q", "ingest", "--plan", str(tmp_path / "bad.yaml"), "--out", str(tmp_path / "ds2")]) == 2
+    assert "drives[0]: missing key 'recordings'" in capsys.readouterr().err
+    assert main(["-q", "ingest", str(tmp_path / "a.bag"), "--out", str(tmp_path / "ds3")]) == 2
+    assert "ingest needs --calib, --sequence" in capsys.readouterr().err

@@ -9,10 +9,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("ingest", help="convert a drive's recordings into a dataset sequence",
                        description="Convert recordings (ROS1 bags, rosbag2 folders, MCAP, frame folders, GPX) "
                                    "into a dataset v1 sequence.")
-    p.add_argument("recordings", nargs="+", help="recording files or folders of one drive")
-    p.add_argument("--calib", required=True, help="calib.yaml of the rig")
+    p.add_argument("recordings", nargs="*", help="recording files or folders of one drive")
+    p.add_argument("--calib", help="calib.yaml of the rig")
     p.add_argument("--out", required=True, help="dataset folder (created; dataset.json is updated)")
-    p.add_argument("--sequence", required=True, help="sequence name")
+    p.add_argument("--sequence", help="sequence name")
+    p.add_argument("--plan", help="plan YAML: several drives into one dataset with its split")
     p.add_argument("--config", help="ingestion config YAML (see dump-config)")
     p.add_argument("--frame-timestamps", help="timestamps file for a frame folder")
     p.add_argument("--jobs", type=int, default=1, help="worker processes for decoding and PNG encoding")
@@ -29,8 +30,22 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run_ingest(args: argparse.Namespace) -> int:
+    from thermalbench.errors import ConfigError
     from thermalbench.ingest import IngestConfig, ingest
 
+    if args.plan:
+        if args.recordings or args.sequence:
+            raise ConfigError("give either --plan or RECORDING... --sequence, not both")
+        from thermalbench.ingest.plan import ingest_plan
+
+        plan = ingest_plan(args.plan, args.out, jobs=args.jobs, resume=args.resume, progress=not args.quiet)
+        if not args.quiet:
+            print(plan.summary())
+        return 0
+    missing = [name for name, v in (("RECORDING", args.recordings), ("--calib", args.calib),
+                                    ("--sequence", args.sequence)) if not v]
+    if missing:
+        raise ConfigError(f"ingest needs {', '.join(missing)} (or --plan)")
     res = ingest(args.recordings, args.calib, args.out, args.sequence, IngestConfig.load(args.config),
                  jobs=args.jobs, resume=args.resume, progress=not args.quiet, frame_timestamps=args.frame_timestamps)
     if not args.quiet:

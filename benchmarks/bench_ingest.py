@@ -1,0 +1,92 @@
+"""Benchmark: ingestion frames/s against a floor measured in the same run, and peak RSS.
+
+The floor reads, decodes and PNG-encodes the same frames (thermal raw and an 8-bit copy, the
+matched RGB) and does nothing else. Each measurement runs in its own child process, so its peak
+RSS is its own. Usage::
+
+    python benchmarks/bench_ingest.py --frames 1000 [--width 640 --height 480] [--work DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+from thermalbench.io import open_recording
+from thermalbench.io.decode import decode_image
+
+
+def floor(recording: Path) -> int:
+    """Read, decode and PNG-encode every thermal (twice: 16 and 8 bit) and RGB frame."""
+    n = 0
+    with open_recording([recording]) as r:
+        for m in r.messages(["/magnity/image_raw", "/camera/color/image_raw"]):
+            _, img = decode_image(m)
+            cv2.imencode(".png", img)
+            if img.ndim == 2:
+                cv2.imencode(".png", (img >> 6).astype("uint8"))
+                n += 1
+    return n
+
+
+def child(argv: list[str]) -> tuple[float, float]:
+    """Run ``argv`` as a child process; wall seconds and its peak RSS (MiB)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(argv)
+    _, status, usage = os.wait4(proc.pid, 0)
+    if status != 0:
+        raise SystemExit(f"{argv} failed with status {status}")
+    return time.perf_counter() - t0, usage.ru_maxrss / 1024
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--width", type=int, default=640)
+    ap.add_argument("--height", type=int, default=480)
+    ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--_floor", type=Path, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args._floor:
+        floor(args._floor)
+        return
+    work = args.work or Path(tempfile.mkdtemp(prefix="bench_ingest_"))
+    py = sys.executable
+    duration = args.frames / 10.0
+    src = work / f"drive_{args.frames}_{args.width}"
+    if not (src / "recording.bag").exists():
+        subprocess.run([py, "-m", "thermalbench", "-q", "synth", str(src), "--duration", str(duration), "--width",
+                        str(args.width), "--height", str(args.height), "--overwrite"], check=True)
+    bag = src / "recording.bag"
+    t_floor, rss_floor = child([py, __file__, "--_floor", str(bag)])
+    rows = []
+    for jobs in (1, 2):
+        out = work / f"ds_j{jobs}"
+        shutil.rmtree(out, ignore_errors=True)
+        t, rss = child([py, "-m", "thermalbench", "-q", "ingest", str(bag), "--calib", str(src / "calib.yaml"),
+                        "--out", str(out), "--sequence", "s", "--jobs", str(jobs)])
+        rows.append((jobs, t, rss))
+        shutil.rmtree(out, ignore_errors=True)
+    n = args.frames
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; {n} thermal frames at {args.width}x{args.height} "
+          f"(+ RGB 30 Hz, LiDAR, GNSS), bag {bag.stat().st_size / 1e6:.0f} MB")
+    print(f"floor (read + decode + PNG-encode the same frames): {t_floor:.1f} s, {n / t_floor:.1f} frames/s, "
+          f"peak RSS {rss_floor:.0f} MiB")
+    for jobs, t, rss in rows:
+        print(f"ingest --jobs {jobs}: {t:.1f} s, {n / t:.1f} frames/s, {t_floor / t:.2f}x the floor, "
+              f"peak RSS {rss:.0f} MiB (main process)")
+    if args.work is None:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
