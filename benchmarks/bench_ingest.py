@@ -26,15 +26,20 @@ from thermalbench.io.decode import decode_image
 
 
 def floor(recording: Path) -> int:
-    """Read, decode and PNG-encode every thermal (twice: 16 and 8 bit) and RGB frame."""
-    n = 0
+    """Read and decode every thermal and RGB frame; PNG-encode each thermal frame twice (16 and
+    8 bit) and one RGB frame per thermal frame (what ingestion keeps of the 30 Hz stream)."""
+    n = rgb = 0
     with open_recording([recording]) as r:
         for m in r.messages(["/magnity/image_raw", "/camera/color/image_raw"]):
             _, img = decode_image(m)
-            cv2.imencode(".png", img)
             if img.ndim == 2:
+                cv2.imencode(".png", img)
                 cv2.imencode(".png", (img >> 6).astype("uint8"))
                 n += 1
+            else:
+                if rgb % 3 == 0:
+                    cv2.imencode(".png", img)
+                rgb += 1
     return n
 
 
@@ -79,7 +84,7 @@ def main() -> None:
     n = args.frames
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores; {n} thermal frames at {args.width}x{args.height} "
           f"(+ RGB 30 Hz, LiDAR, GNSS), bag {bag.stat().st_size / 1e6:.0f} MB")
-    print(f"floor (read + decode + PNG-encode the same frames): {t_floor:.1f} s, {n / t_floor:.1f} frames/s, "
+    print(f"floor (read + decode, PNG-encode the thermal frames and the matched RGB): {t_floor:.1f} s, {n / t_floor:.1f} frames/s, "
           f"peak RSS {rss_floor:.0f} MiB")
     for jobs, t, rss in rows:
         print(f"ingest --jobs {jobs}: {t:.1f} s, {n / t:.1f} frames/s, {t_floor / t:.2f}x the floor, "

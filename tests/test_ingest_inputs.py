@@ -438,3 +438,14 @@ def test_plan_converts_several_drives_with_split(tmp_path, capsys):
     assert "drives[0]: missing key 'recordings'" in capsys.readouterr().err
     assert main(["-q", "ingest", str(tmp_path / "a.bag"), "--out", str(tmp_path / "ds3")]) == 2
     assert "ingest needs --calib, --sequence" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])
+def test_header_only_reading_gives_the_deserialised_stamps(small_drives, fmt):
+    from thermalbench.io.decode import header_ns
+
+    rec = small_drives[fmt].recording
+    topics = ["/camera/color/image_raw", "/rslidar_points", "/gnss/fix"]
+    full = [(m.topic, header_ns(m.msg)) for m in open_recording([rec]).messages(topics)]
+    fast = [(m.topic, header_ns(m.msg)) for m in open_recording([rec]).messages(topics, header_only=topics)]
+    assert fast == full and len(full) > 100

@@ -167,7 +167,11 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
     prev: NDArray[np.uint16] | None = None
     by_topic = {v: k for k, v in topics.items() if v}
     bar = _bar(progress, "scan")
-    for m in reader.messages(list(by_topic)):
+    if topics["lidar"]:
+        first = next(iter(reader.messages([topics["lidar"]])), None)
+        sc.lidar_has_time = first is not None and decode_cloud(first).has_time
+    stamps_only = [t for t in (topics["rgb"], topics["lidar"]) if t]
+    for m in reader.messages(list(by_topic), header_only=stamps_only):
         sensor = by_topic[m.topic]
         if sensor == "thermal":
             stamp, img = decode_image(m)
@@ -197,8 +201,6 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
         elif sensor == "lidar":
             sc.lidar_stamp.append(_header_or_record(m, cfg))
             sc.lidar_record.append(m.record_ns)
-            if len(sc.lidar_stamp) == 1:
-                sc.lidar_has_time = decode_cloud(m).has_time
         else:
             sc.fixes.append(decode_fix(m))
             sc.fix_record.append(m.record_ns)

@@ -2,14 +2,31 @@
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import ConnectionExtRosbag1
 from rosbags.typesys import Stores, get_typestore
 
 from thermalbench.errors import RecordingError
-from thermalbench.io.base import RawMessage, RecordingReader, TopicInfo
+from thermalbench.io.base import HeaderOnly, RawMessage, RecordingReader, TopicInfo
+
+# message types whose first field is std_msgs/Header
+HEADER_FIRST = frozenset({"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/PointCloud2",
+                          "sensor_msgs/msg/NavSatFix", "sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry"})
+
+
+def _header_stamp(raw: bytes | memoryview, ros1: bool) -> HeaderOnly:
+    """The header stamp straight from the serialised bytes (ROS1: seq, sec, nsec; CDR: 4-byte
+    encapsulation, then sec, nanosec in the encapsulation's byte order)."""
+    if ros1:
+        sec, nsec = struct.unpack_from("<II", raw, 4)
+    else:
+        order = "<" if bytes(raw[:2]) in (b"\x00\x01", b"\x00\x03") else ">"
+        sec, nsec = struct.unpack_from(order + "iI", raw, 4)
+    return HeaderOnly(int(sec), int(nsec))
 
 
 class BagReader(RecordingReader):
@@ -39,15 +56,20 @@ class BagReader(RecordingReader):
             self._topics = sorted(counts.values(), key=lambda t: t.name)
         return self._topics
 
-    def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
         wanted = set(topics)
+        ho = set(header_only)
         conns = [c for c in self._reader.connections if c.topic in wanted]
         if not conns:
             return
         source = ", ".join(p.name for p in self.paths)
         try:
             for conn, t_rec, raw in self._reader.messages(connections=conns):
-                yield RawMessage(conn.topic, conn.msgtype, int(t_rec), self._reader.deserialize(raw, conn.msgtype), source)
+                if conn.topic in ho and conn.msgtype in HEADER_FIRST:
+                    msg: object = _header_stamp(raw, isinstance(conn.ext, ConnectionExtRosbag1))
+                else:
+                    msg = self._reader.deserialize(raw, conn.msgtype)
+                yield RawMessage(conn.topic, conn.msgtype, int(t_rec), msg, source)
         except RecordingError:
             raise
         except Exception as exc:

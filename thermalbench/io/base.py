@@ -33,6 +33,22 @@ class RawMessage:
     source: str
 
 
+@dataclass(frozen=True)
+class HeaderOnly:
+    """The header stamp of a message whose payload was not deserialised (``.header.stamp`` works)."""
+
+    sec: int
+    nanosec: int
+
+    @property
+    def header(self) -> HeaderOnly:
+        return self
+
+    @property
+    def stamp(self) -> HeaderOnly:
+        return self
+
+
 class RecordingReader:
     """Base class: a recording is a set of topics with time-ordered messages."""
 
@@ -41,8 +57,12 @@ class RecordingReader:
     def topics(self) -> list[TopicInfo]:
         raise NotImplementedError
 
-    def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
-        """Messages of ``topics`` in record-time order."""
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
+        """Messages of ``topics`` in record-time order.
+
+        For the topics in ``header_only`` the message is a :class:`HeaderOnly` with the header stamp,
+        read without deserialising the payload (readers that cannot do that deserialise fully).
+        """
         raise NotImplementedError
 
     def close(self) -> None:
@@ -79,9 +99,10 @@ class CompositeReader(RecordingReader):
                     seen[t.name] = t
         return list(seen.values())
 
-    def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
         wanted = list(topics)
-        streams = [r.messages([t for t in wanted if t in {x.name for x in r.topics()}]) for r in self.readers]
+        ho = list(header_only)
+        streams = [r.messages([t for t in wanted if t in {x.name for x in r.topics()}], ho) for r in self.readers]
         return heapq.merge(*streams, key=lambda m: m.record_ns)
 
     def close(self) -> None:

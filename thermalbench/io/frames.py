@@ -92,7 +92,7 @@ class FrameFolderReader(RecordingReader):
     def topics(self) -> list[TopicInfo]:
         return [TopicInfo(FRAME_TOPIC, FRAME_MSGTYPE, len(self.frames))]
 
-    def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
         if FRAME_TOPIC not in set(topics):
             return
         for fr in self.frames:

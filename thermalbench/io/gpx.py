@@ -74,7 +74,7 @@ class GpxReader(RecordingReader):
     def topics(self) -> list[TopicInfo]:
         return [TopicInfo(GPX_TOPIC, GPX_MSGTYPE, len(self.fixes))]
 
-    def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
         if GPX_TOPIC not in set(topics):
             return
         for f in self.fixes:
