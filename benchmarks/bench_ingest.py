@@ -22,15 +22,19 @@ from pathlib import Path
 import cv2
 
 from thermalbench.io import open_recording
-from thermalbench.io.decode import decode_image
+from thermalbench.io.decode import decode_cloud, decode_image
 
 
 def floor(recording: Path) -> int:
-    """Read and decode every thermal and RGB frame; PNG-encode each thermal frame twice (16 and
-    8 bit) and one RGB frame per thermal frame (what ingestion keeps of the 30 Hz stream)."""
+    """Read and decode every thermal and RGB frame and LiDAR sweep; PNG-encode each thermal frame
+    twice (16 and 8 bit) and one RGB frame per thermal frame (what ingestion keeps of the 30 Hz
+    stream); serialise each sweep's points. Nothing is written."""
     n = rgb = 0
     with open_recording([recording]) as r:
-        for m in r.messages(["/magnity/image_raw", "/camera/color/image_raw"]):
+        for m in r.messages(["/magnity/image_raw", "/camera/color/image_raw", "/rslidar_points"]):
+            if m.topic == "/rslidar_points":
+                decode_cloud(m).points.tobytes()
+                continue
             _, img = decode_image(m)
             if img.ndim == 2:
                 cv2.imencode(".png", img)
@@ -84,7 +88,7 @@ def main() -> None:
     n = args.frames
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores; {n} thermal frames at {args.width}x{args.height} "
           f"(+ RGB 30 Hz, LiDAR, GNSS), bag {bag.stat().st_size / 1e6:.0f} MB")
-    print(f"floor (read + decode, PNG-encode the thermal frames and the matched RGB): {t_floor:.1f} s, {n / t_floor:.1f} frames/s, "
+    print(f"floor (read + decode all; PNG-encode thermal and matched RGB; serialise sweeps): {t_floor:.1f} s, {n / t_floor:.1f} frames/s, "
           f"peak RSS {rss_floor:.0f} MiB")
     for jobs, t, rss in rows:
         print(f"ingest --jobs {jobs}: {t:.1f} s, {n / t:.1f} frames/s, {t_floor / t:.2f}x the floor, "

@@ -136,12 +136,12 @@ def decode_cloud(m: RawMessage) -> Cloud:
     if n == 0:
         return Cloud(stamp, np.zeros((0, 6), np.float32), False, 0)
     if row_step == step * int(msg.width):
-        pts = np.frombuffer(data[: n * step].tobytes(), dtype=dt)
+        pts = np.frombuffer(data, dtype=dt, count=n)  # a view: no copy of the payload
     else:  # padded rows
-        rows = [np.frombuffer(data[r * row_step: r * row_step + step * int(msg.width)].tobytes(), dtype=dt)
+        rows = [np.frombuffer(data[r * row_step: r * row_step + step * int(msg.width)], dtype=dt)
                 for r in range(int(msg.height))]
         pts = np.concatenate(rows)
-    out = np.zeros((n, 6), np.float64)
+    out = np.zeros((n, 6), np.float32)
     out[:, 0], out[:, 1], out[:, 2] = pts["x"], pts["y"], pts["z"]
     if "intensity" in fields:
         out[:, 3] = pts["intensity"]
@@ -150,8 +150,8 @@ def decode_cloud(m: RawMessage) -> Cloud:
     tname = next((t for t in TIME_FIELDS if t in names), None)
     if tname is not None:
         out[:, 5] = _relative_seconds(pts[tname], _FIELD_TYPES[fields[tname].datatype], stamp)
-    finite = np.all(np.isfinite(out[:, :3]), axis=1)
-    return Cloud(stamp, out[finite].astype(np.float32), tname is not None, int(n - finite.sum()))
+    finite = np.isfinite(out[:, 0]) & np.isfinite(out[:, 1]) & np.isfinite(out[:, 2])
+    return Cloud(stamp, out[finite], tname is not None, int(n - finite.sum()))
 
 
 def _relative_seconds(t: NDArray[Any], kind: str, stamp_ns: int) -> NDArray[np.float64]:
