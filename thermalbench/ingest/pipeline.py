@@ -14,7 +14,7 @@ import json
 import logging
 import time
 from collections.abc import Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -164,7 +164,7 @@ def _thermal_array(topic: str, img: NDArray[Any]) -> NDArray[np.uint16]:
 def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestConfig, calib: Calib,
           progress: bool) -> _Scan:
     sc = _Scan()
-    prev: NDArray[np.uint16] | None = None
+    prev: NDArray[Any] | None = None
     by_topic = {v: k for k, v in topics.items() if v}
     bar = _bar(progress, "scan")
     if topics["lidar"]:
@@ -184,7 +184,12 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
             elif raw.shape != sc.shape:
                 raise RecordingError(f"{m.topic}: frame {len(sc.thermal_stamp)} is {raw.shape[1]}x{raw.shape[0]}, "
                                      f"earlier frames {sc.shape[1]}x{sc.shape[0]}")
-            frozen = prev is not None and int(np.abs(raw.astype(np.int32) - prev).max()) <= cfg.time.frozen_max_abs_diff
+            if prev is None:
+                frozen = False
+            elif cfg.time.frozen_max_abs_diff == 0:
+                frozen = np.array_equal(raw, prev)
+            else:
+                frozen = int(np.abs(raw.astype(np.int32) - prev).max()) <= cfg.time.frozen_max_abs_diff
             blank = int(raw.min()) == int(raw.max())
             if not frozen and not blank:
                 sc.hist.add(raw)
@@ -192,7 +197,7 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
             sc.thermal_record.append(m.record_ns)
             sc.thermal_frozen.append(frozen)
             sc.thermal_blank.append(blank)
-            prev = raw.astype(np.int32)
+            prev = raw
             if bar is not None:
                 bar.update(1)
         elif sensor == "rgb":
@@ -294,19 +299,23 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
     warnings: list[str] = []
     with open_recording(sources, frame_timestamps=frame_timestamps) as reader:
         topics = resolve_topics(reader, cfg)
-        source_info = [{"path": str(p), "sha256": sha256_file(p) if p.is_file() else _dir_digest(p)} for p in reader.paths]
+        # hash the sources in a thread while the first pass reads them (hashlib releases the GIL)
+        hasher = ThreadPoolExecutor(1)
+        hashes = [hasher.submit(sha256_file if p.is_file() else _dir_digest, p) for p in reader.paths]
+        hasher.shutdown(wait=False)
+        if root.exists() and any(root.iterdir()) and not resume:
+            raise DatasetError(f"{root} already exists; pass --resume to continue it or remove it")
+        sc = _scan(reader, topics, cfg, calib, progress)
+        source_info = [{"path": str(p), "sha256": h.result()} for p, h in zip(reader.paths, hashes)]
         plan_key = {"sources": source_info, "config": cfg.to_dict(), "calib_sha256": sha256_file(Path(calib_path)),
                     "tool_version": __version__}
-        if root.exists() and any(root.iterdir()):
-            if not resume:
-                raise DatasetError(f"{root} already exists; pass --resume to continue it or remove it")
+        if root.exists() and any(root.iterdir()):  # resuming (checked above)
             try:
                 old = json.loads(plan_path.read_text())
             except (OSError, json.JSONDecodeError) as exc:
                 raise DatasetError(f"{root}: cannot resume: no readable {PLAN_FILE} ({exc})") from exc
             if old != plan_key:
                 raise DatasetError(f"{root}: cannot resume: the inputs, config, calibration or tool version changed")
-        sc = _scan(reader, topics, cfg, calib, progress)
         # -------------------------------------------------- frame table
         off = calib.time_offsets_ns
         st = np.asarray(sc.thermal_stamp, np.int64) + off["thermal"]
