@@ -330,6 +330,19 @@ class Dataset:
         return Sequence(self.root / name)
 
 
+def update_manifest(root: Path, changed: list[str], key: str, value: Any) -> Manifest:
+    """Re-checksum ``changed`` files of a complete sequence and record ``value`` under ``config[key]``."""
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise DatasetError(f"{path}: missing: the sequence is incomplete")
+    data = json.loads(path.read_text())
+    for rel in changed:
+        data["files"][rel] = sha256_file(Path(root) / rel)
+    data.setdefault("config", {})[key] = value
+    atomic_write_json(path, data)
+    return Manifest(data)
+
+
 def write_dataset_json(root: Path, sequences: list[str], split: dict[str, list[str]] | None = None,
                        name: str | None = None) -> None:
     """Write ``dataset.json`` (atomically) for the given sequences and split."""

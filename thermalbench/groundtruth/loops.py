@@ -1,0 +1,157 @@
+"""Keyframe loop-closure labels from ground-truth poses.
+
+Keyframes are every ``keyframe_every`` frames (the DarkSLAM paper: 15). A pair (query, match) of
+keyframes is a ground-truth loop when their positions are within ``radius_m`` (horizontal),
+``match`` lies at least ``min_separation_frames`` before ``query`` (150), and their headings (the
+camera's optical axis, projected on the ground) differ by at most ``heading_tol_deg`` (same
+direction) or at least ``180 - heading_tol_deg`` (opposite direction, labelled separately: a forward
+camera does not see the same view). Pairs are grouped into loop events: one event is one revisit
+of a place, a run of query keyframes with matches of one direction, where runs separated by at most
+``event_gap_keyframes`` keyframes are merged. Search is a KD-tree over keyframes, not all pairs.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from thermalbench.errors import ConfigError
+from thermalbench.fileio import atomic_write_text
+
+LOOP_FIELDS = ["query", "match", "query_stamp_ns", "match_stamp_ns", "distance_m", "heading_diff_deg",
+               "event_id", "direction"]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Loop-labelling parameters; ``name`` is recorded with every output."""
+
+    name: str = "loops-v1"
+    keyframe_every: int = 15
+    radius_m: float = 10.0
+    min_separation_frames: int = 150
+    heading_tol_deg: float = 45.0
+    event_gap_keyframes: int = 2
+
+    def __post_init__(self) -> None:
+        if self.keyframe_every < 1 or self.min_separation_frames < 0 or self.radius_m <= 0:
+            raise ConfigError("loops: keyframe_every >= 1, min_separation_frames >= 0 and radius_m > 0 are required")
+        if not 0 < self.heading_tol_deg < 90:
+            raise ConfigError(f"loops: heading_tol_deg must be in (0, 90), got {self.heading_tol_deg}")
+
+
+@dataclass(frozen=True)
+class LoopEvent:
+    event_id: int
+    direction: str
+    query_first: int
+    query_last: int
+    pairs: int
+    min_distance_m: float
+
+
+@dataclass(frozen=True)
+class LoopLabels:
+    """Pairs ``(query, match, distance, heading difference, event id, direction)`` and their events."""
+
+    pairs: list[dict[str, Any]]
+    events: list[LoopEvent]
+    keyframes: int
+    config: LoopConfig
+
+    def summary(self) -> dict[str, Any]:
+        return {"config": asdict(self.config), "keyframes": self.keyframes, "pairs": len(self.pairs),
+                "events": len(self.events),
+                "events_same": sum(e.direction == "same" for e in self.events),
+                "events_opposite": sum(e.direction == "opposite" for e in self.events)}
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=LOOP_FIELDS, lineterminator="\n")
+        w.writeheader()
+        for p in self.pairs:
+            w.writerow(p)
+        return buf.getvalue()
+
+
+def headings_of(poses: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Heading (rad, ENU) of each camera's optical axis (z) projected on the ground plane."""
+    z = poses[:, :3, 2]
+    return np.arctan2(z[:, 1], z[:, 0])
+
+
+def label_loops(frame_index: NDArray[np.int64], stamps_ns: NDArray[np.int64], positions: NDArray[np.float64],
+                headings: NDArray[np.float64], cfg: LoopConfig | None = None) -> LoopLabels:
+    """Label loops among frames that have a pose.
+
+    Args:
+        frame_index: ``(N,)`` frame numbers (keyframes are multiples of ``keyframe_every``).
+        stamps_ns, positions ``(N, 3)``, headings ``(N,)``: the ground truth at those frames.
+    """
+    cfg = cfg or LoopConfig()
+    key = np.flatnonzero(np.asarray(frame_index) % cfg.keyframe_every == 0)
+    fi = np.asarray(frame_index)[key]
+    xy = np.asarray(positions)[key, :2]
+    hd = np.asarray(headings)[key]
+    pairs: list[dict[str, Any]] = []
+    if len(key) > 1:
+        tree = cKDTree(xy)
+        for q, nbrs in enumerate(tree.query_ball_point(xy, cfg.radius_m)):
+            for m in sorted(nbrs):
+                if fi[q] - fi[m] < cfg.min_separation_frames or m >= q:
+                    continue
+                dh = float(np.degrees(abs(np.angle(np.exp(1j * (hd[q] - hd[m]))))))
+                if dh <= cfg.heading_tol_deg:
+                    direction = "same"
+                elif dh >= 180.0 - cfg.heading_tol_deg:
+                    direction = "opposite"
+                else:
+                    continue
+                pairs.append({"query": int(fi[q]), "match": int(fi[m]), "query_stamp_ns": int(stamps_ns[key[q]]),
+                              "match_stamp_ns": int(stamps_ns[key[m]]),
+                              "distance_m": round(float(np.linalg.norm(xy[q] - xy[m])), 4),
+                              "heading_diff_deg": round(dh, 3), "direction": direction, "_q": q})
+    # events: runs of query keyframes per direction, merged across short interruptions
+    events: list[LoopEvent] = []
+    for direction in ("same", "opposite"):
+        qs = sorted({p["_q"] for p in pairs if p["direction"] == direction})
+        runs: list[list[int]] = []
+        for q in qs:
+            if runs and q - runs[-1][-1] <= cfg.event_gap_keyframes + 1:
+                runs[-1].append(q)
+            else:
+                runs.append([q])
+        for run in runs:
+            members = [p for p in pairs if p["direction"] == direction and run[0] <= p["_q"] <= run[-1]]
+            events.append(LoopEvent(-1, direction, int(fi[run[0]]), int(fi[run[-1]]), len(members),
+                                    min(p["distance_m"] for p in members)))
+    events.sort(key=lambda e: e.query_first)
+    events = [LoopEvent(i, e.direction, e.query_first, e.query_last, e.pairs, e.min_distance_m) for i, e in enumerate(events)]
+    for p in pairs:
+        q = p.pop("_q")
+        p["event_id"] = next(e.event_id for e in events if e.direction == p["direction"]
+                             and e.query_first <= fi[q] <= e.query_last)
+    pairs.sort(key=lambda p: (p["query"], p["match"]))
+    return LoopLabels(pairs, events, len(key), cfg)
+
+
+def label_sequence(seq_root: str | os.PathLike[str], cfg: LoopConfig | None = None) -> LoopLabels:
+    """``thermalbench loops``: label a dataset sequence and write its ``loops.csv`` (manifest updated)."""
+    from thermalbench.dataset import Sequence, update_manifest
+
+    seq = Sequence(Path(seq_root))
+    valid = seq.frames["pose_valid"]
+    traj = seq.poses()
+    idx = np.flatnonzero(valid)
+    labels = label_loops(idx, traj.stamps_ns, traj.positions, headings_of(traj.poses), cfg)
+    atomic_write_text(seq.root / "loops.csv", labels.to_csv())
+    update_manifest(seq.root, ["loops.csv"], "loops", labels.summary())
+    return labels
