@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -66,14 +67,22 @@ class BagReader(RecordingReader):
         try:
             for conn, t_rec, raw in self._reader.messages(connections=conns):
                 if conn.topic in ho and conn.msgtype in HEADER_FIRST:
-                    msg: object = _header_stamp(raw, isinstance(conn.ext, ConnectionExtRosbag1))
+                    yield RawMessage(conn.topic, conn.msgtype, int(t_rec),
+                                     _header_stamp(raw, isinstance(conn.ext, ConnectionExtRosbag1)), source)
                 else:
-                    msg = self._reader.deserialize(raw, conn.msgtype)
-                yield RawMessage(conn.topic, conn.msgtype, int(t_rec), msg, source)
+                    yield RawMessage(conn.topic, conn.msgtype, int(t_rec), None, source,
+                                     load=functools.partial(self._deserialize, raw, conn.msgtype))
         except RecordingError:
             raise
         except Exception as exc:
             raise RecordingError(f"{source}: reading failed part-way: {exc} (truncated file?)") from exc
+
+    def _deserialize(self, raw: bytes, msgtype: str) -> object:
+        try:
+            return self._reader.deserialize(raw, msgtype)
+        except Exception as exc:
+            raise RecordingError(f"{', '.join(p.name for p in self.paths)}: cannot deserialise a {msgtype} "
+                                 f"message: {exc}") from exc
 
     def close(self) -> None:
         self._reader.close()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import heapq
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,17 +20,28 @@ class TopicInfo:
     count: int
 
 
-@dataclass(frozen=True)
 class RawMessage:
     """One message: its topic and type, the recording's own time (bag record time, ns) and the
-    deserialised message (a rosbags message object, or a thermalbench payload for frame folders
-    and GPX tracks)."""
+    deserialised message ``msg`` (a rosbags message object, or a thermalbench payload for frame
+    folders and GPX tracks). A bag message is deserialised on first access of ``msg``, so a
+    consumer that skips a message never pays for it."""
 
-    topic: str
-    msgtype: str
-    record_ns: int
-    msg: Any
-    source: str
+    __slots__ = ("topic", "msgtype", "record_ns", "source", "_msg", "_load")
+
+    def __init__(self, topic: str, msgtype: str, record_ns: int, msg: Any, source: str,
+                 load: Callable[[], Any] | None = None) -> None:
+        self.topic, self.msgtype, self.record_ns, self.source = topic, msgtype, record_ns, source
+        self._msg, self._load = msg, load
+
+    @property
+    def msg(self) -> Any:
+        if self._load is not None:
+            self._msg = self._load()
+            self._load = None
+        return self._msg
+
+    def __repr__(self) -> str:
+        return f"RawMessage({self.topic!r}, {self.msgtype!r}, record_ns={self.record_ns})"
 
 
 @dataclass(frozen=True)
