@@ -178,6 +178,37 @@ class Trajectory:
         return self.poses[:, :3, 3]
 
 
+def interpolate_poses(traj: Trajectory, stamps_ns: ArrayLike, max_gap_ns: int | None = None
+                      ) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """SE(3) interpolation (slerp + linear) of ``traj`` at ``stamps_ns (M,)``.
+
+    Returns ``(M, 4, 4)`` poses and a validity mask: stamps outside the trajectory, or between two
+    poses further apart than ``max_gap_ns``, are invalid (identity). No extrapolation.
+    """
+    t = np.asarray(stamps_ns, dtype=np.int64)
+    out = np.broadcast_to(np.eye(4), (len(t), 4, 4)).copy()
+    n = len(traj)
+    if n == 0:
+        return out, np.zeros(len(t), bool)
+    hi = np.searchsorted(traj.stamps_ns, t, side="left")
+    exact = (hi < n) & (traj.stamps_ns[np.minimum(hi, n - 1)] == t)
+    valid = exact | ((hi > 0) & (hi < n))
+    lo = np.clip(hi - 1, 0, n - 1)
+    hi = np.clip(hi, 0, n - 1)
+    lo = np.where(exact, hi, lo)
+    if max_gap_ns is not None:
+        valid &= exact | (traj.stamps_ns[hi] - traj.stamps_ns[lo] <= max_gap_ns)
+    if not valid.any():
+        return out, valid
+    i0, i1, tv = lo[valid], hi[valid], t[valid]
+    span = (traj.stamps_ns[i1] - traj.stamps_ns[i0]).astype(np.float64)
+    alpha = np.where(span > 0, (tv - traj.stamps_ns[i0]) / np.where(span > 0, span, 1.0), 0.0)
+    P0, P1 = traj.poses[i0], traj.poses[i1]
+    out[valid, :3, :3] = slerp_rotations(P0[:, :3, :3], P1[:, :3, :3], alpha)
+    out[valid, :3, 3] = P0[:, :3, 3] * (1 - alpha[:, None]) + P1[:, :3, 3] * alpha[:, None]
+    return out, valid
+
+
 def write_tum(path: str | os.PathLike[str], stamps_ns: ArrayLike, poses: ArrayLike) -> None:
     """Write poses ``(N, 4, 4)`` at ``stamps_ns (N,)`` as a TUM file, atomically.
 

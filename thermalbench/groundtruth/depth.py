@@ -1,0 +1,172 @@
+"""LiDAR depth ground truth for the thermal camera (or the RGB camera).
+
+For frame ``i`` with a valid pose, the sweeps of frames ``i-K .. i+K`` (default K = 5: 11 sweeps, as
+KITTI) are
+
+1. deskewed: every point is moved to the world with the LiDAR pose at its own time
+   (``T_world_lidar(t) = T_world_thermal(t) @ T_thermal_lidar``, the ground truth interpolated in SE(3));
+   sweeps without per-point time use the sweep stamp (deskew off, and the summary says so);
+2. projected into frame ``i``'s camera with its distortion model, nearest point per pixel (z-buffer);
+3. filtered: points of other sweeps that lie in front of what frame ``i``'s own sweep saw through the
+   same pixels are removed (moving objects: inconsistent across sweeps), then see-through points, deeper
+   than the nearest depth within a few pixels by more than a relative and absolute margin (occlusion,
+   including the LiDAR-camera parallax), are removed.
+
+Products: ``depth_raw/`` (frame ``i``'s sweep alone, z-buffered, deskewed), ``depth/`` (accumulated and
+filtered), ``depth_support/`` (uint8 points per pixel of the accumulated map: a confidence), all in the
+KITTI PNG convention, and ``depth_valid_px`` in ``frames.csv``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from thermalbench.calib import Calib
+from thermalbench.camera import CameraModel
+from thermalbench.errors import ConfigError
+from thermalbench.geometry import Trajectory, interpolate_poses, invert
+from thermalbench.groundtruth import _depth_kernels as K
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DepthConfig:
+    name: str = "depth-v1"
+    sweeps_each_side: int = 5
+    deskew: bool = True
+    dynamic_filter: bool = True
+    occlusion_filter: bool = True
+    occlusion_radius_px: int = 3  # at 640 px width; scaled with the image width
+    occlusion_rel: float = 0.03
+    occlusion_abs_m: float = 0.10
+    dynamic_radius_px: int = 2
+    dynamic_rel: float = 0.05
+    dynamic_abs_m: float = 0.30
+    min_range_m: float = 0.5
+    max_range_m: float = 150.0
+    max_pose_gap_s: float = 0.25
+    camera: str = "thermal"
+
+    def __post_init__(self) -> None:
+        if self.sweeps_each_side < 0:
+            raise ConfigError("depth: sweeps_each_side must be >= 0")
+        if self.camera not in ("thermal", "rgb"):
+            raise ConfigError(f"depth: camera must be thermal or rgb, got {self.camera!r}")
+
+
+@dataclass
+class SweepWorld:
+    """A sweep moved to the world: points ``(M, 3)``, and what was dropped or could not be deskewed."""
+
+    points: NDArray[np.float64]
+    dropped_invalid: int
+    deskewed: bool
+
+
+class DepthProjector:
+    """Moves sweeps to the world and projects them into one camera.
+
+    Args:
+        calib: the rig calibration.
+        trajectory: ground truth ``T_world_thermal`` (stamps in ns).
+        cfg: the settings.
+    """
+
+    def __init__(self, calib: Calib, trajectory: Trajectory, cfg: DepthConfig | None = None) -> None:
+        self.cfg = cfg or DepthConfig()
+        self.calib = calib
+        self.traj = trajectory
+        self.cam: CameraModel = calib.thermal if self.cfg.camera == "thermal" else calib.rgb
+        # camera frame relative to the thermal frame
+        self.T_thermal_cam = np.eye(4) if self.cfg.camera == "thermal" else calib.T_thermal_rgb
+        self.scale = self.cam.width / 640.0
+
+    def sweep_to_world(self, points: NDArray[np.float32], sweep_stamp_ns: int, has_time: bool = True) -> SweepWorld:
+        """``points (N, 6)`` [x y z intensity ring t] in the LiDAR frame to world points."""
+        p = np.asarray(points, np.float64)
+        r = np.linalg.norm(p[:, :3], axis=1)
+        ok = np.isfinite(p[:, :3]).all(1) & (r >= self.cfg.min_range_m) & (r <= self.cfg.max_range_m)
+        dropped = int((~ok).sum())
+        p = p[ok]
+        deskew = self.cfg.deskew and has_time
+        if deskew:
+            t_ns = sweep_stamp_ns + np.rint(p[:, 5] * 2e4).astype(np.int64) * 50_000  # 50 us bins
+            uniq, inv = np.unique(t_ns, return_inverse=True)
+        else:
+            uniq, inv = np.array([sweep_stamp_ns], np.int64), np.zeros(len(p), np.int64)
+        T_wt, valid = interpolate_poses(self.traj, uniq, int(self.cfg.max_pose_gap_s * 1e9))
+        T_wl = T_wt @ self.calib.T_thermal_lidar
+        keep = valid[inv]
+        dropped += int((~keep).sum())
+        p, inv = p[keep], inv[keep]
+        R = T_wl[inv, :3, :3]
+        world = np.einsum("nij,nj->ni", R, p[:, :3]) + T_wl[inv, :3, 3]
+        return SweepWorld(world, dropped, deskew)
+
+    def project(self, sweeps: list[NDArray[np.float64]], stamp_ns: int, reference: int | None
+                ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.uint16]] | None:
+        """Depth of frame at ``stamp_ns`` from world ``sweeps``; ``reference`` = the frame's own sweep's
+        position in the list. Returns (single-sweep depth, accumulated filtered depth, support) or None
+        when the frame has no pose."""
+        T_wt, ok = interpolate_poses(self.traj, np.array([stamp_ns]), int(self.cfg.max_pose_gap_s * 1e9))
+        if not ok[0]:
+            return None
+        T_cw = invert(T_wt[0] @ self.T_thermal_cam)
+        W, H = self.cam.width, self.cam.height
+        us, vs, zs, ids = [], [], [], []
+        for k, pts in enumerate(sweeps):
+            pc = pts @ T_cw[:3, :3].T + T_cw[:3, 3]
+            front = pc[:, 2] > 0.1
+            uv, z = self.cam.project(pc[front])
+            us.append(uv[:, 0])
+            vs.append(uv[:, 1])
+            zs.append(z)
+            ids.append(np.full(len(z), k, np.int32))
+        u = np.concatenate(us) if us else np.zeros(0)
+        v = np.concatenate(vs) if vs else np.zeros(0)
+        z = np.concatenate(zs).astype(np.float32) if zs else np.zeros(0, np.float32)
+        src = np.concatenate(ids) if ids else np.zeros(0, np.int32)
+        depth, owner, count = K.zbuffer(u, v, z, src, W, H)
+        if reference is not None:
+            sel = src == reference
+            single, _, _ = K.zbuffer(u[sel], v[sel], z[sel], src[sel], W, H)
+        else:
+            single = np.zeros((H, W), np.float32)
+        acc = depth
+        if self.cfg.dynamic_filter and reference is not None:
+            acc = K.free_space_filter(acc, owner, single, reference, max(1, round(self.cfg.dynamic_radius_px * self.scale)),
+                                      self.cfg.dynamic_rel, self.cfg.dynamic_abs_m)
+        if self.cfg.occlusion_filter:
+            acc = K.occlusion_filter(acc, max(1, round(self.cfg.occlusion_radius_px * self.scale)),
+                                     self.cfg.occlusion_rel, self.cfg.occlusion_abs_m)
+        support = np.where(acc > 0, count, 0).astype(np.uint16)
+        return single, acc, support
+
+
+def compare_depth(pred: NDArray[np.floating], truth: NDArray[np.floating]) -> dict[str, float]:
+    """Agreement of a depth map with the true depth at pixel centres, on pixels valid in both."""
+    m = (pred > 0) & (truth > 0)
+    if not m.any():
+        return {"pixels": 0, "median_abs_m": float("nan"), "within_3pct": float("nan"), "within_10pct": float("nan")}
+    e = np.abs(pred[m] - truth[m])
+    rel = e / truth[m]
+    return {"pixels": int(m.sum()), "median_abs_m": float(np.median(e)), "within_3pct": float(np.mean(rel <= 0.03)),
+            "within_10pct": float(np.mean(rel <= 0.10))}
+
+
+def config_variant(cfg: DepthConfig, **changes: Any) -> DepthConfig:
+    return replace(cfg, **changes)
+
+
+def depth_config_dict(cfg: DepthConfig) -> dict[str, Any]:
+    return asdict(cfg)
+
+
+__all__ = ["DepthConfig", "DepthProjector", "SweepWorld", "compare_depth", "config_variant", "Path"]
