@@ -15,6 +15,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--heading-tol", type=float, default=45.0, help="degrees")
     p.set_defaults(run=run_loops)
 
+    d = sub.add_parser("depth-gt", help="LiDAR depth ground truth of a sequence (deskew, accumulate, filter)",
+                       description="Write depth_raw/, depth/ and depth_support/ of DATASET/SEQUENCE (docs/ground-truth.md).")
+    d.add_argument("sequence", help="DATASET/SEQUENCE folder")
+    d.add_argument("--sweeps", type=int, default=5, help="sweeps on each side of the frame (default 5: 11 in all)")
+    d.add_argument("--camera", default="thermal", help="thermal or rgb")
+    d.add_argument("--no-deskew", action="store_true")
+    d.add_argument("--no-occlusion-filter", action="store_true")
+    d.add_argument("--no-dynamic-filter", action="store_true")
+    d.set_defaults(run=run_depth)
+
 
 def run_loops(args: argparse.Namespace) -> int:
     from thermalbench.groundtruth import LoopConfig, label_sequence
@@ -26,4 +36,15 @@ def run_loops(args: argparse.Namespace) -> int:
         s = labels.summary()
         print(f"{args.sequence}: {s['keyframes']} keyframes, {s['pairs']} loop pairs, {s['events']} events "
               f"({s['events_same']} same direction, {s['events_opposite']} opposite)")
+    return 0
+
+
+def run_depth(args: argparse.Namespace) -> int:
+    from thermalbench.groundtruth.depth import DepthConfig, depth_sequence
+
+    cfg = DepthConfig(sweeps_each_side=args.sweeps, camera=args.camera, deskew=not args.no_deskew,
+                      occlusion_filter=not args.no_occlusion_filter, dynamic_filter=not args.no_dynamic_filter)
+    res = depth_sequence(args.sequence, cfg, progress=not args.quiet)
+    if not args.quiet:
+        print(f"{args.sequence}: {res.summary()}")
     return 0

@@ -76,3 +76,22 @@ def free_space_filter(depth, owner, reference, ref_id, radius, rel, absolute):  
             if seen >= 2 and beyond == seen:
                 out[y, x] = 0
     return out
+
+
+@njit(cache=True)
+def edge_filter(depth, radius, rel):  # pragma: no cover
+    """Remove pixels next to a depth discontinuity (a neighbour within ``radius`` differs by more than
+    ``rel``): at a silhouette a point may fall in a pixel whose centre sees the other surface."""
+    h, w = depth.shape
+    out = depth.copy()
+    for y in range(h):
+        for x in range(w):
+            d = depth[y, x]
+            if d == 0:
+                continue
+            for yy in range(max(0, y - radius), min(h, y + radius + 1)):
+                for xx in range(max(0, x - radius), min(w, x + radius + 1)):
+                    e = depth[yy, xx]
+                    if e > 0 and (e > d * (1.0 + rel) or e < d * (1.0 - rel)):
+                        out[y, x] = 0
+    return out

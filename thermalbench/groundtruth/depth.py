@@ -10,7 +10,9 @@ KITTI) are
 3. filtered: points of other sweeps that lie in front of what frame ``i``'s own sweep saw through the
    same pixels are removed (moving objects: inconsistent across sweeps), then see-through points, deeper
    than the nearest depth within a few pixels by more than a relative and absolute margin (occlusion,
-   including the LiDAR-camera parallax), are removed.
+   including the LiDAR-camera parallax), are removed; last, pixels next to a depth discontinuity
+   (a neighbour differs by more than 10 %) are dropped: at a silhouette a point may land in a pixel
+   whose centre sees the other surface.
 
 Products: ``depth_raw/`` (frame ``i``'s sweep alone, z-buffered, deskewed), ``depth/`` (accumulated and
 filtered), ``depth_support/`` (uint8 points per pixel of the accumulated map: a confidence), all in the
@@ -46,6 +48,9 @@ class DepthConfig:
     occlusion_radius_px: int = 3  # at 640 px width; scaled with the image width
     occlusion_rel: float = 0.03
     occlusion_abs_m: float = 0.10
+    edge_filter: bool = True
+    edge_radius_px: int = 1
+    edge_rel: float = 0.10
     dynamic_radius_px: int = 2
     dynamic_rel: float = 0.05
     dynamic_abs_m: float = 0.30
@@ -143,9 +148,13 @@ class DepthProjector:
         if self.cfg.dynamic_filter and reference is not None:
             acc = K.free_space_filter(acc, owner, single, reference, max(1, round(self.cfg.dynamic_radius_px * self.scale)),
                                       self.cfg.dynamic_rel, self.cfg.dynamic_abs_m)
+        before = acc
         if self.cfg.occlusion_filter:
             acc = K.occlusion_filter(acc, max(1, round(self.cfg.occlusion_radius_px * self.scale)),
                                      self.cfg.occlusion_rel, self.cfg.occlusion_abs_m)
+        if self.cfg.edge_filter:  # silhouettes are found before the occlusion filter empties their far side
+            ambiguous = (K.edge_filter(before, self.cfg.edge_radius_px, self.cfg.edge_rel) == 0) & (before > 0)
+            acc = np.where(ambiguous, np.float32(0), acc)
         support = np.where(acc > 0, count, 0).astype(np.uint16)
         return single, acc, support
 
@@ -169,4 +178,114 @@ def depth_config_dict(cfg: DepthConfig) -> dict[str, Any]:
     return asdict(cfg)
 
 
-__all__ = ["DepthConfig", "DepthProjector", "SweepWorld", "compare_depth", "config_variant", "Path"]
+
+
+@dataclass
+class DepthResult:
+    """What :func:`depth_sequence` wrote."""
+
+    frames_with_depth: int
+    frames_without_pose: int
+    frames_without_lidar: int
+    deskewed: bool
+    dropped_points: int
+    mean_valid_px: float
+    elapsed_s: float
+
+    def summary(self) -> str:
+        return (f"depth for {self.frames_with_depth} frames ({self.frames_without_pose} without a valid pose, "
+                f"{self.frames_without_lidar} without a sweep: no depth), deskew {'on' if self.deskewed else 'OFF'}, "
+                f"{self.mean_valid_px:.0f} valid pixels per frame, {self.dropped_points} points dropped (NaN, range, "
+                f"no pose), {self.elapsed_s:.1f} s")
+
+
+def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, trajectory: Trajectory | None = None,
+                   progress: bool = False) -> DepthResult:
+    """``thermalbench depth-gt``: write ``depth_raw/``, ``depth/`` and ``depth_support/`` of a sequence,
+    ``depth_valid_px`` in ``frames.csv``, and the config and summary in the manifest.
+
+    ``trajectory`` overrides the sequence's ``poses.tum`` (e.g. the synthetic truth, for evaluation).
+    """
+    import time
+
+    import cv2
+
+    from thermalbench.dataset import DEPTH_SCALE, FrameTable, Sequence, update_manifest
+    from thermalbench.fileio import atomic_write_bytes, atomic_write_text
+
+    t0 = time.perf_counter()
+    cfg = cfg or DepthConfig()
+    seq = Sequence(Path(seq_root))
+    traj = trajectory if trajectory is not None else seq.poses()
+    proj = DepthProjector(seq.calib, traj, cfg)
+    manifest = seq.manifest
+    has_time = bool(manifest.config.get("ingest", {}).get("lidar_per_point_time", True))
+    lid = seq.frames["lidar_stamp_ns"]
+    missing = np.iinfo(np.int64).min
+    valid_pose = seq.frames["pose_valid"] if trajectory is None else np.ones(len(seq), bool)
+    cache: dict[int, NDArray[np.float64] | None] = {}
+    dropped = 0
+    valid_px = np.full(len(seq), missing, np.int64)
+    no_pose = no_lidar = done = 0
+    changed: list[str] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(seq), unit="frame", desc="depth-gt", leave=False, disable=None)
+
+    def world(j: int) -> NDArray[np.float64] | None:
+        nonlocal dropped
+        if j not in cache:
+            pts = seq.lidar(j) if lid[j] != missing else None
+            if pts is None:
+                cache[j] = None
+            else:
+                sw = proj.sweep_to_world(pts, int(lid[j]), has_time)
+                dropped += sw.dropped_invalid
+                cache[j] = sw.points
+            for old in [k for k in cache if k < j - 2 * cfg.sweeps_each_side - 1]:
+                del cache[old]
+        return cache[j]
+
+    for i in range(len(seq)):
+        if bar is not None:
+            bar.update(1)
+        if not valid_pose[i]:
+            no_pose += 1
+            continue
+        if lid[i] == missing:
+            no_lidar += 1
+            continue
+        js = [j for j in range(i - cfg.sweeps_each_side, i + cfg.sweeps_each_side + 1)
+              if 0 <= j < len(seq) and valid_pose[j] and world(j) is not None]
+        out = proj.project([world(j) for j in js], int(seq.stamps_ns[i]), js.index(i) if i in js else None)
+        if out is None:
+            no_pose += 1
+            continue
+        single, acc, support = out
+        for product, img in (("depth_raw", single), ("depth", acc)):
+            ok = (img > 0) & (img < 65535 / DEPTH_SCALE)
+            png = np.where(ok, np.rint(img * DEPTH_SCALE), 0).astype(np.uint16)
+            atomic_write_bytes(seq.root / product / f"{i:06d}.png", cv2.imencode(".png", png)[1].tobytes())
+            changed.append(f"{product}/{i:06d}.png")
+        atomic_write_bytes(seq.root / "depth_support" / f"{i:06d}.png",
+                           cv2.imencode(".png", np.minimum(support, 255).astype(np.uint8))[1].tobytes())
+        changed.append(f"depth_support/{i:06d}.png")
+        valid_px[i] = int((acc > 0).sum())
+        done += 1
+    if bar is not None:
+        bar.close()
+    cols = dict(seq.frames.columns)
+    cols["depth_valid_px"] = valid_px
+    atomic_write_text(seq.root / "frames.csv", FrameTable(cols, seq.frames.extra).to_csv())
+    changed.append("frames.csv")
+    res = DepthResult(done, no_pose, no_lidar, cfg.deskew and has_time, dropped,
+                      float(valid_px[valid_px != missing].mean()) if done else 0.0, time.perf_counter() - t0)
+    update_manifest(seq.root, changed, "depth", {"config": asdict(cfg), "summary": asdict(res),
+                                                 "poses": "override" if trajectory is not None else "poses.tum"})
+    return res
+
+
+__all__ = ["DepthConfig", "DepthProjector", "DepthResult", "SweepWorld", "compare_depth", "config_variant",
+           "depth_sequence"]

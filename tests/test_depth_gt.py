@@ -1,0 +1,123 @@
+"""LiDAR depth ground truth against the synthetic truth, its ablations, and the written products."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from thermalbench.cli import main
+from thermalbench.dataset import Dataset
+from thermalbench.errors import ConfigError
+from thermalbench.geometry import read_tum
+from thermalbench.groundtruth.depth import DepthConfig, DepthProjector, compare_depth, config_variant
+from thermalbench.ingest import IngestConfig, ingest
+from thermalbench.synth import SynthConfig, synthesize
+from thermalbench.verify import verify
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    src = tmp_path_factory.mktemp("depth_src")
+    synthesize(src, SynthConfig(duration_s=6.0, width=320, height=240, seed=21, truth_depth_every=5))
+    ds = tmp_path_factory.mktemp("depth_ds")
+    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", IngestConfig(write_rgb=False))
+    return src, ds
+
+
+def _evaluate(src, ds, cfg):
+    seq = Dataset(ds).sequence("s")
+    truth = read_tum(src / "truth" / "poses.tum")  # the true poses: this scores the depth pipeline alone
+    frames = {int(r["capture_ns"]): r for r in csv.DictReader(open(src / "truth" / "thermal_frames.csv"))}
+    caps = np.array(sorted(frames))
+    proj = DepthProjector(seq.calib, truth, cfg)
+    lid = seq.frames["lidar_stamp_ns"]
+    world = {j: proj.sweep_to_world(seq.lidar(j), int(lid[j])).points for j in range(len(seq)) if lid[j] > 0}
+    stats, dens = [], []
+    for i in range(len(seq)):
+        k = int(np.argmin(np.abs(caps - seq.stamps_ns[i])))
+        if abs(caps[k] - seq.stamps_ns[i]) > 1_000_000 or frames[caps[k]]["truth_depth"] != "1" or i not in world:
+            continue
+        tdep = cv2.imread(str(src / "truth" / "depth" / f"{caps[k]}.png"), cv2.IMREAD_UNCHANGED) / 256.0
+        js = [j for j in range(i - cfg.sweeps_each_side, i + cfg.sweeps_each_side + 1) if j in world]
+        single, acc, _ = proj.project([world[j] for j in js], int(caps[k]), js.index(i))
+        stats.append(compare_depth(acc, tdep))
+        dens.append(((acc > 0).sum(), (single > 0).sum()))
+    px = np.array([s["pixels"] for s in stats])
+    agg = {key: float(np.average([s[key] for s in stats], weights=px)) for key in ("median_abs_m", "within_3pct", "within_10pct")}
+    d = np.array(dens)
+    agg["density_vs_single"] = float(d[:, 0].sum() / d[:, 1].sum())
+    agg["frames"] = len(stats)
+    return agg
+
+
+def test_accumulated_depth_meets_the_accuracy_bar_and_ablations_hurt(drive):
+    src, ds = drive
+    full = _evaluate(src, ds, DepthConfig())
+    # measured 2026-12-13 (320x240, 12 frames): 0.025 m, 99.43 %, 99.59 %, 5.15x
+    assert full["frames"] >= 10
+    assert full["median_abs_m"] <= 0.05
+    assert full["within_3pct"] >= 0.98
+    assert full["within_10pct"] >= 0.995
+    assert full["density_vs_single"] >= 4.0
+    no_deskew = _evaluate(src, ds, config_variant(DepthConfig(), deskew=False))
+    no_occl = _evaluate(src, ds, config_variant(DepthConfig(), occlusion_filter=False, edge_filter=False))
+    # measured: without deskew 0.159 m / 85.1 % / 93.8 %; without the occlusion and edge filters 97.6 % / 98.3 %
+    assert no_deskew["median_abs_m"] > 2 * full["median_abs_m"] and no_deskew["within_3pct"] < full["within_3pct"] - 0.05
+    assert no_occl["within_10pct"] < full["within_10pct"] - 0.005
+
+
+def test_depth_gt_cli_writes_products_and_keeps_the_dataset_valid(drive, tmp_path, capsys):
+    src, ds = drive
+    assert main(["depth-gt", str(ds / "s")]) == 0
+    assert "valid pixels per frame" in capsys.readouterr().out
+    seq = Dataset(ds).sequence("s")
+    has = seq.frames["depth_valid_px"] != np.iinfo(np.int64).min
+    with_sweep = seq.frames["lidar_stamp_ns"] != np.iinfo(np.int64).min
+    assert has.sum() == (seq.frames["pose_valid"] & with_sweep).sum() > 10
+    i = int(np.flatnonzero(has)[0])
+    d, raw = seq.depth(i), seq.depth(i, "depth_raw")
+    assert d.shape == (240, 320) and (d > 0).sum() == seq.frames["depth_valid_px"][i]
+    assert (d > 0).sum() > 3 * (raw > 0).sum()
+    sup = cv2.imread(str(seq.root / "depth_support" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+    assert sup.dtype == np.uint8 and (sup[d > 0] >= 1).all()
+    # frames without a valid pose get no depth, and the frame table says so
+    assert not has[~seq.frames["pose_valid"]].any()
+    m = json.loads((seq.root / "manifest.json").read_text())
+    assert m["config"]["depth"]["config"]["sweeps_each_side"] == 5 and m["config"]["depth"]["summary"]["deskewed"]
+    assert verify(ds).ok
+
+
+def test_nan_and_zero_range_points_are_dropped_and_counted(drive):
+    src, ds = drive
+    seq = Dataset(ds).sequence("s")
+    proj = DepthProjector(seq.calib, read_tum(src / "truth" / "poses.tum"))
+    pts = seq.lidar(10).copy()
+    n = len(pts)
+    pts[:5, :3] = np.nan
+    pts[5:9, :3] = 0.0
+    sw = proj.sweep_to_world(pts, int(seq.frames["lidar_stamp_ns"][10]))
+    assert sw.dropped_invalid == 9 and len(sw.points) == n - 9
+    off = proj.sweep_to_world(pts, int(seq.frames["lidar_stamp_ns"][10]), has_time=False)
+    assert not off.deskewed and sw.deskewed
+
+
+def test_sweeps_outside_the_ground_truth_are_dropped(drive):
+    src, ds = drive
+    seq = Dataset(ds).sequence("s")
+    truth = read_tum(src / "truth" / "poses.tum")
+    proj = DepthProjector(seq.calib, truth)
+    late = int(truth.stamps_ns[-1]) + 10**9  # a sweep a second after the last pose: no extrapolation
+    sw = proj.sweep_to_world(seq.lidar(10), late)
+    assert len(sw.points) == 0 and sw.dropped_invalid > 1000
+    assert proj.project([], late, None) is None
+
+
+def test_depth_config_errors():
+    with pytest.raises(ConfigError, match="camera must be thermal or rgb"):
+        DepthConfig(camera="lidar")
+    with pytest.raises(ConfigError, match="sweeps_each_side must be >= 0"):
+        DepthConfig(sweeps_each_side=-1)
