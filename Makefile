@@ -15,12 +15,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## demo: synthesise a 30 s drive (ROS1 bag, calib, truth), ingest it, label its loops, verify the dataset
+## demo: synthesise a 30 s drive (ROS1 bag, calib, truth), ingest it, make depth and loop ground truth, verify
 demo: $(STAMP)
 	$(BIN)/thermalbench synth $(DEMO)/drive --format ros1 --duration 30 --seed 0 --overwrite
 	rm -rf $(DEMO)/dataset
 	$(BIN)/thermalbench ingest $(DEMO)/drive/recording.bag --calib $(DEMO)/drive/calib.yaml \
 		--out $(DEMO)/dataset --sequence synth_day_01 --jobs 2
+	$(BIN)/thermalbench depth-gt $(DEMO)/dataset/synth_day_01
 	$(BIN)/thermalbench loops $(DEMO)/dataset/synth_day_01
 	$(BIN)/thermalbench verify $(DEMO)/dataset
 
