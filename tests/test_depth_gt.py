@@ -121,3 +121,21 @@ def test_depth_config_errors():
         DepthConfig(camera="lidar")
     with pytest.raises(ConfigError, match="sweeps_each_side must be >= 0"):
         DepthConfig(sweeps_each_side=-1)
+
+
+def test_kitti_velodyne_raw_is_reproduced_by_the_same_code():
+    """Real HDL-64 scan + official calib and OXTS: our projection matches KITTI's velodyne_raw."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from .conftest import REALDATA, realdata
+
+    realdata("kitti_raw_0001_f5")
+    tool = Path(__file__).resolve().parents[1] / "tools" / "check_kitti_depth.py"
+    out = subprocess.run([sys.executable, str(tool), str(REALDATA)], capture_output=True, text=True, check=True).stdout
+    last = out.strip().splitlines()[-1]
+    assert last.startswith("matched_fraction=")
+    # measured 2026-12-13: 0.9996 with the constant-velocity deskew, 0.7471 without (the README's 75 %)
+    assert float(last.split("=")[1]) >= 0.99
+    assert "plain projection: 19137 valid pixels" in out
