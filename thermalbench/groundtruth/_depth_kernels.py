@@ -7,7 +7,7 @@ import os
 os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
 
 import numpy as np  # noqa: E402
-from numba import njit  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 
 @njit(cache=True)
@@ -30,13 +30,13 @@ def zbuffer(u, v, z, src, width, height):  # pragma: no cover - compiled
     return depth, owner, count
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def occlusion_filter(depth, radius, rel, absolute):  # pragma: no cover
     """Remove see-through points: a pixel whose depth exceeds the nearest depth within ``radius``
     pixels by more than ``rel`` x that depth + ``absolute`` lies behind a nearer surface."""
     h, w = depth.shape
     out = depth.copy()
-    for y in range(h):
+    for y in prange(h):
         for x in range(w):
             d = depth[y, x]
             if d == 0:
@@ -53,13 +53,13 @@ def occlusion_filter(depth, radius, rel, absolute):  # pragma: no cover
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def free_space_filter(depth, owner, reference, ref_id, radius, rel, absolute):  # pragma: no cover
     """Remove points of other sweeps that lie in front of what the reference sweep saw through the
     same pixels: the reference rays passed there, so those points belonged to something that moved."""
     h, w = depth.shape
     out = depth.copy()
-    for y in range(h):
+    for y in prange(h):
         for x in range(w):
             d = depth[y, x]
             if d == 0 or owner[y, x] == ref_id:
@@ -78,13 +78,13 @@ def free_space_filter(depth, owner, reference, ref_id, radius, rel, absolute):  
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def edge_filter(depth, radius, rel):  # pragma: no cover
     """Remove pixels next to a depth discontinuity (a neighbour within ``radius`` differs by more than
     ``rel``): at a silhouette a point may fall in a pixel whose centre sees the other surface."""
     h, w = depth.shape
     out = depth.copy()
-    for y in range(h):
+    for y in prange(h):
         for x in range(w):
             d = depth[y, x]
             if d == 0:
@@ -95,3 +95,38 @@ def edge_filter(depth, radius, rel):  # pragma: no cover
                     if e > 0 and (e > d * (1.0 + rel) or e < d * (1.0 - rel)):
                         out[y, x] = 0
     return out
+
+
+@njit(cache=True)
+def project_into(pts, R, t, fx, fy, cx, cy, dist, width, height, src, depth, owner, count, single, ref):  # pragma: no cover
+    """Transform world points ``(N, 3)`` by ``R, t`` into the camera, distort (plumb bob ``dist`` or
+    empty), and z-buffer them into ``depth/owner/count`` (and ``single`` when ``src == ref``), in place."""
+    has_dist = dist.shape[0] == 5
+    for k in range(pts.shape[0]):
+        x = R[0, 0] * pts[k, 0] + R[0, 1] * pts[k, 1] + R[0, 2] * pts[k, 2] + t[0]
+        y = R[1, 0] * pts[k, 0] + R[1, 1] * pts[k, 1] + R[1, 2] * pts[k, 2] + t[1]
+        z = R[2, 0] * pts[k, 0] + R[2, 1] * pts[k, 1] + R[2, 2] * pts[k, 2] + t[2]
+        if z <= 0.1:
+            continue
+        a = x / z
+        b = y / z
+        if has_dist:
+            r2 = a * a + b * b
+            radial = 1.0 + r2 * (dist[0] + r2 * (dist[1] + r2 * dist[4]))
+            ad = a * radial + 2.0 * dist[2] * a * b + dist[3] * (r2 + 2.0 * a * a)
+            bd = b * radial + dist[2] * (r2 + 2.0 * b * b) + 2.0 * dist[3] * a * b
+            a, b = ad, bd
+        u = fx * a + cx
+        v = fy * b + cy
+        col = int(np.floor(u + 0.5))
+        row = int(np.floor(v + 0.5))
+        if col < 0 or row < 0 or col >= width or row >= height:
+            continue
+        zf = np.float32(z)
+        if count[row, col] < 65535:
+            count[row, col] += 1
+        if depth[row, col] == 0 or zf < depth[row, col]:
+            depth[row, col] = zf
+            owner[row, col] = src
+        if src == ref and (single[row, col] == 0 or zf < single[row, col]):
+            single[row, col] = zf

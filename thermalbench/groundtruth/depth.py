@@ -125,25 +125,16 @@ class DepthProjector:
             return None
         T_cw = invert(T_wt[0] @ self.T_thermal_cam)
         W, H = self.cam.width, self.cam.height
-        us, vs, zs, ids = [], [], [], []
+        cam = self.cam
+        dist = np.asarray(cam.distortion, np.float64) if cam.distortion_model == "plumb_bob" else np.zeros(0)
+        depth = np.zeros((H, W), np.float32)
+        owner = np.full((H, W), -1, np.int32)
+        count = np.zeros((H, W), np.uint16)
+        single = np.zeros((H, W), np.float32)
+        R, t = np.ascontiguousarray(T_cw[:3, :3]), np.ascontiguousarray(T_cw[:3, 3])
         for k, pts in enumerate(sweeps):
-            pc = pts @ T_cw[:3, :3].T + T_cw[:3, 3]
-            front = pc[:, 2] > 0.1
-            uv, z = self.cam.project(pc[front])
-            us.append(uv[:, 0])
-            vs.append(uv[:, 1])
-            zs.append(z)
-            ids.append(np.full(len(z), k, np.int32))
-        u = np.concatenate(us) if us else np.zeros(0)
-        v = np.concatenate(vs) if vs else np.zeros(0)
-        z = np.concatenate(zs).astype(np.float32) if zs else np.zeros(0, np.float32)
-        src = np.concatenate(ids) if ids else np.zeros(0, np.int32)
-        depth, owner, count = K.zbuffer(u, v, z, src, W, H)
-        if reference is not None:
-            sel = src == reference
-            single, _, _ = K.zbuffer(u[sel], v[sel], z[sel], src[sel], W, H)
-        else:
-            single = np.zeros((H, W), np.float32)
+            K.project_into(np.ascontiguousarray(pts, np.float64), R, t, cam.fx, cam.fy, cam.cx, cam.cy, dist, W, H,
+                           k, depth, owner, count, single, -1 if reference is None else reference)
         acc = depth
         if self.cfg.dynamic_filter and reference is not None:
             acc = K.free_space_filter(acc, owner, single, reference, max(1, round(self.cfg.dynamic_radius_px * self.scale)),
@@ -199,6 +190,17 @@ class DepthResult:
                 f"no pose), {self.elapsed_s:.1f} s")
 
 
+def _write_png(path: Path, img: NDArray[Any]) -> None:
+    import cv2
+
+    from thermalbench.fileio import atomic_write_bytes
+
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise ConfigError(f"{path}: PNG encoding failed")
+    atomic_write_bytes(path, buf.tobytes())
+
+
 def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, trajectory: Trajectory | None = None,
                    progress: bool = False) -> DepthResult:
     """``thermalbench depth-gt``: write ``depth_raw/``, ``depth/`` and ``depth_support/`` of a sequence,
@@ -207,11 +209,10 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
     ``trajectory`` overrides the sequence's ``poses.tum`` (e.g. the synthetic truth, for evaluation).
     """
     import time
-
-    import cv2
+    from concurrent.futures import Future, ThreadPoolExecutor
 
     from thermalbench.dataset import DEPTH_SCALE, FrameTable, Sequence, update_manifest
-    from thermalbench.fileio import atomic_write_bytes, atomic_write_text
+    from thermalbench.fileio import atomic_write_text
 
     t0 = time.perf_counter()
     cfg = cfg or DepthConfig()
@@ -248,6 +249,9 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
                 del cache[old]
         return cache[j]
 
+    # PNG encoding releases the GIL: a writer thread overlaps it with the projection of the next frame
+    writer = ThreadPoolExecutor(1)
+    pending: list[Future[None]] = []
     for i in range(len(seq)):
         if bar is not None:
             bar.update(1)
@@ -267,13 +271,18 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
         for product, img in (("depth_raw", single), ("depth", acc)):
             ok = (img > 0) & (img < 65535 / DEPTH_SCALE)
             png = np.where(ok, np.rint(img * DEPTH_SCALE), 0).astype(np.uint16)
-            atomic_write_bytes(seq.root / product / f"{i:06d}.png", cv2.imencode(".png", png)[1].tobytes())
+            pending.append(writer.submit(_write_png, seq.root / product / f"{i:06d}.png", png))
             changed.append(f"{product}/{i:06d}.png")
-        atomic_write_bytes(seq.root / "depth_support" / f"{i:06d}.png",
-                           cv2.imencode(".png", np.minimum(support, 255).astype(np.uint8))[1].tobytes())
+        pending.append(writer.submit(_write_png, seq.root / "depth_support" / f"{i:06d}.png",
+                                     np.minimum(support, 255).astype(np.uint8)))
         changed.append(f"depth_support/{i:06d}.png")
+        while len(pending) > 12:
+            pending.pop(0).result()
         valid_px[i] = int((acc > 0).sum())
         done += 1
+    for f in pending:
+        f.result()
+    writer.shutdown()
     if bar is not None:
         bar.close()
     cols = dict(seq.frames.columns)
