@@ -21,7 +21,6 @@ demo: $(STAMP)
 	rm -rf $(DEMO)/dataset
 	$(BIN)/thermalbench ingest $(DEMO)/drive/recording.bag --calib $(DEMO)/drive/calib.yaml \
 		--out $(DEMO)/dataset --sequence synth_day_01 --jobs 2
-	$(BIN)/thermalbench depth-gt $(DEMO)/dataset/synth_day_01
 	$(BIN)/thermalbench loops $(DEMO)/dataset/synth_day_01
 	$(BIN)/thermalbench verify $(DEMO)/dataset
 

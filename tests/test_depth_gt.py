@@ -139,3 +139,12 @@ def test_kitti_velodyne_raw_is_reproduced_by_the_same_code():
     # measured 2026-12-13: 0.9996 with the constant-velocity deskew, 0.7471 without (the README's 75 %)
     assert float(last.split("=")[1]) >= 0.99
     assert "plain projection: 19137 valid pixels" in out
+
+
+def test_ingest_makes_depth_unless_disabled(drive, tmp_path):
+    src, ds = drive
+    assert any((ds / "s" / "depth").glob("*.png"))  # the fixture's ingest ran depth-gt
+    assert main(["-q", "ingest", str(src / "recording.bag"), "--calib", str(src / "calib.yaml"), "--out",
+                 str(tmp_path / "nd"), "--sequence", "s", "--no-depth"]) == 0
+    assert not (tmp_path / "nd" / "s" / "depth").exists()
+    assert verify(tmp_path / "nd").ok

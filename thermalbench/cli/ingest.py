@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -18,6 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--frame-timestamps", help="timestamps file for a frame folder")
     p.add_argument("--jobs", type=int, default=1, help="worker processes for decoding and PNG encoding")
     p.add_argument("--resume", action="store_true", help="continue an interrupted ingestion")
+    p.add_argument("--no-depth", action="store_true", help="skip the LiDAR depth ground truth (thermalbench depth-gt)")
     p.set_defaults(run=run_ingest)
 
     v = sub.add_parser("verify", help="re-check a dataset's checksums and consistency")
@@ -46,7 +48,10 @@ def run_ingest(args: argparse.Namespace) -> int:
                                     ("--sequence", args.sequence)) if not v]
     if missing:
         raise ConfigError(f"ingest needs {', '.join(missing)} (or --plan)")
-    res = ingest(args.recordings, args.calib, args.out, args.sequence, IngestConfig.load(args.config),
+    cfg = IngestConfig.load(args.config)
+    if args.no_depth:
+        cfg = dataclasses.replace(cfg, depth_gt=False)
+    res = ingest(args.recordings, args.calib, args.out, args.sequence, cfg,
                  jobs=args.jobs, resume=args.resume, progress=not args.quiet, frame_timestamps=args.frame_timestamps)
     if not args.quiet:
         print(res.summary())

@@ -79,6 +79,7 @@ class IngestConfig:
     enhance: EnhanceConfig = field(default_factory=EnhanceConfig)
     write_rgb: bool = True
     write_lidar: bool = True
+    depth_gt: bool = True  # run thermalbench depth-gt (default settings) on the new sequence
 
     def __post_init__(self) -> None:
         if self.version != CONFIG_VERSION:
@@ -113,7 +114,7 @@ class IngestConfig:
                 if unknown:
                     raise ConfigError(f"{source}: unknown key '{key}.{unknown[0]}' (known: {', '.join(sorted(known))})")
                 kwargs[key] = parts[key](**value)
-            elif key in ("version", "write_rgb", "write_lidar"):
+            elif key in ("version", "write_rgb", "write_lidar", "depth_gt"):
                 kwargs[key] = value
             else:
                 raise ConfigError(f"{source}: unknown key '{key}'")

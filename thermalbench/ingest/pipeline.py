@@ -439,6 +439,11 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                                "lidar_per_point_time": sc.lidar_has_time, "warnings": warnings}
     writer.source_records = [{"path": Path(s["path"]).name, "sha256": s["sha256"]} for s in source_info]
     writer.finish()
+    if cfg.depth_gt and cfg.write_lidar and matched["lidar"]:
+        from thermalbench.groundtruth.depth import depth_sequence
+
+        depth = depth_sequence(root, progress=progress)
+        log.info("%s", depth.summary())
     _register(out, sequence)
     for w in warnings:
         log.warning("%s", w)
