@@ -103,42 +103,47 @@ def label_loops(frame_index: NDArray[np.int64], stamps_ns: NDArray[np.int64], po
     hd = np.asarray(headings)[key]
     pairs: list[dict[str, Any]] = []
     if len(key) > 1:
-        tree = cKDTree(xy)
-        for q, nbrs in enumerate(tree.query_ball_point(xy, cfg.radius_m)):
-            for m in sorted(nbrs):
-                if fi[q] - fi[m] < cfg.min_separation_frames or m >= q:
-                    continue
-                dh = float(np.degrees(abs(np.angle(np.exp(1j * (hd[q] - hd[m]))))))
-                if dh <= cfg.heading_tol_deg:
-                    direction = "same"
-                elif dh >= 180.0 - cfg.heading_tol_deg:
-                    direction = "opposite"
-                else:
-                    continue
-                pairs.append({"query": int(fi[q]), "match": int(fi[m]), "query_stamp_ns": int(stamps_ns[key[q]]),
-                              "match_stamp_ns": int(stamps_ns[key[m]]),
-                              "distance_m": round(float(np.linalg.norm(xy[q] - xy[m])), 4),
-                              "heading_diff_deg": round(dh, 3), "direction": direction, "_q": q})
+        ij = cKDTree(xy).query_pairs(cfg.radius_m, output_type="ndarray")  # i < j
+        m, q = ij[:, 0], ij[:, 1]
+        sep = fi[q] - fi[m] >= cfg.min_separation_frames
+        m, q = m[sep], q[sep]
+        dh = np.degrees(np.abs(np.angle(np.exp(1j * (hd[q] - hd[m])))))
+        same = dh <= cfg.heading_tol_deg
+        opp = dh >= 180.0 - cfg.heading_tol_deg
+        keep = same | opp
+        m, q, dh, same = m[keep], q[keep], dh[keep], same[keep]
+        dist = np.linalg.norm(xy[q] - xy[m], axis=1)
+        order = np.lexsort((fi[m], fi[q]))
+        pairs = [{"query": int(fi[q[k]]), "match": int(fi[m[k]]), "query_stamp_ns": int(stamps_ns[key[q[k]]]),
+                  "match_stamp_ns": int(stamps_ns[key[m[k]]]), "distance_m": round(float(dist[k]), 4),
+                  "heading_diff_deg": round(float(dh[k]), 3), "direction": "same" if same[k] else "opposite",
+                  "_q": int(q[k])} for k in order]
     # events: runs of query keyframes per direction, merged across short interruptions
-    events: list[LoopEvent] = []
+    runs: list[tuple[str, list[int]]] = []
     for direction in ("same", "opposite"):
         qs = sorted({p["_q"] for p in pairs if p["direction"] == direction})
-        runs: list[list[int]] = []
+        cur: list[int] = []
         for q in qs:
-            if runs and q - runs[-1][-1] <= cfg.event_gap_keyframes + 1:
-                runs[-1].append(q)
-            else:
-                runs.append([q])
-        for run in runs:
-            members = [p for p in pairs if p["direction"] == direction and run[0] <= p["_q"] <= run[-1]]
-            events.append(LoopEvent(-1, direction, int(fi[run[0]]), int(fi[run[-1]]), len(members),
-                                    min(p["distance_m"] for p in members)))
-    events.sort(key=lambda e: e.query_first)
-    events = [LoopEvent(i, e.direction, e.query_first, e.query_last, e.pairs, e.min_distance_m) for i, e in enumerate(events)]
+            if cur and q - cur[-1] > cfg.event_gap_keyframes + 1:
+                runs.append((direction, cur))
+                cur = []
+            cur.append(q)
+        if cur:
+            runs.append((direction, cur))
+    runs.sort(key=lambda r: r[1][0])
+    event_of: dict[tuple[str, int], int] = {}
+    for eid, (direction, run) in enumerate(runs):
+        for q in range(run[0], run[-1] + 1):
+            event_of[(direction, q)] = eid
+    n_pairs = [0] * len(runs)
+    min_d = [np.inf] * len(runs)
     for p in pairs:
-        q = p.pop("_q")
-        p["event_id"] = next(e.event_id for e in events if e.direction == p["direction"]
-                             and e.query_first <= fi[q] <= e.query_last)
+        eid = event_of[(p["direction"], p.pop("_q"))]
+        p["event_id"] = eid
+        n_pairs[eid] += 1
+        min_d[eid] = min(min_d[eid], p["distance_m"])
+    events = [LoopEvent(eid, direction, int(fi[run[0]]), int(fi[run[-1]]), n_pairs[eid], float(min_d[eid]))
+              for eid, (direction, run) in enumerate(runs)]
     pairs.sort(key=lambda p: (p["query"], p["match"]))
     return LoopLabels(pairs, events, len(key), cfg)
 
