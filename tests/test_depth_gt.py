@@ -148,3 +148,45 @@ def test_ingest_makes_depth_unless_disabled(drive, tmp_path):
                  str(tmp_path / "nd"), "--sequence", "s", "--no-depth"]) == 0
     assert not (tmp_path / "nd" / "s" / "depth").exists()
     assert verify(tmp_path / "nd").ok
+
+
+def test_empty_sweep_and_rgb_camera(drive):
+    src, ds = drive
+    seq = Dataset(ds).sequence("s")
+    truth = read_tum(src / "truth" / "poses.tum")
+    proj = DepthProjector(seq.calib, truth)
+    stamp = int(seq.frames["lidar_stamp_ns"][10])
+    empty = proj.sweep_to_world(np.zeros((0, 6), np.float32), stamp)
+    assert empty.points.shape == (0, 3) and empty.dropped_invalid == 0
+    single, acc, support = proj.project([empty.points], int(seq.stamps_ns[10]), 0)
+    assert not acc.any() and not single.any() and not support.any()
+    rgb = DepthProjector(seq.calib, truth, DepthConfig(camera="rgb"))
+    w = rgb.sweep_to_world(seq.lidar(10), stamp).points
+    _, acc_rgb, _ = rgb.project([w], int(seq.stamps_ns[10]), 0)
+    assert acc_rgb.shape == (seq.calib.rgb.height, seq.calib.rgb.width) and (acc_rgb > 0).sum() > 500
+
+
+def test_sweeps_without_per_point_time_turn_deskew_off_in_the_manifest(tmp_path):
+    """A LiDAR driver that publishes no per-point time: ingestion warns, depth-gt records deskew off."""
+    from rosbags.rosbag1 import Reader
+    from rosbags.rosbag1 import Writer as Ros1Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    src = tmp_path / "src"
+    res = synthesize(src, SynthConfig(duration_s=3.0, width=64, height=48, seed=4))
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    out = tmp_path / "notime.bag"
+    with Reader(res.recording) as rd, Ros1Writer(out) as w:
+        conns = {}
+        for c, t, raw in rd.messages():
+            msg = ts.deserialize_ros1(raw, c.msgtype)
+            if c.topic == "/rslidar_points":
+                msg.fields = [f for f in msg.fields if f.name != "timestamp"]
+            if c.topic not in conns:
+                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts)
+            w.write(conns[c.topic], t, ts.serialize_ros1(msg, c.msgtype))
+    r = ingest([out], src / "calib.yaml", tmp_path / "ds", "s")
+    assert any("no per-point time" in x for x in r.warnings)
+    m = json.loads((tmp_path / "ds" / "s" / "manifest.json").read_text())
+    assert m["config"]["ingest"]["lidar_per_point_time"] is False
+    assert m["config"]["depth"]["summary"]["deskewed"] is False
