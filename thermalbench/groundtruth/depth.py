@@ -102,7 +102,8 @@ class DepthProjector:
         p = p[ok]
         deskew = self.cfg.deskew and has_time
         if deskew:
-            t_ns = sweep_stamp_ns + np.rint(p[:, 5] * 2e4).astype(np.int64) * 50_000  # 50 us bins
+            # 0.5 ms bins: at 15 m/s a point moves at most 4 mm within half a bin
+            t_ns = sweep_stamp_ns + np.rint(p[:, 5] * 2e3).astype(np.int64) * 500_000
             uniq, inv = np.unique(t_ns, return_inverse=True)
         else:
             uniq, inv = np.array([sweep_stamp_ns], np.int64), np.zeros(len(p), np.int64)
