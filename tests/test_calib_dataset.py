@@ -56,7 +56,7 @@ def test_calib_errors_name_the_key(tmp_path, edit, match):
 
 
 def test_calib_unreadable_and_not_yaml(tmp_path):
-    with pytest.raises(CalibError, match="cannot read calibration"):
+    with pytest.raises(CalibError, match="nope.yaml: cannot read"):
         Calib.load(tmp_path / "nope.yaml")
     (tmp_path / "bad.yaml").write_text("a: [1, 2\n")
     with pytest.raises(CalibError, match="not valid YAML"):

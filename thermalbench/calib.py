@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from thermalbench.camera import CameraModel
 from thermalbench.errors import CalibError
-from thermalbench.fileio import atomic_write_text
+from thermalbench.fileio import atomic_write_text, read_yaml
 from thermalbench.geometry import is_rotation
 
 CALIB_FORMAT = "thermalbench-calib"
@@ -83,13 +83,7 @@ class Calib:
             CalibError: naming the file and the key that is missing or invalid.
         """
         path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise CalibError(f"{path}: cannot read calibration: {exc.strerror or exc}") from exc
-        except yaml.YAMLError as exc:
-            raise CalibError(f"{path}: not valid YAML: {exc}") from exc
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_yaml(path, CalibError), source=str(path))
 
     @classmethod
     def from_dict(cls, data: Any, source: str = "calib") -> Calib:

@@ -292,7 +292,8 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
     changed.append("frames.csv")
     res = DepthResult(done, no_pose, no_lidar, cfg.deskew and has_time, dropped,
                       float(valid_px[valid_px != missing].mean()) if done else 0.0, time.perf_counter() - t0)
-    update_manifest(seq.root, changed, "depth", {"config": asdict(cfg), "summary": asdict(res),
+    summary = {k: v for k, v in asdict(res).items() if k != "elapsed_s"}  # the manifest holds no timings
+    update_manifest(seq.root, changed, "depth", {"config": asdict(cfg), "summary": summary,
                                                  "poses": "override" if trajectory is not None else "poses.tum"})
     return res
 

@@ -11,7 +11,7 @@ from typing import Any
 import yaml
 
 from thermalbench.errors import ConfigError
-from thermalbench.fileio import atomic_write_text
+from thermalbench.fileio import atomic_write_text, read_yaml
 
 CONFIG_VERSION = 1
 
@@ -128,13 +128,7 @@ class IngestConfig:
         if path is None:
             return cls()
         p = Path(path)
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except OSError as exc:
-            raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
-        return cls.from_dict(data, source=str(p))
+        return cls.from_dict(read_yaml(p, ConfigError) or {}, source=str(p))
 
     def dump(self, path: str | os.PathLike[str] | None = None) -> str:
         text = "# thermalbench ingestion config (thermalbench dump-config); null = auto / default\n"

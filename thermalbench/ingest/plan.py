@@ -22,10 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from thermalbench.dataset import write_dataset_json
 from thermalbench.errors import ConfigError
+from thermalbench.fileio import read_yaml
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.pipeline import IngestResult, ingest
 
@@ -45,12 +44,7 @@ class PlanResult:
 
 def load_plan(path: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+    data = read_yaml(p, ConfigError)
     if not isinstance(data, dict) or not isinstance(data.get("drives"), list) or not data["drives"]:
         raise ConfigError(f"{p}: a plan needs a non-empty 'drives' list")
     base = p.parent

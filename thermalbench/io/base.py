@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import abc
 import heapq
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -60,24 +61,25 @@ class HeaderOnly:
         return self
 
 
-class RecordingReader:
+class RecordingReader(abc.ABC):
     """Base class: a recording is a set of topics with time-ordered messages."""
 
     paths: list[Path]
 
+    @abc.abstractmethod
     def topics(self) -> list[TopicInfo]:
-        raise NotImplementedError
+        """The topics present, with their message types and counts."""
 
+    @abc.abstractmethod
     def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
         """Messages of ``topics`` in record-time order.
 
         For the topics in ``header_only`` the message is a :class:`HeaderOnly` with the header stamp,
         read without deserialising the payload (readers that cannot do that deserialise fully).
         """
-        raise NotImplementedError
 
-    def close(self) -> None:
-        pass
+    def close(self) -> None:  # noqa: B027 - most readers hold nothing open
+        """Release open files (readers that hold none need not override it)."""
 
     def __enter__(self) -> RecordingReader:
         return self
