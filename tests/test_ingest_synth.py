@@ -57,11 +57,13 @@ def test_ground_truth_accuracy_and_stamps(ingested):
     err = np.linalg.norm(est.positions - truth.positions[j], axis=1)
     rmse = float(np.sqrt(np.mean(err**2)))
     horizontal = float(np.sqrt(np.mean(np.sum((est.positions - truth.positions[j])[:, :2] ** 2, 1))))
-    # measured 2026-12-13: 3D 0.031 m, horizontal 0.024 m on the 40 s drive; the 3D floor is the
-    # car's unobservable roll and pitch (+-0.4 deg) times the 2.3 m camera-antenna lever arm
-    assert horizontal < 0.03, (rmse, horizontal)
-    assert rmse < 0.04, (rmse, horizontal)
-    assert err.max() < 0.15
+    # measured 2026-12-13 on a 40 s drive: 3D 0.023 m, horizontal 0.016 m with the receiver's attitude
+    assert rmse <= 0.03, (rmse, horizontal)
+    assert horizontal <= 0.025, (rmse, horizontal)
+    assert err.max() < 0.10
+    R = np.einsum("nji,njk->nik", truth.poses[j, :3, :3], est.poses[:, :3, :3])
+    ang = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert np.median(ang) < 0.2
 
 
 def test_every_dropped_duplicated_and_frozen_frame_is_flagged(ingested):
@@ -100,7 +102,7 @@ def test_degraded_and_outage_stretches_are_masked(ingested):
     rtk = (t > 2) & (t < s["gnss_degraded_s"][0] - 1)
     assert seq.frames["pose_valid"][rtk].all()
     assert (seq.frames["gnss_status"][seq.frames["pose_valid"]] == 2).all()
-    assert seq.frames["orientation_derived"][seq.frames["pose_valid"]].all()
+    assert not seq.frames["orientation_derived"][seq.frames["pose_valid"]].any()  # from the attitude topic
 
 
 def test_association_and_files(ingested):
@@ -121,6 +123,22 @@ def test_association_and_files(ingested):
     assert m.data["sources"][0]["sha256"] and m.enu_origin is not None
     assert m.config["ingest"]["topics"]["thermal"] == "/magnity/image_raw"
     assert verify(out).ok
+
+
+def test_without_attitude_the_orientation_is_derived_from_the_track(tmp_path):
+    src = tmp_path / "src"
+    res = synthesize(src, SynthConfig(duration_s=16.0, width=64, height=48, seed=11, attitude=False))
+    r = ingest([res.recording], src / "calib.yaml", tmp_path / "ds", "s", _config_for(src))
+    assert r.topics["attitude"] is None
+    seq = Dataset(tmp_path / "ds").sequence("s")
+    assert seq.frames["orientation_derived"][seq.frames["pose_valid"]].all()
+    truth = read_tum(src / "truth" / "poses.tum")
+    est = seq.poses()
+    j = np.searchsorted(truth.stamps_ns, est.stamps_ns - 500_000)
+    err = np.linalg.norm(est.positions - truth.positions[j], axis=1)
+    # measured 2026-12-13 on a 40 s drive: 3D 0.031 m: the car's roll and pitch (+-0.4 deg) are not
+    # observable from positions, and the camera sits 2.3 m from the antenna
+    assert np.sqrt(np.mean(err**2)) < 0.045
 
 
 def test_gps_time_offset_is_applied(tmp_path):

@@ -12,7 +12,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from thermalbench.synth import SynthConfig, synthesize
-from thermalbench.synth.config import TOPIC_GNSS, TOPIC_LIDAR, TOPIC_RGB, TOPIC_THERMAL
+from thermalbench.synth.config import TOPIC_ATTITUDE, TOPIC_GNSS, TOPIC_LIDAR, TOPIC_RGB, TOPIC_THERMAL
 
 from .conftest import SMALL
 
@@ -21,6 +21,7 @@ TYPES = {
     TOPIC_RGB: "sensor_msgs/msg/Image",
     TOPIC_LIDAR: "sensor_msgs/msg/PointCloud2",
     TOPIC_GNSS: "sensor_msgs/msg/NavSatFix",
+    TOPIC_ATTITUDE: "sensor_msgs/msg/Imu",
 }
 
 
@@ -85,6 +86,10 @@ def test_readback_counts_rates_layout(small_drives, fmt):
     assert statuses == {-1, 0, 2}  # RTK, degraded, and no-fix during the outage
     cov = {m.position_covariance_type for _, m in msgs[TOPIC_GNSS]}
     assert cov == {0, 2}
+    att = msgs[TOPIC_ATTITUDE][0][1]
+    assert att.orientation_covariance[0] > 0 and att.angular_velocity_covariance[0] == -1  # orientation only
+    q = np.array([att.orientation.x, att.orientation.y, att.orientation.z, att.orientation.w])
+    assert abs(np.linalg.norm(q) - 1) < 1e-9
 
 
 def test_bare_mcap_reads_with_mcap_library(small_drives):

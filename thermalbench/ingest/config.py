@@ -24,6 +24,7 @@ class TopicsConfig:
     rgb: str | None = None
     lidar: str | None = None
     gnss: str | None = None
+    attitude: str | None = None  # sensor_msgs/Imu with an orientation (vehicle frame in ENU), optional
 
 
 @dataclass(frozen=True)

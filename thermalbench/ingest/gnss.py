@@ -25,9 +25,9 @@ from numpy.typing import NDArray
 from thermalbench.calib import Calib
 from thermalbench.errors import ThermalBenchError
 from thermalbench.geodesy import EnuOrigin, geodetic_to_enu
-from thermalbench.geometry import invert, make_transform, rot_y, rot_z
+from thermalbench.geometry import Trajectory, interpolate_poses, invert, make_transform, quat_to_rot, rot_y, rot_z
 from thermalbench.ingest.config import GnssConfig
-from thermalbench.io.decode import Fix
+from thermalbench.io.decode import Attitude, Fix
 
 
 class GroundTruthError(ThermalBenchError):
@@ -67,8 +67,12 @@ def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str
 
 
 def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, cfg: GnssConfig,
-                 gnss_offset_ns: int) -> GroundTruth:
+                 gnss_offset_ns: int, attitudes: list[Attitude] | None = None) -> GroundTruth:
     """Poses ``T_world_thermal`` at ``stamps_ns`` from ``fixes`` (header stamps; the offset is added).
+
+    With ``attitudes`` (the receiver's vehicle-frame orientation in ENU, on the GNSS clock) the
+    orientation is interpolated from them (slerp, no extrapolation, no gap over ``max_gap_s``) instead
+    of being derived from the track; frames without an attitude fall back to the derived one.
 
     Raises:
         GroundTruthError: when no fix passes the gate.
@@ -93,6 +97,15 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
                     for f in good])
     status = np.array([f.status for f in good], np.int64)
 
+    att_traj = None
+    if attitudes:
+        a_t = np.array([a.stamp_ns + gnss_offset_ns for a in attitudes], np.int64)
+        order = np.argsort(a_t, kind="stable")
+        a_t = a_t[order]
+        keep_a = np.concatenate([[True], np.diff(a_t) > 0])
+        R_a = quat_to_rot(np.array([attitudes[i].q_xyzw for i in order]))[keep_a]
+        att_traj = Trajectory(a_t[keep_a], make_transform(R_a, np.zeros((len(R_a), 3))))
+        R_att, att_ok = interpolate_poses(att_traj, np.asarray(stamps_ns, np.int64), int(cfg.max_gap_s * 1e9))
     T_body_thermal = calib.T_body_thermal
     t_body_gnss = (T_body_thermal @ calib.T_thermal_gnss)[:3, 3]
     poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
@@ -141,10 +154,14 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
             continue  # no heading yet: standing still at the start
         yaw_prev, pitch_prev = yaw, pitch
         R_wb = rot_z(yaw) @ rot_y(pitch)
+        from_track = True
+        if att_traj is not None and att_ok[i]:
+            R_wb = R_att[i, :3, :3]
+            from_track = False
         T_wb = make_transform(R_wb, p - R_wb @ t_body_gnss)
         poses[i] = T_wb @ T_body_thermal
         valid[i] = True
-        derived[i] = True
+        derived[i] = from_track
         out_status[i] = int(status[sel].min())  # the worst fix the position rests on
         s = std[sel]
         out_std[i] = float(np.nanmax(s)) if np.isfinite(s).any() else np.nan

@@ -39,7 +39,17 @@ from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
 from thermalbench.ingest.gnss import ground_truth
 from thermalbench.io import RecordingReader, open_recording
-from thermalbench.io.decode import CLOUD, FIX_TYPES, IMAGE_TYPES, decode_cloud, decode_fix, decode_image
+from thermalbench.io.decode import (
+    CLOUD,
+    FIX_TYPES,
+    IMAGE_TYPES,
+    IMU,
+    decode_attitude,
+    decode_cloud,
+    decode_fix,
+    decode_image,
+    has_orientation,
+)
 
 log = logging.getLogger(__name__)
 PLAN_FILE = ".ingest-plan.json"
@@ -90,7 +100,7 @@ def resolve_topics(reader: RecordingReader, cfg: IngestConfig) -> dict[str, str 
     infos = {t.name: t for t in reader.topics()}
     present = reader.describe()
     chosen: dict[str, str | None] = {}
-    wanted = {"thermal": IMAGE_TYPES, "rgb": IMAGE_TYPES, "lidar": (CLOUD,), "gnss": FIX_TYPES}
+    wanted = {"thermal": IMAGE_TYPES, "rgb": IMAGE_TYPES, "lidar": (CLOUD,), "gnss": FIX_TYPES, "attitude": (IMU,)}
     for sensor, types in wanted.items():
         name = getattr(cfg.topics, sensor)
         if name is not None:
@@ -111,10 +121,12 @@ def resolve_topics(reader: RecordingReader, cfg: IngestConfig) -> dict[str, str 
                 raise RecordingError(f"ambiguous {sensor} topic: {', '.join(cands)}; set topics.{sensor} in the "
                                      f"config; present: {present}")
             chosen[sensor] = cands[0] if cands else None
-    for sensor in ("lidar", "gnss"):
+    for sensor in ("lidar", "gnss", "attitude"):
         if sensor in chosen:
             continue
         cands = [t.name for t in infos.values() if t.msgtype in wanted[sensor]]
+        if sensor == "attitude":  # only Imu topics that carry an orientation
+            cands = [c for c in cands if _carries_orientation(reader, c)]
         if len(cands) > 1:
             raise RecordingError(f"ambiguous {sensor} topic: {', '.join(cands)}; set topics.{sensor} in the config; "
                                  f"present: {present}")
@@ -123,7 +135,13 @@ def resolve_topics(reader: RecordingReader, cfg: IngestConfig) -> dict[str, str 
         raise RecordingError(f"no thermal image topic (single-channel Image, CompressedImage or frames); present: {present}")
     if not chosen.get("gnss"):
         raise RecordingError(f"no GNSS topic (NavSatFix or GPX), so no ground truth; present: {present}")
-    return {k: chosen.get(k) for k in ("thermal", "rgb", "lidar", "gnss")}
+    return {k: chosen.get(k) for k in ("thermal", "rgb", "lidar", "gnss", "attitude")}
+
+
+def _carries_orientation(reader: RecordingReader, topic: str) -> bool:
+    for m in reader.messages([topic]):
+        return has_orientation(m.msg)
+    return False
 
 
 def _image_kind(reader: RecordingReader, topic: str) -> str:
@@ -147,6 +165,7 @@ class _Scan:
     lidar_has_time: bool = True
     fixes: list[Any] = field(default_factory=list)
     fix_record: list[int] = field(default_factory=list)
+    attitudes: list[Any] = field(default_factory=list)
     shape: tuple[int, int] | None = None
     hist: Histogram = field(default_factory=Histogram)
 
@@ -206,6 +225,8 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
         elif sensor == "lidar":
             sc.lidar_stamp.append(_header_or_record(m, cfg))
             sc.lidar_record.append(m.record_ns)
+        elif sensor == "attitude":
+            sc.attitudes.append(decode_attitude(m))
         else:
             sc.fixes.append(decode_fix(m))
             sc.fix_record.append(m.record_ns)
@@ -353,7 +374,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
             lidar_idx = _nearest(stamps, ref, cfg.time.lidar_tolerance_ms * 1e6)
             if not sc.lidar_has_time:
                 warnings.append(f"{topics['lidar']}: sweeps carry no per-point time (deskew will be off)")
-        gt = ground_truth(sc.fixes, stamps, calib, cfg.gnss, off["gnss"])
+        gt = ground_truth(sc.fixes, stamps, calib, cfg.gnss, off["gnss"], sc.attitudes or None)
         table = FrameTable.from_records({
             "index": i, "thermal_stamp_ns": int(stamps[i]),
             "rgb_stamp_ns": int(rgb_st[rgb_idx[i]]) if rgb_idx[i] >= 0 else None,
@@ -385,7 +406,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         counters = {"thermal": 0, "rgb": 0, "lidar": 0}
         bar = _bar(progress, "write", n)
         try:
-            by_topic = {v: k for k, v in topics.items() if v and k != "gnss"}
+            by_topic = {v: k for k, v in topics.items() if v and k not in ("gnss", "attitude")}
             for m in reader.messages(list(by_topic)):
                 sensor = by_topic[m.topic]
                 k = counters[sensor]

@@ -22,6 +22,7 @@ IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 CLOUD = "sensor_msgs/msg/PointCloud2"
 FIX = "sensor_msgs/msg/NavSatFix"
+IMU = "sensor_msgs/msg/Imu"
 IMAGE_TYPES = (IMAGE, COMPRESSED, FRAME_MSGTYPE)
 FIX_TYPES = (FIX, GPX_MSGTYPE)
 
@@ -195,3 +196,33 @@ def decode_fix(m: RawMessage) -> Fix:
     cov = np.asarray(msg.position_covariance, dtype=np.float64).reshape(9)
     return Fix(header_ns(msg), int(msg.status.status), float(msg.latitude), float(msg.longitude),
                float(msg.altitude), cov, int(msg.position_covariance_type))
+
+
+@dataclass(frozen=True)
+class Attitude:
+    """An orientation measurement: header stamp, quaternion ``(x, y, z, w)`` of the vehicle frame in
+    ENU, and its 1-sigma (rad) roll, pitch, yaw from the covariance (NaN if unknown)."""
+
+    stamp_ns: int
+    q_xyzw: NDArray[np.float64]
+    std_rad: NDArray[np.float64]
+
+
+def has_orientation(msg: Any) -> bool:
+    """REP 145: ``orientation_covariance[0] == -1`` means the message carries no orientation."""
+    return float(np.asarray(msg.orientation_covariance, np.float64).reshape(9)[0]) != -1.0
+
+
+def decode_attitude(m: RawMessage) -> Attitude:
+    if m.msgtype != IMU:
+        raise RecordingError(f"{m.topic}: {m.msgtype} is not sensor_msgs/Imu")
+    msg = m.msg
+    if not has_orientation(msg):
+        raise RecordingError(f"{m.topic}: the Imu messages carry no orientation (covariance[0] = -1)")
+    o = msg.orientation
+    q = np.array([o.x, o.y, o.z, o.w], np.float64)
+    if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 0.5:
+        raise RecordingError(f"{m.topic}: invalid orientation quaternion {q.tolist()}")
+    cov = np.asarray(msg.orientation_covariance, np.float64).reshape(3, 3)
+    std = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(3, np.nan)
+    return Attitude(header_ns(msg), q / np.linalg.norm(q), std)

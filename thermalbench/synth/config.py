@@ -16,8 +16,10 @@ TOPIC_THERMAL = "/magnity/image_raw"
 TOPIC_RGB = "/camera/color/image_raw"
 TOPIC_LIDAR = "/rslidar_points"
 TOPIC_GNSS = "/gnss/fix"
+TOPIC_ATTITUDE = "/gnss/attitude"  # dual-antenna attitude, sensor_msgs/Imu with orientation only
 
-FRAME_IDS = {"thermal": "magnity", "rgb": "camera_color_optical_frame", "lidar": "rslidar", "gnss": "gnss"}
+FRAME_IDS = {"thermal": "magnity", "rgb": "camera_color_optical_frame", "lidar": "rslidar", "gnss": "gnss",
+             "attitude": "base_link"}
 
 # UTC start of the drive: 2023-05-14 12:00 (day) and 21:30 (night) China Standard Time.
 START_NS = {"day": 1_684_036_800_000_000_000, "night": 1_684_071_000_000_000_000}
@@ -66,6 +68,8 @@ class SynthConfig:
     # gnss
     gnss_rtk_noise_m: float = 0.02
     gnss_degraded_noise_m: float = 1.0
+    attitude: bool = True  # publish the receiver's dual-antenna attitude (vehicle frame in ENU)
+    attitude_noise_deg: tuple[float, float] = (0.03, 0.1)  # roll/pitch, yaw (1 sigma)
     # truth
     truth_depth_every: int = 10
     revisit_radius_m: float = 10.0

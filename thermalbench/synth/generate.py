@@ -21,9 +21,17 @@ from thermalbench import __version__
 from thermalbench.errors import SynthError
 from thermalbench.fileio import atomic_write_json
 from thermalbench.geodesy import EnuOrigin, enu_to_geodetic
-from thermalbench.geometry import write_tum
-from thermalbench.synth.config import FRAME_IDS, TOPIC_GNSS, TOPIC_LIDAR, TOPIC_RGB, TOPIC_THERMAL, SynthConfig
-from thermalbench.synth.recorder import MSGTYPE_CLOUD, MSGTYPE_FIX, MSGTYPE_IMAGE, Recorder, recording_path
+from thermalbench.geometry import rot_to_quat, rot_x, rot_y, rot_z, write_tum
+from thermalbench.synth.config import (
+    FRAME_IDS,
+    TOPIC_ATTITUDE,
+    TOPIC_GNSS,
+    TOPIC_LIDAR,
+    TOPIC_RGB,
+    TOPIC_THERMAL,
+    SynthConfig,
+)
+from thermalbench.synth.recorder import MSGTYPE_CLOUD, MSGTYPE_FIX, MSGTYPE_IMAGE, MSGTYPE_IMU, Recorder, recording_path
 from thermalbench.synth.render import Renderer, World
 from thermalbench.synth.route import Route
 from thermalbench.synth.truth import RevisitEvent, revisit_events
@@ -141,6 +149,8 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
         for topic, msgtype in ((TOPIC_THERMAL, MSGTYPE_IMAGE), (TOPIC_RGB, MSGTYPE_IMAGE),
                                (TOPIC_LIDAR, MSGTYPE_CLOUD), (TOPIC_GNSS, MSGTYPE_FIX)):
             rec.add_topic(topic, msgtype)
+        if cfg.attitude:
+            rec.add_topic(TOPIC_ATTITUDE, MSGTYPE_IMU)
 
         # ---------------------------------------------------------- thermal
         t_period = (1.0 / cfg.thermal_rate_hz) * (1.0 + cfg.thermal_period_ppm * 1e-6)
@@ -240,6 +250,24 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
                     continue
                 yield (record, 3, TOPIC_GNSS, rec.navsatfix(TOPIC_GNSS, header, FRAME_IDS["gnss"], e.status, lla, e.std))
 
+        # --------------------------------------------------------- attitude
+        att_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(9)[8])
+        att_std = np.radians([cfg.attitude_noise_deg[0], cfg.attitude_noise_deg[0], cfg.attitude_noise_deg[1]])
+        att_R = route.body_poses(np.array([e.t for e in epochs]))[:, :3, :3] if epochs else np.zeros((0, 3, 3))
+        att_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["gnss"], 0.0, GNSS_LATENCY_MS + 1.0, clock_rng)
+
+        def attitude_stream() -> Iterator[tuple[int, int, str, Any]]:
+            if not cfg.attitude:
+                return
+            for e, R in zip(epochs, att_R):
+                _, header, record = att_clock.stamps(e.t)
+                if e.status < 0:  # the receiver lost its fix: no attitude either
+                    continue
+                n = att_rng.standard_normal(3) * att_std
+                Rn = R @ rot_z(n[2]) @ rot_y(n[1]) @ rot_x(n[0])
+                yield (record, 4, TOPIC_ATTITUDE, rec.attitude(TOPIC_ATTITUDE, header, FRAME_IDS["attitude"],
+                                                               rot_to_quat(Rn), att_std))
+
         total = int(t_caps.size * (1 - cfg.thermal_drop_prob) + r_caps.size + l_starts.size + len(epochs))
         bar = None
         if progress:
@@ -247,7 +275,7 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
 
             bar = tqdm(total=total, unit="msg", desc="synth", leave=False, disable=None)  # off when not a tty
         for record, _, topic, msg in heapq.merge(thermal_stream(), rgb_stream(), lidar_stream(), gnss_stream(),
-                                                 key=lambda item: (item[0], item[1])):
+                                                 attitude_stream(), key=lambda item: (item[0], item[1])):
             c0 = time.perf_counter()
             rec.write(topic, record, msg)
             cost["write"] += time.perf_counter() - c0
@@ -308,7 +336,7 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
         raise
     size = sum(p.stat().st_size for p in ([final] if final.is_file() else final.rglob("*")) if p.is_file())
     topics = [TopicSummary(t, rec.connections[t].msgtype, rec.counts[t], _rate(rec.counts[t], cfg.duration_s))
-              for t in (TOPIC_THERMAL, TOPIC_RGB, TOPIC_LIDAR, TOPIC_GNSS)]
+              for t in (TOPIC_THERMAL, TOPIC_RGB, TOPIC_LIDAR, TOPIC_GNSS, TOPIC_ATTITUDE) if t in rec.connections]
     result = SynthResult(out, final, cfg.format, cfg.duration_s, topics, size, time.perf_counter() - t_begin,
                          cost, revisits, int(sum(r["truth_depth"] for r in thermal_rows)), settings)
     log.info("%s", result.summary())

@@ -20,6 +20,7 @@ from rosbags.typesys import Stores, get_typestore
 MSGTYPE_IMAGE = "sensor_msgs/msg/Image"
 MSGTYPE_CLOUD = "sensor_msgs/msg/PointCloud2"
 MSGTYPE_FIX = "sensor_msgs/msg/NavSatFix"
+MSGTYPE_IMU = "sensor_msgs/msg/Imu"
 
 
 def recording_path(out: Path, fmt: str) -> Path:
@@ -57,6 +58,7 @@ class Recorder:
         self.Header, self.Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
         self.Image, self.Cloud, self.Field = T[MSGTYPE_IMAGE], T[MSGTYPE_CLOUD], T["sensor_msgs/msg/PointField"]
         self.Fix, self.FixStatus = T[MSGTYPE_FIX], T["sensor_msgs/msg/NavSatStatus"]
+        self.Imu, self.Quat, self.Vec3 = T[MSGTYPE_IMU], T["geometry_msgs/msg/Quaternion"], T["geometry_msgs/msg/Vector3"]
 
     def _cleanup_tmp(self) -> None:
         if self.tmp.is_dir():
@@ -107,6 +109,17 @@ class Recorder:
                         status=self.FixStatus(status=int(status), service=3),
                         latitude=float(lla[0]), longitude=float(lla[1]), altitude=float(lla[2]),
                         position_covariance=cov, position_covariance_type=cov_type)
+
+    def attitude(self, topic: str, stamp_ns: int, frame_id: str, q_xyzw: NDArray[np.float64],
+                 std_rad: NDArray[np.float64]) -> Any:
+        """An Imu message carrying only an orientation (REP 145: covariance[0] = -1 marks the rest absent)."""
+        absent = np.zeros(9)
+        absent[0] = -1.0
+        return self.Imu(header=self.header(topic, stamp_ns, frame_id),
+                        orientation=self.Quat(x=float(q_xyzw[0]), y=float(q_xyzw[1]), z=float(q_xyzw[2]), w=float(q_xyzw[3])),
+                        orientation_covariance=np.diag(np.asarray(std_rad, np.float64) ** 2).reshape(-1),
+                        angular_velocity=self.Vec3(x=0.0, y=0.0, z=0.0), angular_velocity_covariance=absent.copy(),
+                        linear_acceleration=self.Vec3(x=0.0, y=0.0, z=0.0), linear_acceleration_covariance=absent.copy())
 
     def write(self, topic: str, record_ns: int, msg: Any) -> int:
         """Serialise and write ``msg`` with bag time ``record_ns``; returns its size in bytes."""
