@@ -6,9 +6,9 @@
    and ``hi`` are the ``low_percentile`` / ``high_percentile`` of the whole sequence's histogram
    (never per frame, so a hot object entering the view does not make the rest jump);
 2. *a linear transform that limits brightness to bounds*: ``y = out_low + (out_high - out_low) x``;
-3. *a Gaussian split*: background ``B = G(sigma_px) * y``, detail ``D = y - B``; the background is
-   smoothed further (``G(background_sigma_px)``) and the detail enhanced:
-   ``out = background_gain * B' + detail_gain * D``, clipped to [0, 255].
+3. *a Gaussian split*: the smoothed background ``B = G(background_sigma_px) * G(sigma_px) * y`` (one
+   Gaussian of the combined sigma, computed at a quarter of the resolution), the detail ``D = y - B``
+   enhanced: ``out = background_gain * B + detail_gain * D``, clipped to [0, 255].
 
 ``fixed``: the same steps with ``lo, hi`` = a fixed counts ``window`` for every sequence.
 """
@@ -67,11 +67,16 @@ class Enhancer:
         c = self.cfg
         x = np.clip((raw.astype(np.float32) - self.lo) / float(self.hi - self.lo), 0.0, 1.0)
         y = c.out_low + (c.out_high - c.out_low) * x
-        background = cv2.GaussianBlur(y, (0, 0), c.sigma_px, borderType=cv2.BORDER_REFLECT)
-        detail = y - background
-        if c.background_sigma_px > 0:
-            background = cv2.GaussianBlur(background, (0, 0), c.background_sigma_px, borderType=cv2.BORDER_REFLECT)
-        out = c.background_gain * background + c.detail_gain * detail
+        # the smoothed background, G(sigma) then G(background_sigma) = G(sqrt(sigma^2 + background_sigma^2)),
+        # computed at a quarter of the resolution (it holds no detail finer than sigma) and resized back
+        sigma = float(np.hypot(c.sigma_px, c.background_sigma_px))
+        h, w = y.shape
+        f = 4 if sigma >= 4 and min(h, w) >= 32 else 1
+        small = cv2.resize(y, (w // f, h // f), interpolation=cv2.INTER_AREA) if f > 1 else y
+        background = cv2.GaussianBlur(small, (0, 0), sigma / f, borderType=cv2.BORDER_REFLECT)
+        if f > 1:
+            background = cv2.resize(background, (w, h), interpolation=cv2.INTER_LINEAR)
+        out = c.background_gain * background + c.detail_gain * (y - background)
         return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
     def to_dict(self) -> dict[str, object]:
