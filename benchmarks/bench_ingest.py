@@ -82,7 +82,7 @@ def main() -> None:
         out = work / f"ds_j{jobs}"
         shutil.rmtree(out, ignore_errors=True)
         t, rss = child([py, "-m", "thermalbench", "-q", "ingest", str(bag), "--calib", str(src / "calib.yaml"),
-                        "--out", str(out), "--sequence", "s", "--jobs", str(jobs)])
+                        "--out", str(out), "--sequence", "s", "--jobs", str(jobs), "--no-depth"])
         rows.append((jobs, t, rss))
         shutil.rmtree(out, ignore_errors=True)
     n = args.frames
