@@ -130,3 +130,41 @@ def project_into(pts, R, t, fx, fy, cx, cy, dist, width, height, src, depth, own
             owner[row, col] = src
         if src == ref and (single[row, col] == 0 or zf < single[row, col]):
             single[row, col] = zf
+
+
+@njit(cache=True)
+def sweep_bins(p, min_r, max_r, t_bin_s):  # pragma: no cover
+    """Validity (finite, range within [min_r, max_r]) and the time bin of each point ``(N, 6)``."""
+    n = p.shape[0]
+    ok = np.zeros(n, np.bool_)
+    bins = np.zeros(n, np.int64)
+    for k in range(n):
+        x, y, z = p[k, 0], p[k, 1], p[k, 2]
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+            continue
+        r2 = x * x + y * y + z * z
+        if r2 < min_r * min_r or r2 > max_r * max_r:
+            continue
+        ok[k] = True
+        bins[k] = int(np.floor(p[k, 5] / t_bin_s + 0.5))
+    return ok, bins
+
+
+@njit(cache=True)
+def transform_binned(p, idx, T, keep):  # pragma: no cover
+    """World points of the kept points: ``T[idx[k]] @ p[k, :3]`` (``T`` is ``(B, 4, 4)``)."""
+    n = 0
+    for k in range(p.shape[0]):
+        if keep[k]:
+            n += 1
+    out = np.empty((n, 3))
+    j = 0
+    for k in range(p.shape[0]):
+        if not keep[k]:
+            continue
+        M = T[idx[k]]
+        x, y, z = p[k, 0], p[k, 1], p[k, 2]
+        for r in range(3):
+            out[j, r] = M[r, 0] * x + M[r, 1] * y + M[r, 2] * z + M[r, 3]
+        j += 1
+    return out

@@ -95,25 +95,18 @@ class DepthProjector:
 
     def sweep_to_world(self, points: NDArray[np.float32], sweep_stamp_ns: int, has_time: bool = True) -> SweepWorld:
         """``points (N, 6)`` [x y z intensity ring t] in the LiDAR frame to world points."""
-        p = np.asarray(points, np.float64)
-        r = np.linalg.norm(p[:, :3], axis=1)
-        ok = np.isfinite(p[:, :3]).all(1) & (r >= self.cfg.min_range_m) & (r <= self.cfg.max_range_m)
-        dropped = int((~ok).sum())
-        p = p[ok]
+        p = np.ascontiguousarray(points, np.float64)
         deskew = self.cfg.deskew and has_time
-        if deskew:
-            # 0.5 ms bins: at 15 m/s a point moves at most 4 mm within half a bin
-            t_ns = sweep_stamp_ns + np.rint(p[:, 5] * 2e3).astype(np.int64) * 500_000
-            uniq, inv = np.unique(t_ns, return_inverse=True)
-        else:
-            uniq, inv = np.array([sweep_stamp_ns], np.int64), np.zeros(len(p), np.int64)
-        T_wt, valid = interpolate_poses(self.traj, uniq, int(self.cfg.max_pose_gap_s * 1e9))
-        T_wl = T_wt @ self.calib.T_thermal_lidar
-        keep = valid[inv]
-        dropped += int((~keep).sum())
-        p, inv = p[keep], inv[keep]
-        R = T_wl[inv, :3, :3]
-        world = np.einsum("nij,nj->ni", R, p[:, :3]) + T_wl[inv, :3, 3]
+        # 0.5 ms bins: at 15 m/s a point moves at most 4 mm within half a bin
+        ok, bins = K.sweep_bins(p, self.cfg.min_range_m, self.cfg.max_range_m, 5e-4)
+        if not deskew:
+            bins[:] = 0
+        uniq, inv = np.unique(bins, return_inverse=True)
+        T_wt, valid = interpolate_poses(self.traj, sweep_stamp_ns + uniq * 500_000, int(self.cfg.max_pose_gap_s * 1e9))
+        T_wl = np.ascontiguousarray(T_wt @ self.calib.T_thermal_lidar)
+        keep = ok & valid[inv]
+        dropped = int(len(p) - keep.sum())
+        world = K.transform_binned(p, inv.astype(np.int64), T_wl, keep)
         return SweepWorld(world, dropped, deskew)
 
     def project(self, sweeps: list[NDArray[np.float64]], stamp_ns: int, reference: int | None
