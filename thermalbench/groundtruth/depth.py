@@ -196,11 +196,14 @@ def _write_png(path: Path, img: NDArray[Any]) -> None:
 
 
 def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, trajectory: Trajectory | None = None,
-                   progress: bool = False) -> DepthResult:
+                   progress: bool = False, *, has_time: bool | None = None, update_manifest_after: bool = True
+                   ) -> DepthResult:
     """``thermalbench depth-gt``: write ``depth_raw/``, ``depth/`` and ``depth_support/`` of a sequence,
     ``depth_valid_px`` in ``frames.csv``, and the config and summary in the manifest.
 
     ``trajectory`` overrides the sequence's ``poses.tum`` (e.g. the synthetic truth, for evaluation).
+    ``has_time`` (whether the sweeps carry per-point time) is read from the manifest unless given;
+    ingestion passes it and ``update_manifest_after=False``, and writes the manifest itself, last.
     """
     import time
     from concurrent.futures import Future, ThreadPoolExecutor
@@ -213,8 +216,8 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
     seq = Sequence(Path(seq_root))
     traj = trajectory if trajectory is not None else seq.poses()
     proj = DepthProjector(seq.calib, traj, cfg)
-    manifest = seq.manifest
-    has_time = bool(manifest.config.get("ingest", {}).get("lidar_per_point_time", True))
+    if has_time is None:
+        has_time = bool(seq.manifest.config.get("ingest", {}).get("lidar_per_point_time", True))
     lid = seq.frames["lidar_stamp_ns"]
     missing = np.iinfo(np.int64).min
     valid_pose = seq.frames["pose_valid"] if trajectory is None else np.ones(len(seq), bool)
@@ -285,10 +288,15 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
     changed.append("frames.csv")
     res = DepthResult(done, no_pose, no_lidar, cfg.deskew and has_time, dropped,
                       float(valid_px[valid_px != missing].mean()) if done else 0.0, time.perf_counter() - t0)
-    summary = {k: v for k, v in asdict(res).items() if k != "elapsed_s"}  # the manifest holds no timings
-    update_manifest(seq.root, changed, "depth", {"config": asdict(cfg), "summary": summary,
-                                                 "poses": "override" if trajectory is not None else "poses.tum"})
+    if update_manifest_after:
+        update_manifest(seq.root, changed, "depth", depth_record(cfg, res, trajectory is not None))
     return res
+
+
+def depth_record(cfg: DepthConfig, res: DepthResult, override: bool = False) -> dict[str, Any]:
+    """What the manifest records of a depth-gt run (no timings, so reruns give the same bytes)."""
+    summary = {k: v for k, v in asdict(res).items() if k != "elapsed_s"}
+    return {"config": asdict(cfg), "summary": summary, "poses": "override" if override else "poses.tum"}
 
 
 __all__ = ["DepthConfig", "DepthProjector", "DepthResult", "SweepWorld", "compare_depth", "config_variant",

@@ -459,12 +459,13 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                                "enhancement": enhancer.to_dict(), "header_minus_record_ms": hr,
                                "lidar_per_point_time": sc.lidar_has_time, "warnings": warnings}
     writer.source_records = [{"path": Path(s["path"]).name, "sha256": s["sha256"]} for s in source_info]
-    writer.finish()
     if cfg.depth_gt and cfg.write_lidar and matched["lidar"]:
-        from thermalbench.groundtruth.depth import depth_sequence
+        from thermalbench.groundtruth.depth import DepthConfig, depth_record, depth_sequence
 
-        depth = depth_sequence(root, progress=progress)
+        depth = depth_sequence(root, progress=progress, has_time=sc.lidar_has_time, update_manifest_after=False)
+        writer.config["depth"] = depth_record(DepthConfig(), depth)
         log.info("%s", depth.summary())
+    writer.finish()  # the manifest, last: a killed run never leaves a sequence that looks complete
     _register(out, sequence)
     for w in warnings:
         log.warning("%s", w)
