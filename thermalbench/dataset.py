@@ -352,6 +352,42 @@ def write_dataset_json(root: Path, sequences: list[str], split: dict[str, list[s
     })
 
 
+def depth_to_png16(depth_m: NDArray[np.floating]) -> NDArray[np.uint16]:
+    """Depth in metres to the KITTI PNG convention: ``round(metres x 256)``, 0 where invalid or beyond 255.996 m."""
+    d = np.asarray(depth_m, dtype=np.float64)
+    ok = np.isfinite(d) & (d > 0) & (d < 65535 / DEPTH_SCALE)
+    return np.where(ok, np.rint(np.where(ok, d, 0) * DEPTH_SCALE), 0).astype(np.uint16)
+
+
+def write_png(path: Path, img: NDArray[Any]) -> None:
+    """Encode ``img`` as PNG (16-bit kept) and write it atomically."""
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise DatasetError(f"{path}: PNG encoding failed")
+    atomic_write_bytes(Path(path), buf.tobytes())
+
+
+def write_thermal(root: Path, index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint8]) -> None:
+    """``thermal/raw/<index>.png`` (uint16) and ``thermal/enhanced/<index>.png`` (uint8) of a sequence."""
+    if raw.dtype != np.uint16 or enhanced.dtype != np.uint8:
+        raise DatasetError(f"frame {index}: raw must be uint16 and enhanced uint8")
+    write_png(Path(root) / f"thermal/raw/{index:06d}.png", raw)
+    write_png(Path(root) / f"thermal/enhanced/{index:06d}.png", enhanced)
+
+
+def write_rgb(root: Path, index: int, img: NDArray[np.uint8]) -> None:
+    """``rgb/<index>.png`` from an RGB-ordered image."""
+    write_png(Path(root) / f"rgb/{index:06d}.png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+
+
+def write_lidar(root: Path, index: int, points: NDArray[np.float32]) -> None:
+    """``lidar/<index>.bin``: float32 ``(N, 6)`` x y z intensity ring t."""
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] != len(LIDAR_COLUMNS):
+        raise DatasetError(f"frame {index}: lidar points must be (N, {len(LIDAR_COLUMNS)}), got {pts.shape}")
+    atomic_write_bytes(Path(root) / f"lidar/{index:06d}.bin", pts.tobytes())
+
+
 class SequenceWriter:
     """Writes one sequence file by file (memory bounded), each atomically, manifest last.
 
@@ -372,32 +408,17 @@ class SequenceWriter:
         self.enu_origin = dict(enu_origin) if enu_origin else None
         (self.root / "manifest.json").unlink(missing_ok=True)  # incomplete until finish()
 
-    def _png(self, rel: str, img: NDArray[Any]) -> None:
-        path = self.root / rel
-        ok, buf = cv2.imencode(".png", img)
-        if not ok:
-            raise DatasetError(f"{path}: PNG encoding failed")
-        atomic_write_bytes(path, buf.tobytes())
-
     def thermal(self, index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint8]) -> None:
-        if raw.dtype != np.uint16 or enhanced.dtype != np.uint8:
-            raise DatasetError(f"frame {index}: raw must be uint16 and enhanced uint8")
-        self._png(f"thermal/raw/{index:06d}.png", raw)
-        self._png(f"thermal/enhanced/{index:06d}.png", enhanced)
+        write_thermal(self.root, index, raw, enhanced)
 
     def rgb(self, index: int, img: NDArray[np.uint8]) -> None:
-        self._png(f"rgb/{index:06d}.png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        write_rgb(self.root, index, img)
 
     def lidar(self, index: int, points: NDArray[np.float32]) -> None:
-        pts = np.ascontiguousarray(points, dtype=np.float32)
-        if pts.ndim != 2 or pts.shape[1] != len(LIDAR_COLUMNS):
-            raise DatasetError(f"frame {index}: lidar points must be (N, {len(LIDAR_COLUMNS)}), got {pts.shape}")
-        atomic_write_bytes(self.root / f"lidar/{index:06d}.bin", pts.tobytes())
+        write_lidar(self.root, index, points)
 
     def depth(self, index: int, depth_m: NDArray[np.floating], product: str = "depth") -> None:
-        d = np.asarray(depth_m, dtype=np.float64)
-        ok = np.isfinite(d) & (d > 0) & (d < 65535 / DEPTH_SCALE)
-        self._png(f"{product}/{index:06d}.png", np.where(ok, np.rint(d * DEPTH_SCALE), 0).astype(np.uint16))
+        write_png(self.root / f"{product}/{index:06d}.png", depth_to_png16(depth_m))
 
     def calib(self, calib: Calib) -> None:
         calib.save(self.root / "calib.yaml")

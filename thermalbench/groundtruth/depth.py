@@ -184,17 +184,6 @@ class DepthResult:
                 f"no pose), {self.elapsed_s:.1f} s")
 
 
-def _write_png(path: Path, img: NDArray[Any]) -> None:
-    import cv2
-
-    from thermalbench.fileio import atomic_write_bytes
-
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise ConfigError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(path, buf.tobytes())
-
-
 def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, trajectory: Trajectory | None = None,
                    progress: bool = False, *, has_time: bool | None = None, update_manifest_after: bool = True
                    ) -> DepthResult:
@@ -208,7 +197,7 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
     import time
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    from thermalbench.dataset import DEPTH_SCALE, FrameTable, Sequence, update_manifest
+    from thermalbench.dataset import FrameTable, Sequence, depth_to_png16, update_manifest, write_png
     from thermalbench.fileio import atomic_write_text
 
     t0 = time.perf_counter()
@@ -266,11 +255,9 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
             continue
         single, acc, support = out
         for product, img in (("depth_raw", single), ("depth", acc)):
-            ok = (img > 0) & (img < 65535 / DEPTH_SCALE)
-            png = np.where(ok, np.rint(img * DEPTH_SCALE), 0).astype(np.uint16)
-            pending.append(writer.submit(_write_png, seq.root / product / f"{i:06d}.png", png))
+            pending.append(writer.submit(write_png, seq.root / product / f"{i:06d}.png", depth_to_png16(img)))
             changed.append(f"{product}/{i:06d}.png")
-        pending.append(writer.submit(_write_png, seq.root / "depth_support" / f"{i:06d}.png",
+        pending.append(writer.submit(write_png, seq.root / "depth_support" / f"{i:06d}.png",
                                      np.minimum(support, 255).astype(np.uint8)))
         changed.append(f"depth_support/{i:06d}.png")
         while len(pending) > 12:

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -32,9 +31,12 @@ from thermalbench.dataset import (
     FrameTable,
     SequenceWriter,
     write_dataset_json,
+    write_lidar,
+    write_rgb,
+    write_thermal,
 )
 from thermalbench.errors import ConfigError, DatasetError, RecordingError
-from thermalbench.fileio import atomic_write_bytes, atomic_write_json, sha256_file
+from thermalbench.fileio import atomic_write_json, sha256_file
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
 from thermalbench.ingest.gnss import ground_truth
@@ -276,19 +278,14 @@ def _record_stats(header: list[int], record: list[int]) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------- writing
-def _write_frame(root: str, kind: str, index: int, payload: Any, enhancer: Enhancer | None) -> None:
-    base = Path(root)
+def _write_frame(root: str, kind: str, index: int, payload: Any, enhancer: Enhancer) -> None:
+    """One frame's files, through the dataset module's writers (runs in a worker process)."""
     if kind == "thermal":
-        for rel, img in ((f"thermal/raw/{index:06d}.png", payload), (f"thermal/enhanced/{index:06d}.png", enhancer(payload))):
-            ok, buf = cv2.imencode(".png", img)
-            if not ok:
-                raise DatasetError(f"{base / rel}: PNG encoding failed")
-            atomic_write_bytes(base / rel, buf.tobytes())
+        write_thermal(Path(root), index, payload, enhancer(payload))
     elif kind == "rgb":
-        ok, buf = cv2.imencode(".png", cv2.cvtColor(payload, cv2.COLOR_RGB2BGR))
-        atomic_write_bytes(base / f"rgb/{index:06d}.png", buf.tobytes())
+        write_rgb(Path(root), index, payload)
     else:
-        atomic_write_bytes(base / f"lidar/{index:06d}.bin", np.ascontiguousarray(payload, np.float32).tobytes())
+        write_lidar(Path(root), index, payload)
 
 
 def _frame_done(root: Path, kind: str, index: int) -> bool:

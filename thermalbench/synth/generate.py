@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from thermalbench import __version__
+from thermalbench.dataset import depth_to_png16, write_png
 from thermalbench.errors import SynthError
 from thermalbench.fileio import atomic_write_json
 from thermalbench.geodesy import EnuOrigin, enu_to_geodetic
@@ -188,8 +188,7 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
                     t_app, depth = next(rendered)
                     c0 += time.perf_counter() - c_wait
                     if need_depth[k]:
-                        d16 = np.where((depth > 0) & (depth < 255.99), np.rint(depth * 256.0), 0).astype(np.uint16)
-                        cv2.imwrite(str(truth_tmp / "depth" / f"{capture}.png"), d16)
+                        write_png(truth_tmp / "depth" / f"{capture}.png", depth_to_png16(depth))
                     if not frozen[k]:
                         last_img = thermal.counts(t_app, float(t), float(t) - last_ffc)
                 img = last_img
@@ -251,7 +250,7 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
                 yield (record, 3, TOPIC_GNSS, rec.navsatfix(TOPIC_GNSS, header, FRAME_IDS["gnss"], e.status, lla, e.std))
 
         # --------------------------------------------------------- attitude
-        att_rng = np.random.default_rng(np.random.SeedSequence(cfg.seed).spawn(9)[8])
+        att_rng = world.rngs[8]
         att_std = np.radians([cfg.attitude_noise_deg[0], cfg.attitude_noise_deg[0], cfg.attitude_noise_deg[1]])
         att_R = route.body_poses(np.array([e.t for e in epochs]))[:, :3, :3] if epochs else np.zeros((0, 3, 3))
         att_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["gnss"], 0.0, GNSS_LATENCY_MS + 1.0, clock_rng)

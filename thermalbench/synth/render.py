@@ -29,7 +29,8 @@ class World:
 
     def __init__(self, cfg: SynthConfig) -> None:
         self.cfg = cfg
-        seeds = np.random.SeedSequence(cfg.seed).spawn(8)
+        # one generator per part: route, scene, thermal, rgb, (unused), gnss, events, clocks, attitude
+        seeds = np.random.SeedSequence(cfg.seed).spawn(9)
         self.rngs = [np.random.default_rng(s) for s in seeds]
         self.spacing = block_spacing(cfg.duration_s)
         self.route = Route(self.spacing, cfg.duration_s, self.rngs[0])
@@ -43,7 +44,7 @@ class World:
     @staticmethod
     def route_only(cfg: SynthConfig) -> Route:
         """The drive of ``cfg`` without building the scene (same generator stream as :class:`World`)."""
-        seeds = np.random.SeedSequence(cfg.seed).spawn(8)
+        seeds = np.random.SeedSequence(cfg.seed).spawn(9)
         return Route(block_spacing(cfg.duration_s), cfg.duration_s, np.random.default_rng(seeds[0]))
 
     def frame_rng(self, sensor: str, index: int) -> np.random.Generator:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from thermalbench.errors import SynthError
 from thermalbench.geometry import make_transform, rot_x, rot_y, rot_z
 
 LANE_OFFSET_M = 2.0  # right-hand lane centre from the road centre line
@@ -158,7 +159,7 @@ class Route:
         t = np.concatenate([[0.0], np.cumsum(dt)])
         self._t_table, self._s_table, self._v_table = t, s, v
         if t[-1] < self.duration_s:
-            raise AssertionError("tour shorter than the drive")  # pragma: no cover - tour is long enough by design
+            raise SynthError(f"the tour lasts {t[-1]:.1f} s, shorter than the {self.duration_s:.1f} s drive")
 
     def arc_length(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """Distance travelled (m) at times ``t`` (s from the start), linear in the 0.25 m table."""
