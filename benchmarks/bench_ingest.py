@@ -1,7 +1,7 @@
 """Benchmark: ingestion frames/s against a floor measured in the same run, and peak RSS.
 
-The floor reads, decodes and PNG-encodes the same frames (thermal raw and an 8-bit copy, the
-matched RGB) and does nothing else. Each measurement runs in its own child process, so its peak
+The floor reads, decodes and PNG-encodes the same frames (thermal raw and an 8-bit copy stretched
+per frame, which compresses like the enhanced frames; the matched RGB) and does nothing else. Each measurement runs in its own child process, so its peak
 RSS is its own. Usage::
 
     python benchmarks/bench_ingest.py --frames 1000 [--width 640 --height 480] [--work DIR]
@@ -27,8 +27,8 @@ from thermalbench.io.decode import decode_cloud, decode_image
 
 def floor(recording: Path) -> int:
     """Read and decode every thermal and RGB frame and LiDAR sweep; PNG-encode each thermal frame
-    twice (16 and 8 bit) and one RGB frame per thermal frame (what ingestion keeps of the 30 Hz
-    stream); serialise each sweep's points. Nothing is written."""
+    twice (16 bit, and 8 bit stretched to its own min-max) and one RGB frame per thermal frame (what
+    ingestion keeps of the 30 Hz stream); serialise each sweep's points. Nothing is written."""
     n = rgb = 0
     with open_recording([recording]) as r:
         for m in r.messages(["/magnity/image_raw", "/camera/color/image_raw", "/rslidar_points"]):
@@ -38,7 +38,7 @@ def floor(recording: Path) -> int:
             _, img = decode_image(m)
             if img.ndim == 2:
                 cv2.imencode(".png", img)
-                cv2.imencode(".png", (img >> 6).astype("uint8"))
+                cv2.imencode(".png", cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX, cv2.CV_8U))
                 n += 1
             else:
                 if rgb % 3 == 0:

@@ -359,33 +359,62 @@ def depth_to_png16(depth_m: NDArray[np.floating]) -> NDArray[np.uint16]:
     return np.where(ok, np.rint(np.where(ok, d, 0) * DEPTH_SCALE), 0).astype(np.uint16)
 
 
-def write_png(path: Path, img: NDArray[Any]) -> None:
-    """Encode ``img`` as PNG (16-bit kept) and write it atomically."""
+# A frame's files are encoded by ``*_files`` (``[(path relative to the sequence, bytes)]``) and
+# written by :func:`write_files`, which returns ``{relative path: sha256}`` for
+# :attr:`SequenceWriter.hashes`, so the manifest need not re-read them; ``write_*`` do both.
+FileBytes = list[tuple[str, "bytes | memoryview"]]
+
+
+def png_bytes(img: NDArray[Any], what: str) -> memoryview:
+    """PNG encoding of ``img`` (16-bit kept)."""
     ok, buf = cv2.imencode(".png", img)
     if not ok:
-        raise DatasetError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(Path(path), buf.tobytes())
+        raise DatasetError(f"{what}: PNG encoding failed")
+    return buf.data
 
 
-def write_thermal(root: Path, index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint8]) -> None:
+def thermal_files(index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint8]) -> FileBytes:
     """``thermal/raw/<index>.png`` (uint16) and ``thermal/enhanced/<index>.png`` (uint8) of a sequence."""
     if raw.dtype != np.uint16 or enhanced.dtype != np.uint8:
         raise DatasetError(f"frame {index}: raw must be uint16 and enhanced uint8")
-    write_png(Path(root) / f"thermal/raw/{index:06d}.png", raw)
-    write_png(Path(root) / f"thermal/enhanced/{index:06d}.png", enhanced)
+    return [(rel, png_bytes(img, rel)) for rel, img in
+            ((f"thermal/raw/{index:06d}.png", raw), (f"thermal/enhanced/{index:06d}.png", enhanced))]
 
 
-def write_rgb(root: Path, index: int, img: NDArray[np.uint8]) -> None:
+def rgb_files(index: int, img: NDArray[np.uint8]) -> FileBytes:
     """``rgb/<index>.png`` from an RGB-ordered image."""
-    write_png(Path(root) / f"rgb/{index:06d}.png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    rel = f"rgb/{index:06d}.png"
+    return [(rel, png_bytes(cv2.cvtColor(img, cv2.COLOR_RGB2BGR), rel))]
 
 
-def write_lidar(root: Path, index: int, points: NDArray[np.float32]) -> None:
+def lidar_files(index: int, points: NDArray[np.float32]) -> FileBytes:
     """``lidar/<index>.bin``: float32 ``(N, 6)`` x y z intensity ring t."""
     pts = np.ascontiguousarray(points, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != len(LIDAR_COLUMNS):
         raise DatasetError(f"frame {index}: lidar points must be (N, {len(LIDAR_COLUMNS)}), got {pts.shape}")
-    atomic_write_bytes(Path(root) / f"lidar/{index:06d}.bin", pts.tobytes())
+    return [(f"lidar/{index:06d}.bin", pts.tobytes())]
+
+
+def write_files(root: Path, files: FileBytes) -> dict[str, str]:
+    """Write each ``(relative path, bytes)`` under ``root`` atomically; their sha256 by relative path."""
+    return {rel: atomic_write_bytes(Path(root) / rel, data) for rel, data in files}
+
+
+def write_png(path: Path, img: NDArray[Any]) -> str:
+    """Encode ``img`` as PNG (16-bit kept) and write it atomically; returns the file's sha256."""
+    return atomic_write_bytes(Path(path), png_bytes(img, str(path)))
+
+
+def write_thermal(root: Path, index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint8]) -> dict[str, str]:
+    return write_files(root, thermal_files(index, raw, enhanced))
+
+
+def write_rgb(root: Path, index: int, img: NDArray[np.uint8]) -> dict[str, str]:
+    return write_files(root, rgb_files(index, img))
+
+
+def write_lidar(root: Path, index: int, points: NDArray[np.float32]) -> dict[str, str]:
+    return write_files(root, lidar_files(index, points))
 
 
 class SequenceWriter:
@@ -406,19 +435,22 @@ class SequenceWriter:
         self.sources = [Path(p) for p in sources]
         self.source_records: list[dict[str, Any]] | None = None  # precomputed [{path, sha256}], if any
         self.enu_origin = dict(enu_origin) if enu_origin else None
+        # sha256 of files written in this run (rel path -> hex); finish() hashes the others from disk
+        self.hashes: dict[str, str] = {}
         (self.root / "manifest.json").unlink(missing_ok=True)  # incomplete until finish()
 
     def thermal(self, index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint8]) -> None:
-        write_thermal(self.root, index, raw, enhanced)
+        self.hashes.update(write_thermal(self.root, index, raw, enhanced))
 
     def rgb(self, index: int, img: NDArray[np.uint8]) -> None:
-        write_rgb(self.root, index, img)
+        self.hashes.update(write_rgb(self.root, index, img))
 
     def lidar(self, index: int, points: NDArray[np.float32]) -> None:
-        write_lidar(self.root, index, points)
+        self.hashes.update(write_lidar(self.root, index, points))
 
     def depth(self, index: int, depth_m: NDArray[np.floating], product: str = "depth") -> None:
-        write_png(self.root / f"{product}/{index:06d}.png", depth_to_png16(depth_m))
+        rel = f"{product}/{index:06d}.png"
+        self.hashes[rel] = write_png(self.root / rel, depth_to_png16(depth_m))
 
     def calib(self, calib: Calib) -> None:
         calib.save(self.root / "calib.yaml")
@@ -438,11 +470,13 @@ class SequenceWriter:
         atomic_write_text(self.root / "loops.csv", buf.getvalue())
 
     def finish(self) -> Manifest:
-        """Checksum every file and write ``manifest.json`` last."""
+        """Checksum every file (those in :attr:`hashes` from their recorded sha256) and write
+        ``manifest.json`` last."""
         files = {}
         for path in sorted(self.root.rglob("*")):
             if path.is_file() and path.name != "manifest.json" and not path.name.endswith(".partial"):
-                files[path.relative_to(self.root).as_posix()] = sha256_file(path)
+                rel = path.relative_to(self.root).as_posix()
+                files[rel] = self.hashes.get(rel) or sha256_file(path)
         data = {
             "format": DATASET_FORMAT, "version": FORMAT_VERSION, "sequence": self.root.name,
             "tool": {"name": "thermalbench", "version": __version__},

@@ -35,10 +35,27 @@ def atomic_path(path: Path, suffix: str | None = None) -> Iterator[Path]:
         raise
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+def atomic_write_bytes(path: Path, data: bytes | memoryview) -> str:
+    """Write ``data`` to ``path`` atomically; returns its sha256 (hex), so a manifest need not re-read it.
+
+    The temporary name is ``.<name>.<pid>.partial`` beside ``path``: unique per process, and
+    cheaper than a random name for the many small files of a sequence.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        try:
+            f = open(tmp, "wb")
+        except FileNotFoundError:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            f = open(tmp, "wb")
+        with f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return hashlib.sha256(data).hexdigest()
 
 
 def atomic_write_text(path: Path, text: str) -> None:

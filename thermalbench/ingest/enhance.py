@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -62,11 +63,17 @@ class Enhancer:
             hi = lo + 1
         return cls(cfg, int(lo), int(hi))
 
+    @functools.cached_property
+    def _lut(self) -> NDArray[np.float32]:
+        """Steps 1-2 for every 16-bit count: ``out_low + (out_high - out_low) clip((raw - lo) / (hi - lo), 0, 1)``."""
+        c = self.cfg
+        x = np.clip((np.arange(65536, dtype=np.float64) - self.lo) / float(self.hi - self.lo), 0.0, 1.0)
+        return (c.out_low + (c.out_high - c.out_low) * x).astype(np.float32)
+
     def __call__(self, raw: NDArray[np.uint16]) -> NDArray[np.uint8]:
         """``(H, W)`` uint16 to ``(H, W)`` uint8."""
         c = self.cfg
-        x = np.clip((raw.astype(np.float32) - self.lo) / float(self.hi - self.lo), 0.0, 1.0)
-        y = c.out_low + (c.out_high - c.out_low) * x
+        y = self._lut[raw]
         # the smoothed background, G(sigma) then G(background_sigma) = G(sqrt(sigma^2 + background_sigma^2)),
         # computed at a quarter of the resolution (it holds no detail finer than sigma) and resized back
         sigma = float(np.hypot(c.sigma_px, c.background_sigma_px))
@@ -76,8 +83,8 @@ class Enhancer:
         background = cv2.GaussianBlur(small, (0, 0), sigma / f, borderType=cv2.BORDER_REFLECT)
         if f > 1:
             background = cv2.resize(background, (w, h), interpolation=cv2.INTER_LINEAR)
-        out = c.background_gain * background + c.detail_gain * (y - background)
-        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+        # background_gain B + detail_gain (y - B), rounded and saturated to [0, 255]
+        return cv2.addWeighted(y, c.detail_gain, background, c.background_gain - c.detail_gain, 0.0, dtype=cv2.CV_8U)
 
     def to_dict(self) -> dict[str, object]:
         return {"method": self.cfg.method, "lo_counts": self.lo, "hi_counts": self.hi}

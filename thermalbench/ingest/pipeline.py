@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections import deque
 from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -28,12 +29,14 @@ from thermalbench.dataset import (
     DATASET_FORMAT,
     FORMAT_VERSION,
     MISSING_INT,
+    FileBytes,
     FrameTable,
     SequenceWriter,
+    lidar_files,
+    rgb_files,
+    thermal_files,
     write_dataset_json,
-    write_lidar,
-    write_rgb,
-    write_thermal,
+    write_files,
 )
 from thermalbench.errors import ConfigError, DatasetError, RecordingError
 from thermalbench.fileio import atomic_write_json, sha256_file
@@ -278,20 +281,115 @@ def _record_stats(header: list[int], record: list[int]) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------- writing
-def _write_frame(root: str, kind: str, index: int, payload: Any, enhancer: Enhancer) -> None:
-    """One frame's files, through the dataset module's writers (runs in a worker process)."""
+@dataclass(frozen=True)
+class _Pass2:
+    """What every writing window needs: where to write, what to read, which message goes where."""
+
+    root: str
+    sources: list[str]
+    frame_timestamps: str | None
+    topics: dict[str, str]  # sensor -> topic, for thermal, rgb, lidar
+    index_of: dict[str, NDArray[np.int64]]  # sensor -> frame index of each message ordinal (-1: not kept)
+    enhancer: Enhancer
+    resume: bool
+
+
+@dataclass(frozen=True)
+class _Window:
+    """Messages with ``start_ns <= record_ns < stop_ns``; ``first``: each sensor's ordinal of its first one."""
+
+    start_ns: int | None
+    stop_ns: int | None
+    first: dict[str, int]
+
+
+def _windows(records: dict[str, list[int]], pieces: int) -> list[_Window]:
+    """Split the recording into ``pieces`` record-time windows of about equal thermal frames.
+
+    Only when every topic's record times come in order (as a bag's do): a message's ordinal
+    inside a window is then its window's first ordinal plus its rank. Otherwise one window.
+    """
+    whole = [_Window(None, None, {s: 0 for s in records})]
+    arrays = {s: np.asarray(r, np.int64) for s, r in records.items()}
+    if pieces <= 1 or any(np.any(np.diff(a) < 0) for a in arrays.values()):
+        return whole
+    th = arrays["thermal"]
+    cuts = sorted({int(th[len(th) * k // pieces]) for k in range(1, pieces)} - {int(th[0])})
+    starts: list[int | None] = [None, *cuts]
+    stops: list[int | None] = [*cuts, None]
+    return [_Window(a, b, {s: int(np.searchsorted(r, a, "left")) if a is not None else 0 for s, r in arrays.items()})
+            for a, b in zip(starts, stops)]
+
+
+def _frame_files(kind: str, index: int, payload: Any, enhancer: Enhancer) -> FileBytes:
+    """One frame's files, encoded by the dataset module."""
     if kind == "thermal":
-        write_thermal(Path(root), index, payload, enhancer(payload))
-    elif kind == "rgb":
-        write_rgb(Path(root), index, payload)
-    else:
-        write_lidar(Path(root), index, payload)
+        return thermal_files(index, payload, enhancer(payload))
+    if kind == "rgb":
+        return rgb_files(index, payload)
+    return lidar_files(index, payload)
 
 
 def _frame_done(root: Path, kind: str, index: int) -> bool:
     if kind == "thermal":
         return (root / f"thermal/raw/{index:06d}.png").exists() and (root / f"thermal/enhanced/{index:06d}.png").exists()
     return (root / (f"rgb/{index:06d}.png" if kind == "rgb" else f"lidar/{index:06d}.bin")).exists()
+
+
+def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = None,
+                  tick: Any = None) -> tuple[dict[str, str], int, int]:
+    """Decode and write the frames of one window (in a worker process, which opens the recording
+    itself, or in-process on ``reader``). Returns the written files' sha256, frames written, skipped.
+
+    Decoding and encoding run here; writing and hashing the files run in one I/O thread beside
+    it (both release the GIL), a few frames behind."""
+    own = reader is None
+    if reader is None:
+        reader = open_recording(spec.sources, frame_timestamps=spec.frame_timestamps)
+    root = Path(spec.root)
+    hashes: dict[str, str] = {}
+    written = skipped = 0
+    counters = dict(win.first)
+    by_topic = {v: k for k, v in spec.topics.items()}
+    io_thread = ThreadPoolExecutor(1)
+    pending: deque[Future[dict[str, str]]] = deque()
+    try:
+        for m in reader.messages(list(by_topic), start_ns=win.start_ns, stop_ns=win.stop_ns):
+            sensor = by_topic[m.topic]
+            k = counters[sensor]
+            counters[sensor] += 1
+            table = spec.index_of[sensor]
+            idx = int(table[k]) if k < len(table) else -1
+            if idx < 0:
+                continue
+            if spec.resume and _frame_done(root, sensor, idx):
+                if sensor == "thermal":
+                    skipped += 1
+                    if tick is not None:
+                        tick()
+                continue
+            if sensor == "thermal":
+                payload: Any = _thermal_array(m.topic, decode_image(m)[1])
+            elif sensor == "rgb":
+                payload = decode_image(m)[1]
+                if payload.ndim != 3:
+                    raise RecordingError(f"{m.topic}: RGB frames must have 3 channels, got shape {payload.shape}")
+            else:
+                payload = decode_cloud(m).points
+            pending.append(io_thread.submit(write_files, root, _frame_files(sensor, idx, payload, spec.enhancer)))
+            while len(pending) > 8:
+                hashes.update(pending.popleft().result())
+            if sensor == "thermal":
+                written += 1
+                if tick is not None:
+                    tick()
+        while pending:
+            hashes.update(pending.popleft().result())
+    finally:
+        io_thread.shutdown(wait=True, cancel_futures=True)
+        if own:
+            reader.close()
+    return hashes, written, skipped
 
 
 def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | Path, sequence: str,
@@ -324,9 +422,10 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         if root.exists() and any(root.iterdir()) and not resume:
             raise DatasetError(f"{root} already exists; pass --resume to continue it or remove it")
         sc = _scan(reader, topics, cfg, calib, progress)
-        source_info = [{"path": str(p), "sha256": h.result()} for p, h in zip(reader.paths, hashes)]
-        plan_key = {"sources": source_info, "config": cfg.to_dict(), "calib_sha256": sha256_file(Path(calib_path)),
-                    "tool_version": __version__}
+        # a resumed run must see the same inputs: identified by path, size and mtime here (the sha256
+        # is still being computed; it goes into the manifest)
+        plan_key = {"sources": [_identity(p) for p in reader.paths], "config": cfg.to_dict(),
+                    "calib_sha256": sha256_file(Path(calib_path)), "tool_version": __version__}
         if root.exists() and any(root.iterdir()):  # resuming (checked above)
             try:
                 old = json.loads(plan_path.read_text())
@@ -395,52 +494,39 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         root.mkdir(parents=True, exist_ok=True)
         writer = SequenceWriter(root, config=cfg.to_dict(), enu_origin=gt.origin.to_dict())
         atomic_write_json(plan_path, plan_key)
-        rgb_to_index = {int(j): i for i, j in enumerate(rgb_idx) if j >= 0}
-        lidar_to_index = {int(j): i for i, j in enumerate(lidar_idx) if j >= 0}
-        written = skipped = 0
-        pool = ProcessPoolExecutor(jobs) if jobs > 1 else None
-        pending: list[Future[None]] = []
-        counters = {"thermal": 0, "rgb": 0, "lidar": 0}
+        index_of = {"thermal": ordinal_to_index}
+        records = {"thermal": sc.thermal_record}
+        for sensor, idx_arr, recs in (("rgb", rgb_idx, sc.rgb_record), ("lidar", lidar_idx, sc.lidar_record)):
+            if topics[sensor] and (idx_arr >= 0).any():
+                index_of[sensor] = np.full(len(recs), -1, np.int64)
+                index_of[sensor][idx_arr[idx_arr >= 0]] = np.flatnonzero(idx_arr >= 0)
+                records[sensor] = recs
+        spec = _Pass2(str(root), [str(p) for p in sources], str(frame_timestamps) if frame_timestamps else None,
+                      {s: str(topics[s]) for s in index_of}, index_of, enhancer, resume)
         bar = _bar(progress, "write", n)
+        written = skipped = 0
         try:
-            by_topic = {v: k for k, v in topics.items() if v and k not in ("gnss", "attitude")}
-            for m in reader.messages(list(by_topic)):
-                sensor = by_topic[m.topic]
-                k = counters[sensor]
-                counters[sensor] += 1
-                if sensor == "thermal":
-                    idx = int(ordinal_to_index[k])
-                else:
-                    idx = (rgb_to_index if sensor == "rgb" else lidar_to_index).get(k, -1)
-                if idx < 0:
-                    continue
-                if resume and _frame_done(root, sensor, idx):
-                    skipped += sensor == "thermal"
-                    if bar is not None and sensor == "thermal":
-                        bar.update(1)
-                    continue
-                if sensor == "thermal":
-                    payload: Any = _thermal_array(m.topic, decode_image(m)[1])
-                elif sensor == "rgb":
-                    payload = decode_image(m)[1]
-                    if payload.ndim != 3:
-                        raise RecordingError(f"{m.topic}: RGB frames must have 3 channels, got shape {payload.shape}")
-                else:
-                    payload = decode_cloud(m).points
-                if pool is None:
-                    _write_frame(str(root), sensor, idx, payload, enhancer)
-                else:
-                    pending.append(pool.submit(_write_frame, str(root), sensor, idx, payload, enhancer))
-                    if len(pending) >= 4 * jobs:
-                        pending.pop(0).result()
-                written += sensor == "thermal"
-                if bar is not None and sensor == "thermal":
-                    bar.update(1)
-            for f in pending:
-                f.result()
+            windows = _windows(records, 4 * jobs) if jobs > 1 else []
+            if len(windows) > 1:
+                # each worker opens the recording and reads only its window: no frame crosses a pipe
+                with ProcessPoolExecutor(min(jobs, len(windows))) as pool:
+                    futures = [pool.submit(_write_window, spec, w) for w in windows]
+                    try:
+                        for f in futures:
+                            h, w_, s_ = f.result()
+                            writer.hashes.update(h)
+                            written, skipped = written + w_, skipped + s_
+                            if bar is not None:
+                                bar.update(w_ + s_)
+                    except BaseException:
+                        for f in futures:
+                            f.cancel()
+                        raise
+            else:
+                h, written, skipped = _write_window(spec, _Window(None, None, {s: 0 for s in index_of}), reader,
+                                                    tick=(lambda: bar.update(1)) if bar is not None else None)
+                writer.hashes.update(h)
         finally:
-            if pool is not None:
-                pool.shutdown(wait=True, cancel_futures=True)
             if bar is not None:
                 bar.close()
     writer.frames(table)
@@ -455,7 +541,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
     writer.config["ingest"] = {"topics": topics, "flags": flags, "matched": matched, "gnss": gnss_info,
                                "enhancement": enhancer.to_dict(), "header_minus_record_ms": hr,
                                "lidar_per_point_time": sc.lidar_has_time, "warnings": warnings}
-    writer.source_records = [{"path": Path(s["path"]).name, "sha256": s["sha256"]} for s in source_info]
+    writer.source_records = [{"path": p.name, "sha256": h.result()} for p, h in zip(reader.paths, hashes)]
     if cfg.depth_gt and cfg.write_lidar and matched["lidar"]:
         from thermalbench.groundtruth.depth import DepthConfig, depth_record, depth_sequence
 
@@ -468,6 +554,13 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         log.warning("%s", w)
     return IngestResult(root, n, topics, flags, matched, gnss_info, hr, written, skipped,
                         time.perf_counter() - t0, warnings)
+
+
+def _identity(path: Path) -> dict[str, Any]:
+    """Path, size and mtime of an input (a folder: of each of its files)."""
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
+    return {"path": str(path), "files": [[f.relative_to(path).as_posix() if f != path else f.name,
+                                          f.stat().st_size, f.stat().st_mtime_ns] for f in files]}
 
 
 def _dir_digest(path: Path) -> str:

@@ -57,7 +57,8 @@ class BagReader(RecordingReader):
             self._topics = sorted(counts.values(), key=lambda t: t.name)
         return self._topics
 
-    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = (), start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[RawMessage]:
         wanted = set(topics)
         ho = set(header_only)
         conns = [c for c in self._reader.connections if c.topic in wanted]
@@ -65,7 +66,7 @@ class BagReader(RecordingReader):
             return
         source = ", ".join(p.name for p in self.paths)
         try:
-            for conn, t_rec, raw in self._reader.messages(connections=conns):
+            for conn, t_rec, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
                 if conn.topic in ho and conn.msgtype in HEADER_FIRST:
                     yield RawMessage(conn.topic, conn.msgtype, int(t_rec),
                                      _header_stamp(raw, isinstance(conn.ext, ConnectionExtRosbag1)), source)

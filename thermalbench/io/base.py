@@ -71,8 +71,10 @@ class RecordingReader(abc.ABC):
         """The topics present, with their message types and counts."""
 
     @abc.abstractmethod
-    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
-        """Messages of ``topics`` in record-time order.
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = (), start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[RawMessage]:
+        """Messages of ``topics`` in record-time order, those with ``start_ns <= record_ns < stop_ns``
+        when either bound is given (bags seek to it rather than reading from the start).
 
         For the topics in ``header_only`` the message is a :class:`HeaderOnly` with the header stamp,
         read without deserialising the payload (readers that cannot do that deserialise fully).
@@ -90,6 +92,11 @@ class RecordingReader(abc.ABC):
     def describe(self) -> str:
         """``name (type) xcount`` per topic, for error messages that list what is present."""
         return ", ".join(f"{t.name} ({t.msgtype}) x{t.count}" for t in self.topics()) or "no topics"
+
+
+def in_window(record_ns: int, start_ns: int | None, stop_ns: int | None) -> bool:
+    """``start_ns <= record_ns < stop_ns``, an absent bound being no bound."""
+    return (start_ns is None or record_ns >= start_ns) and (stop_ns is None or record_ns < stop_ns)
 
 
 class CompositeReader(RecordingReader):
@@ -112,10 +119,12 @@ class CompositeReader(RecordingReader):
                     seen[t.name] = t
         return list(seen.values())
 
-    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = (), start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[RawMessage]:
         wanted = list(topics)
         ho = list(header_only)
-        streams = [r.messages([t for t in wanted if t in {x.name for x in r.topics()}], ho) for r in self.readers]
+        streams = [r.messages([t for t in wanted if t in {x.name for x in r.topics()}], ho, start_ns, stop_ns)
+                   for r in self.readers]
         return heapq.merge(*streams, key=lambda m: m.record_ns)
 
     def close(self) -> None:

@@ -16,7 +16,7 @@ import yaml
 
 from thermalbench.errors import RecordingError
 from thermalbench.geometry import parse_stamp_ns
-from thermalbench.io.base import RawMessage, RecordingReader, TopicInfo
+from thermalbench.io.base import RawMessage, RecordingReader, TopicInfo, in_window
 
 FRAME_TOPIC = "/thermal/frames"
 FRAME_MSGTYPE = "thermalbench/msg/FrameFile"
@@ -92,8 +92,11 @@ class FrameFolderReader(RecordingReader):
     def topics(self) -> list[TopicInfo]:
         return [TopicInfo(FRAME_TOPIC, FRAME_MSGTYPE, len(self.frames))]
 
-    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = (), start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[RawMessage]:
         if FRAME_TOPIC not in set(topics):
             return
         for fr in self.frames:
+            if not in_window(fr.stamp_ns, start_ns, stop_ns):
+                continue
             yield RawMessage(FRAME_TOPIC, FRAME_MSGTYPE, fr.stamp_ns, fr, self.folder.name)

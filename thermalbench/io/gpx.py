@@ -10,7 +10,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from thermalbench.errors import RecordingError
-from thermalbench.io.base import RawMessage, RecordingReader, TopicInfo
+from thermalbench.io.base import RawMessage, RecordingReader, TopicInfo, in_window
 
 GPX_TOPIC = "/gpx"
 GPX_MSGTYPE = "thermalbench/msg/GpxFix"
@@ -74,8 +74,11 @@ class GpxReader(RecordingReader):
     def topics(self) -> list[TopicInfo]:
         return [TopicInfo(GPX_TOPIC, GPX_MSGTYPE, len(self.fixes))]
 
-    def messages(self, topics: Iterable[str], header_only: Iterable[str] = ()) -> Iterator[RawMessage]:
+    def messages(self, topics: Iterable[str], header_only: Iterable[str] = (), start_ns: int | None = None,
+                 stop_ns: int | None = None) -> Iterator[RawMessage]:
         if GPX_TOPIC not in set(topics):
             return
         for f in self.fixes:
+            if not in_window(f.stamp_ns, start_ns, stop_ns):
+                continue
             yield RawMessage(GPX_TOPIC, GPX_MSGTYPE, f.stamp_ns, f, self.path.name)
