@@ -11,15 +11,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
+from _machine import Meter, describe
 
 from thermalbench.io import open_recording
 from thermalbench.io.decode import decode_cloud, decode_image
@@ -47,14 +46,14 @@ def floor(recording: Path) -> int:
     return n
 
 
-def child(argv: list[str]) -> tuple[float, float]:
-    """Run ``argv`` as a child process; wall seconds and its peak RSS (MiB)."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(argv)
-    _, status, usage = os.wait4(proc.pid, 0)
+def child(argv: list[str]) -> tuple[float, float, str]:
+    """Run ``argv`` as a child process; wall seconds, its peak RSS (MiB), and its CPU time and steal."""
+    with Meter() as m:
+        proc = subprocess.Popen(argv)
+        _, status, usage = os.wait4(proc.pid, 0)
     if status != 0:
         raise SystemExit(f"{argv} failed with status {status}")
-    return time.perf_counter() - t0, usage.ru_maxrss / 1024
+    return m.span.wall_s, usage.ru_maxrss / 1024, f"{usage.ru_utime + usage.ru_stime:.1f} CPU s of the main process, steal {m.span.steal_pct:.0f} %"
 
 
 def main() -> None:
@@ -76,23 +75,26 @@ def main() -> None:
         subprocess.run([py, "-m", "thermalbench", "-q", "synth", str(src), "--duration", str(duration), "--width",
                         str(args.width), "--height", str(args.height), "--overwrite"], check=True)
     bag = src / "recording.bag"
-    t_floor, rss_floor = child([py, __file__, "--_floor", str(bag)])
+    with open(bag, "rb") as f:  # into the page cache first, so no run pays for the disk alone
+        while f.read(1 << 24):
+            pass
+    t_floor, rss_floor, cpu_floor = child([py, __file__, "--_floor", str(bag)])
     rows = []
     for jobs in (1, 2):
         out = work / f"ds_j{jobs}"
         shutil.rmtree(out, ignore_errors=True)
-        t, rss = child([py, "-m", "thermalbench", "-q", "ingest", str(bag), "--calib", str(src / "calib.yaml"),
+        t, rss, cpu = child([py, "-m", "thermalbench", "-q", "ingest", str(bag), "--calib", str(src / "calib.yaml"),
                         "--out", str(out), "--sequence", "s", "--jobs", str(jobs), "--no-depth"])
-        rows.append((jobs, t, rss))
+        rows.append((jobs, t, rss, cpu))
         shutil.rmtree(out, ignore_errors=True)
     n = args.frames
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores; {n} thermal frames at {args.width}x{args.height} "
+    print(f"machine: {describe()}; {n} thermal frames at {args.width}x{args.height} "
           f"(+ RGB 30 Hz, LiDAR, GNSS), bag {bag.stat().st_size / 1e6:.0f} MB")
     print(f"floor (read + decode all; PNG-encode thermal and matched RGB; serialise sweeps): {t_floor:.1f} s, {n / t_floor:.1f} frames/s, "
-          f"peak RSS {rss_floor:.0f} MiB")
-    for jobs, t, rss in rows:
+          f"peak RSS {rss_floor:.0f} MiB ({cpu_floor})")
+    for jobs, t, rss, cpu in rows:
         print(f"ingest --jobs {jobs}: {t:.1f} s, {n / t:.1f} frames/s, {t_floor / t:.2f}x the floor, "
-              f"peak RSS {rss:.0f} MiB (main process)")
+              f"peak RSS {rss:.0f} MiB (main process; {cpu})")
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -116,6 +116,25 @@ def test_sweeps_outside_the_ground_truth_are_dropped(drive):
     assert proj.project([], late, None) is None
 
 
+def test_depth_gt_gives_the_same_bytes_for_any_number_of_workers(drive, tmp_path):
+    import shutil
+
+    from thermalbench.groundtruth.depth import depth_sequence
+
+    _, ds = drive
+    runs = {}
+    for jobs in (1, 2):
+        shutil.copytree(ds, tmp_path / f"j{jobs}")
+        res = depth_sequence(tmp_path / f"j{jobs}" / "s", jobs=jobs)
+        m = json.loads((tmp_path / f"j{jobs}" / "s" / "manifest.json").read_text())
+        runs[jobs] = (m["files"], m["config"]["depth"]["summary"], res.dropped_points)
+        assert verify(tmp_path / f"j{jobs}").ok
+    assert runs[1] == runs[2]  # each worker counts only the sweeps of its own frames as dropped
+    assert any(k.startswith("depth/") for k in runs[1][0])
+    with pytest.raises(ConfigError, match="jobs must be >= 1"):
+        depth_sequence(tmp_path / "j1" / "s", jobs=0)
+
+
 def test_depth_config_errors():
     with pytest.raises(ConfigError, match="camera must be thermal or rgb"):
         DepthConfig(camera="lidar")
@@ -190,3 +209,59 @@ def test_sweeps_without_per_point_time_turn_deskew_off_in_the_manifest(tmp_path)
     m = json.loads((tmp_path / "ds" / "s" / "manifest.json").read_text())
     assert m["config"]["ingest"]["lidar_per_point_time"] is False
     assert m["config"]["depth"]["summary"]["deskewed"] is False
+
+
+def _brute_force_filters(depth, owner, reference, ref_id, radius, rel, absolute, do_dyn, do_occ, do_edge):
+    """The filters' definitions (docs/ground-truth.md), pixel by pixel: the oracle of the kernel."""
+    h, w = depth.shape
+
+    def win(img, y, x):
+        a = img[max(0, y - radius): y + radius + 1, max(0, x - radius): x + radius + 1].astype(np.float64)
+        return a[a > 0]
+
+    before = depth.copy()
+    for y, x in zip(*np.nonzero(depth)):
+        ref, d = win(reference, y, x), float(depth[y, x])
+        if do_dyn and owner[y, x] != ref_id and len(ref) >= 2 and (ref > d * (1 + rel) + absolute).all():
+            before[y, x] = 0
+    out = before.copy()
+    for y, x in zip(*np.nonzero(before)):
+        near, d = win(before, y, x), float(before[y, x])
+        if do_occ and d > near.min() * (1 + rel) + absolute:
+            out[y, x] = 0
+        if do_edge and ((near > d * (1 + rel)) | (near < d * (1 - rel))).any():
+            out[y, x] = 0
+    return out
+
+
+@pytest.mark.parametrize("radius", [1, 3])
+@pytest.mark.parametrize("switches", [(True, False, False), (False, True, False), (False, False, True), (True, True, True)])
+def test_depth_filters_match_their_pixel_by_pixel_definitions(radius, switches):
+    from thermalbench.groundtruth._depth_kernels import filter_chain
+
+    rng = np.random.default_rng(radius)
+    h, w = 40, 56
+    depth = np.where(rng.random((h, w)) < 0.3, rng.uniform(2, 40, (h, w)), 0).astype(np.float32)
+    depth[10:20, 10:30] = np.where(depth[10:20, 10:30] > 0, 5.0, 0)  # a near surface in front of far points
+    owner = rng.integers(0, 3, (h, w)).astype(np.int32)
+    reference = np.where((owner == 0) & (depth > 0), depth, 0).astype(np.float32)
+    reference[30:, :] = np.where(rng.random((h - 30, w)) < 0.5, 60.0, 0)  # free space seen far behind
+    want = _brute_force_filters(depth, owner, reference, 0, radius, 0.03, 0.1, *switches)
+    got = filter_chain(depth, owner, reference, 0, radius, 0.03, 0.1, radius, 0.03, 0.1, radius, 0.03, *switches)
+    assert np.array_equal(got, want)
+    assert (got != depth).any()  # each filter removes something here: the comparison is not vacuous
+
+
+def test_png_products_follow_the_dataset_depth_convention():
+    from thermalbench.dataset import DEPTH_SCALE, depth_to_png16
+    from thermalbench.groundtruth._depth_kernels import png_products
+
+    rng = np.random.default_rng(3)
+    acc = rng.uniform(-5, 300, (30, 40)).astype(np.float32)
+    acc[0, :4] = [np.nan, np.inf, 0.0, 255.995]  # invalid, beyond the uint16 range, none, rounds to 65535
+    single = np.where(rng.random((30, 40)) < 0.2, acc, 0).astype(np.float32)
+    support = rng.integers(0, 600, (30, 40)).astype(np.uint16)
+    d16, r16, s8, valid = png_products(acc, single, support, DEPTH_SCALE)
+    assert np.array_equal(d16, depth_to_png16(acc)) and np.array_equal(r16, depth_to_png16(single))
+    assert np.array_equal(s8, np.minimum(support, 255)) and valid == int((acc > 0).sum())
+    assert d16[0, 3] == 65535 and d16[0, 0] == d16[0, 1] == 0

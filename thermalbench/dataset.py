@@ -330,14 +330,16 @@ class Dataset:
         return Sequence(self.root / name)
 
 
-def update_manifest(root: Path, changed: list[str], key: str, value: Any) -> Manifest:
-    """Re-checksum ``changed`` files of a complete sequence and record ``value`` under ``config[key]``."""
+def update_manifest(root: Path, changed: list[str], key: str, value: Any,
+                    hashes: Mapping[str, str] | None = None) -> Manifest:
+    """Re-checksum ``changed`` files of a complete sequence (from ``hashes`` where known) and record
+    ``value`` under ``config[key]``."""
     path = Path(root) / "manifest.json"
     if not path.is_file():
         raise DatasetError(f"{path}: missing: the sequence is incomplete")
     data = json.loads(path.read_text())
     for rel in changed:
-        data["files"][rel] = sha256_file(Path(root) / rel)
+        data["files"][rel] = (hashes or {}).get(rel) or sha256_file(Path(root) / rel)
     data.setdefault("config", {})[key] = value
     atomic_write_json(path, data)
     return Manifest(data)
@@ -354,9 +356,12 @@ def write_dataset_json(root: Path, sequences: list[str], split: dict[str, list[s
 
 def depth_to_png16(depth_m: NDArray[np.floating]) -> NDArray[np.uint16]:
     """Depth in metres to the KITTI PNG convention: ``round(metres x 256)``, 0 where invalid or beyond 255.996 m."""
-    d = np.asarray(depth_m, dtype=np.float64)
-    ok = np.isfinite(d) & (d > 0) & (d < 65535 / DEPTH_SCALE)
-    return np.where(ok, np.rint(np.where(ok, d, 0) * DEPTH_SCALE), 0).astype(np.uint16)
+    d = np.asarray(depth_m)
+    if d.dtype not in (np.float32, np.float64):
+        d = d.astype(np.float64)
+    ok = (d > 0) & (d < 65535 / DEPTH_SCALE)  # false for NaN; x 256 is exact in float32 too
+    scaled = np.rint(np.where(ok, d, 0) * DEPTH_SCALE)
+    return scaled.astype(np.uint16)
 
 
 # A frame's files are encoded by ``*_files`` (``[(path relative to the sequence, bytes)]``) and

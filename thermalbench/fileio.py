@@ -83,6 +83,18 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
+def sha256_tree(path: Path) -> str:
+    """sha256 of a file, or of a folder: of each file's relative path and sha256, in sorted order."""
+    path = Path(path)
+    if path.is_file():
+        return sha256_file(path)
+    h = hashlib.sha256()
+    for f in sorted(p for p in path.rglob("*") if p.is_file()):
+        h.update(f.relative_to(path).as_posix().encode())
+        h.update(sha256_file(f).encode())
+    return h.hexdigest()
+
+
 def read_yaml(path: Path, error: type[Exception]) -> Any:
     """Parse a YAML file; a missing or unreadable file or bad YAML raises ``error`` naming the file."""
     import yaml

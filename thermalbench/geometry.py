@@ -11,6 +11,7 @@ Conventions (used everywhere in thermalbench):
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,8 +138,13 @@ def rot_to_quat(R: ArrayLike) -> FloatArray:
 
 def slerp_rotations(R0: ArrayLike, R1: ArrayLike, alpha: ArrayLike) -> FloatArray:
     """Spherical interpolation between rotations ``(N, 3, 3)`` with weights ``alpha (N,)`` in [0, 1]."""
-    q0 = rot_to_quat(R0)
-    q1 = rot_to_quat(R1)
+    return quat_to_rot(slerp_quats(rot_to_quat(R0), rot_to_quat(R1), alpha))
+
+
+def slerp_quats(q0: ArrayLike, q1: ArrayLike, alpha: ArrayLike) -> FloatArray:
+    """Spherical interpolation between unit quaternions ``(N, 4)`` (xyzw) with weights ``alpha (N,)``."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
     alpha = np.asarray(alpha, dtype=np.float64)[..., None]
     dot = np.sum(q0 * q1, axis=-1, keepdims=True)
     q1 = np.where(dot < 0, -q1, q1)
@@ -148,7 +154,7 @@ def slerp_rotations(R0: ArrayLike, R1: ArrayLike, alpha: ArrayLike) -> FloatArra
     sin_t = np.where(small, 1.0, np.sin(theta))
     w0 = np.where(small, 1.0 - alpha, np.sin((1.0 - alpha) * theta) / sin_t)
     w1 = np.where(small, alpha, np.sin(alpha * theta) / sin_t)
-    return quat_to_rot(w0 * q0 + w1 * q1)
+    return w0 * q0 + w1 * q1
 
 
 @dataclass(frozen=True)
@@ -177,6 +183,11 @@ class Trajectory:
         """``(N, 3)`` translations."""
         return self.poses[:, :3, 3]
 
+    @functools.cached_property
+    def quaternions(self) -> FloatArray:
+        """``(N, 4)`` rotations as unit quaternions (xyzw), computed once (interpolation uses them)."""
+        return rot_to_quat(self.poses[:, :3, :3])
+
 
 def interpolate_poses(traj: Trajectory, stamps_ns: ArrayLike, max_gap_ns: int | None = None
                       ) -> tuple[FloatArray, NDArray[np.bool_]]:
@@ -204,7 +215,8 @@ def interpolate_poses(traj: Trajectory, stamps_ns: ArrayLike, max_gap_ns: int | 
     span = (traj.stamps_ns[i1] - traj.stamps_ns[i0]).astype(np.float64)
     alpha = np.where(span > 0, (tv - traj.stamps_ns[i0]) / np.where(span > 0, span, 1.0), 0.0)
     P0, P1 = traj.poses[i0], traj.poses[i1]
-    out[valid, :3, :3] = slerp_rotations(P0[:, :3, :3], P1[:, :3, :3], alpha)
+    q = traj.quaternions
+    out[valid, :3, :3] = quat_to_rot(slerp_quats(q[i0], q[i1], alpha))
     out[valid, :3, 3] = P0[:, :3, 3] * (1 - alpha[:, None]) + P1[:, :3, 3] * alpha[:, None]
     return out, valid
 
@@ -285,3 +297,101 @@ def read_tum(path: str | os.PathLike[str]) -> Trajectory:
     arr = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
     poses = make_transform(quat_to_rot(arr[:, 3:]) if len(arr) else np.zeros((0, 3, 3)), arr[:, :3])
     return Trajectory(np.asarray(stamps, dtype=np.int64), poses)
+
+
+def read_kitti(path: str | os.PathLike[str], times: str | os.PathLike[str] | None = None
+               ) -> tuple[NDArray[np.int64], FloatArray]:
+    """Read KITTI poses: 12 floats per line (row-major 3x4 ``T_world_cam``), or 13 with a leading
+    frame index (kitti-odom-eval's variant). Returns ``(keys, poses (N, 4, 4))``: the keys are the
+    frame indices (the line number without an index column) or, with a ``times`` file (one stamp per
+    line, seconds as in KITTI's ``times.txt``), int64 nanoseconds.
+
+    Raises:
+        PoseFileError: naming the file and line: wrong column count, non-finite value, repeated or
+            decreasing index, a times file of another length.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise PoseFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    keys: list[int] = []
+    rows: list[list[float]] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) not in (12, 13):
+            raise PoseFileError(f"{path}:{lineno}: expected 12 values (3x4 pose) or 13 (index + pose), got {len(parts)}")
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError as exc:
+            raise PoseFileError(f"{path}:{lineno}: not a number: {exc}") from exc
+        if not all(np.isfinite(vals)):
+            raise PoseFileError(f"{path}:{lineno}: non-finite value")
+        if len(vals) == 13:
+            if vals[0] != int(vals[0]) or vals[0] < 0:
+                raise PoseFileError(f"{path}:{lineno}: frame index {parts[0]} is not a non-negative integer")
+            key = int(vals[0])
+            vals = vals[1:]
+        else:
+            key = len(keys)
+        if keys and key <= keys[-1]:
+            raise PoseFileError(f"{path}:{lineno}: frame index {key} is not after the previous one")
+        keys.append(key)
+        rows.append(vals)
+    poses = np.broadcast_to(np.eye(4), (len(rows), 4, 4)).copy()
+    if rows:
+        poses[:, :3, :] = np.asarray(rows, np.float64).reshape(-1, 3, 4)
+    out_keys = np.asarray(keys, np.int64)
+    if times is not None:
+        tpath = Path(times)
+        try:
+            stamps = [parse_stamp_ns(s) for s in tpath.read_text().split()]
+        except OSError as exc:
+            raise PoseFileError(f"{tpath}: cannot read: {exc.strerror or exc}") from exc
+        except ValueError as exc:
+            raise PoseFileError(f"{tpath}: not a number: {exc}") from exc
+        if out_keys.size and out_keys[-1] >= len(stamps):
+            raise PoseFileError(f"{tpath}: {len(stamps)} stamps, but {path} has frame {out_keys[-1]}")
+        out_keys = np.asarray(stamps, np.int64)[out_keys]
+    return out_keys, poses
+
+
+def rotation_angle(R: ArrayLike) -> FloatArray:
+    """Angle (rad) of rotations ``(..., 3, 3)``: ``atan2(sin, cos)`` of the axis-angle, exact near 0
+    and pi, unlike ``arccos((tr R - 1) / 2)`` (which it equals mathematically)."""
+    R = np.asarray(R, dtype=np.float64)
+    c = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0
+    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    return np.arctan2(np.linalg.norm(v, axis=-1) / 2.0, c)
+
+
+def umeyama(src: ArrayLike, dst: ArrayLike, with_scale: bool) -> tuple[float, FloatArray, FloatArray]:
+    """Least-squares similarity (Umeyama 1991) ``dst ~ s R src + t`` of points ``(N, 3)``.
+
+    Returns ``(s, R (3, 3), t (3,))``; ``s = 1`` without ``with_scale``.
+
+    Raises:
+        ConfigError: fewer than 3 points, or all ``src`` points equal.
+    """
+    x = np.asarray(src, dtype=np.float64)
+    y = np.asarray(dst, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 2 or x.shape[1] != 3:
+        raise ConfigError(f"umeyama needs two (N, 3) point sets, got {x.shape} and {y.shape}")
+    if len(x) < 3:
+        raise ConfigError(f"alignment needs at least 3 poses, got {len(x)}")
+    mx, my = x.mean(0), y.mean(0)
+    xc, yc = x - mx, y - my
+    var_x = float((xc**2).sum() / len(x))
+    if var_x <= 0:
+        raise ConfigError("alignment is undefined: all estimated positions are the same")
+    cov = yc.T @ xc / len(x)
+    U, d, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    R = U @ S @ Vt
+    s = float(np.trace(np.diag(d) @ S) / var_x) if with_scale else 1.0
+    t = my - s * R @ mx
+    return s, R, t

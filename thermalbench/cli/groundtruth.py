@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -23,6 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     d.add_argument("--no-deskew", action="store_true")
     d.add_argument("--no-occlusion-filter", action="store_true")
     d.add_argument("--no-dynamic-filter", action="store_true")
+    d.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                   help="worker processes, each on a contiguous range of frames (default: up to 2)")
     d.set_defaults(run=run_depth)
 
 
@@ -44,7 +47,7 @@ def run_depth(args: argparse.Namespace) -> int:
 
     cfg = DepthConfig(sweeps_each_side=args.sweeps, camera=args.camera, deskew=not args.no_deskew,
                       occlusion_filter=not args.no_occlusion_filter, dynamic_filter=not args.no_dynamic_filter)
-    res = depth_sequence(args.sequence, cfg, progress=not args.quiet)
+    res = depth_sequence(args.sequence, cfg, progress=not args.quiet, jobs=args.jobs)
     if not args.quiet:
         print(f"{args.sequence}: {res.summary()}")
     return 0

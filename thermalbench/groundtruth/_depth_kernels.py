@@ -1,4 +1,4 @@
-"""numba kernels of the LiDAR depth ground truth: projection with z-buffering and the filters."""
+"""numba kernels of the LiDAR depth ground truth: sweep binning, transform, projection with z-buffering."""
 
 from __future__ import annotations
 
@@ -7,94 +7,7 @@ import os
 os.environ.setdefault("NUMBA_THREADING_LAYER", "workqueue")
 
 import numpy as np  # noqa: E402
-from numba import njit, prange  # noqa: E402
-
-
-@njit(cache=True)
-def zbuffer(u, v, z, src, width, height):  # pragma: no cover - compiled
-    """Nearest point per pixel: depth (H, W) float32 (0 = none), the source id of that point, and
-    the number of points that fell in the pixel (support)."""
-    depth = np.zeros((height, width), np.float32)
-    owner = np.full((height, width), -1, np.int32)
-    count = np.zeros((height, width), np.uint16)
-    for k in range(u.shape[0]):
-        x = int(np.floor(u[k] + 0.5))
-        y = int(np.floor(v[k] + 0.5))
-        if x < 0 or y < 0 or x >= width or y >= height or z[k] <= 0:
-            continue
-        if count[y, x] < 65535:
-            count[y, x] += 1
-        if depth[y, x] == 0 or z[k] < depth[y, x]:
-            depth[y, x] = z[k]
-            owner[y, x] = src[k]
-    return depth, owner, count
-
-
-@njit(cache=True, parallel=True)
-def occlusion_filter(depth, radius, rel, absolute):  # pragma: no cover
-    """Remove see-through points: a pixel whose depth exceeds the nearest depth within ``radius``
-    pixels by more than ``rel`` x that depth + ``absolute`` lies behind a nearer surface."""
-    h, w = depth.shape
-    out = depth.copy()
-    for y in prange(h):
-        for x in range(w):
-            d = depth[y, x]
-            if d == 0:
-                continue
-            r = radius
-            dmin = d
-            for yy in range(max(0, y - r), min(h, y + r + 1)):
-                for xx in range(max(0, x - r), min(w, x + r + 1)):
-                    e = depth[yy, xx]
-                    if e > 0 and e < dmin:
-                        dmin = e
-            if d > dmin * (1.0 + rel) + absolute:
-                out[y, x] = 0
-    return out
-
-
-@njit(cache=True, parallel=True)
-def free_space_filter(depth, owner, reference, ref_id, radius, rel, absolute):  # pragma: no cover
-    """Remove points of other sweeps that lie in front of what the reference sweep saw through the
-    same pixels: the reference rays passed there, so those points belonged to something that moved."""
-    h, w = depth.shape
-    out = depth.copy()
-    for y in prange(h):
-        for x in range(w):
-            d = depth[y, x]
-            if d == 0 or owner[y, x] == ref_id:
-                continue
-            seen = 0
-            beyond = 0
-            for yy in range(max(0, y - radius), min(h, y + radius + 1)):
-                for xx in range(max(0, x - radius), min(w, x + radius + 1)):
-                    e = reference[yy, xx]
-                    if e > 0:
-                        seen += 1
-                        if e > d * (1.0 + rel) + absolute:
-                            beyond += 1
-            if seen >= 2 and beyond == seen:
-                out[y, x] = 0
-    return out
-
-
-@njit(cache=True, parallel=True)
-def edge_filter(depth, radius, rel):  # pragma: no cover
-    """Remove pixels next to a depth discontinuity (a neighbour within ``radius`` differs by more than
-    ``rel``): at a silhouette a point may fall in a pixel whose centre sees the other surface."""
-    h, w = depth.shape
-    out = depth.copy()
-    for y in prange(h):
-        for x in range(w):
-            d = depth[y, x]
-            if d == 0:
-                continue
-            for yy in range(max(0, y - radius), min(h, y + radius + 1)):
-                for xx in range(max(0, x - radius), min(w, x + radius + 1)):
-                    e = depth[yy, xx]
-                    if e > 0 and (e > d * (1.0 + rel) or e < d * (1.0 - rel)):
-                        out[y, x] = 0
-    return out
+from numba import njit  # noqa: E402
 
 
 @njit(cache=True)
@@ -168,3 +81,106 @@ def transform_binned(p, idx, T, keep):  # pragma: no cover
             out[j, r] = M[r, 0] * x + M[r, 1] * y + M[r, 2] * z + M[r, 3]
         j += 1
     return out
+
+
+@njit(cache=True)
+def filter_chain(depth, owner, reference, ref_id, dyn_r, dyn_rel, dyn_abs, occ_r, occ_rel, occ_abs, edge_r, edge_rel,
+                 do_dyn, do_occ, do_edge):  # pragma: no cover
+    """The accumulated map's filters, visiting only its valid pixels (depth (H, W) float32, 0 = none).
+
+    1. free space (``do_dyn``): a point of another sweep (``owner != ref_id``) with at least 2
+       ``reference`` points within ``dyn_r`` pixels, all deeper than ``d (1 + dyn_rel) + dyn_abs``, is
+       removed: the reference rays passed through it, so it moved;
+    2. on the result, occlusion (``do_occ``): a point deeper than the nearest valid depth within
+       ``occ_r`` pixels x ``(1 + occ_rel)`` + ``occ_abs`` is removed (it is seen through a nearer surface);
+    3. on the result of 1 (before 2 empties the far side of silhouettes), edges (``do_edge``): a point
+       with a valid neighbour within ``edge_r`` deeper than ``d (1 + edge_rel)`` or nearer than
+       ``d (1 - edge_rel)`` is removed.
+    """
+    h, w = depth.shape
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            if depth[y, x] > 0:
+                n += 1
+    ys = np.empty(n, np.int64)
+    xs = np.empty(n, np.int64)
+    k = 0
+    for y in range(h):
+        for x in range(w):
+            if depth[y, x] > 0:
+                ys[k] = y
+                xs[k] = x
+                k += 1
+    before = depth.copy()
+    if do_dyn:
+        for k in range(n):
+            y, x = ys[k], xs[k]
+            if owner[y, x] == ref_id:
+                continue
+            limit = depth[y, x] * (1.0 + dyn_rel) + dyn_abs
+            seen = 0
+            beyond = 0
+            for yy in range(max(0, y - dyn_r), min(h, y + dyn_r + 1)):
+                for xx in range(max(0, x - dyn_r), min(w, x + dyn_r + 1)):
+                    e = reference[yy, xx]
+                    if e > 0:
+                        seen += 1
+                        if e > limit:
+                            beyond += 1
+            if seen >= 2 and beyond == seen:
+                before[y, x] = 0
+    out = before.copy()
+    for k in range(n):
+        y, x = ys[k], xs[k]
+        d = before[y, x]
+        if d == 0:
+            continue
+        if do_occ:
+            dmin = d
+            for yy in range(max(0, y - occ_r), min(h, y + occ_r + 1)):
+                for xx in range(max(0, x - occ_r), min(w, x + occ_r + 1)):
+                    e = before[yy, xx]
+                    if e > 0 and e < dmin:
+                        dmin = e
+            if d > dmin * (1.0 + occ_rel) + occ_abs:
+                out[y, x] = 0
+                continue
+        if do_edge:
+            hi = d * (1.0 + edge_rel)
+            lo = d * (1.0 - edge_rel)
+            edge = False
+            for yy in range(max(0, y - edge_r), min(h, y + edge_r + 1)):
+                for xx in range(max(0, x - edge_r), min(w, x + edge_r + 1)):
+                    e = before[yy, xx]
+                    if e > 0 and (e > hi or e < lo):
+                        edge = True
+            if edge:
+                out[y, x] = 0
+    return out
+
+
+@njit(cache=True)
+def png_products(acc, single, support, scale):  # pragma: no cover
+    """The three PNG images of a frame in one pass: ``acc`` and ``single`` (H, W) float32 metres to
+    uint16 ``rint(metres x scale)`` (0 where not in (0, 65535 / scale), as ``dataset.depth_to_png16``),
+    ``support`` (uint16) clipped to uint8; and the number of valid pixels of ``acc``."""
+    h, w = acc.shape
+    d16 = np.zeros((h, w), np.uint16)
+    r16 = np.zeros((h, w), np.uint16)
+    s8 = np.zeros((h, w), np.uint8)
+    limit = 65535.0 / scale
+    valid = 0
+    for y in range(h):
+        for x in range(w):
+            a = acc[y, x]
+            if a > 0:
+                valid += 1
+                if a < limit:
+                    d16[y, x] = np.uint16(np.rint(a * scale))
+            s = single[y, x]
+            if s > 0 and s < limit:
+                r16[y, x] = np.uint16(np.rint(s * scale))
+            c = support[y, x]
+            s8[y, x] = 255 if c > 255 else c
+    return d16, r16, s8, valid

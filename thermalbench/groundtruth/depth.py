@@ -129,19 +129,22 @@ class DepthProjector:
         for k, pts in enumerate(sweeps):
             K.project_into(np.ascontiguousarray(pts, np.float64), R, t, cam.fx, cam.fy, cam.cx, cam.cy, dist, W, H,
                            k, depth, owner, count, single, -1 if reference is None else reference)
-        acc = depth
-        if self.cfg.dynamic_filter and reference is not None:
-            acc = K.free_space_filter(acc, owner, single, reference, max(1, round(self.cfg.dynamic_radius_px * self.scale)),
-                                      self.cfg.dynamic_rel, self.cfg.dynamic_abs_m)
-        before = acc
-        if self.cfg.occlusion_filter:
-            acc = K.occlusion_filter(acc, max(1, round(self.cfg.occlusion_radius_px * self.scale)),
-                                     self.cfg.occlusion_rel, self.cfg.occlusion_abs_m)
-        if self.cfg.edge_filter:  # silhouettes are found before the occlusion filter empties their far side
-            ambiguous = (K.edge_filter(before, self.cfg.edge_radius_px, self.cfg.edge_rel) == 0) & (before > 0)
-            acc = np.where(ambiguous, np.float32(0), acc)
+        acc = self.filter(depth, owner, single, reference)
         support = np.where(acc > 0, count, 0).astype(np.uint16)
         return single, acc, support
+
+
+    def filter(self, depth: NDArray[np.float32], owner: NDArray[np.int32], single: NDArray[np.float32],
+               reference: int | None) -> NDArray[np.float32]:
+        """The accumulated map ``(H, W)`` after the free-space (moving objects), occlusion and edge
+        filters of the config (``_depth_kernels.filter_chain`` defines them); ``owner`` says which
+        sweep each pixel's point came from, ``single`` is the ``reference`` sweep's own map."""
+        c = self.cfg
+        return K.filter_chain(depth, owner, single, -1 if reference is None else reference,
+                              max(1, round(c.dynamic_radius_px * self.scale)), c.dynamic_rel, c.dynamic_abs_m,
+                              max(1, round(c.occlusion_radius_px * self.scale)), c.occlusion_rel, c.occlusion_abs_m,
+                              c.edge_radius_px, c.edge_rel, c.dynamic_filter and reference is not None,
+                              c.occlusion_filter, c.edge_filter)
 
 
 def compare_depth(pred: NDArray[np.floating], truth: NDArray[np.floating]) -> dict[str, float]:
@@ -184,99 +187,167 @@ class DepthResult:
                 f"no pose), {self.elapsed_s:.1f} s")
 
 
-def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, trajectory: Trajectory | None = None,
-                   progress: bool = False, *, has_time: bool | None = None, update_manifest_after: bool = True
-                   ) -> DepthResult:
-    """``thermalbench depth-gt``: write ``depth_raw/``, ``depth/`` and ``depth_support/`` of a sequence,
-    ``depth_valid_px`` in ``frames.csv``, and the config and summary in the manifest.
+@dataclass
+class _RangeResult:
+    valid_px: NDArray[np.int64]  # of the range's frames, MISSING where no depth
+    no_pose: int
+    no_lidar: int
+    done: int
+    dropped: int
+    hashes: dict[str, str]
 
-    ``trajectory`` overrides the sequence's ``poses.tum`` (e.g. the synthetic truth, for evaluation).
-    ``has_time`` (whether the sweeps carry per-point time) is read from the manifest unless given;
-    ingestion passes it and ``update_manifest_after=False``, and writes the manifest itself, last.
-    """
-    import time
+
+_MISSING = np.iinfo(np.int64).min
+
+
+def _depth_range(root: Path, cfg: DepthConfig, trajectory: Trajectory | None, has_time: bool, start: int, stop: int,
+                 tick: Any = None) -> _RangeResult:
+    """Depth products of frames ``start .. stop-1`` (sweeps up to K frames outside the range are read
+    too). Runs in-process or in a worker; ``tick()`` after each frame when given."""
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    from thermalbench.dataset import FrameTable, Sequence, depth_to_png16, update_manifest, write_png
-    from thermalbench.fileio import atomic_write_text
+    from thermalbench.dataset import DEPTH_SCALE, Sequence, write_png
 
-    t0 = time.perf_counter()
-    cfg = cfg or DepthConfig()
-    seq = Sequence(Path(seq_root))
+    seq = Sequence(root)
     traj = trajectory if trajectory is not None else seq.poses()
     proj = DepthProjector(seq.calib, traj, cfg)
-    if has_time is None:
-        has_time = bool(seq.manifest.config.get("ingest", {}).get("lidar_per_point_time", True))
     lid = seq.frames["lidar_stamp_ns"]
-    missing = np.iinfo(np.int64).min
-    valid_pose = seq.frames["pose_valid"] if trajectory is None else np.ones(len(seq), bool)
+    n = len(seq)
+    valid_pose = seq.frames["pose_valid"] if trajectory is None else np.ones(n, bool)
     cache: dict[int, NDArray[np.float64] | None] = {}
-    dropped = 0
-    valid_px = np.full(len(seq), missing, np.int64)
-    no_pose = no_lidar = done = 0
-    changed: list[str] = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(seq), unit="frame", desc="depth-gt", leave=False, disable=None)
+    res = _RangeResult(np.full(stop - start, _MISSING, np.int64), 0, 0, 0, 0, {})
 
     def world(j: int) -> NDArray[np.float64] | None:
-        nonlocal dropped
         if j not in cache:
-            pts = seq.lidar(j) if lid[j] != missing else None
+            pts = seq.lidar(j) if lid[j] != _MISSING else None
             if pts is None:
                 cache[j] = None
             else:
                 sw = proj.sweep_to_world(pts, int(lid[j]), has_time)
-                dropped += sw.dropped_invalid
+                if start <= j < stop:  # each sweep counted by the range that owns its frame
+                    res.dropped += sw.dropped_invalid
                 cache[j] = sw.points
             for old in [k for k in cache if k < j - 2 * cfg.sweeps_each_side - 1]:
                 del cache[old]
         return cache[j]
 
-    # PNG encoding releases the GIL: a writer thread overlaps it with the projection of the next frame
+    def write(rel: str, img: NDArray[Any]) -> tuple[str, str]:
+        return rel, write_png(seq.root / rel, img)
+
+    # PNG encoding and hashing release the GIL: a writer thread overlaps them with the next frame
     writer = ThreadPoolExecutor(1)
-    pending: list[Future[None]] = []
-    for i in range(len(seq)):
+    pending: list[Future[tuple[str, str]]] = []
+    try:
+        for i in range(start, stop):
+            if tick is not None:
+                tick()
+            if not valid_pose[i]:
+                res.no_pose += 1
+                continue
+            if lid[i] == _MISSING:
+                res.no_lidar += 1
+                continue
+            js = [j for j in range(i - cfg.sweeps_each_side, i + cfg.sweeps_each_side + 1)
+                  if 0 <= j < n and valid_pose[j] and world(j) is not None]
+            out = proj.project([world(j) for j in js], int(seq.stamps_ns[i]), js.index(i) if i in js else None)
+            if out is None:
+                res.no_pose += 1
+                continue
+            single, acc, support = out
+            d16, r16, s8, n_valid = K.png_products(acc, single, support, DEPTH_SCALE)
+            pending.append(writer.submit(write, f"depth_raw/{i:06d}.png", r16))
+            pending.append(writer.submit(write, f"depth/{i:06d}.png", d16))
+            pending.append(writer.submit(write, f"depth_support/{i:06d}.png", s8))
+            while len(pending) > 12:
+                res.hashes.update([pending.pop(0).result()])
+            res.valid_px[i - start] = n_valid
+            res.done += 1
+        res.hashes.update(f.result() for f in pending)
+    finally:
+        writer.shutdown(wait=True, cancel_futures=True)
+    return res
+
+
+def _depth_worker(*args: Any) -> _RangeResult:
+    from numba import set_num_threads
+
+    set_num_threads(1)  # one worker per core: the filters' own threads would only compete
+    return _depth_range(*args)
+
+
+def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, trajectory: Trajectory | None = None,
+                   progress: bool = False, *, has_time: bool | None = None, update_manifest_after: bool = True,
+                   jobs: int = 1, hashes: dict[str, str] | None = None) -> DepthResult:
+    """``thermalbench depth-gt``: write ``depth_raw/``, ``depth/`` and ``depth_support/`` of a sequence,
+    ``depth_valid_px`` in ``frames.csv``, and the config and summary in the manifest.
+
+    ``trajectory`` overrides the sequence's ``poses.tum`` (e.g. the synthetic truth, for evaluation).
+    ``has_time`` (whether the sweeps carry per-point time) is read from the manifest unless given;
+    ingestion passes it and ``update_manifest_after=False``, and writes the manifest itself, last
+    (with the written files' sha256, which are added to ``hashes`` when given).
+    ``jobs`` worker processes each take contiguous ranges of frames (same bytes for any ``jobs``).
+
+    Raises:
+        ConfigError: ``jobs < 1``.
+    """
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+
+    from thermalbench.dataset import FrameTable, Sequence
+    from thermalbench.fileio import atomic_write_text
+
+    if jobs < 1:
+        raise ConfigError(f"depth: jobs must be >= 1, got {jobs}")
+    t0 = time.perf_counter()
+    cfg = cfg or DepthConfig()
+    root = Path(seq_root)
+    seq = Sequence(root)
+    if has_time is None:
+        has_time = bool(seq.manifest.config.get("ingest", {}).get("lidar_per_point_time", True))
+    n = len(seq)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="frame", desc="depth-gt", leave=False, disable=None)
+    pieces = min(n, 4 * jobs) if jobs > 1 else 1
+    bounds = [n * k // pieces for k in range(pieces + 1)] if n else [0, 0]
+    ranges = list(zip(bounds[:-1], bounds[1:]))
+    try:
+        if len(ranges) > 1:
+            with ProcessPoolExecutor(jobs) as pool:
+                futures = [pool.submit(_depth_worker, root, cfg, trajectory, has_time, a, b) for a, b in ranges]
+                parts = []
+                try:
+                    for (a, b), f in zip(ranges, futures):
+                        parts.append(f.result())
+                        if bar is not None:
+                            bar.update(b - a)
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+        else:
+            parts = [_depth_range(root, cfg, trajectory, has_time, 0, n, tick=bar.update if bar is not None else None)]
+    finally:
         if bar is not None:
-            bar.update(1)
-        if not valid_pose[i]:
-            no_pose += 1
-            continue
-        if lid[i] == missing:
-            no_lidar += 1
-            continue
-        js = [j for j in range(i - cfg.sweeps_each_side, i + cfg.sweeps_each_side + 1)
-              if 0 <= j < len(seq) and valid_pose[j] and world(j) is not None]
-        out = proj.project([world(j) for j in js], int(seq.stamps_ns[i]), js.index(i) if i in js else None)
-        if out is None:
-            no_pose += 1
-            continue
-        single, acc, support = out
-        for product, img in (("depth_raw", single), ("depth", acc)):
-            pending.append(writer.submit(write_png, seq.root / product / f"{i:06d}.png", depth_to_png16(img)))
-            changed.append(f"{product}/{i:06d}.png")
-        pending.append(writer.submit(write_png, seq.root / "depth_support" / f"{i:06d}.png",
-                                     np.minimum(support, 255).astype(np.uint8)))
-        changed.append(f"depth_support/{i:06d}.png")
-        while len(pending) > 12:
-            pending.pop(0).result()
-        valid_px[i] = int((acc > 0).sum())
-        done += 1
-    for f in pending:
-        f.result()
-    writer.shutdown()
-    if bar is not None:
-        bar.close()
+            bar.close()
+    valid_px = np.concatenate([p.valid_px for p in parts]) if parts else np.zeros(0, np.int64)
+    done = sum(p.done for p in parts)
+    written = {k: v for p in parts for k, v in p.hashes.items()}
+    if hashes is not None:
+        hashes.update(written)
     cols = dict(seq.frames.columns)
     cols["depth_valid_px"] = valid_px
     atomic_write_text(seq.root / "frames.csv", FrameTable(cols, seq.frames.extra).to_csv())
-    changed.append("frames.csv")
-    res = DepthResult(done, no_pose, no_lidar, cfg.deskew and has_time, dropped,
-                      float(valid_px[valid_px != missing].mean()) if done else 0.0, time.perf_counter() - t0)
+    res = DepthResult(done, sum(p.no_pose for p in parts), sum(p.no_lidar for p in parts), cfg.deskew and has_time,
+                      sum(p.dropped for p in parts), float(valid_px[valid_px != _MISSING].mean()) if done else 0.0,
+                      time.perf_counter() - t0)
     if update_manifest_after:
-        update_manifest(seq.root, changed, "depth", depth_record(cfg, res, trajectory is not None))
+        from thermalbench.dataset import update_manifest
+
+        update_manifest(seq.root, [*sorted(written), "frames.csv"], "depth", depth_record(cfg, res, trajectory is not None),
+                        written)
     return res
 
 

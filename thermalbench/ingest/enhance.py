@@ -73,7 +73,7 @@ class Enhancer:
     def __call__(self, raw: NDArray[np.uint16]) -> NDArray[np.uint8]:
         """``(H, W)`` uint16 to ``(H, W)`` uint8."""
         c = self.cfg
-        y = self._lut[raw]
+        y = np.take(self._lut, raw)
         # the smoothed background, G(sigma) then G(background_sigma) = G(sqrt(sigma^2 + background_sigma^2)),
         # computed at a quarter of the resolution (it holds no detail finer than sigma) and resized back
         sigma = float(np.hypot(c.sigma_px, c.background_sigma_px))

@@ -39,7 +39,7 @@ from thermalbench.dataset import (
     write_files,
 )
 from thermalbench.errors import ConfigError, DatasetError, RecordingError
-from thermalbench.fileio import atomic_write_json, sha256_file
+from thermalbench.fileio import atomic_write_json, sha256_file, sha256_tree
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
 from thermalbench.ingest.gnss import ground_truth
@@ -417,7 +417,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         topics = resolve_topics(reader, cfg)
         # hash the sources in a thread while the first pass reads them (hashlib releases the GIL)
         hasher = ThreadPoolExecutor(1)
-        hashes = [hasher.submit(sha256_file if p.is_file() else _dir_digest, p) for p in reader.paths]
+        hashes = [hasher.submit(sha256_tree, p) for p in reader.paths]
         hasher.shutdown(wait=False)
         if root.exists() and any(root.iterdir()) and not resume:
             raise DatasetError(f"{root} already exists; pass --resume to continue it or remove it")
@@ -545,7 +545,8 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
     if cfg.depth_gt and cfg.write_lidar and matched["lidar"]:
         from thermalbench.groundtruth.depth import DepthConfig, depth_record, depth_sequence
 
-        depth = depth_sequence(root, progress=progress, has_time=sc.lidar_has_time, update_manifest_after=False)
+        depth = depth_sequence(root, progress=progress, has_time=sc.lidar_has_time, update_manifest_after=False,
+                               jobs=jobs, hashes=writer.hashes)
         writer.config["depth"] = depth_record(DepthConfig(), depth)
         log.info("%s", depth.summary())
     writer.finish()  # the manifest, last: a killed run never leaves a sequence that looks complete
@@ -561,16 +562,6 @@ def _identity(path: Path) -> dict[str, Any]:
     files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
     return {"path": str(path), "files": [[f.relative_to(path).as_posix() if f != path else f.name,
                                           f.stat().st_size, f.stat().st_mtime_ns] for f in files]}
-
-
-def _dir_digest(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    for f in sorted(p for p in path.rglob("*") if p.is_file()):
-        h.update(f.relative_to(path).as_posix().encode())
-        h.update(sha256_file(f).encode())
-    return h.hexdigest()
 
 
 def _register(out: Path, sequence: str) -> None:
