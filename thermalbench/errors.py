@@ -29,3 +29,7 @@ class DatasetError(ThermalBenchError):
 
 class RecordingError(ThermalBenchError):
     """A recording (bag, MCAP file, frame folder) cannot be read."""
+
+
+class SubmissionError(ThermalBenchError, ValueError):
+    """A submission that is malformed, unsafe or does not fit the dataset (names the file and line)."""

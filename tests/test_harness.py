@@ -1,0 +1,332 @@
+"""The benchmark harness: submission format, validation (every bad-input branch), scoring with golden
+values on a constructed dataset, the results database, eval-traj."""
+
+from __future__ import annotations
+
+import io
+import json
+import sqlite3
+import stat
+import zipfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from thermalbench.cli import main
+from thermalbench.dataset import FrameTable, SequenceWriter, write_dataset_json
+from thermalbench.errors import SubmissionError
+from thermalbench.geometry import make_transform, rot_z, write_tum
+from thermalbench.harness.config import load_benchmark_config
+from thermalbench.harness.db import record, submissions
+from thermalbench.harness.score import score_submission
+from thermalbench.synth import SynthConfig
+from thermalbench.synth.rig import Rig
+
+W, H = 64, 48
+LAP = 300  # frames per lap of the circle
+META = {"method": "oracle", "version": "1", "authors": ["a tester"],
+        "inputs": {"thermal": True, "rgb": False, "lidar": False, "gnss": False, "external_data": False}}
+
+
+def _circle_poses(n: int, radius: float = 30.0):
+    a = 2 * np.pi * np.arange(n) / LAP
+    pos = np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n)], 1)
+    return make_transform(rot_z(a + np.pi / 2), pos)
+
+
+def _gt_depth(i: int) -> np.ndarray:
+    rng = np.random.default_rng(i)
+    d = rng.uniform(3.0, 70.0, (H, W)).astype(np.float32)
+    d[rng.random((H, W)) < 0.5] = 0  # sparse, as LiDAR ground truth
+    return np.rint(d * 256) / 256  # exactly representable in the PNG
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    """A dataset of two sequences: two laps of a circle (one same-direction loop event) with depth
+    ground truth on 10 frames and 5 frames without a pose, and a straight line without loops."""
+    root = tmp_path_factory.mktemp("bench_ds")
+    calib = Rig.from_config(SynthConfig(width=W, height=H)).calib()
+    specs = {"traj1": _circle_poses(2 * LAP), "traj2": make_transform(
+        np.broadcast_to(np.eye(3), (200, 3, 3)), np.stack([np.arange(200.0), np.zeros(200), np.zeros(200)], 1))}
+    for name, poses in specs.items():
+        n = len(poses)
+        stamps = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 100_000_000
+        valid = np.ones(n, bool)
+        if name == "traj1":
+            valid[50:55] = False
+        w = SequenceWriter(root / name)
+        w.frames(FrameTable.from_records({"index": i, "thermal_stamp_ns": int(stamps[i]), "pose_valid": bool(valid[i])}
+                                         for i in range(n)))
+        w.calib(calib)
+        w.poses(stamps[valid], poses[valid])
+        if name == "traj1":
+            for i in range(0, 100, 10):
+                w.depth(i, _gt_depth(i))
+        w.finish()
+    write_dataset_json(root, list(specs), {"test": list(specs)})
+    return root
+
+
+def _oracle(bench: Path, out: Path, depth: str | None = "npy", loops: bool = True) -> Path:
+    from thermalbench.dataset import Dataset
+
+    sub = out / "sub"
+    sub.mkdir(parents=True)
+    (sub / "meta.yaml").write_text(yaml.safe_dump(META))
+    ds = Dataset(bench)
+    S = make_transform(rot_z(np.radians(40.0)), [3.0, -2.0, 0.5])
+    (sub / "trajectories").mkdir()
+    for name in ds.sequences:
+        gt = ds.sequence(name).poses()
+        est = gt.poses.copy()
+        est[:, :3, 3] *= 0.5
+        write_tum(sub / "trajectories" / f"{name}.tum", gt.stamps_ns, S @ est)
+    if depth:
+        (sub / "depth" / "traj1").mkdir(parents=True)
+        for i in range(0, 100, 10):
+            d = 2.0 * _gt_depth(i)
+            d[d == 0] = 10.0  # a dense prediction
+            if depth == "npy":
+                np.save(sub / "depth" / "traj1" / f"{i:06d}.npy", d.astype(np.float32))
+            else:
+                import cv2
+
+                cv2.imwrite(str(sub / "depth" / "traj1" / f"{i:06d}.png"), np.rint(d * 256).astype(np.uint16))
+    if loops:
+        (sub / "loops").mkdir()
+        # 400 and 100 are the same place one lap apart; 400 and 250 are opposite sides of the circle
+        (sub / "loops" / "traj1.csv").write_text("query,match,score\n400,100,0.9\n400,250,0.5\n")
+    return sub
+
+
+# ------------------------------------------------------------------ golden
+def test_oracle_submission_golden_values(bench, tmp_path):
+    sub = _oracle(bench, tmp_path)
+    res = score_submission(sub, bench, "ltd-v1", db=tmp_path / "r.sqlite", json_out=tmp_path / "r.json").result
+    t = res["trajectory"]["traj1"]
+    # Sim(3) undoes the half scale, rotation and shift: no error beyond the TUM file's 9 decimals,
+    # scale 2, all 595 poses paired
+    assert t["ate_rmse_m"] < 1e-8 and t["rpe_trans_m_rmse"] < 1e-8 and t["scale"] == pytest.approx(2.0)
+    assert t["completeness"] == 1.0 and t["pairs"] == 2 * LAP - 5
+    d = res["depth"]["traj1"]
+    # median scaling undoes the factor 2 on every image: AbsRel 0, all pixels within 1.25
+    assert d["abs_rel"] < 1e-6 and d["a1"] == 1.0 and d["images"] == 10 and d["completeness"] == 1.0
+    assert d["scale_ratio_median"] == pytest.approx(0.5) and d["scale_ratio_std"] < 1e-6
+    lp = res["loops"]["traj1"]
+    # one same-direction event (lap 2 over lap 1) found by the true detection; the other is false;
+    # 21 query keyframes: 300..585 over lap 1, and 285, 9.4 m from frame 0 as the circle closes (one
+    # run with 300: the same event); the true detection at frame 400 covers keyframe 405 only
+    assert (lp["gt_events"], lp["detected_events"], lp["false_detections"]) == (1, 1, 1)
+    assert lp["precision"] == 0.5 and lp["gt_queries"] == 21 and lp["recall"] == pytest.approx(1 / 21)
+    assert lp["max_recall_at_100p"] == pytest.approx(1 / 21) and lp["auc"] == pytest.approx(1 / 21)
+    assert lp["max_f1"] == pytest.approx(2 * (1 / 21) / (1 + 1 / 21))
+    assert res["average"]["trajectory"]["ate_rmse_m"] < 1e-8 and res["average"]["loops"]["gt_events"] == 1
+    assert res["benchmark_config"] == "ltd-v1" and res["metric_version"] and res["config"]["trajectory"]["align"] == "sim3"
+    assert json.loads((tmp_path / "r.json").read_text())["trajectory"]["traj1"]["scale"] == pytest.approx(2.0)
+    rows = submissions(tmp_path / "r.sqlite")
+    assert len(rows) == 1 and rows[0]["method"] == "oracle"
+    con = sqlite3.connect(tmp_path / "r.sqlite")
+    assert con.execute("SELECT value FROM metrics WHERE task='depth' AND sequence='traj1' AND key='a1'").fetchone()[0] == 1.0
+
+
+def test_png_depth_zip_and_cli(bench, tmp_path, capsys):
+    sub = _oracle(bench, tmp_path, depth="png", loops=False)
+    archive = tmp_path / "sub.zip"
+    with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
+        for f in sorted(sub.rglob("*")):
+            if f.is_file():
+                zf.write(f, f.relative_to(sub))
+    assert main(["validate", str(archive), "--dataset", str(bench)]) == 0
+    assert "valid" in capsys.readouterr().out
+    assert main(["score", str(archive), "--dataset", str(bench), "--json", str(tmp_path / "s.json")]) == 0
+    res = json.loads((tmp_path / "s.json").read_text())
+    assert res["depth"]["traj1"]["abs_rel"] < 1e-3 and "loops" not in res["average"]
+
+
+def test_metric_depth_is_not_median_scaled(bench, tmp_path):
+    sub = _oracle(bench, tmp_path, loops=False)
+    meta = dict(META, depth_is_metric=True)
+    (sub / "meta.yaml").write_text(yaml.safe_dump(meta))
+    d = score_submission(sub, bench).result["depth"]["traj1"]
+    # predictions twice the truth, unscaled, clamped to 80 m: the metrics computed here by hand
+    want_abs, want_a1 = [], []
+    for i in range(0, 100, 10):
+        g = _gt_depth(i).astype(np.float64)
+        g = g[(g > 1e-3) & (g < 80)]
+        p = np.minimum(2 * g, 80.0)
+        want_abs.append(np.mean(np.abs(p - g) / g))
+        want_a1.append(np.mean(np.maximum(p / g, g / p) < 1.25))
+    assert d["scaling"] == "none"
+    assert d["abs_rel"] == pytest.approx(np.mean(want_abs), rel=1e-6) and d["a1"] == pytest.approx(np.mean(want_a1))
+    assert 0.7 < d["abs_rel"] < 0.9  # not 1: pixels beyond 40 m are capped at 80 m
+
+
+# ------------------------------------------------------------- bad input
+def _expect(bench, sub, match, tmp_path, capsys):
+    db = tmp_path / "bad.sqlite"
+    with pytest.raises(SubmissionError, match=match):
+        score_submission(sub, bench, db=db)
+    assert main(["score", str(sub), "--dataset", str(bench), "--db", str(db)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("thermalbench: error:") and "Traceback" not in err
+    assert not db.exists() or submissions(db) == []  # no row
+
+
+def _zip(path: Path, entries: list[tuple[str, bytes]], symlink: str | None = None) -> Path:
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("meta.yaml", yaml.safe_dump(META))
+        for name, data in entries:
+            zf.writestr(name, data)
+        if symlink:
+            info = zipfile.ZipInfo(symlink)
+            info.external_attr = (stat.S_IFLNK | 0o777) << 16
+            zf.writestr(info, "/etc/passwd")
+    return path
+
+
+def test_archive_attacks(bench, tmp_path, capsys):
+    _expect(bench, _zip(tmp_path / "a.zip", [("../evil.txt", b"x")]), "points outside the submission", tmp_path, capsys)
+    _expect(bench, _zip(tmp_path / "b.zip", [("/abs/evil.txt", b"x")]), "points outside the submission", tmp_path, capsys)
+    _expect(bench, _zip(tmp_path / "c.zip", [], symlink="trajectories/traj1.tum"), "is a symlink", tmp_path, capsys)
+    _expect(bench, _zip(tmp_path / "d.zip", [("trajectories/traj1.tum", b"\0" * 20_000_000)]), "zip bomb", tmp_path, capsys)
+    assert not (tmp_path / "evil.txt").exists() and not Path("/abs/evil.txt").exists()
+    good = _zip(tmp_path / "e.zip", [("trajectories/traj1.tum", b"1 0 0 0 0 0 0 1\n")])
+    data = good.read_bytes()
+    (tmp_path / "trunc.zip").write_bytes(data[: len(data) // 2])
+    _expect(bench, tmp_path / "trunc.zip", "not a zip archive or a folder", tmp_path, capsys)
+    # the file-count limit, from a config file
+    cfg = yaml.safe_load((Path(__file__).parents[1] / "thermalbench" / "configs" / "ltd-v1.yaml").read_text())
+    cfg["submission"]["max_files"] = 2
+    (tmp_path / "tight.yaml").write_text(yaml.safe_dump(cfg))
+    many = _zip(tmp_path / "f.zip", [(f"loops/x{i}.csv", b"query,match,score\n") for i in range(3)])
+    with pytest.raises(SubmissionError, match="more than the limit of 2"):
+        score_submission(many, bench, str(tmp_path / "tight.yaml"))
+
+
+def _sub_with(tmp_path, files: dict[str, str | bytes], meta=None) -> Path:
+    sub = tmp_path / "s"
+    sub.mkdir()
+    (sub / "meta.yaml").write_text(yaml.safe_dump(meta or META))
+    for rel, data in files.items():
+        (sub / rel).parent.mkdir(parents=True, exist_ok=True)
+        (sub / rel).write_bytes(data if isinstance(data, bytes) else data.encode())
+    return sub
+
+
+def _tum_lines(bench, name="traj1", n=None, transform=None):
+    from thermalbench.dataset import Dataset
+
+    gt = Dataset(bench).sequence(name).poses()
+    out = io.StringIO()
+    for k, (s, P) in enumerate(zip(gt.stamps_ns[:n], gt.poses[:n])):
+        from thermalbench.geometry import rot_to_quat
+
+        q = rot_to_quat(P[:3, :3])
+        line = [f"{s // 10**9}.{s % 10**9:09d}", *(f"{v:.6f}" for v in P[:3, 3]), *(f"{v:.9f}" for v in q)]
+        out.write(" ".join(transform(k, line) if transform else line) + "\n")
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("case,match", [
+    ("nan", r"traj1.tum:3: non-finite value"),
+    ("quat", r"traj1.tum:2: quaternion norm 2.000000 is not 1"),
+    ("stamp", r"pose 4 \(stamp .*\) matches no frame of traj1 within 1 ms"),
+    ("unsorted", r"traj1.tum:3: timestamp .* is not after the previous one"),
+    ("too_many", r"traj2.txt: frame 200 is beyond the sequence's 200 frames"),
+    ("unknown_seq", r"unknown sequence\(s\) trajectory9"),
+    ("depth_size", r"000000.npy: shape 50x48 does not have the camera's aspect ratio \(64x48\)"),
+    ("depth_nan", r"000010.npy: 1 NaN/inf values"),
+    ("depth_dtype", r"000000.png: depth PNG must be single-channel uint16"),
+    ("loop_range", r"traj1.csv:2: frame index out of range 0..599"),
+    ("loop_header", r"traj1.csv:1: the header must be query,match,score"),
+    ("empty", r"empty submission"),
+    ("meta", r"meta.yaml: missing key\(s\) inputs"),
+])
+def test_bad_submissions(bench, tmp_path, capsys, case, match):
+    import cv2
+
+    files: dict[str, str | bytes] = {}
+    meta = None
+    if case == "nan":
+        files["trajectories/traj1.tum"] = _tum_lines(bench, n=5, transform=lambda k, l: l[:1] + ["nan"] + l[2:] if k == 2 else l)
+    elif case == "quat":
+        files["trajectories/traj1.tum"] = _tum_lines(
+            bench, n=5, transform=lambda k, l: l[:4] + [str(2 * float(x)) for x in l[4:]] if k == 1 else l)
+    elif case == "stamp":
+        from decimal import Decimal
+
+        files["trajectories/traj1.tum"] = _tum_lines(  # 5 ms after the frame: beyond the 1 ms tolerance
+            bench, n=5, transform=lambda k, l: [str(Decimal(l[0]) + Decimal("0.005"))] + l[1:] if k == 3 else l)
+    elif case == "unsorted":
+        lines = _tum_lines(bench, n=5).splitlines()
+        lines[1], lines[2] = lines[2], lines[1]
+        files["trajectories/traj1.tum"] = "\n".join(lines) + "\n"
+    elif case == "too_many":
+        files["trajectories/traj2.txt"] = "".join("1 0 0 0 0 1 0 0 0 0 1 0\n" for _ in range(201))
+    elif case == "unknown_seq":
+        files["loops/trajectory9.csv"] = "query,match,score\n"
+    elif case == "depth_size":
+        buf = io.BytesIO()
+        np.save(buf, np.ones((48, 50), np.float32))
+        files["depth/traj1/000000.npy"] = buf.getvalue()
+    elif case == "depth_nan":
+        a = np.ones((48, 64), np.float32)
+        a[3, 3] = np.nan
+        buf = io.BytesIO()
+        np.save(buf, a)
+        files["depth/traj1/000010.npy"] = buf.getvalue()
+    elif case == "depth_dtype":
+        files["depth/traj1/000000.png"] = cv2.imencode(".png", np.ones((48, 64), np.uint8))[1].tobytes()
+    elif case == "loop_range":
+        files["loops/traj1.csv"] = "query,match,score\n600,10,1.0\n"
+    elif case == "loop_header":
+        files["loops/traj1.csv"] = "q,m,s\n"
+    elif case == "meta":
+        meta = {k: v for k, v in META.items() if k != "inputs"}
+        files["loops/traj1.csv"] = "query,match,score\n"
+    _expect(bench, _sub_with(tmp_path, files, meta), match, tmp_path, capsys)
+
+
+def test_unknown_config_is_an_error(bench, tmp_path):
+    from thermalbench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown benchmark config 'ltd-v9'; shipped: ltd-v1"):
+        load_benchmark_config("ltd-v9")
+
+
+# ------------------------------------------------------------------- db
+def _record_one(args):
+    db, k = args
+    res = {"submission": {"meta": dict(META, method=f"m{k}"), "sha256": "0" * 64}, "benchmark_config": "ltd-v1",
+           "metric_version": "x", "tool_version": "x", "dataset": "d", "scored_at": "now",
+           "trajectory": {"s": {"ate_rmse_m": float(k)}}, "average": {"trajectory": {"ate_rmse_m": float(k)}}}
+    return record(db, res)
+
+
+def test_concurrent_scorers_lose_nothing(tmp_path):
+    db = tmp_path / "c.sqlite"
+    with ProcessPoolExecutor(4) as pool:
+        ids = list(pool.map(_record_one, [(db, k) for k in range(16)]))
+    assert sorted(ids) == list(range(1, 17))
+    rows = submissions(db)
+    assert sorted(r["method"] for r in rows) == sorted(f"m{k}" for k in range(16))
+    con = sqlite3.connect(db)
+    assert con.execute("SELECT COUNT(*) FROM metrics").fetchone()[0] == 32
+
+
+def test_eval_traj_cli_kitti_and_json(tmp_path, capsys):
+    from .conftest import realdata
+
+    root = realdata("kitti_odom_eval")
+    out = tmp_path / "m.json"
+    assert main(["eval-traj", str(root / "gt" / "09.txt"), str(root / "example_0" / "09.txt"), "--format", "kitti",
+                 "--json", str(out)]) == 0
+    m = json.loads(out.read_text())
+    assert m["ate_rmse_m"] == pytest.approx(8.3866, abs=1e-4) and "ATE (sim3) rmse 8.3866" in capsys.readouterr().out
+    assert main(["eval-traj", str(root / "gt" / "09.txt"), str(tmp_path / "none.txt"), "--format", "kitti"]) == 2
+    assert "none.txt: cannot read" in capsys.readouterr().err
+    assert main(["eval-traj", "a", "b", "--align", "7dof"]) == 2

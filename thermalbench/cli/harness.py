@@ -1,0 +1,66 @@
+"""``thermalbench validate``, ``score`` and ``eval-traj``: the benchmark harness verbs."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    v = sub.add_parser("validate", help="check a submission (folder or .zip) against a dataset",
+                       description="Strict checks of a submission; see docs/submission-format.md.")
+    v.add_argument("submission")
+    v.add_argument("--dataset", required=True)
+    v.add_argument("--config", default="ltd-v1", help="benchmark config name or YAML file (default ltd-v1)")
+    v.set_defaults(run=run_validate)
+
+    s = sub.add_parser("score", help="validate and score a submission; record it in a results database",
+                       description="Score a submission with a frozen benchmark config (docs/metrics.md).")
+    s.add_argument("submission")
+    s.add_argument("--dataset", required=True)
+    s.add_argument("--config", default="ltd-v1", help="benchmark config name or YAML file (default ltd-v1)")
+    s.add_argument("--db", help="results database (SQLite) to record the result in")
+    s.add_argument("--json", dest="json_out", help="write the result JSON here")
+    s.set_defaults(run=run_score)
+
+    e = sub.add_parser("eval-traj", help="ATE / RPE / KITTI t_rel of any two pose files (like evo_ape)",
+                       description="Score an estimated trajectory against a ground truth outside a dataset.")
+    e.add_argument("gt")
+    e.add_argument("est")
+    e.add_argument("--align", default="sim3", help="sim3 (default, monocular), se3 or none")
+    e.add_argument("--format", dest="fmt", default="tum", help="tum (pair by stamp) or kitti (pair by frame index)")
+    e.add_argument("--max-time-diff-ms", type=float, default=10.0, help="TUM pairing tolerance (default 10 ms)")
+    e.add_argument("--json", dest="json_out", help="write the metrics JSON here")
+    e.set_defaults(run=run_eval_traj)
+
+
+def run_validate(args: argparse.Namespace) -> int:
+    from thermalbench.dataset import Dataset
+    from thermalbench.harness.config import load_benchmark_config
+    from thermalbench.harness.submission import open_submission, validate_submission
+
+    cfg = load_benchmark_config(args.config)
+    dataset = Dataset(args.dataset)
+    with open_submission(args.submission, cfg.submission) as root:
+        sub = validate_submission(root, dataset, cfg.submission)
+    if not args.quiet:
+        print(f"{args.submission}: valid. {sub.summary()}")
+    return 0
+
+
+def run_score(args: argparse.Namespace) -> int:
+    from thermalbench.harness.score import score_submission
+
+    res = score_submission(args.submission, args.dataset, args.config, db=args.db, json_out=args.json_out)
+    if not args.quiet:
+        print(res.summary())
+    return 0
+
+
+def run_eval_traj(args: argparse.Namespace) -> int:
+    from thermalbench.harness.score import eval_traj
+
+    res = eval_traj(args.gt, args.est, align=args.align, fmt=args.fmt, max_time_diff_ms=args.max_time_diff_ms,
+                    json_out=args.json_out)
+    if not args.quiet:
+        print(res.summary())
+    return 0

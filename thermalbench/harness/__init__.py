@@ -1,0 +1,1 @@
+"""The benchmark harness: submission format, validation, scoring, results database, leaderboard."""

@@ -1,0 +1,128 @@
+"""The results database (SQLite): submissions and their per-sequence metrics, one transaction per score.
+
+Schema (``SCHEMA_VERSION`` 1)::
+
+    submissions(id, method, version, authors, inputs, meta, sha256, benchmark_config, metric_version,
+                tool_version, dataset, scored_at, result)        -- result: the whole score JSON
+    metrics(submission_id, task, sequence, key, value)             -- sequence '_average' for averages
+
+Writers take the database's write lock up front (``BEGIN IMMEDIATE``) and wait for it up to
+``timeout_s``; WAL journaling lets readers (the leaderboard) read while a scorer writes. Several
+scorers writing at once therefore each land their whole submission or nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from thermalbench.errors import ThermalBenchError
+
+SCHEMA_VERSION = 1
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS submissions (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    method TEXT NOT NULL, version TEXT NOT NULL, authors TEXT NOT NULL, inputs TEXT NOT NULL,
+    meta TEXT NOT NULL, sha256 TEXT NOT NULL, benchmark_config TEXT NOT NULL, metric_version TEXT NOT NULL,
+    tool_version TEXT NOT NULL, dataset TEXT NOT NULL, scored_at TEXT NOT NULL, result TEXT NOT NULL,
+    reported INTEGER NOT NULL DEFAULT 0, citation TEXT
+);
+CREATE TABLE IF NOT EXISTS metrics (
+    submission_id INTEGER NOT NULL REFERENCES submissions(id) ON DELETE CASCADE,
+    task TEXT NOT NULL, sequence TEXT NOT NULL, key TEXT NOT NULL, value REAL,
+    PRIMARY KEY (submission_id, task, sequence, key)
+);
+"""
+
+
+class ResultsDbError(ThermalBenchError):
+    """The results database cannot be opened or written."""
+
+
+@contextmanager
+def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Connection]:
+    """An open connection with the schema in place (created on first use).
+
+    Raises:
+        ResultsDbError: the file is not a results database of this schema, or cannot be opened.
+    """
+    try:
+        con = sqlite3.connect(str(path), timeout=timeout_s, isolation_level=None)
+    except sqlite3.Error as exc:
+        raise ResultsDbError(f"{path}: cannot open the results database: {exc}") from exc
+    try:
+        con.execute("PRAGMA journal_mode=WAL")
+        con.execute("PRAGMA foreign_keys=ON")
+        con.execute("BEGIN IMMEDIATE")
+        for stmt in filter(None, (s.strip() for s in _SCHEMA.split(";"))):
+            con.execute(stmt)
+        row = con.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        if row is None:
+            con.execute("INSERT INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
+        elif int(row[0]) != SCHEMA_VERSION:
+            raise ResultsDbError(f"{path}: schema version {row[0]}, this thermalbench writes {SCHEMA_VERSION}")
+        con.execute("COMMIT")
+    except sqlite3.DatabaseError as exc:
+        con.close()
+        raise ResultsDbError(f"{path}: not a thermalbench results database: {exc}") from exc
+    except BaseException:
+        con.close()
+        raise
+    try:
+        yield con
+    finally:
+        con.close()
+
+
+def _flatten(result: dict[str, Any]) -> list[tuple[str, str, str, float | None]]:
+    rows = []
+    for task in ("trajectory", "depth", "loops"):
+        for seq, vals in result.get(task, {}).items():
+            for k, v in vals.items():
+                if isinstance(v, (int, float)) and not isinstance(v, bool) or v is None:
+                    rows.append((task, seq, k, None if v is None else float(v)))
+        for k, v in result.get("average", {}).get(task, {}).items():
+            rows.append((task, "_average", k, None if v is None else float(v)))
+    return rows
+
+
+def record(path: str | Path, result: dict[str, Any], *, reported: bool = False, citation: str | None = None,
+           timeout_s: float = 60.0) -> int:
+    """Insert one scored submission and all its metrics in one transaction; returns its id."""
+    sub = result["submission"]
+    meta = sub["meta"]
+    with connect(path, timeout_s) as con:
+        try:
+            con.execute("BEGIN IMMEDIATE")
+            cur = con.execute(
+                "INSERT INTO submissions (method, version, authors, inputs, meta, sha256, benchmark_config, metric_version,"
+                " tool_version, dataset, scored_at, result, reported, citation) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                (meta["method"], meta["version"], json.dumps(meta["authors"]), json.dumps(meta["inputs"], sort_keys=True),
+                 json.dumps(meta, sort_keys=True), sub["sha256"], result["benchmark_config"], result["metric_version"],
+                 result["tool_version"], result["dataset"], result["scored_at"], json.dumps(result, sort_keys=True),
+                 int(reported), citation))
+            sid = int(cur.lastrowid or 0)
+            con.executemany("INSERT INTO metrics VALUES (?,?,?,?,?)", [(sid, *r) for r in _flatten(result)])
+            con.execute("COMMIT")
+        except BaseException:
+            con.execute("ROLLBACK")
+            raise
+    return sid
+
+
+def submissions(path: str | Path) -> list[dict[str, Any]]:
+    """Every row of ``submissions`` with its parsed result, oldest first."""
+    if not Path(path).is_file():
+        raise ResultsDbError(f"{path}: no such results database")
+    with connect(path) as con:
+        rows = con.execute("SELECT id, method, version, reported, citation, result FROM submissions ORDER BY id").fetchall()
+    return [{"id": r[0], "method": r[1], "version": r[2], "reported": bool(r[3]), "citation": r[4],
+             "result": json.loads(r[5])} for r in rows]
+
+
+__all__ = ["ResultsDbError", "SCHEMA_VERSION", "connect", "record", "submissions"]

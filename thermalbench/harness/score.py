@@ -1,0 +1,195 @@
+"""``thermalbench score`` and ``thermalbench eval-traj``: submissions and pose files to metrics.
+
+The score JSON (keys stable, documented in docs/submission-format.md)::
+
+    {"benchmark_config": "ltd-v1", "metric_version": "...", "tool_version": "...", "dataset": NAME,
+     "scored_at": ISO-8601, "submission": {"meta": {...}, "sha256": ...},
+     "trajectory": {SEQ: {ate_rmse_m, ate_mean_m, ..., t_rel_pct, r_rel_deg_per_100m, scale, completeness}},
+     "depth": {SEQ: {abs_rel, sq_rel, sq_rel_kitti, rmse, rmse_log, a1, a2, a3, images, completeness, ...}},
+     "loops": {SEQ: {gt_events, detected_events, false_detections, precision, recall, max_recall_at_100p, auc, max_f1}},
+     "average": {"trajectory": {...}, "depth": {...}, "loops": {...}}}
+
+``average`` is the mean over sequences of each number (loop counts: the sum).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from thermalbench import __version__
+from thermalbench.dataset import Dataset
+from thermalbench.errors import ConfigError, SubmissionError
+from thermalbench.fileio import atomic_write_json, sha256_tree
+from thermalbench.geometry import Trajectory, read_kitti, read_tum
+from thermalbench.harness.config import BenchmarkConfig, load_benchmark_config
+from thermalbench.harness.submission import Submission, open_submission, read_depth, validate_submission
+from thermalbench.metrics import METRIC_VERSION, evaluate_depth, evaluate_loops, evaluate_trajectory
+from thermalbench.metrics.depth import DepthConfig
+from thermalbench.metrics.trajectory import MetricError, TrajectoryConfig
+
+log = logging.getLogger(__name__)
+SUM_KEYS = {"gt_events", "detected_events", "false_detections", "detections", "gt_queries", "images", "pairs"}
+TRAJ_KEYS = ("ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m", "rpe_trans_m_rmse", "rpe_rot_deg_rmse",
+             "rpe_trans_m_mean", "rpe_rot_deg_mean", "t_rel_pct", "r_rel_deg_per_100m", "scale", "completeness", "pairs")
+
+
+@dataclass
+class ScoreResult:
+    result: dict[str, Any]
+    submission_id: int | None
+
+    def summary(self) -> str:
+        r = self.result
+        lines = [f"{r['submission']['meta']['method']} {r['submission']['meta']['version']} on {r['dataset']} "
+                 f"({r['benchmark_config']}, metrics {r['metric_version']})"]
+        for seq, m in r.get("trajectory", {}).items():
+            lines.append(f"  trajectory {seq}: ATE {m['ate_rmse_m']:.3f} m, RPE {m['rpe_trans_m_rmse']:.3f} m / "
+                         f"{m['rpe_rot_deg_rmse']:.3f} deg, scale {m['scale']:.3f}, completeness {m['completeness']:.3f}")
+        for seq, m in r.get("depth", {}).items():
+            lines.append(f"  depth {seq}: AbsRel {m['abs_rel']:.4f}, SqRel {m['sq_rel']:.4f}, RMSE {m['rmse']:.3f}, "
+                         f"a1 {m['a1']:.4f} ({m['images']} images)")
+        for seq, m in r.get("loops", {}).items():
+            lines.append(f"  loops {seq}: {m['detected_events']}/{m['gt_events']} events, {m['false_detections']} false, "
+                         f"precision {m['precision']:.3f}, recall {m['recall']:.3f}")
+        if self.submission_id is not None:
+            lines.append(f"  recorded as submission {self.submission_id}")
+        return "\n".join(lines)
+
+
+def _gt_trajectory(dataset: Dataset, name: str) -> Trajectory:
+    return dataset.sequence(name).poses()
+
+
+def _average(per_seq: dict[str, dict[str, Any]]) -> dict[str, float | None]:
+    keys = sorted({k for m in per_seq.values() for k, v in m.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
+    out: dict[str, float | None] = {}
+    for k in keys:
+        vals = [m[k] for m in per_seq.values() if isinstance(m.get(k), (int, float))]
+        out[k] = (float(np.sum(vals)) if k in SUM_KEYS else float(np.mean(vals))) if vals else None
+    return out
+
+
+def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dict[str, Any]:
+    """Metrics of a validated submission (no I/O besides reading its depth maps and the ground truth)."""
+    out: dict[str, Any] = {"trajectory": {}, "depth": {}, "loops": {}}
+    for name, traj in sorted(sub.trajectories.items()):
+        gt = _gt_trajectory(dataset, name)
+        try:
+            m = evaluate_trajectory(gt, traj, cfg.trajectory)
+        except MetricError as exc:
+            raise SubmissionError(f"trajectories/{name}: {exc}") from exc
+        out["trajectory"][name] = {k: v for k, v in m.to_dict().items() if k in TRAJ_KEYS} | {
+            "rpe_by_distance": m.rpe_by_distance}
+    metric = bool(sub.meta.get("depth_is_metric", False))
+    dcfg = DepthConfig(cfg.depth.min_depth_m, cfg.depth.max_depth_m, "none" if metric else cfg.depth.scaling,
+                       cfg.depth.range_bins_m)
+    for name, parts in sorted(sub.sequences.items()):
+        if not parts.depth:
+            continue
+        seq = dataset.sequence(name)
+        shape = (seq.calib.thermal.height, seq.calib.thermal.width)
+        gt_frames = [i for i in range(len(seq)) if (seq.root / "depth" / f"{i:06d}.png").is_file()]
+        scored = [i for i in gt_frames if i in parts.depth]
+        if not scored:
+            raise SubmissionError(f"depth/{name}: none of its {len(parts.depth)} maps is of a frame with ground-truth depth")
+
+        def pairs(seq=seq, parts=parts, scored=scored, shape=shape):  # type: ignore[no-untyped-def]
+            for i in scored:
+                yield read_depth(parts.depth[i], shape, cfg.submission), seq.depth(i)
+
+        try:
+            d = evaluate_depth(pairs(), dcfg)
+        except MetricError as exc:
+            raise SubmissionError(f"depth/{name}: {exc}") from exc
+        out["depth"][name] = d.to_dict() | {"completeness": len(scored) / len(gt_frames)}
+    for name, (q, mt, s) in sorted(sub.loops.items()):
+        from thermalbench.groundtruth.loops import LoopConfig, headings_of, label_loops
+
+        seq = dataset.sequence(name)
+        gt = seq.poses()
+        idx = np.flatnonzero(seq.frames["pose_valid"])
+        positions = np.full((len(seq), 3), np.nan)
+        positions[idx] = gt.positions
+        lc = cfg.loops
+        labels = label_loops(idx, gt.stamps_ns, gt.positions, headings_of(gt.poses),
+                             LoopConfig(keyframe_every=lc.keyframe_every, radius_m=lc.radius_m,
+                                        min_separation_frames=lc.min_separation_frames))
+        m = evaluate_loops(q, mt, s, positions, labels.pairs, lc)
+        out["loops"][name] = m.to_dict()
+    out["average"] = {task: _average(out[task]) for task in ("trajectory", "depth", "loops") if out[task]}
+    return out
+
+
+def score_submission(submission: str | Path, dataset_root: str | Path, config: str = "ltd-v1", *,
+                     db: str | Path | None = None, json_out: str | Path | None = None) -> ScoreResult:
+    """Validate and score a submission (folder or ``.zip``) against a dataset; optionally record it in
+    the results database and write the JSON.
+
+    Raises:
+        SubmissionError, DatasetError, ConfigError, ResultsDbError: one line naming the file; nothing is
+            recorded and no JSON is written then.
+    """
+    cfg = load_benchmark_config(config)
+    dataset = Dataset(dataset_root)
+    with open_submission(submission, cfg.submission) as root:
+        sub = validate_submission(root, dataset, cfg.submission)
+        metrics = score_parsed(sub, dataset, cfg)
+    result = {"benchmark_config": cfg.name, "metric_version": METRIC_VERSION, "tool_version": __version__,
+              "dataset": dataset.root.name, "scored_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+              "submission": {"meta": sub.meta, "sha256": sha256_tree(Path(submission)), "tasks": sub.tasks,
+                             "warnings": sub.warnings},
+              "config": cfg.to_dict(), **metrics}
+    sid = None
+    if db is not None:
+        from thermalbench.harness.db import record
+
+        sid = record(db, result)
+    if json_out is not None:
+        atomic_write_json(Path(json_out), result)
+    return ScoreResult(result, sid)
+
+
+@dataclass
+class EvalTrajResult:
+    metrics: dict[str, Any]
+
+    def summary(self) -> str:
+        m = self.metrics
+        t = f", t_rel {m['t_rel_pct']:.3f} %, r_rel {m['r_rel_deg_per_100m']:.3f} deg/100 m" if m["t_rel_pct"] is not None else ""
+        return (f"ATE ({m['align']}) rmse {m['ate_rmse_m']:.6f} m, mean {m['ate_mean_m']:.6f}, median {m['ate_median_m']:.6f}, "
+                f"max {m['ate_max_m']:.6f}; RPE {m['rpe_trans_m_rmse']:.6f} m / {m['rpe_rot_deg_rmse']:.6f} deg (rmse){t}; "
+                f"scale {m['scale']:.6f}; {m['pairs']} pairs, completeness {m['completeness']:.4f}")
+
+
+def eval_traj(gt_path: str | Path, est_path: str | Path, *, align: str = "sim3", fmt: str = "tum",
+              max_time_diff_ms: float = 10.0, json_out: str | Path | None = None) -> EvalTrajResult:
+    """``thermalbench eval-traj``: any two pose files, like ``evo_ape`` (the keys of ``trajectory.<seq>``).
+
+    ``fmt="kitti"``: 12 or 13 values per line, paired by frame index (the line number or the leading
+    index); ``"tum"``: paired by nearest stamp within ``max_time_diff_ms``.
+
+    Raises:
+        PoseFileError, MetricError, ConfigError: naming the file and line or the problem.
+    """
+    if fmt not in ("tum", "kitti"):
+        raise ConfigError(f"format must be tum or kitti, got {fmt!r}")
+    if fmt == "tum":
+        gt, est = read_tum(gt_path), read_tum(est_path)
+        cfg = TrajectoryConfig(align=align, max_time_diff_ns=int(max_time_diff_ms * 1e6))
+    else:
+        gt, est = (Trajectory(*read_kitti(p)) for p in (gt_path, est_path))
+        cfg = TrajectoryConfig(align=align, max_time_diff_ns=0)
+    m = evaluate_trajectory(gt, est, cfg).to_dict()
+    m["metric_version"] = METRIC_VERSION
+    if json_out is not None:
+        atomic_write_json(Path(json_out), m)
+    return EvalTrajResult(m)
+
+
+__all__ = ["EvalTrajResult", "ScoreResult", "eval_traj", "score_parsed", "score_submission"]
