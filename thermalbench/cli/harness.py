@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -32,6 +33,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     e.add_argument("--json", dest="json_out", help="write the metrics JSON here")
     e.set_defaults(run=run_eval_traj)
 
+    b = sub.add_parser("leaderboard", help="the paper's tables from a results database and the reported rows",
+                       description="Trajectory, depth and loop tables (best in bold) as md, latex, csv or html.")
+    b.add_argument("--db", help="results database (SQLite)")
+    b.add_argument("--reported", default="leaderboard/reported" if Path("leaderboard/reported").is_dir() else None,
+                   help="folder of reported-results YAML files (default: leaderboard/reported when present)")
+    b.add_argument("--format", dest="fmt", default="md", help="md, latex, csv or html")
+    b.add_argument("--out", required=True)
+    b.set_defaults(run=run_leaderboard)
+
 
 def run_validate(args: argparse.Namespace) -> int:
     from thermalbench.dataset import Dataset
@@ -51,6 +61,15 @@ def run_score(args: argparse.Namespace) -> int:
     from thermalbench.harness.score import score_submission
 
     res = score_submission(args.submission, args.dataset, args.config, db=args.db, json_out=args.json_out)
+    if not args.quiet:
+        print(res.summary())
+    return 0
+
+
+def run_leaderboard(args: argparse.Namespace) -> int:
+    from thermalbench.harness.leaderboard import write_leaderboard
+
+    res = write_leaderboard(args.out, args.fmt, db=args.db, reported=args.reported)
     if not args.quiet:
         print(res.summary())
     return 0

@@ -1,0 +1,77 @@
+"""The leaderboard: the paper's reported rows reproduce its own averages; scored rows sit beside them."""
+
+from __future__ import annotations
+
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+from thermalbench.cli import main
+from thermalbench.errors import ConfigError
+from thermalbench.harness.db import record
+from thermalbench.harness.leaderboard import build_tables, load_reported, write_leaderboard
+
+REPORTED = Path(__file__).parents[1] / "leaderboard" / "reported"
+
+
+def test_reported_rows_reproduce_the_papers_averages():
+    rows = load_reported(REPORTED)
+    traj, depth, loops = build_tables(rows)
+    by = {r[0]: r for r in traj.rows}
+    # the "Average" columns of the paper's Table 1, from the per-trajectory figures alone
+    assert by["DarkSLAM (reported)"][-2:] == ["44.930", "0.289"]
+    assert by["SC-SfM-Learner (reported)"][-2:] == ["73.081", "0.296"]
+    assert by["DarkSLAM without ECA (reported)"][-2:] == ["108.466", "0.302"]
+    # best in bold: DarkSLAM's ATE on Trajectory1 (column 1), SC-SfM-Learner's RPE on Trajectory2
+    row = [r[0] for r in traj.rows].index("DarkSLAM (reported)")
+    assert traj.bold[row][1] and traj.bold[[r[0] for r in traj.rows].index("SC-SfM-Learner (reported)")][4]
+    avg = {(r[0], r[1]): r for r in depth.rows if r[1] == "average"}
+    assert avg[("DarkSLAM (reported)", "average")][2:5] == ["0.3579", "10.7766", "16.5227"]  # Table 2's averages
+    lp = {r[0]: r for r in loops.rows}
+    assert lp["DarkSLAM (reported)"][-2:] == ["10 / 11", "90.9 %"] and lp["Voedisch et al. (reported)"][-2] == "6 / 11"
+
+
+def _result(method, ate):
+    meta = {"method": method, "version": "1", "authors": ["x"], "inputs": {"thermal": True}}
+    return {"submission": {"meta": meta, "sha256": "0" * 64}, "benchmark_config": "ltd-v1", "metric_version": "1",
+            "tool_version": "1", "dataset": "d", "scored_at": "now",
+            "trajectory": {"Trajectory1": {"ate_rmse_m": ate, "rpe_rot_deg_rmse": 0.1}},
+            "loops": {"Trajectory1": {"gt_events": 2, "detected_events": 2}}}
+
+
+@pytest.mark.parametrize("fmt", ["md", "latex", "csv", "html"])
+def test_every_format_shows_scored_rows_beside_reported_ones(tmp_path, fmt):
+    db = tmp_path / "r.sqlite"
+    record(db, _result("MyMethod", 12.5))
+    out = tmp_path / f"board.{fmt}"
+    assert main(["leaderboard", "--db", str(db), "--reported", str(REPORTED), "--format", fmt, "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "MyMethod 1" in text and "DarkSLAM" in text
+    if fmt == "md":
+        assert "**12.500**" in text  # better than every reported ATE on Trajectory1: bold
+    if fmt == "latex":
+        assert r"\textbf{12.500}" in text and r"\begin{tabular}" in text
+    if fmt == "html":
+        class Rows(HTMLParser):
+            def __init__(self):
+                super().__init__()
+                self.tables, self.rows = 0, 0
+
+            def handle_starttag(self, tag, attrs):
+                self.tables += tag == "table"
+                self.rows += tag == "tr"
+
+        p = Rows()
+        p.feed(text)
+        assert p.tables == 3 and p.rows > 20 and "<script>" in text  # sortable tables
+
+
+def test_leaderboard_errors(tmp_path):
+    with pytest.raises(ConfigError, match="format must be one of md, latex, csv, html"):
+        write_leaderboard(tmp_path / "x", "pdf", reported=REPORTED)
+    with pytest.raises(ConfigError, match="nothing to show"):
+        write_leaderboard(tmp_path / "x", "md", reported=tmp_path)
+    (tmp_path / "bad.yaml").write_text("rows: []\n")
+    with pytest.raises(ConfigError, match="bad.yaml: a reported-results file needs 'citation'"):
+        load_reported(tmp_path)

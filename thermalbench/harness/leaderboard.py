@@ -1,0 +1,293 @@
+"""``thermalbench leaderboard``: the paper's tables from the results database and the reported rows.
+
+Three tables, as in the DarkSLAM paper: trajectories (ATE m / RPE deg per sequence and the average,
+best in bold), depth (AbsRel, SqRel, RMSE, a1..a3 per sequence and the average) and loops (ground-truth
+loop events, detected per sequence, success rate). Reported rows (``leaderboard/reported/*.yaml``: figures
+copied from papers, with their citation) are marked as such beside the scored submissions. Output:
+Markdown, LaTeX, CSV or a self-contained HTML page with sortable tables.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from thermalbench.errors import ConfigError
+from thermalbench.fileio import atomic_write_text, read_yaml
+
+FORMATS = ("md", "latex", "csv", "html")
+TRAJ_COLS = (("ate_rmse_m", "ATE (m)", "min"), ("rpe_rot_deg_rmse", "RPE (deg)", "min"))
+DEPTH_COLS = (("abs_rel", "Abs Rel", "min"), ("sq_rel", "Sq Rel", "min"), ("rmse", "RMSE", "min"),
+              ("a1", "a1", "max"), ("a2", "a2", "max"), ("a3", "a3", "max"))
+
+
+@dataclass
+class Row:
+    method: str
+    reported: bool
+    citation: str | None
+    trajectory: dict[str, dict[str, float]] = field(default_factory=dict)
+    depth: dict[str, dict[str, float]] = field(default_factory=dict)
+    loops: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        return f"{self.method} (reported)" if self.reported else self.method
+
+
+def load_reported(folder: str | Path) -> list[Row]:
+    """Rows of every ``*.yaml`` in ``folder`` (``citation`` and ``rows: [{method, trajectory, depth, loops}]``).
+
+    Raises:
+        ConfigError: a file without a citation or with a malformed row, naming the file.
+    """
+    rows: list[Row] = []
+    for f in sorted(Path(folder).glob("*.yaml")):
+        data = read_yaml(f, ConfigError)
+        if not isinstance(data, dict) or not data.get("citation") or not isinstance(data.get("rows"), list):
+            raise ConfigError(f"{f}: a reported-results file needs 'citation' and a list of 'rows'")
+        for k, r in enumerate(data["rows"]):
+            if not isinstance(r, dict) or "method" not in r or set(r) - {"method", "trajectory", "depth", "loops"}:
+                raise ConfigError(f"{f}: row {k + 1}: needs 'method' and only trajectory / depth / loops tables")
+            rows.append(Row(str(r["method"]), True, str(data["citation"]), r.get("trajectory") or {},
+                            r.get("depth") or {}, r.get("loops") or {}))
+    return rows
+
+
+def rows_from_db(db: str | Path) -> list[Row]:
+    from thermalbench.harness.db import submissions
+
+    out = []
+    for s in submissions(db):
+        res = s["result"]
+        out.append(Row(f"{s['method']} {s['version']}", s["reported"], s["citation"], res.get("trajectory", {}),
+                       res.get("depth", {}), res.get("loops", {})))
+    return out
+
+
+@dataclass
+class Table:
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+    bold: list[list[bool]]
+
+
+def _fmt(v: Any, digits: int) -> str:
+    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{digits}f}"
+
+
+def _seqs(rows: list[Row], task: str) -> list[str]:
+    seen: list[str] = []
+    for r in rows:
+        for s in getattr(r, task):
+            if s not in seen:
+                seen.append(s)
+    return seen
+
+
+def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], ...], title: str, digits: int,
+                  by_sequence_rows: bool) -> Table:
+    rows = [r for r in rows if getattr(r, task)]
+    seqs = _seqs(rows, task)
+    values: list[list[float | None]] = []
+    labels: list[list[str]] = []
+    if not by_sequence_rows:  # one row per method: per sequence, then the average
+        header = ["method"] + [f"{s} {c[1]}" for s in seqs + ["Average"] for c in cols]
+        for r in rows:
+            t = getattr(r, task)
+            vals: list[float | None] = []
+            for s in seqs:
+                vals += [t.get(s, {}).get(k) for k, _, _ in cols]
+            for k, _, _ in cols:
+                v = [t[s][k] for s in seqs if s in t and t[s].get(k) is not None]
+                vals.append(float(np.mean(v)) if v else None)
+            values.append(vals)
+            labels.append([r.label])
+        directions = [c[2] for _ in seqs + ["Average"] for c in cols]
+        groups = [list(range(len(rows)))]
+    else:  # one row per (method, sequence), as the paper's depth table
+        header = ["method", "sequence"] + [c[1] for c in cols]
+        groups = []
+        for s in seqs + ["average"]:
+            g = []
+            for r in rows:
+                t = getattr(r, task)
+                if s == "average":
+                    vals = []
+                    for k, _, _ in cols:
+                        v = [t[q][k] for q in t if t[q].get(k) is not None]
+                        vals.append(float(np.mean(v)) if v else None)
+                elif s in t:
+                    vals = [t[s].get(k) for k, _, _ in cols]
+                else:
+                    continue
+                g.append(len(values))
+                values.append(vals)
+                labels.append([r.label, s])
+            groups.append(g)
+        directions = [c[2] for c in cols]
+    bold = [[False] * len(v) for v in values]
+    for g in groups:  # best per column within each group of comparable rows
+        for j, d in enumerate(directions):
+            col = [(values[i][j], i) for i in g if values[i][j] is not None]
+            if len(col) > 1:
+                best = (min if d == "min" else max)(v for v, _ in col)
+                for v, i in col:
+                    bold[i][j] = v == best
+    out_rows = [lab + [_fmt(v, digits) for v in vals] for lab, vals in zip(labels, values)]
+    out_bold = [[False] * len(lab) + b for lab, b in zip(labels, bold)]
+    return Table(title, header, out_rows, out_bold)
+
+
+def _loop_table(rows: list[Row]) -> Table:
+    rows = [r for r in rows if r.loops]
+    seqs = _seqs(rows, "loops")
+    header = ["method"] + [f"{s} detected / loops" for s in seqs] + ["total", "success rate"]
+    out, bold = [], []
+    rates = []
+    for r in rows:
+        cells, det, tot = [r.label], 0, 0
+        for s in seqs:
+            m = r.loops.get(s)
+            if m is None:
+                cells.append("-")
+                continue
+            cells.append(f"{int(m['detected_events'])} / {int(m['gt_events'])}")
+            det += int(m["detected_events"])
+            tot += int(m["gt_events"])
+        rate = det / tot if tot else None
+        rates.append(rate)
+        out.append(cells + [f"{det} / {tot}", _fmt(100 * rate if rate is not None else None, 1) + (" %" if rate is not None else "")])
+    best = max((x for x in rates if x is not None), default=None)
+    for k, cells in enumerate(out):
+        bold.append([False] * (len(cells) - 1) + [rates[k] is not None and len(rows) > 1 and rates[k] == best])
+    return Table("Loop closure detection (keyframes every 15 frames)", header, out, bold)
+
+
+def build_tables(rows: list[Row]) -> list[Table]:
+    tables = []
+    if any(r.trajectory for r in rows):
+        tables.append(_metric_table(rows, "trajectory", TRAJ_COLS, "Trajectory: ATE (m) and RPE (deg)", 3, False))
+    if any(r.depth for r in rows):
+        tables.append(_metric_table(rows, "depth", DEPTH_COLS, "Depth", 4, True))
+    if any(r.loops for r in rows):
+        tables.append(_loop_table(rows))
+    return tables
+
+
+def _md(tables: list[Table], cites: list[str]) -> str:
+    out = []
+    for t in tables:
+        out.append(f"## {t.title}\n")
+        out.append("| " + " | ".join(t.header) + " |")
+        out.append("|" + "---|" * len(t.header))
+        for r, b in zip(t.rows, t.bold):
+            out.append("| " + " | ".join(f"**{c}**" if bb else c for c, bb in zip(r, b)) + " |")
+        out.append("")
+    out += [f"Reported: {c}" for c in cites]
+    return "\n".join(out) + "\n"
+
+
+def _latex_escape(s: str) -> str:
+    return s.replace("\\", r"\textbackslash{}").replace("&", r"\&").replace("%", r"\%").replace("_", r"\_").replace("#", r"\#")
+
+
+def _latex(tables: list[Table], cites: list[str]) -> str:
+    out = []
+    for t in tables:
+        out += [r"\begin{table}[t]", r"\centering", f"\\caption{{{_latex_escape(t.title)}}}",
+                r"\begin{tabular}{" + "l" * len(t.header) + "}", r"\hline",
+                " & ".join(_latex_escape(h) for h in t.header) + r" \\", r"\hline"]
+        for r, b in zip(t.rows, t.bold):
+            out.append(" & ".join(f"\\textbf{{{_latex_escape(c)}}}" if bb else _latex_escape(c) for c, bb in zip(r, b)) + r" \\")
+        out += [r"\hline", r"\end{tabular}", r"\end{table}", ""]
+    out += [f"% reported: {c}" for c in cites]
+    return "\n".join(out) + "\n"
+
+
+def _csv(tables: list[Table]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    for t in tables:
+        w.writerow(["table", *t.header])
+        for r in t.rows:
+            w.writerow([t.title, *r])
+    return buf.getvalue()
+
+
+_SORT_JS = """
+document.querySelectorAll('table.board th').forEach(function (th, col) {
+  th.addEventListener('click', function () {
+    var table = th.closest('table'), body = table.tBodies[0];
+    var rows = Array.from(body.rows), asc = th.dataset.asc !== '1';
+    th.dataset.asc = asc ? '1' : '0';
+    var idx = Array.from(th.parentNode.children).indexOf(th);
+    rows.sort(function (a, b) {
+      var x = a.cells[idx].textContent, y = b.cells[idx].textContent;
+      var nx = parseFloat(x), ny = parseFloat(y);
+      var c = (isNaN(nx) || isNaN(ny)) ? x.localeCompare(y) : nx - ny;
+      return asc ? c : -c;
+    });
+    rows.forEach(function (r) { body.appendChild(r); });
+  });
+});
+"""
+
+
+def _html(tables: list[Table], cites: list[str]) -> str:
+    parts = ["<!DOCTYPE html>", "<html><head><meta charset='utf-8'><title>thermalbench leaderboard</title>",
+             "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;margin-bottom:2em}"
+             "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}th{cursor:pointer;background:#eee}"
+             "td:first-child{text-align:left}.reported{color:#555;font-style:italic}</style></head><body>",
+             "<h1>thermalbench leaderboard</h1>"]
+    for t in tables:
+        parts.append(f"<h2>{html.escape(t.title)}</h2><table class='board'><thead><tr>"
+                     + "".join(f"<th>{html.escape(h)}</th>" for h in t.header) + "</tr></thead><tbody>")
+        for r, b in zip(t.rows, t.bold):
+            cls = " class='reported'" if r[0].endswith("(reported)") else ""
+            parts.append(f"<tr{cls}>" + "".join(f"<td>{'<b>' if bb else ''}{html.escape(c)}{'</b>' if bb else ''}</td>"
+                                                for c, bb in zip(r, b)) + "</tr>")
+        parts.append("</tbody></table>")
+    parts += [f"<p class='reported'>Reported: {html.escape(c)}</p>" for c in cites]
+    parts.append(f"<script>{_SORT_JS}</script></body></html>")
+    return "\n".join(parts) + "\n"
+
+
+@dataclass
+class LeaderboardResult:
+    path: Path
+    tables: int
+    rows: int
+
+    def summary(self) -> str:
+        return f"wrote {self.path} ({self.tables} tables, {self.rows} methods)"
+
+
+def write_leaderboard(out: str | Path, fmt: str, db: str | Path | None = None, reported: str | Path | None = None
+                      ) -> LeaderboardResult:
+    """Write the board from the database's submissions and the reported rows.
+
+    Raises:
+        ConfigError: unknown format, or nothing to show; ResultsDbError: an unreadable database.
+    """
+    if fmt not in FORMATS:
+        raise ConfigError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    rows = (load_reported(reported) if reported else []) + (rows_from_db(db) if db else [])
+    if not rows:
+        raise ConfigError("nothing to show: no reported rows and no scored submissions")
+    tables = build_tables(rows)
+    cites = sorted({r.citation for r in rows if r.reported and r.citation})
+    text = {"md": lambda: _md(tables, cites), "latex": lambda: _latex(tables, cites), "csv": lambda: _csv(tables),
+            "html": lambda: _html(tables, cites)}[fmt]()
+    atomic_write_text(Path(out), text)
+    return LeaderboardResult(Path(out), len(tables), len({r.label for r in rows}))
+
+
+__all__ = ["FORMATS", "LeaderboardResult", "Row", "build_tables", "load_reported", "rows_from_db", "write_leaderboard"]
