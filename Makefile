@@ -23,6 +23,7 @@ demo: $(STAMP)
 		--out $(DEMO)/dataset --sequence synth_day_01 --jobs 2
 	$(BIN)/thermalbench loops $(DEMO)/dataset/synth_day_01
 	$(BIN)/thermalbench verify $(DEMO)/dataset
+	$(BIN)/thermalbench leaderboard --reported leaderboard/reported --format html --out $(DEMO)/leaderboard.html
 
 ## test: the whole test suite (pytest's "no tests collected" counts as a failure)
 test: $(STAMP)
@@ -35,6 +36,7 @@ lint: $(STAMP)
 ## bench: speed benchmarks (scripts, not timed tests); see benchmarks/README.md
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_synth.py
+	$(BIN)/python benchmarks/bench_score.py
 
 clean:
 	rm -rf $(VENV) $(DEMO) .pytest_cache
