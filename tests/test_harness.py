@@ -330,3 +330,26 @@ def test_eval_traj_cli_kitti_and_json(tmp_path, capsys):
     assert main(["eval-traj", str(root / "gt" / "09.txt"), str(tmp_path / "none.txt"), "--format", "kitti"]) == 2
     assert "none.txt: cannot read" in capsys.readouterr().err
     assert main(["eval-traj", "a", "b", "--align", "7dof"]) == 2
+
+
+def test_plots_of_trajectories_pr_curves_and_depth_ranges(bench, tmp_path, capsys):
+    import cv2
+
+    from .conftest import realdata
+
+    root = realdata("kitti_odom_eval")
+    out = tmp_path / "traj.png"
+    assert main(["plot", "traj", str(root / "gt" / "09.txt"), str(root / "example_0" / "09.txt"), "--format", "kitti",
+                 "--out", str(out)]) == 0
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[0] > 300 and img.std() > 10  # a drawn figure, not a blank one
+    sub = _oracle(bench, tmp_path)
+    res_json = tmp_path / "r.json"
+    score_submission(sub, bench, json_out=res_json)
+    assert json.loads(res_json.read_text())["loops"]["traj1"]["pr_curve"]["precision"] == [1.0, 0.5]
+    for kind in ("pr", "depth-range"):
+        assert main(["plot", kind, str(res_json), "--out", str(tmp_path / f"{kind}.png")]) == 0
+        assert cv2.imread(str(tmp_path / f"{kind}.png")) is not None
+    assert main(["plot", "pr", str(tmp_path / "traj.png"), "--out", str(tmp_path / "x.png")]) == 2
+    assert "not a readable score JSON" in capsys.readouterr().err
+    assert main(["plot", "bogus", "a", "--out", str(tmp_path / "x.png")]) == 2

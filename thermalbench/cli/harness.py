@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from thermalbench.errors import ConfigError
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     v = sub.add_parser("validate", help="check a submission (folder or .zip) against a dataset",
@@ -42,6 +44,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     b.add_argument("--out", required=True)
     b.set_defaults(run=run_leaderboard)
 
+    pl = sub.add_parser("plot", help="trajectory overlays, loop PR curves, depth error by range",
+                        description="traj GT EST... | pr SCORE.json... | depth-range SCORE.json... (PNG, PDF or SVG by --out's suffix)")
+    pl.add_argument("kind", help="traj, pr or depth-range")
+    pl.add_argument("inputs", nargs="+", help="traj: GT then EST files; pr / depth-range: score JSON files")
+    pl.add_argument("--out", required=True)
+    pl.add_argument("--align", default="sim3")
+    pl.add_argument("--format", dest="fmt", default="tum", help="pose files: tum or kitti")
+    pl.set_defaults(run=run_plot)
+
 
 def run_validate(args: argparse.Namespace) -> int:
     from thermalbench.dataset import Dataset
@@ -61,6 +72,24 @@ def run_score(args: argparse.Namespace) -> int:
     from thermalbench.harness.score import score_submission
 
     res = score_submission(args.submission, args.dataset, args.config, db=args.db, json_out=args.json_out)
+    if not args.quiet:
+        print(res.summary())
+    return 0
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    from thermalbench.harness import plot
+
+    if args.kind == "traj":
+        if len(args.inputs) < 2:
+            raise ConfigError("plot traj needs GT and at least one EST file")
+        res = plot.plot_trajectory(args.inputs[0], args.inputs[1:], args.out, align=args.align, fmt=args.fmt)
+    elif args.kind == "pr":
+        res = plot.plot_pr(args.inputs, args.out)
+    elif args.kind == "depth-range":
+        res = plot.plot_depth_by_range(args.inputs, args.out)
+    else:
+        raise ConfigError(f"plot kind must be traj, pr or depth-range, got {args.kind!r}")
     if not args.quiet:
         print(res.summary())
     return 0

@@ -121,7 +121,7 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
                              LoopConfig(keyframe_every=lc.keyframe_every, radius_m=lc.radius_m,
                                         min_separation_frames=lc.min_separation_frames))
         m = evaluate_loops(q, mt, s, positions, labels.pairs, lc)
-        out["loops"][name] = m.to_dict()
+        out["loops"][name] = m.to_dict(curve=True)
     out["average"] = {task: _average(out[task]) for task in ("trajectory", "depth", "loops") if out[task]}
     return out
 

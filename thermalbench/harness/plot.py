@@ -1,0 +1,132 @@
+"""``thermalbench plot``: trajectory overlays (as the paper's figure), PR curves and depth error by range.
+
+Figures are drawn with matplotlib's Agg backend (no screen needed) and written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from thermalbench.errors import ConfigError
+from thermalbench.fileio import atomic_write_with
+from thermalbench.geometry import Trajectory, read_kitti, read_tum
+from thermalbench.metrics.trajectory import align_poses, associate
+
+
+@dataclass
+class PlotResult:
+    path: Path
+    what: str
+
+    def summary(self) -> str:
+        return f"wrote {self.path} ({self.what})"
+
+
+def _figure():  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, out: Path) -> None:
+    atomic_write_with(out, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight", format=out.suffix[1:] or "png"))
+
+
+def plot_trajectory(gt_path: str | Path, est_paths: list[str | Path], out: str | Path, *, align: str = "sim3",
+                    fmt: str = "tum", labels: list[str] | None = None) -> PlotResult:
+    """Top view of estimates aligned onto the ground truth, like the paper's trajectory figure: the plane
+    of the ground truth's two widest axes (x-y for ENU poses, x-z for KITTI camera poses)."""
+    def load(p: str | Path) -> Trajectory:
+        return read_tum(p) if fmt == "tum" else Trajectory(*read_kitti(p))
+
+    gt = load(gt_path)
+    a, b = sorted(np.argsort(np.ptp(gt.positions, axis=0))[-2:])
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.plot(gt.positions[:, a], gt.positions[:, b], "k-", lw=2, label="ground truth")
+    for k, p in enumerate(est_paths):
+        est = load(p)
+        gi, ei = associate(gt.stamps_ns, est.stamps_ns, 10_000_000 if fmt == "tum" else 0)
+        if len(gi) < 3:
+            raise ConfigError(f"{p}: fewer than 3 poses pair with the ground truth")
+        A, s = align_poses(gt.poses[gi], est.poses[ei], align)
+        name = labels[k] if labels and k < len(labels) else Path(p).stem
+        ax.plot(A[:, a, 3], A[:, b, 3], "-", lw=1.2, label=f"{name} ({align}, scale {s:.3g})")
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"{'xyz'[a]} (m)")
+    ax.set_ylabel(f"{'xyz'[b]} (m)")
+    ax.legend(loc="best")
+    _save(fig, Path(out))
+    plt.close(fig)
+    return PlotResult(Path(out), f"{len(est_paths)} trajectories against the ground truth")
+
+
+def _load_result(path: str | Path) -> dict[str, Any]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{path}: not a readable score JSON: {exc}") from exc
+    if not isinstance(data, dict) or "submission" not in data:
+        raise ConfigError(f"{path}: not a thermalbench score JSON (no 'submission')")
+    return data
+
+
+def plot_pr(result_paths: list[str | Path], out: str | Path) -> PlotResult:
+    """Precision-recall curves of the loop detections of one or more score JSONs, one line per sequence."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6, 5))
+    n = 0
+    for rp in result_paths:
+        res = _load_result(rp)
+        method = res["submission"]["meta"]["method"]
+        for seq, m in res.get("loops", {}).items():
+            curve = m.get("pr_curve")
+            if not curve or not curve["recall"]:
+                continue
+            ax.step(curve["recall"], curve["precision"], where="post", label=f"{method} {seq} (AP {m['auc']:.2f})")
+            n += 1
+    if n == 0:
+        raise ConfigError("no loop PR curve in the given results (score a submission with loops/ first)")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.legend(loc="lower left", fontsize=8)
+    _save(fig, Path(out))
+    plt.close(fig)
+    return PlotResult(Path(out), f"{n} PR curves")
+
+
+def plot_depth_by_range(result_paths: list[str | Path], out: str | Path, metric: str = "abs_rel") -> PlotResult:
+    """A depth metric per ground-truth range bin, one group of bars per method and sequence."""
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    series: list[tuple[str, dict[str, float]]] = []
+    for rp in result_paths:
+        res = _load_result(rp)
+        method = res["submission"]["meta"]["method"]
+        for seq, m in res.get("depth", {}).items():
+            series.append((f"{method} {seq}", {b: v[metric] for b, v in m.get("by_range", {}).items()}))
+    if not series:
+        raise ConfigError("no depth results in the given results (score a submission with depth/ first)")
+    bins = sorted({b for _, s in series for b in s}, key=lambda b: float(b.split("-")[0]))
+    width = 0.8 / len(series)
+    for k, (name, s) in enumerate(series):
+        ax.bar(np.arange(len(bins)) + k * width, [s.get(b, np.nan) for b in bins], width, label=name)
+    ax.set_xticks(np.arange(len(bins)) + 0.4 - width / 2, [f"{b} m" for b in bins])
+    ax.set_ylabel(metric)
+    ax.legend(fontsize=8)
+    _save(fig, Path(out))
+    plt.close(fig)
+    return PlotResult(Path(out), f"{metric} in {len(bins)} range bins for {len(series)} series")
+
+
+__all__ = ["PlotResult", "plot_depth_by_range", "plot_pr", "plot_trajectory"]
