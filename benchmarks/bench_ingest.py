@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections import deque
 from pathlib import Path
 
 import cv2
@@ -76,8 +77,7 @@ def main() -> None:
                         str(args.width), "--height", str(args.height), "--overwrite"], check=True)
     bag = src / "recording.bag"
     with open(bag, "rb") as f:  # into the page cache first, so no run pays for the disk alone
-        while f.read(1 << 24):
-            pass
+        deque(iter(lambda: f.read(1 << 24), b""), maxlen=0)
     t_floor, rss_floor, cpu_floor = child([py, __file__, "--_floor", str(bag)])
     rows = []
     for jobs in (1, 2):
