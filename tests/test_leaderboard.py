@@ -5,6 +5,7 @@ from __future__ import annotations
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from thermalbench.cli import main
@@ -34,10 +35,13 @@ def test_reported_rows_reproduce_the_papers_averages():
 
 def _result(method, ate):
     meta = {"method": method, "version": "1", "authors": ["x"], "inputs": {"thermal": True}}
+    a = np.linspace(0, 2 * np.pi, 50)
+    track = {"gt": np.stack([np.cos(a), np.sin(a), 0 * a], 1).tolist(), "est": np.stack([np.cos(a), 1.1 * np.sin(a), 0 * a], 1).tolist()}
     return {"submission": {"meta": meta, "sha256": "0" * 64}, "benchmark_config": "ltd-v1", "metric_version": "1",
             "tool_version": "1", "dataset": "d", "scored_at": "now",
-            "trajectory": {"Trajectory1": {"ate_rmse_m": ate, "rpe_rot_deg_rmse": 0.1}},
-            "loops": {"Trajectory1": {"gt_events": 2, "detected_events": 2}}}
+            "trajectory": {"Trajectory1": {"ate_rmse_m": ate, "rpe_rot_deg_rmse": 0.1, "track": track}},
+            "loops": {"Trajectory1": {"gt_events": 2, "detected_events": 2, "auc": 0.5,
+                                      "pr_curve": {"threshold": [0.9, 0.5], "precision": [1.0, 0.5], "recall": [0.5, 0.5]}}}}
 
 
 @pytest.mark.parametrize("fmt", ["md", "latex", "csv", "html"])
@@ -75,3 +79,39 @@ def test_leaderboard_errors(tmp_path):
     (tmp_path / "bad.yaml").write_text("rows: []\n")
     with pytest.raises(ConfigError, match="bad.yaml: a reported-results file needs 'citation'"):
         load_reported(tmp_path)
+
+
+def test_html_renders_in_headless_chromium(tmp_path):
+    import shutil
+    import subprocess
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if browser is None:
+        pytest.skip("no Chromium on this machine (make install puts Debian's chromium there)")
+    db = tmp_path / "r.sqlite"
+    record(db, _result("MyMethod", 12.5))
+    out = tmp_path / "board.html"
+    write_leaderboard(out, "html", db=db, reported=REPORTED)
+    dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--dump-dom", out.as_uri()],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+
+    class Dom(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.tags: dict[str, int] = {}
+            self.cells: list[str] = []
+            self._td = False
+
+        def handle_starttag(self, tag, attrs):
+            self.tags[tag] = self.tags.get(tag, 0) + 1
+            self._td = tag == "td"
+
+        def handle_data(self, data):
+            if self._td and data.strip():
+                self.cells.append(data.strip())
+
+    d = Dom()
+    d.feed(dom)
+    # rendered by the browser: 3 tables; trajectory rows = 5 reported methods + ours; the plots' SVGs
+    assert d.tags.get("table") == 3 and d.tags.get("polyline", 0) == 3 and d.tags.get("svg", 0) == 2
+    assert "MyMethod 1" in d.cells and "DarkSLAM (reported)" in d.cells and "44.930" in d.cells

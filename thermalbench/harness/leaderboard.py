@@ -37,6 +37,23 @@ class Row:
     loops: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
+    def plots(self) -> list[tuple[str, str]]:
+        """``(title, svg)`` per sequence: the aligned trajectory on the ground truth, the loop PR curve."""
+        out = []
+        for seq, m in self.trajectory.items():
+            tr = m.get("track") if isinstance(m, dict) else None
+            if tr and tr.get("gt"):
+                out.append((f"{seq}: trajectory", _svg_lines(
+                    [(np.asarray(tr["gt"])[:, :2], "#000"), (np.asarray(tr["est"])[:, :2], "#d62728")], equal=True)))
+        for seq, m in self.loops.items():
+            c = m.get("pr_curve") if isinstance(m, dict) else None
+            if c and c.get("recall"):
+                pts = np.stack([c["recall"], c["precision"]], 1)
+                out.append((f"{seq}: loop PR curve (AP {m.get('auc', 0):.2f})",
+                            _svg_lines([(pts, "#1f77b4")], equal=False, box=((0, 0), (1, 1)))))
+        return out
+
+    @property
     def label(self) -> str:
         return f"{self.method} (reported)" if self.reported else self.method
 
@@ -69,6 +86,25 @@ def rows_from_db(db: str | Path) -> list[Row]:
         out.append(Row(f"{s['method']} {s['version']}", s["reported"], s["citation"], res.get("trajectory", {}),
                        res.get("depth", {}), res.get("loops", {})))
     return out
+
+
+def _svg_lines(lines: list[tuple[Any, str]], equal: bool, box: tuple[tuple[float, float], tuple[float, float]] | None = None,
+               size: int = 260) -> str:
+    """An inline SVG of polylines ``(points (N, 2), colour)`` scaled into a square (y up)."""
+    allp = np.concatenate([p for p, _ in lines])
+    lo, hi = (np.asarray(box[0], float), np.asarray(box[1], float)) if box else (allp.min(0), allp.max(0))
+    span = np.maximum(hi - lo, 1e-9)
+    if equal:
+        span[:] = span.max()
+    pad = 10
+    parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{size}' height='{size}' class='plot'>"
+             f"<rect width='{size}' height='{size}' fill='#fff' stroke='#ccc'/>"]
+    for pts, colour in lines:
+        xy = (np.asarray(pts, float) - lo) / span * (size - 2 * pad) + pad
+        path = " ".join(f"{x:.1f},{size - y:.1f}" for x, y in xy)
+        parts.append(f"<polyline fill='none' stroke='{colour}' stroke-width='1.5' points='{path}'/>")
+    parts.append("</svg>")
+    return "".join(parts)
 
 
 @dataclass
@@ -241,11 +277,12 @@ document.querySelectorAll('table.board th').forEach(function (th, col) {
 """
 
 
-def _html(tables: list[Table], cites: list[str]) -> str:
+def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) -> str:
     parts = ["<!DOCTYPE html>", "<html><head><meta charset='utf-8'><title>thermalbench leaderboard</title>",
              "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;margin-bottom:2em}"
              "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}th{cursor:pointer;background:#eee}"
-             "td:first-child{text-align:left}.reported{color:#555;font-style:italic}</style></head><body>",
+             "td:first-child{text-align:left}.reported{color:#555;font-style:italic}"
+             ".plots{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}</style></head><body>",
              "<h1>thermalbench leaderboard</h1>"]
     for t in tables:
         parts.append(f"<h2>{html.escape(t.title)}</h2><table class='board'><thead><tr>"
@@ -256,6 +293,14 @@ def _html(tables: list[Table], cites: list[str]) -> str:
                                                 for c, bb in zip(r, b)) + "</tr>")
         parts.append("</tbody></table>")
     parts += [f"<p class='reported'>Reported: {html.escape(c)}</p>" for c in cites]
+    plotted = [r for r in rows or [] if r.plots]
+    if plotted:
+        parts.append("<h2>Per-method plots</h2><p>Trajectories: ground truth in black, the estimate after the "
+                     "benchmark's alignment in red (top view).</p>")
+    for r in plotted:
+        parts.append(f"<h3>{html.escape(r.label)}</h3><div class='plots'>")
+        parts += [f"<figure>{svg}<figcaption>{html.escape(title)}</figcaption></figure>" for title, svg in r.plots]
+        parts.append("</div>")
     parts.append(f"<script>{_SORT_JS}</script></body></html>")
     return "\n".join(parts) + "\n"
 
@@ -285,7 +330,7 @@ def write_leaderboard(out: str | Path, fmt: str, db: str | Path | None = None, r
     tables = build_tables(rows)
     cites = sorted({r.citation for r in rows if r.reported and r.citation})
     text = {"md": lambda: _md(tables, cites), "latex": lambda: _latex(tables, cites), "csv": lambda: _csv(tables),
-            "html": lambda: _html(tables, cites)}[fmt]()
+            "html": lambda: _html(tables, cites, rows)}[fmt]()
     atomic_write_text(Path(out), text)
     return LeaderboardResult(Path(out), len(tables), len({r.label for r in rows}))
 

@@ -31,7 +31,7 @@ from thermalbench.harness.config import BenchmarkConfig, load_benchmark_config
 from thermalbench.harness.submission import Submission, open_submission, read_depth, validate_submission
 from thermalbench.metrics import METRIC_VERSION, evaluate_depth, evaluate_loops, evaluate_trajectory
 from thermalbench.metrics.depth import DepthConfig
-from thermalbench.metrics.trajectory import MetricError, TrajectoryConfig
+from thermalbench.metrics.trajectory import MetricError, TrajectoryConfig, aligned_track
 
 log = logging.getLogger(__name__)
 SUM_KEYS = {"gt_events", "detected_events", "false_detections", "detections", "gt_queries", "images", "pairs"}
@@ -85,7 +85,7 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
         except MetricError as exc:
             raise SubmissionError(f"trajectories/{name}: {exc}") from exc
         out["trajectory"][name] = {k: v for k, v in m.to_dict().items() if k in TRAJ_KEYS} | {
-            "rpe_by_distance": m.rpe_by_distance}
+            "rpe_by_distance": m.rpe_by_distance, "track": aligned_track(gt, traj, cfg.trajectory)}
     metric = bool(sub.meta.get("depth_is_metric", False))
     dcfg = DepthConfig(cfg.depth.min_depth_m, cfg.depth.max_depth_m, "none" if metric else cfg.depth.scaling,
                        cfg.depth.range_bins_m)

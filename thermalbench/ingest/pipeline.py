@@ -417,7 +417,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         topics = resolve_topics(reader, cfg)
         # hash the sources in a thread while the first pass reads them (hashlib releases the GIL)
         hasher = ThreadPoolExecutor(1)
-        hashes = [hasher.submit(sha256_tree, p) for p in reader.paths]
+        hashes = [hasher.submit(_background_sha256, p) for p in reader.paths]
         hasher.shutdown(wait=False)
         if root.exists() and any(root.iterdir()) and not resume:
             raise DatasetError(f"{root} already exists; pass --resume to continue it or remove it")
@@ -555,6 +555,19 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         log.warning("%s", w)
     return IngestResult(root, n, topics, flags, matched, gnss_info, hr, written, skipped,
                         time.perf_counter() - t0, warnings)
+
+
+def _background_sha256(path: Path) -> str:
+    """sha256 of an input, computed in a thread at the lowest CPU priority (Linux: threads have their
+    own nice value), so that on a busy machine it takes only what decoding and encoding leave."""
+    import os
+    import threading
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+    except (AttributeError, OSError):  # not Linux, or not permitted: the hash runs at normal priority
+        pass
+    return sha256_tree(path)
 
 
 def _identity(path: Path) -> dict[str, Any]:

@@ -185,13 +185,9 @@ def _stats(x: NDArray[np.float64]) -> tuple[float, float]:
 
 
 # ---------------------------------------------------------------- the metric
-def evaluate_trajectory(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig | None = None) -> TrajectoryMetrics:
-    """All trajectory metrics of ``est`` against ``gt`` (both ``T_world_frame``; stamps in ns).
-
-    Raises:
-        MetricError: fewer than 3 associated poses, or degenerate estimated positions.
-    """
-    cfg = cfg or TrajectoryConfig()
+def _pair_and_align(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig
+                    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], float]:
+    """Ground-truth indices of the pairs, their ground-truth poses, the aligned estimates and the scale."""
     gi, ei = associate(gt.stamps_ns, est.stamps_ns, cfg.max_time_diff_ns)
     if len(gi) < 3:
         raise MetricError(f"only {len(gi)} estimated poses within {cfg.max_time_diff_ns / 1e6:g} ms of a "
@@ -201,6 +197,26 @@ def evaluate_trajectory(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig |
         A, scale = align_poses(G, est.poses[ei], cfg.align)
     except ConfigError as exc:
         raise MetricError(str(exc)) from exc
+    return gi, G, A, scale
+
+
+def aligned_track(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig | None = None, max_points: int = 400
+                  ) -> dict[str, list[list[float]]]:
+    """Paired ground-truth and aligned estimated positions ``{"gt": [[x, y, z]...], "est": ...}``,
+    evenly thinned to at most ``max_points`` (for plots; the metrics use every pair)."""
+    _, G, A, _ = _pair_and_align(gt, est, cfg or TrajectoryConfig())
+    keep = np.unique(np.linspace(0, len(G) - 1, min(max_points, len(G))).round().astype(int))
+    return {"gt": np.round(G[keep, :3, 3], 3).tolist(), "est": np.round(A[keep, :3, 3], 3).tolist()}
+
+
+def evaluate_trajectory(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig | None = None) -> TrajectoryMetrics:
+    """All trajectory metrics of ``est`` against ``gt`` (both ``T_world_frame``; stamps in ns).
+
+    Raises:
+        MetricError: fewer than 3 associated poses, or degenerate estimated positions.
+    """
+    cfg = cfg or TrajectoryConfig()
+    gi, G, A, scale = _pair_and_align(gt, est, cfg)
     ate = np.linalg.norm(G[:, :3, 3] - A[:, :3, 3], axis=1)
     k = np.arange(len(G) - cfg.rpe_delta)
     tr, rot = relative_errors(G, A, k, k + cfg.rpe_delta)
@@ -231,5 +247,5 @@ def evaluate_trajectory(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig |
         kitti_segments=segs)
 
 
-__all__ = ["ALIGNMENTS", "MetricError", "TrajectoryConfig", "TrajectoryMetrics", "align_poses", "associate",
+__all__ = ["ALIGNMENTS", "MetricError", "TrajectoryConfig", "TrajectoryMetrics", "align_poses", "aligned_track", "associate",
            "evaluate_trajectory", "kitti_relative", "path_length", "relative_errors"]
