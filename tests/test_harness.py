@@ -126,6 +126,8 @@ def test_oracle_submission_golden_values(bench, tmp_path):
     assert lp["max_f1"] == pytest.approx(2 * (1 / 21) / (1 + 1 / 21))
     assert res["average"]["trajectory"]["ate_rmse_m"] < 1e-8 and res["average"]["loops"]["gt_events"] == 1
     assert res["benchmark_config"] == "ltd-v1" and res["metric_version"] and res["config"]["trajectory"]["align"] == "sim3"
+    assert res["efficiency"] == {"fps": None, "memory_mb": None, "hardware": None, "source": "declared"}
+    assert len(res["trajectory"]["traj1"]["track"]["gt"]) == 400  # thinned for the plots
     assert json.loads((tmp_path / "r.json").read_text())["trajectory"]["traj1"]["scale"] == pytest.approx(2.0)
     rows = submissions(tmp_path / "r.sqlite")
     assert len(rows) == 1 and rows[0]["method"] == "oracle"

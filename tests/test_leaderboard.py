@@ -18,7 +18,7 @@ REPORTED = Path(__file__).parents[1] / "leaderboard" / "reported"
 
 def test_reported_rows_reproduce_the_papers_averages():
     rows = load_reported(REPORTED)
-    traj, depth, loops = build_tables(rows)
+    traj, depth, loops, eff = build_tables(rows)
     by = {r[0]: r for r in traj.rows}
     # the "Average" columns of the paper's Table 1, from the per-trajectory figures alone
     assert by["DarkSLAM (reported)"][-2:] == ["44.930", "0.289"]
@@ -31,14 +31,17 @@ def test_reported_rows_reproduce_the_papers_averages():
     assert avg[("DarkSLAM (reported)", "average")][2:5] == ["0.3579", "10.7766", "16.5227"]  # Table 2's averages
     lp = {r[0]: r for r in loops.rows}
     assert lp["DarkSLAM (reported)"][-2:] == ["10 / 11", "90.9 %"] and lp["Voedisch et al. (reported)"][-2] == "6 / 11"
+    assert eff.rows == [["DarkSLAM (reported)", "thermal", "12.0", "3162", "RTX 3090 24 GB, 640x480",
+                         "pose estimation with loop closure detection", "reported"]]
 
 
 def _result(method, ate):
-    meta = {"method": method, "version": "1", "authors": ["x"], "inputs": {"thermal": True}}
+    meta = {"method": method, "version": "1", "authors": ["x"], "inputs": {"thermal": True}, "fps": 20.0}
     a = np.linspace(0, 2 * np.pi, 50)
     track = {"gt": np.stack([np.cos(a), np.sin(a), 0 * a], 1).tolist(), "est": np.stack([np.cos(a), 1.1 * np.sin(a), 0 * a], 1).tolist()}
     return {"submission": {"meta": meta, "sha256": "0" * 64}, "benchmark_config": "ltd-v1", "metric_version": "1",
             "tool_version": "1", "dataset": "d", "scored_at": "now",
+            "efficiency": {"fps": 20.0, "memory_mb": 900, "hardware": "cpu", "source": "declared"},
             "trajectory": {"Trajectory1": {"ate_rmse_m": ate, "rpe_rot_deg_rmse": 0.1, "track": track}},
             "loops": {"Trajectory1": {"gt_events": 2, "detected_events": 2, "auc": 0.5,
                                       "pr_curve": {"threshold": [0.9, 0.5], "precision": [1.0, 0.5], "recall": [0.5, 0.5]}}}}
@@ -68,7 +71,7 @@ def test_every_format_shows_scored_rows_beside_reported_ones(tmp_path, fmt):
 
         p = Rows()
         p.feed(text)
-        assert p.tables == 3 and p.rows > 20 and "<script>" in text  # sortable tables
+        assert p.tables == 4 and p.rows > 20 and "<script>" in text  # sortable tables
 
 
 def test_leaderboard_errors(tmp_path):
@@ -112,6 +115,6 @@ def test_html_renders_in_headless_chromium(tmp_path):
 
     d = Dom()
     d.feed(dom)
-    # rendered by the browser: 3 tables; trajectory rows = 5 reported methods + ours; the plots' SVGs
-    assert d.tags.get("table") == 3 and d.tags.get("polyline", 0) == 3 and d.tags.get("svg", 0) == 2
-    assert "MyMethod 1" in d.cells and "DarkSLAM (reported)" in d.cells and "44.930" in d.cells
+    # rendered by the browser: 4 tables (trajectory, depth, loops, efficiency); the plots' SVGs
+    assert d.tags.get("table") == 4 and d.tags.get("polyline", 0) == 3 and d.tags.get("svg", 0) == 2
+    assert "MyMethod 1" in d.cells and "DarkSLAM (reported)" in d.cells and "44.930" in d.cells and "20.0" in d.cells

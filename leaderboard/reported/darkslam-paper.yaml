@@ -39,6 +39,8 @@ rows:
       path2: {abs_rel: 0.4451, sq_rel: 20.2038, rmse: 21.2963, a1: 0.4790, a2: 0.7138, a3: 0.8404}
       path3: {abs_rel: 0.4829, sq_rel: 16.1368, rmse: 20.8724, a1: 0.2163, a2: 0.7886, a3: 0.9229}
   - method: DarkSLAM
+    inputs: {thermal: true}
+    efficiency: {fps: 12, memory_mb: 3162, hardware: "RTX 3090 24 GB, 640x480", mode: "pose estimation with loop closure detection"}
     trajectory:
       Trajectory1: {ate_rmse_m: 74.744, rpe_rot_deg_rmse: 0.252}
       Trajectory2: {ate_rmse_m: 47.103, rpe_rot_deg_rmse: 0.305}

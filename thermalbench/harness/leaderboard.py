@@ -35,6 +35,8 @@ class Row:
     trajectory: dict[str, dict[str, float]] = field(default_factory=dict)
     depth: dict[str, dict[str, float]] = field(default_factory=dict)
     loops: dict[str, dict[str, float]] = field(default_factory=dict)
+    efficiency: dict[str, Any] = field(default_factory=dict)
+    inputs: dict[str, bool] = field(default_factory=dict)
 
     @property
     def plots(self) -> list[tuple[str, str]]:
@@ -70,10 +72,14 @@ def load_reported(folder: str | Path) -> list[Row]:
         if not isinstance(data, dict) or not data.get("citation") or not isinstance(data.get("rows"), list):
             raise ConfigError(f"{f}: a reported-results file needs 'citation' and a list of 'rows'")
         for k, r in enumerate(data["rows"]):
-            if not isinstance(r, dict) or "method" not in r or set(r) - {"method", "trajectory", "depth", "loops"}:
-                raise ConfigError(f"{f}: row {k + 1}: needs 'method' and only trajectory / depth / loops tables")
+            if not isinstance(r, dict) or "method" not in r or set(r) - {"method", "trajectory", "depth", "loops",
+                                                                           "efficiency", "inputs"}:
+                raise ConfigError(f"{f}: row {k + 1}: needs 'method' and only trajectory / depth / loops / "
+                                  "efficiency / inputs")
+            eff = dict(r.get("efficiency") or {})
+            eff.setdefault("source", "reported")
             rows.append(Row(str(r["method"]), True, str(data["citation"]), r.get("trajectory") or {},
-                            r.get("depth") or {}, r.get("loops") or {}))
+                            r.get("depth") or {}, r.get("loops") or {}, eff, r.get("inputs") or {}))
     return rows
 
 
@@ -84,7 +90,8 @@ def rows_from_db(db: str | Path) -> list[Row]:
     for s in submissions(db):
         res = s["result"]
         out.append(Row(f"{s['method']} {s['version']}", s["reported"], s["citation"], res.get("trajectory", {}),
-                       res.get("depth", {}), res.get("loops", {})))
+                       res.get("depth", {}), res.get("loops", {}), res.get("efficiency") or {},
+                       res.get("submission", {}).get("meta", {}).get("inputs", {})))
     return out
 
 
@@ -207,6 +214,19 @@ def _loop_table(rows: list[Row]) -> Table:
     return Table("Loop closure detection (keyframes every 15 frames)", header, out, bold)
 
 
+def _efficiency_table(rows: list[Row]) -> Table:
+    rows = [r for r in rows if r.efficiency.get("fps") or r.efficiency.get("memory_mb")]
+    header = ["method", "inputs", "FPS", "memory (MB)", "hardware", "mode", "source"]
+    out = []
+    for r in rows:
+        e = r.efficiency
+        used = ", ".join(k for k, v in r.inputs.items() if v) or "-"
+        out.append([r.label, used, _fmt(e.get("fps"), 1), _fmt(e.get("memory_mb"), 0), str(e.get("hardware") or "-"),
+                    str(e.get("mode") or "-"), str(e.get("source") or "declared")])
+    return Table("Efficiency (declared, measured or reported, as the source column says)", header, out,
+                 [[False] * len(header) for _ in out])
+
+
 def build_tables(rows: list[Row]) -> list[Table]:
     tables = []
     if any(r.trajectory for r in rows):
@@ -215,6 +235,8 @@ def build_tables(rows: list[Row]) -> list[Table]:
         tables.append(_metric_table(rows, "depth", DEPTH_COLS, "Depth", 4, True))
     if any(r.loops for r in rows):
         tables.append(_loop_table(rows))
+    if any(r.efficiency.get("fps") or r.efficiency.get("memory_mb") for r in rows):
+        tables.append(_efficiency_table(rows))
     return tables
 
 

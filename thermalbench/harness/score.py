@@ -144,7 +144,11 @@ def score_submission(submission: str | Path, dataset_root: str | Path, config: s
               "dataset": dataset.root.name, "scored_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
               "submission": {"meta": sub.meta, "sha256": sha256_tree(Path(submission)), "tasks": sub.tasks,
                              "warnings": sub.warnings},
-              "config": cfg.to_dict(), **metrics}
+              "config": cfg.to_dict(),
+              "efficiency": {"fps": sub.meta.get("fps"), "memory_mb": sub.meta.get("memory_mb"),
+                             "hardware": sub.meta.get("hardware"),
+                             "source": "measured" if sub.meta.get("efficiency_measured") else "declared"},
+              **metrics}
     sid = None
     if db is not None:
         from thermalbench.harness.db import record

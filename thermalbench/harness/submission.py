@@ -32,7 +32,7 @@ from thermalbench.harness.config import SubmissionLimits
 
 INPUT_KINDS = ("thermal", "rgb", "lidar", "gnss", "external_data")
 META_REQUIRED = ("method", "version", "authors", "inputs")
-META_OPTIONAL = ("hardware", "fps", "memory_mb", "depth_is_metric", "description", "url")
+META_OPTIONAL = ("hardware", "fps", "memory_mb", "efficiency_measured", "depth_is_metric", "description", "url")
 TOP_LEVEL = {"meta.yaml", "trajectories", "depth", "loops"}
 
 
@@ -199,8 +199,9 @@ def _read_meta(root: Path) -> dict[str, Any]:
         if k in meta and (not isinstance(meta[k], (int, float)) or isinstance(meta[k], bool) or not np.isfinite(meta[k])
                           or meta[k] <= 0):
             raise SubmissionError(f"{path}: {k} must be a positive number")
-    if "depth_is_metric" in meta and not isinstance(meta["depth_is_metric"], bool):
-        raise SubmissionError(f"{path}: depth_is_metric must be true or false")
+    for k in ("depth_is_metric", "efficiency_measured"):
+        if k in meta and not isinstance(meta[k], bool):
+            raise SubmissionError(f"{path}: {k} must be true or false")
     return meta
 
 
