@@ -1,0 +1,282 @@
+"""Self-supervised training of DarkSLAM's PoseNet and DepthNet on a thermalbench dataset (no ground truth).
+
+``thermalbench train darkslam --dataset DATASET --preset paper|cpu-small --out RUN_DIR [--max-steps N]``
+writes ``RUN_DIR/config.json`` (the resolved config), ``checkpoint.pt`` (atomically, every
+``checkpoint_every`` steps and at the end; ``--resume`` continues from it) and ``log.csv`` (one row per step,
+validation rows with the depth metrics of ``thermalbench.metrics`` on held-out frames).
+
+Loss per (target, source) pair in both directions (``baselines.nn.losses``):
+``photo + w_geo geometry``, plus ``w_smooth`` edge-aware smoothness of the target depth.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from baselines.darkslam.models import DepthNet, PoseNet
+from baselines.nn.losses import pair_loss, smoothness
+from baselines.nn.resnet import load_checkpoint
+from baselines.nn.warp import inverse_warp, pose_vec_to_mat
+from thermalbench.config import from_mapping
+from thermalbench.dataset import Dataset, Sequence
+from thermalbench.errors import ConfigError, DatasetError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    name: str = "cpu-small"
+    height: int = 96
+    width: int = 128
+    batch: int = 2
+    lr: float = 2e-4
+    steps_per_epoch: int = 100
+    epochs: int = 3
+    sources: tuple[int, ...] = (-1, 1)  # frame offsets of the source views
+    eca: bool = True
+    ska: bool = True
+    depth_encoder: str = "resnet50"
+    dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
+    w_geo: float = 0.5
+    w_smooth: float = 0.1
+    val_every: int = 50
+    val_frames: int = 8
+    checkpoint_every: int = 50
+    seed: int = 0
+    sequences: tuple[str, ...] = ()  # () = the dataset's "train" split, or every sequence
+
+    def __post_init__(self) -> None:
+        if self.height % 32 or self.width % 32:
+            raise ConfigError(f"train: height and width must be multiples of 32, got {self.height}x{self.width}")
+        if self.batch < 1 or self.lr <= 0 or not self.sources or 0 in self.sources:
+            raise ConfigError("train: batch >= 1, lr > 0 and non-zero source offsets are required")
+        if self.depth_encoder not in ("resnet50", "resnet18"):
+            raise ConfigError(f"train: depth_encoder must be resnet50 or resnet18, got {self.depth_encoder!r}")
+
+    @property
+    def total_steps(self) -> int:
+        return self.steps_per_epoch * self.epochs
+
+
+PRESETS = {
+    # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
+    "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
+                         val_every=1000, val_frames=50, checkpoint_every=1000),
+    # minutes on 2 CPU cores
+    "cpu-small": TrainConfig(),
+}
+
+
+def resolve_config(preset: str, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """A preset with ``overrides`` (YAML keys of :class:`TrainConfig`) applied.
+
+    Raises:
+        ConfigError: unknown preset (the known ones are listed) or key.
+    """
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
+    base = dataclasses.asdict(PRESETS[preset])
+    base.update(overrides or {})
+    return from_mapping(TrainConfig, base, f"train preset {preset}",
+                        {"sources": lambda v: tuple(int(x) for x in v), "sequences": lambda v: tuple(str(x) for x in v)})
+
+
+# ---------------------------------------------------------------- data
+class Triplets:
+    """Training samples of one sequence: a target frame and its source frames (``cfg.sources`` offsets),
+    all usable (not frozen, duplicate or blank; no gap between them), enhanced 8-bit thermal scaled to
+    [0, 1] and resized to ``height x width`` with the intrinsics scaled alike."""
+
+    def __init__(self, seq: Sequence, cfg: TrainConfig) -> None:
+        self.seq, self.cfg = seq, cfg
+        f = seq.frames
+        usable = ~(f["frozen"] | f["duplicate"] | f["blank"])
+        gap = f["gap_before"]
+        lo, hi = min(cfg.sources), max(cfg.sources)
+        self.targets = [i for i in range(max(0, -lo), len(seq) - max(0, hi))
+                        if all(usable[i + o] for o in (0, *cfg.sources)) and not gap[i + min(lo, 0) + 1: i + max(hi, 0) + 1].any()]
+        cam = seq.calib.thermal
+        sx, sy = cfg.width / cam.width, cfg.height / cam.height
+        self.K = np.array([[cam.fx * sx, 0, (cam.cx + 0.5) * sx - 0.5], [0, cam.fy * sy, (cam.cy + 0.5) * sy - 0.5],
+                           [0, 0, 1]], np.float32)
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+    def image(self, i: int) -> np.ndarray:
+        img = self.seq.thermal_enhanced(i)
+        img = cv2.resize(img, (self.cfg.width, self.cfg.height), interpolation=cv2.INTER_AREA)
+        return img.astype(np.float32)[None] / 255.0
+
+    def sample(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
+        i = self.targets[k]
+        return self.image(i), [self.image(i + o) for o in self.cfg.sources]
+
+
+def _sequences(ds: Dataset, cfg: TrainConfig) -> list[str]:
+    names = list(cfg.sequences) or ds.split.get("train") or list(ds.sequences)
+    unknown = [n for n in names if n not in ds.sequences]
+    if unknown:
+        raise DatasetError(f"{ds.root}: unknown sequence(s) {', '.join(unknown)}")
+    return names
+
+
+# ------------------------------------------------------------ training
+@dataclass
+class TrainResult:
+    run_dir: Path
+    steps: int
+    first_photo: float
+    last_photo: float
+    validation: dict[str, float] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+
+    def summary(self) -> str:
+        v = ", ".join(f"{k} {x:.4f}" for k, x in self.validation.items())
+        return (f"trained {self.steps} steps in {self.elapsed_s:.0f} s -> {self.run_dir} (photometric loss "
+                f"{self.first_photo:.4f} -> {self.last_photo:.4f}{'; validation ' + v if v else ''})")
+
+
+def _step_loss(depth_net: DepthNet, pose_net: PoseNet, tgt: torch.Tensor, srcs: list[torch.Tensor], K: torch.Tensor,
+               cfg: TrainConfig) -> dict[str, torch.Tensor]:
+    d_t = 1.0 / depth_net(tgt)[0]
+    photo = geo = torch.zeros((), device=tgt.device)
+    n = 0
+    for src in srcs:
+        d_s = 1.0 / depth_net(src)[0]
+        for a, b, da, db, T in ((tgt, src, d_t, d_s, pose_vec_to_mat(pose_net(tgt, src))),
+                                (src, tgt, d_s, d_t, pose_vec_to_mat(pose_net(src, tgt)))):
+            warped, valid, computed, sampled = inverse_warp(b, da, T, K, src_depth=db)
+            out = pair_loss(a, b, warped, valid, computed, sampled)
+            photo = photo + out["photo"]
+            geo = geo + out["geometry"]
+            n += 1
+    photo, geo = photo / n, geo / n
+    smooth = smoothness(d_t, tgt)
+    return {"loss": photo + cfg.w_geo * geo + cfg.w_smooth * smooth, "photo": photo, "geometry": geo, "smooth": smooth}
+
+
+def _validate(depth_net: DepthNet, ds: Dataset, names: list[str], cfg: TrainConfig, device: str) -> dict[str, float]:
+    """Depth metrics (thermalbench.metrics, median scaling) on up to ``val_frames`` frames with ground truth."""
+    from thermalbench.metrics import DepthConfig, evaluate_depth
+    from thermalbench.metrics.trajectory import MetricError
+
+    pairs = []
+    for name in names:
+        seq = ds.sequence(name)
+        have = [i for i in range(len(seq)) if (seq.root / "depth" / f"{i:06d}.png").is_file()]
+        for i in have[:: max(1, len(have) // max(1, cfg.val_frames))][: cfg.val_frames]:
+            pairs.append((seq, i))
+    if not pairs:
+        return {}
+    depth_net.eval()
+
+    def gen():  # type: ignore[no-untyped-def]
+        with torch.no_grad():
+            for seq, i in pairs:
+                t = Triplets(seq, cfg)
+                x = torch.from_numpy(t.image(i))[None].to(device)
+                yield (1.0 / depth_net(x)[0])[0, 0].cpu().numpy(), seq.depth(i)
+
+    try:
+        m = evaluate_depth(gen(), DepthConfig())
+    except MetricError:
+        return {}
+    finally:
+        depth_net.train()
+    return {k: getattr(m, k) for k in ("abs_rel", "sq_rel", "rmse", "a1")}
+
+
+def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_steps: int | None = None,
+                   overrides: dict[str, Any] | None = None, device: str = "cpu", resume: bool = False) -> TrainResult:
+    """Train PoseNet and DepthNet; see the module docstring for what ``out`` receives.
+
+    Raises:
+        ConfigError: bad preset, override or device; DatasetError: no usable training frames, or an
+            existing run folder without ``resume``.
+    """
+    t0 = time.perf_counter()
+    cfg = resolve_config(preset, overrides)
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("device cuda requested, but torch sees no CUDA device")
+    out = Path(out)
+    ckpt_path = out / "checkpoint.pt"
+    if ckpt_path.exists() and not resume:
+        raise DatasetError(f"{out}: holds a run already; pass --resume to continue it or choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    ds = Dataset(dataset)
+    names = _sequences(ds, cfg)
+    data = [Triplets(ds.sequence(n), cfg) for n in names]
+    index = [(k, j) for k, d in enumerate(data) for j in range(len(d))]
+    if not index:
+        raise DatasetError(f"{ds.root}: no usable training triplets in {', '.join(names)}")
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    depth_net = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
+    pose_net = PoseNet(1, eca=cfg.eca).to(device)
+    if cfg.dino_checkpoint:
+        missing, unexpected = load_checkpoint(cfg.dino_checkpoint, depth_net.encoder)
+        log.warning("DINO checkpoint %s: %d missing keys %s, %d unexpected keys %s", cfg.dino_checkpoint, len(missing),
+                    missing[:5], len(unexpected), unexpected[:5])
+    opt = torch.optim.Adam(list(depth_net.parameters()) + list(pose_net.parameters()), lr=cfg.lr, betas=(0.9, 0.999))
+    step = 0
+    if resume and ckpt_path.exists():
+        state = torch.load(ckpt_path, map_location=device, weights_only=False)
+        depth_net.load_state_dict(state["depthnet"])
+        pose_net.load_state_dict(state["posenet"])
+        opt.load_state_dict(state["optimizer"])
+        step = int(state["step"])
+        rng = np.random.default_rng(cfg.seed + step)
+    (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": preset, "config": dataclasses.asdict(cfg),
+                                                 "torch": torch.__version__}, indent=2, sort_keys=True) + "\n")
+    total = min(cfg.total_steps, max_steps) if max_steps is not None else cfg.total_steps
+    new_log = not (out / "log.csv").exists()
+    photos: list[float] = []
+    validation: dict[str, float] = {}
+    with open(out / "log.csv", "a", newline="") as fh:
+        w = csv.writer(fh)
+        if new_log:
+            w.writerow(["step", "loss", "photo", "geometry", "smooth", "seconds", "val_abs_rel", "val_a1"])
+        while step < total:
+            picks = [index[int(k)] for k in rng.integers(0, len(index), cfg.batch)]
+            samples = [data[k].sample(j) for k, j in picks]
+            tgt = torch.from_numpy(np.stack([s[0] for s in samples])).to(device)
+            srcs = [torch.from_numpy(np.stack([s[1][m] for s in samples])).to(device) for m in range(len(cfg.sources))]
+            K = torch.from_numpy(np.stack([data[k].K for k, _ in picks])).to(device)
+            losses = _step_loss(depth_net, pose_net, tgt, srcs, K, cfg)
+            opt.zero_grad()
+            losses["loss"].backward()
+            opt.step()
+            step += 1
+            photos.append(float(losses["photo"].detach()))
+            row = [step, *(f"{float(losses[k].detach()):.6f}" for k in ("loss", "photo", "geometry", "smooth")),
+                   f"{time.perf_counter() - t0:.1f}", "", ""]
+            if step % cfg.val_every == 0 or step == total:
+                validation = _validate(depth_net, ds, names, cfg, device)
+                row[-2:] = [f"{validation.get('abs_rel', float('nan')):.4f}", f"{validation.get('a1', float('nan')):.4f}"]
+            w.writerow(row)
+            if step % cfg.checkpoint_every == 0 or step == total:
+                fh.flush()
+                tmp = ckpt_path.with_name(f".checkpoint.{os.getpid()}.partial")
+                torch.save({"step": step, "depthnet": depth_net.state_dict(), "posenet": pose_net.state_dict(),
+                            "optimizer": opt.state_dict(), "config": dataclasses.asdict(cfg)}, tmp)
+                os.replace(tmp, ckpt_path)
+    k = max(1, min(20, len(photos) // 4))
+    return TrainResult(out, step, float(np.mean(photos[:k])) if photos else float("nan"),
+                       float(np.mean(photos[-k:])) if photos else float("nan"), validation, time.perf_counter() - t0)
+
+
+__all__ = ["PRESETS", "TrainConfig", "TrainResult", "Triplets", "resolve_config", "train_darkslam"]

@@ -1,0 +1,71 @@
+"""DarkSLAM training: runs on a dataset sequence, writes its run folder, resumes, and rejects bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+import yaml
+
+torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for training")
+
+from thermalbench.cli import main  # noqa: E402
+from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
+from thermalbench.synth import SynthConfig, synthesize  # noqa: E402
+
+SMALL = {"height": 64, "width": 96, "batch": 1, "sources": [1], "depth_encoder": "resnet18", "val_every": 3,
+         "checkpoint_every": 2, "val_frames": 2}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    src = tmp_path_factory.mktemp("train_src")
+    synthesize(src, SynthConfig(duration_s=5.0, width=128, height=96, seed=4))
+    ds = tmp_path_factory.mktemp("train_ds")
+    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", IngestConfig(write_rgb=False))
+    return ds
+
+
+def test_train_writes_config_checkpoint_and_log_and_resumes(tiny, tmp_path, capsys):
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(SMALL))
+    run = tmp_path / "run"
+    assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "3", "--config", str(cfg)]) == 0
+    assert "trained 3 steps" in capsys.readouterr().out
+    conf = json.loads((run / "config.json").read_text())
+    assert conf["preset"] == "cpu-small" and conf["config"]["depth_encoder"] == "resnet18" and conf["config"]["eca"]
+    state = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert state["step"] == 3 and "posenet" in state and "depthnet" in state
+    rows = list(csv.DictReader(open(run / "log.csv")))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(math.isfinite(float(r["loss"])) for r in rows)
+    assert float(rows[-1]["val_abs_rel"]) > 0  # validated with thermalbench.metrics on frames with LiDAR depth
+    # resume continues the same run
+    assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "5", "--config", str(cfg),
+                 "--resume"]) == 0
+    assert torch.load(run / "checkpoint.pt", weights_only=False)["step"] == 5
+    assert [int(r["step"]) for r in csv.DictReader(open(run / "log.csv"))] == [1, 2, 3, 4, 5]
+
+
+def test_train_errors(tiny, tmp_path, capsys):
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(SMALL))
+    run = tmp_path / "run"
+    assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "1", "--config", str(cfg)]) == 0
+    capsys.readouterr()
+    cases = [
+        (["--out", str(run), "--config", str(cfg)], "holds a run already; pass --resume"),
+        (["--out", str(tmp_path / "b"), "--preset", "huge"], "unknown preset 'huge'; presets: paper, cpu-small"),
+    ]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("heigth: 64\n")
+    cases.append((["--out", str(tmp_path / "c"), "--config", str(bad)], "unknown keys heigth"))
+    odd = tmp_path / "odd.yaml"
+    odd.write_text("height: 50\n")
+    cases.append((["--out", str(tmp_path / "d"), "--config", str(odd)], "multiples of 32"))
+    for extra, msg in cases:
+        assert main(["train", "darkslam", "--dataset", str(tiny), "--max-steps", "1", *extra]) == 2
+        assert msg in capsys.readouterr().err
+    assert main(["train", "orbslam", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
+    assert "trainable: darkslam" in capsys.readouterr().err
