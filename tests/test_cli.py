@@ -111,7 +111,8 @@ def test_version_and_help():
 
 
 def test_importing_thermalbench_never_imports_torch():
-    code = ("import sys, thermalbench, thermalbench.synth, thermalbench.dataset, thermalbench.cli; "
+    code = ("import sys, thermalbench, thermalbench.synth, thermalbench.dataset, thermalbench.cli, thermalbench.harness.score, "
+            "thermalbench.harness.leaderboard, thermalbench.metrics; "
             "print('torch' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == "False"

@@ -1,0 +1,1 @@
+"""The SLAM back end of DarkSLAM, reusable by other methods: loop search, pose graph, dense map."""
