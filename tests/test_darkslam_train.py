@@ -69,3 +69,43 @@ def test_train_errors(tiny, tmp_path, capsys):
         assert msg in capsys.readouterr().err
     assert main(["train", "orbslam", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
     assert "trainable: darkslam" in capsys.readouterr().err
+
+
+def test_run_writes_a_submission_that_validates_and_scores(tiny, tmp_path, capsys):
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(SMALL))
+    run = tmp_path / "run"
+    assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "2", "--config", str(cfg)]) == 0
+    from baselines.darkslam.models import LoopNet
+
+    torch.manual_seed(0)
+    torch.save(LoopNet(1).state_dict(), tmp_path / "loopnet.pt")
+    sub = tmp_path / "sub"
+    assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run / "checkpoint.pt"),
+                 "--loop-weights", str(tmp_path / "loopnet.pt"), "--depth-every", "10", "--map", str(tmp_path / "map.ply"),
+                 "--out", str(sub)]) == 0
+    out = capsys.readouterr().out
+    assert "poses" in out and "frames/s" in out
+    meta = yaml.safe_load((sub / "meta.yaml").read_text())
+    assert meta["efficiency_measured"] and meta["fps"] > 0 and meta["memory_mb"] > 0
+    assert (tmp_path / "map.ply").read_text().startswith("ply")
+    # the harness accepts and scores it: every task present
+    assert main(["validate", str(sub), "--dataset", str(tiny)]) == 0
+    assert main(["score", str(sub), "--dataset", str(tiny), "--json", str(tmp_path / "r.json")]) == 0
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert set(res["submission"]["tasks"]) == {"trajectory", "depth", "loops"}
+    assert res["trajectory"]["s"]["completeness"] == 1.0 and res["efficiency"]["source"] == "measured"
+    # odometry only, and the errors
+    assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run / "checkpoint.pt"),
+                 "--no-loop-closure", "--depth-every", "0", "--out", str(tmp_path / "odo")]) == 0
+    assert not (tmp_path / "odo" / "loops").exists()
+    capsys.readouterr()
+    for extra, msg in ((["--out", str(sub), "--no-loop-closure"], "exists and is not empty"),
+                       (["--out", str(tmp_path / "x")], "loop closure needs LoopNet weights"),
+                       (["--out", str(tmp_path / "y"), "--no-loop-closure", "--sequence", "nope"], "no sequence 'nope'")):
+        args = ["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run / "checkpoint.pt"), *extra]
+        assert main(args) == 2
+        assert msg in capsys.readouterr().err
+    assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(cfg), "--no-loop-closure",
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "not a readable DarkSLAM checkpoint" in capsys.readouterr().err

@@ -1,5 +1,5 @@
-"""``thermalbench train darkslam``: self-supervised training of the reference method (needs the ``learn``
-extra: torch lives in ``baselines/``, imported only when this verb runs)."""
+"""``thermalbench train darkslam`` and ``thermalbench run darkslam``: the reference method (needs the
+``learn`` extra: torch lives in ``baselines/``, imported only when these verbs run)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,36 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     t.add_argument("--device", default="cpu", help="cpu or cuda")
     t.add_argument("--resume", action="store_true")
     t.set_defaults(run=run_train)
+
+    r = sub.add_parser("run", help="run a method on a dataset sequence and write a submission (darkslam)",
+                       description="DarkSLAM: PoseNet odometry, LoopNet loop closure, Sim(3) pose graph, depth, TSDF map.")
+    r.add_argument("method", help="darkslam")
+    r.add_argument("--dataset", required=True)
+    r.add_argument("--sequence", required=True)
+    r.add_argument("--weights", required=True, help="checkpoint.pt of thermalbench train darkslam")
+    r.add_argument("--loop-weights", help="LoopNet state dict")
+    r.add_argument("--no-loop-closure", action="store_true", help="odometry only")
+    r.add_argument("--threshold", type=float, default=0.9, help="loop similarity threshold (calibrated, frozen)")
+    r.add_argument("--depth-every", type=int, default=1, help="write depth for every N-th frame (0: none)")
+    r.add_argument("--map", help="write the TSDF map of the keyframes here (PLY)")
+    r.add_argument("--out", required=True, help="submission folder")
+    r.add_argument("--device", default="cpu")
+    r.set_defaults(run=run_method)
+
+
+def run_method(args: argparse.Namespace) -> int:
+    if args.method != "darkslam":
+        raise ConfigError(f"unknown method {args.method!r}; runnable: darkslam")
+    try:
+        from baselines.darkslam.run import run_darkslam
+    except ImportError as exc:
+        raise ConfigError(f"running needs torch: pip install -e '.[learn]' ({exc})") from exc
+    res = run_darkslam(args.dataset, args.sequence, args.weights, args.out, loop_weights=args.loop_weights,
+                       loop_closure=not args.no_loop_closure, threshold=args.threshold, depth_every=args.depth_every,
+                       map_path=args.map, device=args.device)
+    if not args.quiet:
+        print(res.summary())
+    return 0
 
 
 def run_train(args: argparse.Namespace) -> int:

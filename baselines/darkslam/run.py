@@ -1,0 +1,168 @@
+"""``thermalbench run darkslam``: the SLAM system on one dataset sequence, writing a submission.
+
+1. PoseNet chains consecutive frames: ``T_world_i = T_world_{i-1} @ T_{i-1,i}``, with ``T_{i-1,i}`` the
+   network's ``T_src_tgt`` for target ``i`` and source ``i - 1``.
+2. DepthNet predicts every ``depth_every``-th frame's depth (written as ``.npy`` metres; monocular scale).
+3. Loop closure (unless ``--no-loop-closure``): keyframes every 15 frames, LoopNet embeddings, cosine
+   search against earlier keyframes (``baselines.slam.loopsearch``: exclusion, 150-frame suspension, the
+   threshold frozen from calibration); a loop edge is PoseNet's relative pose between the loop frame and
+   the current one; the pose graph (``baselines.slam.posegraph``, Sim(3), Cauchy kernel on loops) is
+   optimised once at the end.
+4. Optionally a dense map: TSDF fusion of the keyframes' predicted depth with the optimised poses (PLY).
+5. The submission: ``meta.yaml`` (measured frames/s and peak RSS), ``trajectories/<seq>.tum``,
+   ``depth/<seq>/*.npy``, ``loops/<seq>.csv``.
+"""
+
+from __future__ import annotations
+
+import logging
+import pickle
+import resource
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import yaml
+
+from baselines.darkslam.models import DepthNet, LoopNet, PoseNet
+from baselines.darkslam.train import Triplets, resolve_config
+from baselines.nn.warp import pose_vec_to_mat
+from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig
+from baselines.slam.posegraph import PoseGraphConfig, optimize
+from thermalbench import __version__
+from thermalbench.dataset import Dataset
+from thermalbench.errors import ConfigError, DatasetError
+from thermalbench.fileio import atomic_write_text
+from thermalbench.geometry import write_tum
+
+log = logging.getLogger(__name__)
+_LOAD_ERRORS = (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError)
+
+
+@dataclass
+class RunResult:
+    submission: Path
+    frames: int
+    loops: int
+    fps: float
+    peak_rss_mb: float
+    map_points: int | None
+
+    def summary(self) -> str:
+        m = f", map {self.map_points} points" if self.map_points is not None else ""
+        return (f"wrote {self.submission}: {self.frames} poses, {self.loops} loop closures, {self.fps:.1f} frames/s, "
+                f"peak RSS {self.peak_rss_mb:.0f} MiB{m}")
+
+
+def _load(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, object]:
+    try:
+        state = torch.load(weights, map_location=device, weights_only=False)
+    except _LOAD_ERRORS as exc:
+        raise ConfigError(f"{weights}: not a readable DarkSLAM checkpoint: {exc}") from exc
+    if not isinstance(state, dict) or "posenet" not in state or "depthnet" not in state:
+        raise ConfigError(f"{weights}: not a DarkSLAM checkpoint (no posenet / depthnet weights)")
+    cfg = resolve_config("cpu-small", state["config"])
+    pose = PoseNet(1, eca=cfg.eca).to(device)
+    depth = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
+    pose.load_state_dict(state["posenet"])
+    depth.load_state_dict(state["depthnet"])
+    return pose.eval(), depth.eval(), cfg
+
+
+def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: str | Path, *,
+                 loop_weights: str | Path | None = None, loop_closure: bool = True, threshold: float = 0.9,
+                 depth_every: int = 1, map_path: str | Path | None = None, device: str = "cpu") -> RunResult:
+    """Run DarkSLAM on ``dataset/sequence`` and write a submission folder ``out``.
+
+    Raises:
+        ConfigError: unreadable weights, loop closure without LoopNet weights, bad options;
+            DatasetError: unknown sequence, an existing non-empty ``out``.
+    """
+    if depth_every < 0:
+        raise ConfigError(f"depth_every must be >= 0 (0: no depth), got {depth_every}")
+    if loop_closure and loop_weights is None:
+        raise ConfigError("loop closure needs LoopNet weights (--loop-weights); or pass --no-loop-closure")
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise DatasetError(f"{out}: exists and is not empty")
+    ds = Dataset(dataset)
+    if sequence not in ds.sequences:
+        raise DatasetError(f"{ds.root}: no sequence {sequence!r}; it has {', '.join(ds.sequences)}")
+    seq = ds.sequence(sequence)
+    pose_net, depth_net, cfg = _load(weights, device)
+    loop_net = None
+    if loop_closure:
+        loop_net = LoopNet(1).to(device)
+        try:
+            loop_net.load_state_dict(torch.load(loop_weights, map_location=device, weights_only=True))
+        except _LOAD_ERRORS as exc:
+            raise ConfigError(f"{loop_weights}: not readable LoopNet weights: {exc}") from exc
+        loop_net.eval()
+    frames = Triplets(seq, cfg)
+    cam = seq.calib.thermal
+    search = LoopSearchConfig(threshold=threshold)
+    detector = LoopDetector(search)
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    depth_dir = out / "depth" / sequence
+    if depth_every:
+        depth_dir.mkdir(parents=True, exist_ok=True)
+    poses = np.broadcast_to(np.eye(4), (len(seq), 4, 4)).copy()
+    loops: list[tuple[int, int, np.ndarray]] = []
+    rows = ["query,match,score"]
+    keyframe_depth: list[tuple[int, np.ndarray]] = []
+    t0 = time.perf_counter()
+
+    def tensor(i: int) -> torch.Tensor:
+        return torch.from_numpy(frames.image(i))[None].to(device)
+
+    with torch.no_grad():
+        prev = None
+        for i in range(len(seq)):
+            cur = tensor(i)
+            if prev is not None:
+                poses[i] = poses[i - 1] @ pose_vec_to_mat(pose_net(cur, prev).double())[0].cpu().numpy()
+            if depth_every and i % depth_every == 0 or (map_path and i % search.keyframe_every == 0):
+                disp = depth_net(cur)[0][0, 0].cpu().numpy()
+                disp = cv2.resize(disp, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
+                d = (1.0 / disp).astype(np.float32)
+                if depth_every and i % depth_every == 0:
+                    np.save(depth_dir / f"{i:06d}.npy", d)
+                if map_path and i % search.keyframe_every == 0:
+                    keyframe_depth.append((i, d))
+            if loop_net is not None and i % search.keyframe_every == 0:
+                det = detector.add(i, loop_net(cur)[0].cpu().numpy())
+                if det is not None:
+                    T = pose_vec_to_mat(pose_net(cur, tensor(det.match)).double())[0].cpu().numpy()  # T_match_query
+                    loops.append((det.match, det.query, T))
+                    rows.append(f"{det.query},{det.match},{det.score:.6f}")
+            prev = cur
+    elapsed = time.perf_counter() - t0
+    if loops:
+        poses = optimize(poses, loops, PoseGraphConfig(mode="sim3"))
+    write_tum(out / "trajectories" / f"{sequence}.tum", seq.stamps_ns, poses)
+    if loop_net is not None:
+        (out / "loops").mkdir(exist_ok=True)
+        atomic_write_text(out / "loops" / f"{sequence}.csv", "\n".join(rows) + "\n")
+    map_points = None
+    if map_path:
+        from baselines.slam.tsdf import fuse
+
+        K = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]])
+        m = fuse(((d, poses[i]) for i, d in keyframe_depth), K)
+        m.save_ply(Path(map_path))
+        map_points = len(m.points)
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    fps = len(seq) / elapsed if elapsed > 0 else 0.0
+    meta = {"method": "DarkSLAM", "version": __version__, "authors": ["thermalbench"],
+            "inputs": {"thermal": True, "rgb": False, "lidar": False, "gnss": False, "external_data": False},
+            "hardware": f"{device} (torch {torch.__version__})", "fps": round(fps, 3), "memory_mb": round(rss, 1),
+            "efficiency_measured": True,
+            "description": f"loop closure {'on' if loop_net is not None else 'off'}; preset {cfg.name}"}
+    atomic_write_text(out / "meta.yaml", yaml.safe_dump(meta, sort_keys=True))
+    return RunResult(out, len(seq), len(loops), fps, rss, map_points)
+
+
+__all__ = ["RunResult", "run_darkslam"]
