@@ -68,7 +68,22 @@ def test_train_errors(tiny, tmp_path, capsys):
         assert main(["train", "darkslam", "--dataset", str(tiny), "--max-steps", "1", *extra]) == 2
         assert msg in capsys.readouterr().err
     assert main(["train", "orbslam", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
-    assert "trainable: darkslam" in capsys.readouterr().err
+    assert "trainable: darkslam, loopnet" in capsys.readouterr().err
+
+
+def test_train_loopnet_writes_weights_that_run_darkslam_takes(tiny, tmp_path, capsys):
+    cfg = tmp_path / "loop.yaml"
+    cfg.write_text(yaml.safe_dump({"height": 64, "width": 96, "batch": 4, "steps": 3}))
+    run = tmp_path / "loop"
+    assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(run), "--config", str(cfg)]) == 0
+    assert "trained LoopNet 3 steps" in capsys.readouterr().out
+    from baselines.darkslam.models import LoopNet
+
+    LoopNet(1).load_state_dict(torch.load(run / "loopnet.pt", weights_only=True))  # loads: the keys match
+    rows = list(csv.DictReader(open(run / "log.csv")))
+    assert len(rows) == 3 and all(math.isfinite(float(r["loss"])) for r in rows)
+    assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(run), "--config", str(cfg)]) == 2
+    assert "holds a LoopNet run already" in capsys.readouterr().err
 
 
 def test_run_writes_a_submission_that_validates_and_scores(tiny, tmp_path, capsys):

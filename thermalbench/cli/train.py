@@ -9,9 +9,9 @@ from thermalbench.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    t = sub.add_parser("train", help="train a learned method on a dataset (darkslam)",
+    t = sub.add_parser("train", help="train a learned method on a dataset (darkslam, loopnet)",
                        description="Self-supervised training; writes config.json, checkpoint.pt and log.csv into --out.")
-    t.add_argument("method", help="darkslam")
+    t.add_argument("method", help="darkslam (PoseNet + DepthNet) or loopnet")
     t.add_argument("--dataset", required=True)
     t.add_argument("--preset", default="cpu-small", help="paper or cpu-small")
     t.add_argument("--out", required=True, help="run folder")
@@ -53,10 +53,11 @@ def run_method(args: argparse.Namespace) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    if args.method != "darkslam":
-        raise ConfigError(f"unknown method {args.method!r}; trainable: darkslam")
+    if args.method not in ("darkslam", "loopnet"):
+        raise ConfigError(f"unknown method {args.method!r}; trainable: darkslam, loopnet")
     try:
         from baselines.darkslam.train import train_darkslam
+        from baselines.darkslam.train_loopnet import train_loopnet
     except ImportError as exc:
         raise ConfigError(f"training needs torch: pip install -e '.[learn]' ({exc})") from exc
     overrides = None
@@ -68,6 +69,13 @@ def run_train(args: argparse.Namespace) -> int:
         overrides = read_yaml(Path(args.config), ConfigError)
         if not isinstance(overrides, dict):
             raise ConfigError(f"{args.config}: must be a mapping of TrainConfig keys")
+    if args.method == "loopnet":
+        r = train_loopnet(args.dataset, args.preset, args.out, max_steps=args.max_steps, overrides=overrides,
+                          device=args.device)
+        if not args.quiet:
+            print(f"trained LoopNet {r['steps']} steps on {r['positives']} positive pairs -> {r['run_dir']}/loopnet.pt "
+                  f"(contrastive loss {r['first_loss']:.4f} -> {r['last_loss']:.4f})")
+        return 0
     res = train_darkslam(args.dataset, args.preset, args.out, max_steps=args.max_steps, overrides=overrides,
                          device=args.device, resume=args.resume)
     if not args.quiet:
