@@ -560,13 +560,13 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
 def _background_sha256(path: Path) -> str:
     """sha256 of an input, computed in a thread at the lowest CPU priority (Linux: threads have their
     own nice value), so that on a busy machine it takes only what decoding and encoding leave."""
+    import contextlib
     import os
     import threading
 
-    try:
+    # not Linux, or not permitted: the hash runs at normal priority
+    with contextlib.suppress(AttributeError, OSError):
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
-    except (AttributeError, OSError):  # not Linux, or not permitted: the hash runs at normal priority
-        pass
     return sha256_tree(path)
 
 
