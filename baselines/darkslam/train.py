@@ -268,8 +268,8 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
                 validation = _validate(depth_net, ds, names, cfg, device)
                 row[-2:] = [f"{validation.get('abs_rel', float('nan')):.4f}", f"{validation.get('a1', float('nan')):.4f}"]
             w.writerow(row)
+            fh.flush()  # the log follows the run (tail -f)
             if step % cfg.checkpoint_every == 0 or step == total:
-                fh.flush()
                 tmp = ckpt_path.with_name(f".checkpoint.{os.getpid()}.partial")
                 torch.save({"step": step, "depthnet": depth_net.state_dict(), "posenet": pose_net.state_dict(),
                             "optimizer": opt.state_dict(), "config": dataclasses.asdict(cfg)}, tmp)
