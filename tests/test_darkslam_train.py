@@ -124,3 +124,25 @@ def test_run_writes_a_submission_that_validates_and_scores(tiny, tmp_path, capsy
     assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(cfg), "--no-loop-closure",
                  "--out", str(tmp_path / "z")]) == 2
     assert "not a readable DarkSLAM checkpoint" in capsys.readouterr().err
+
+
+def test_mixed_precision_and_two_process_ddp_on_cpu(tiny, tmp_path):
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(SMALL | {"amp": True}))
+    assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(tmp_path / "amp"), "--max-steps", "2",
+                 "--config", str(cfg)]) == 0
+    rows = list(csv.DictReader(open(tmp_path / "amp" / "log.csv")))
+    assert len(rows) == 2 and all(math.isfinite(float(r["loss"])) for r in rows)
+    # torchrun with 2 processes (gloo on CPU): one run folder, written by the first process
+    cfg.write_text(yaml.safe_dump(SMALL))
+    res = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+                          "-m", "thermalbench", "-q", "train", "darkslam", "--dataset", str(tiny), "--out",
+                          str(tmp_path / "ddp"), "--max-steps", "2", "--config", str(cfg)],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads((tmp_path / "ddp" / "config.json").read_text())["processes"] == 2
+    assert [int(r["step"]) for r in csv.DictReader(open(tmp_path / "ddp" / "log.csv"))] == [1, 2]
+    assert torch.load(tmp_path / "ddp" / "checkpoint.pt", weights_only=False)["step"] == 2

@@ -57,6 +57,7 @@ class TrainConfig:
     checkpoint_every: int = 50
     seed: int = 0
     sequences: tuple[str, ...] = ()  # () = the dataset's "train" split, or every sequence
+    amp: bool = False  # mixed precision for the networks (bfloat16 on CPU, float16 + loss scaling on CUDA)
 
     def __post_init__(self) -> None:
         if self.height % 32 or self.width % 32:
@@ -150,15 +151,27 @@ class TrainResult:
                 f"{self.first_photo:.4f} -> {self.last_photo:.4f}{'; validation ' + v if v else ''})")
 
 
-def _step_loss(depth_net: DepthNet, pose_net: PoseNet, tgt: torch.Tensor, srcs: list[torch.Tensor], K: torch.Tensor,
+def _step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch.Tensor], K: torch.Tensor,
                cfg: TrainConfig) -> dict[str, torch.Tensor]:
-    d_t = 1.0 / depth_net(tgt)[0]
+    dev = tgt.device.type
+    amp = torch.autocast(dev, dtype=torch.bfloat16 if dev == "cpu" else torch.float16, enabled=cfg.amp)
+
+    def depth(x: torch.Tensor) -> torch.Tensor:
+        with amp:
+            disp = depth_net(x)[0]
+        return 1.0 / disp.float()  # the warp and the losses stay in float32
+
+    def pose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        with amp:
+            v = pose_net(a, b)
+        return pose_vec_to_mat(v.float())
+
+    d_t = depth(tgt)
     photo = geo = torch.zeros((), device=tgt.device)
     n = 0
     for src in srcs:
-        d_s = 1.0 / depth_net(src)[0]
-        for a, b, da, db, T in ((tgt, src, d_t, d_s, pose_vec_to_mat(pose_net(tgt, src))),
-                                (src, tgt, d_s, d_t, pose_vec_to_mat(pose_net(src, tgt)))):
+        d_s = depth(src)
+        for a, b, da, db, T in ((tgt, src, d_t, d_s, pose(tgt, src)), (src, tgt, d_s, d_t, pose(src, tgt))):
             warped, valid, computed, sampled = inverse_warp(b, da, T, K, src_depth=db)
             out = pair_loss(a, b, warped, valid, computed, sampled)
             photo = photo + out["photo"]
@@ -223,8 +236,16 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
     index = [(k, j) for k, d in enumerate(data) for j in range(len(d))]
     if not index:
         raise DatasetError(f"{ds.root}: no usable training triplets in {', '.join(names)}")
+    world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
+    if world > 1:  # launched by torchrun: one process per device, gradients averaged by DDP
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+        if device.startswith("cuda"):
+            device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
     torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
+    rng = np.random.default_rng(cfg.seed + 1000 * rank)
     depth_net = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
     pose_net = PoseNet(1, eca=cfg.eca).to(device)
     if cfg.dino_checkpoint:
@@ -232,6 +253,7 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
         log.warning("DINO checkpoint %s: %d missing keys %s, %d unexpected keys %s", cfg.dino_checkpoint, len(missing),
                     missing[:5], len(unexpected), unexpected[:5])
     opt = torch.optim.Adam(list(depth_net.parameters()) + list(pose_net.parameters()), lr=cfg.lr, betas=(0.9, 0.999))
+    scaler = torch.amp.GradScaler("cuda", enabled=cfg.amp and device.startswith("cuda"))
     step = 0
     if resume and ckpt_path.exists():
         state = torch.load(ckpt_path, map_location=device, weights_only=False)
@@ -239,14 +261,24 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
         pose_net.load_state_dict(state["posenet"])
         opt.load_state_dict(state["optimizer"])
         step = int(state["step"])
-        rng = np.random.default_rng(cfg.seed + step)
-    (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": preset, "config": dataclasses.asdict(cfg),
-                                                 "torch": torch.__version__}, indent=2, sort_keys=True) + "\n")
+        rng = np.random.default_rng(cfg.seed + step + 1000 * rank)
+    params = list(depth_net.parameters()) + list(pose_net.parameters())
+    if world > 1:  # data parallel by hand: the same start on every process, gradients averaged each step
+        # (DistributedDataParallel's hooks do not fit several forward passes per step with unused heads)
+        import torch.distributed as dist
+
+        for t in params:
+            dist.broadcast(t.data, 0)
+    lead = rank == 0  # only the first process writes the run folder
+    if lead:
+        (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": preset, "config": dataclasses.asdict(cfg),
+                                                 "torch": torch.__version__, "processes": world},
+                                                indent=2, sort_keys=True) + "\n")
     total = min(cfg.total_steps, max_steps) if max_steps is not None else cfg.total_steps
     new_log = not (out / "log.csv").exists()
     photos: list[float] = []
     validation: dict[str, float] = {}
-    with open(out / "log.csv", "a", newline="") as fh:
+    with open(out / "log.csv" if lead else os.devnull, "a", newline="") as fh:
         w = csv.writer(fh)
         if new_log:
             w.writerow(["step", "loss", "photo", "geometry", "smooth", "seconds", "val_abs_rel", "val_a1"])
@@ -258,22 +290,33 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
             K = torch.from_numpy(np.stack([data[k].K for k, _ in picks])).to(device)
             losses = _step_loss(depth_net, pose_net, tgt, srcs, K, cfg)
             opt.zero_grad()
-            losses["loss"].backward()
-            opt.step()
+            scaler.scale(losses["loss"]).backward()
+            if world > 1:
+                for t in params:
+                    if t.grad is not None:
+                        dist.all_reduce(t.grad)
+                        t.grad /= world
+            scaler.step(opt)
+            scaler.update()
             step += 1
             photos.append(float(losses["photo"].detach()))
             row = [step, *(f"{float(losses[k].detach()):.6f}" for k in ("loss", "photo", "geometry", "smooth")),
                    f"{time.perf_counter() - t0:.1f}", "", ""]
-            if step % cfg.val_every == 0 or step == total:
+            if lead and (step % cfg.val_every == 0 or step == total):
                 validation = _validate(depth_net, ds, names, cfg, device)
                 row[-2:] = [f"{validation.get('abs_rel', float('nan')):.4f}", f"{validation.get('a1', float('nan')):.4f}"]
             w.writerow(row)
             fh.flush()  # the log follows the run (tail -f)
-            if step % cfg.checkpoint_every == 0 or step == total:
+            if lead and (step % cfg.checkpoint_every == 0 or step == total):
                 tmp = ckpt_path.with_name(f".checkpoint.{os.getpid()}.partial")
                 torch.save({"step": step, "depthnet": depth_net.state_dict(), "posenet": pose_net.state_dict(),
                             "optimizer": opt.state_dict(), "config": dataclasses.asdict(cfg)}, tmp)
                 os.replace(tmp, ckpt_path)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()  # the checkpoint is written before any process returns
+        dist.destroy_process_group()
     k = max(1, min(20, len(photos) // 4))
     return TrainResult(out, step, float(np.mean(photos[:k])) if photos else float("nan"),
                        float(np.mean(photos[-k:])) if photos else float("nan"), validation, time.perf_counter() - t0)
