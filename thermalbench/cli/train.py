@@ -37,13 +37,20 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     r.set_defaults(run=run_method)
 
 
-def run_method(args: argparse.Namespace) -> int:
-    if args.method != "darkslam":
-        raise ConfigError(f"unknown method {args.method!r}; runnable: darkslam")
+def _registered(kind: str, name: str):  # type: ignore[no-untyped-def]
+    from baselines import registry
+
+    table = registry.TRAIN if kind == "train" else registry.RUN
+    if name not in table:
+        raise ConfigError(f"unknown method {name!r}; {'trainable' if kind == 'train' else 'runnable'}: {', '.join(table)}")
     try:
-        from baselines.darkslam.run import run_darkslam
+        return registry.resolve(table, name)
     except ImportError as exc:
-        raise ConfigError(f"running needs torch: pip install -e '.[learn]' ({exc})") from exc
+        raise ConfigError(f"{kind} {name} needs torch and gtsam: pip install -e '.[learn]' ({exc})") from exc
+
+
+def run_method(args: argparse.Namespace) -> int:
+    run_darkslam = _registered("run", args.method)
     res = run_darkslam(args.dataset, args.sequence, args.weights, args.out, loop_weights=args.loop_weights,
                        loop_closure=not args.no_loop_closure, threshold=args.threshold, depth_every=args.depth_every,
                        map_path=args.map, device=args.device)
@@ -53,13 +60,7 @@ def run_method(args: argparse.Namespace) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    if args.method not in ("darkslam", "loopnet"):
-        raise ConfigError(f"unknown method {args.method!r}; trainable: darkslam, loopnet")
-    try:
-        from baselines.darkslam.train import train_darkslam
-        from baselines.darkslam.train_loopnet import train_loopnet
-    except ImportError as exc:
-        raise ConfigError(f"training needs torch: pip install -e '.[learn]' ({exc})") from exc
+    train = _registered("train", args.method)
     overrides = None
     if args.config:
         from pathlib import Path
@@ -70,14 +71,13 @@ def run_train(args: argparse.Namespace) -> int:
         if not isinstance(overrides, dict):
             raise ConfigError(f"{args.config}: must be a mapping of TrainConfig keys")
     if args.method == "loopnet":
-        r = train_loopnet(args.dataset, args.preset, args.out, max_steps=args.max_steps, overrides=overrides,
-                          device=args.device)
+        r = train(args.dataset, args.preset, args.out, max_steps=args.max_steps, overrides=overrides, device=args.device)
         if not args.quiet:
             print(f"trained LoopNet {r['steps']} steps on {r['positives']} positive pairs -> {r['run_dir']}/loopnet.pt "
                   f"(contrastive loss {r['first_loss']:.4f} -> {r['last_loss']:.4f})")
         return 0
-    res = train_darkslam(args.dataset, args.preset, args.out, max_steps=args.max_steps, overrides=overrides,
-                         device=args.device, resume=args.resume)
+    res = train(args.dataset, args.preset, args.out, max_steps=args.max_steps, overrides=overrides,
+                device=args.device, resume=args.resume)
     if not args.quiet:
         print(res.summary())
     return 0
