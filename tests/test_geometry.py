@@ -135,3 +135,12 @@ def test_enu_round_trip_and_scale():
     # one degree of latitude is about 110.8 km at 28 deg N
     north = geodetic_to_enu(np.array([[29.22, 112.99, 45.0]]), origin)[0]
     assert north[1] == pytest.approx(110_800, rel=0.002) and abs(north[0]) < 1e-6
+
+
+def test_nearest_stamps_within_tolerance_and_unsorted_reference():
+    from thermalbench.geometry import nearest_stamps
+
+    ref = np.array([300, 100, 200], np.int64)  # unsorted: indices refer to the input order
+    assert nearest_stamps([95, 149, 260, 420], ref, 20).tolist() == [1, -1, -1, -1]
+    assert nearest_stamps([95, 149, 260, 420], ref, 60).tolist() == [1, 1, 0, -1]
+    assert nearest_stamps([5], np.zeros(0, np.int64), 10).tolist() == [-1]

@@ -395,3 +395,21 @@ def umeyama(src: ArrayLike, dst: ArrayLike, with_scale: bool) -> tuple[float, Fl
     s = float(np.trace(np.diag(d) @ S) / var_x) if with_scale else 1.0
     t = my - s * R @ mx
     return s, R, t
+
+
+def nearest_stamps(query: ArrayLike, ref: ArrayLike, tol_ns: float) -> NDArray[np.int64]:
+    """For each ``query`` stamp (ns), the index of the nearest ``ref`` stamp within ``tol_ns``, or -1."""
+    q = np.asarray(query, np.int64)
+    r0 = np.asarray(ref, np.int64)
+    out = np.full(len(q), -1, np.int64)
+    if len(r0) == 0:
+        return out
+    order = np.argsort(r0, kind="stable")
+    r = r0[order]
+    pos = np.clip(np.searchsorted(r, q), 1, len(r) - 1) if len(r) > 1 else np.zeros(len(q), np.int64)
+    cand = np.stack([pos - 1, pos], 1) if len(r) > 1 else pos[:, None]
+    d = np.abs(r[cand] - q[:, None])
+    best = cand[np.arange(len(q)), np.argmin(d, 1)]
+    ok = np.abs(r[best] - q) <= tol_ns
+    out[ok] = order[best[ok]]
+    return out

@@ -197,11 +197,12 @@ def _validate(depth_net: DepthNet, ds: Dataset, names: list[str], cfg: TrainConf
         return {}
     depth_net.eval()
 
+    loaders = {seq.root: Triplets(seq, cfg) for seq, _ in pairs}  # one frame index per sequence
+
     def gen():  # type: ignore[no-untyped-def]
         with torch.no_grad():
             for seq, i in pairs:
-                t = Triplets(seq, cfg)
-                x = torch.from_numpy(t.image(i))[None].to(device)
+                x = torch.from_numpy(loaders[seq.root].image(i))[None].to(device)
                 yield (1.0 / depth_net(x)[0])[0, 0].cpu().numpy(), seq.depth(i)
 
     try:

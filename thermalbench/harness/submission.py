@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import SubmissionError, ThermalBenchError
-from thermalbench.geometry import Trajectory, read_kitti, read_tum
+from thermalbench.geometry import Trajectory, nearest_stamps, read_kitti, read_tum
 from thermalbench.harness.config import SubmissionLimits
 
 INPUT_KINDS = ("thermal", "rgb", "lidar", "gnss", "external_data")
@@ -281,12 +281,8 @@ def read_trajectory(path: Path, seq: Sequence, limits: SubmissionLimits) -> Traj
         raise SubmissionError(str(exc)) from exc
     if len(traj) > len(stamps):
         raise SubmissionError(f"{path}: {len(traj)} poses, but sequence {seq.root.name} has {len(stamps)} frames")
-    pos = np.clip(np.searchsorted(stamps, traj.stamps_ns), 1, max(1, len(stamps) - 1)) if len(stamps) > 1 else np.zeros(len(traj), np.int64)
-    cand = np.stack([pos - 1, pos], 1) if len(stamps) > 1 else pos[:, None]
-    d = np.abs(stamps[cand] - traj.stamps_ns[:, None])
-    nearest = cand[np.arange(len(traj)), np.argmin(d, 1)]
-    off = np.abs(stamps[nearest] - traj.stamps_ns)
-    bad = np.flatnonzero(off > limits.stamp_tolerance_ns)
+    nearest = nearest_stamps(traj.stamps_ns, stamps, limits.stamp_tolerance_ns)
+    bad = np.flatnonzero(nearest < 0)
     if len(bad):
         t = traj.stamps_ns[bad[0]]
         raise SubmissionError(f"{path}: pose {bad[0] + 1} (stamp {t // 10**9}.{t % 10**9:09d}) matches no frame of "

@@ -40,6 +40,7 @@ from thermalbench.dataset import (
 )
 from thermalbench.errors import ConfigError, DatasetError, RecordingError
 from thermalbench.fileio import atomic_write_json, sha256_file, sha256_tree
+from thermalbench.geometry import nearest_stamps
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
 from thermalbench.ingest.gnss import ground_truth
@@ -257,22 +258,6 @@ def _bar(progress: bool, desc: str, total: int | None = None):  # type: ignore[n
     return tqdm(total=total, unit="frame", desc=desc, leave=False, disable=None)
 
 
-def _nearest(query: NDArray[np.int64], ref: NDArray[np.int64], tol_ns: float) -> NDArray[np.int64]:
-    """For each query stamp, the index of the nearest ``ref`` stamp within ``tol_ns`` (-1 if none)."""
-    out = np.full(len(query), -1, np.int64)
-    if len(ref) == 0:
-        return out
-    order = np.argsort(ref, kind="stable")
-    r = ref[order]
-    pos = np.clip(np.searchsorted(r, query), 1, len(r) - 1) if len(r) > 1 else np.zeros(len(query), np.int64)
-    cand = np.stack([pos - 1, pos], 1) if len(r) > 1 else pos[:, None]
-    d = np.abs(r[cand] - query[:, None])
-    best = cand[np.arange(len(query)), np.argmin(d, 1)]
-    ok = np.abs(r[best] - query) <= tol_ns
-    out[ok] = order[best[ok]]
-    return out
-
-
 def _record_stats(header: list[int], record: list[int]) -> dict[str, float]:
     if not header:
         return {}
@@ -460,14 +445,14 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         if topics["rgb"] and len(rgb_st) and cfg.write_rgb:
             tol = (cfg.time.rgb_tolerance_ms * 1e6 if cfg.time.rgb_tolerance_ms is not None
                    else 0.5 * float(np.median(np.diff(np.sort(rgb_st)))) if len(rgb_st) > 1 else 5e7)
-            rgb_idx = _nearest(stamps, rgb_st, tol)
+            rgb_idx = nearest_stamps(stamps, rgb_st, tol)
         lidar_idx = np.full(n, -1, np.int64)
         lidar_st = np.asarray(sc.lidar_stamp, np.int64) + off["lidar"]
         if topics["lidar"] and len(lidar_st) and cfg.write_lidar:
             ref = lidar_st.copy()
             if cfg.time.lidar_reference == "middle" and len(ref) > 1:
                 ref = ref + int(np.median(np.diff(np.sort(ref))) // 2)
-            lidar_idx = _nearest(stamps, ref, cfg.time.lidar_tolerance_ms * 1e6)
+            lidar_idx = nearest_stamps(stamps, ref, cfg.time.lidar_tolerance_ms * 1e6)
             if not sc.lidar_has_time:
                 warnings.append(f"{topics['lidar']}: sweeps carry no per-point time (deskew will be off)")
         gt = ground_truth(sc.fixes, stamps, calib, cfg.gnss, off["gnss"], sc.attitudes or None)
