@@ -20,7 +20,9 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## demo: synthesise a 30 s drive (ROS1 bag, calib, truth), ingest it, make depth and loop ground truth, verify
+## demo: synthesise a 30 s drive (ROS1 bag, calib, truth), ingest it, make depth and loop ground truth, verify;
+## train DarkSLAM's cpu-small presets on it (minutes), run the SLAM system, score it, and print its row
+## beside the paper's reported rows
 demo: $(STAMP)
 	$(BIN)/thermalbench synth $(DEMO)/drive --format ros1 --duration 30 --seed 0 --overwrite
 	rm -rf $(DEMO)/dataset
@@ -28,7 +30,18 @@ demo: $(STAMP)
 		--out $(DEMO)/dataset --sequence synth_day_01 --jobs 2
 	$(BIN)/thermalbench loops $(DEMO)/dataset/synth_day_01
 	$(BIN)/thermalbench verify $(DEMO)/dataset
-	$(BIN)/thermalbench leaderboard --reported leaderboard/reported --format html --out $(DEMO)/leaderboard.html
+	rm -rf $(DEMO)/darkslam $(DEMO)/loopnet $(DEMO)/submission $(DEMO)/results.db
+	$(BIN)/thermalbench train darkslam --dataset $(DEMO)/dataset --preset cpu-small --out $(DEMO)/darkslam
+	$(BIN)/thermalbench train loopnet --dataset $(DEMO)/dataset --preset cpu-small --out $(DEMO)/loopnet
+	$(BIN)/thermalbench run darkslam --dataset $(DEMO)/dataset --sequence synth_day_01 \
+		--weights $(DEMO)/darkslam/checkpoint.pt --loop-weights $(DEMO)/loopnet/loopnet.pt --depth-every 10 \
+		--out $(DEMO)/submission
+	$(BIN)/thermalbench score $(DEMO)/submission --dataset $(DEMO)/dataset --db $(DEMO)/results.db
+	$(BIN)/thermalbench leaderboard --db $(DEMO)/results.db --reported leaderboard/reported --format md \
+		--out $(DEMO)/leaderboard.md
+	@sed -n '1,/^$$/p;/rajector/,/^$$/p' $(DEMO)/leaderboard.md
+	$(BIN)/thermalbench leaderboard --db $(DEMO)/results.db --reported leaderboard/reported --format html \
+		--out $(DEMO)/leaderboard.html
 
 ## test: the whole test suite (pytest's "no tests collected" counts as a failure)
 test: $(STAMP)

@@ -12,7 +12,8 @@ TRAIN: dict[str, str] = {
     "loopnet": "baselines.darkslam.train_loopnet:train_loopnet",  # DarkSLAM's loop-closure embedding
 }
 RUN: dict[str, str] = {
-    "darkslam": "baselines.darkslam.run:run_darkslam",
+    "darkslam": "baselines.darkslam.run:run_darkslam",  # needs --weights (and --loop-weights for loop closure)
+    "constant-velocity": "baselines.floors:constant_velocity",  # the floor: no sensor data
 }
 
 

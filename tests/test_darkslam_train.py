@@ -41,6 +41,8 @@ def test_train_writes_config_checkpoint_and_log_and_resumes(tiny, tmp_path, caps
     rows = list(csv.DictReader(open(run / "log.csv")))
     assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(math.isfinite(float(r["loss"])) for r in rows)
     assert float(rows[-1]["val_abs_rel"]) > 0  # validated with thermalbench.metrics on frames with LiDAR depth
+    assert list((run / "tensorboard").glob("events.out.tfevents.*"))  # TensorBoard beside the CSV
+    assert conf["thermalbench"] and state["frame_size"] == [128, 96]
     # resume continues the same run
     assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "5", "--config", str(cfg),
                  "--resume"]) == 0
@@ -146,3 +148,57 @@ def test_mixed_precision_and_two_process_ddp_on_cpu(tiny, tmp_path):
     assert json.loads((tmp_path / "ddp" / "config.json").read_text())["processes"] == 2
     assert [int(r["step"]) for r in csv.DictReader(open(tmp_path / "ddp" / "log.csv"))] == [1, 2]
     assert torch.load(tmp_path / "ddp" / "checkpoint.pt", weights_only=False)["step"] == 2
+
+
+def test_run_rejects_other_architectures_short_sequences_and_logs_a_resize(tiny, tmp_path, capsys, caplog):
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(SMALL))
+    run = tmp_path / "run"
+    assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "1", "--config", str(cfg)]) == 0
+    state = torch.load(run / "checkpoint.pt", weights_only=False)
+    from baselines.darkslam.models import LoopNet
+
+    wrong = tmp_path / "wrong.pt"  # LoopNet weights where PoseNet's belong
+    torch.save(state | {"posenet": LoopNet(1).state_dict()}, wrong)
+    capsys.readouterr()
+    args = ["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--no-loop-closure", "--depth-every", "0"]
+    assert main([*args, "--weights", str(wrong), "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "(posenet): weights of another architecture than PoseNet" in err and "missing keys" in err
+    assert "unexpected keys 2: proj.weight, proj.bias" in err
+    assert "shape mismatches 1: encoder.conv1.weight (64, 1, 7, 7) != (64, 2, 7, 7)" in err
+    state["config"]["eca"] = False  # a decoder without ECA: ECA's keys are unexpected
+    torch.save(state, wrong)
+    assert main([*args, "--weights", str(wrong), "--out", str(tmp_path / "b")]) == 2
+    assert "unexpected keys 2: eca1.conv.weight, eca2.conv.weight" in capsys.readouterr().err
+    assert main([*args, "--out", str(tmp_path / "c")]) == 2
+    assert "run darkslam needs --weights" in capsys.readouterr().err
+    # weights trained on other frames: resized, with a logged note
+    state = torch.load(run / "checkpoint.pt", weights_only=False)
+    torch.save(state | {"frame_size": [640, 480]}, tmp_path / "big.pt")
+    with caplog.at_level("WARNING"):
+        assert main([*args, "--weights", str(tmp_path / "big.pt"), "--out", str(tmp_path / "d")]) == 0
+    assert "frames are 128x96, the weights were trained on 640x480 frames; both are resized to the network's 96x64" in caplog.text
+    # a sequence shorter than one keyframe interval
+    src = tmp_path / "short_src"
+    synthesize(src, SynthConfig(duration_s=1.0, width=128, height=96, seed=5))
+    ingest([src / "recording.bag"], src / "calib.yaml", tmp_path / "short", "s", IngestConfig(write_rgb=False))
+    assert main(["run", "darkslam", "--dataset", str(tmp_path / "short"), "--sequence", "s", "--no-loop-closure",
+                 "--weights", str(run / "checkpoint.pt"), "--out", str(tmp_path / "e")]) == 2
+    assert "fewer than one keyframe interval (15 frames)" in capsys.readouterr().err
+
+
+def test_constant_velocity_floor_is_a_straight_submission_the_harness_scores(tiny, tmp_path, capsys):
+    from thermalbench.geometry import read_tum
+
+    sub = tmp_path / "cv"
+    assert main(["run", "constant-velocity", "--dataset", str(tiny), "--sequence", "s", "--out", str(sub)]) == 0
+    assert "constant velocity" in capsys.readouterr().out
+    traj = read_tum(sub / "trajectories" / "s.tum")
+    assert abs(traj.poses[:, :3, :3] - torch.eye(3).numpy()).max() < 1e-9
+    assert abs(traj.poses[1:, 2, 3] - traj.poses[:-1, 2, 3] - 1.0).max() < 1e-6
+    assert main(["score", str(sub), "--dataset", str(tiny), "--json", str(tmp_path / "r.json")]) == 0
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert res["trajectory"]["s"]["completeness"] == 1.0 and res["trajectory"]["s"]["ate_rmse_m"] > 0
+    assert main(["run", "constant-velocity", "--dataset", str(tiny), "--sequence", "s", "--out", str(sub)]) == 2
+    assert "exists and is not empty" in capsys.readouterr().err

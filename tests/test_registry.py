@@ -18,4 +18,4 @@ def test_unknown_methods_are_named_errors(capsys):
     with pytest.raises(KeyError, match="registered: darkslam"):
         registry.resolve(registry.RUN, "orbslam3")
     assert main(["run", "orbslam3", "--dataset", "d", "--sequence", "s", "--weights", "w", "--out", "o"]) == 2
-    assert "runnable: darkslam" in capsys.readouterr().err
+    assert "runnable: darkslam, constant-velocity" in capsys.readouterr().err

@@ -1,7 +1,7 @@
 """``thermalbench run darkslam``: the SLAM system on one dataset sequence, writing a submission.
 
 1. PoseNet chains consecutive frames: ``T_world_i = T_world_{i-1} @ T_{i-1,i}``, with ``T_{i-1,i}`` the
-   network's ``T_src_tgt`` for target ``i`` and source ``i - 1``.
+   inverse of the network's ``T_{i,i-1}`` for the time-ordered pair (``i - 1``, ``i``), as in training.
 2. DepthNet predicts every ``depth_every``-th frame's depth (written as ``.npy`` metres; monocular scale).
 3. Loop closure (unless ``--no-loop-closure``): keyframes every 15 frames, LoopNet embeddings, cosine
    search against earlier keyframes (``baselines.slam.loopsearch``: exclusion, 150-frame suspension, the
@@ -21,6 +21,7 @@ import resource
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -30,10 +31,10 @@ import yaml
 from baselines.darkslam.models import DepthNet, LoopNet, PoseNet
 from baselines.darkslam.train import Triplets, resolve_config
 from baselines.nn.warp import pose_vec_to_mat
+from baselines.runs import open_run
 from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig
 from baselines.slam.posegraph import PoseGraphConfig, optimize
 from thermalbench import __version__
-from thermalbench.dataset import Dataset
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.fileio import atomic_write_text
 from thermalbench.geometry import write_tum
@@ -57,7 +58,8 @@ class RunResult:
                 f"peak RSS {self.peak_rss_mb:.0f} MiB{m}")
 
 
-def _load(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, object]:
+def _load(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, Any, tuple[int, int] | None]:
+    """The networks, the training config and the frame size (width, height) of the training sequences."""
     try:
         state = torch.load(weights, map_location=device, weights_only=False)
     except _LOAD_ERRORS as exc:
@@ -67,9 +69,33 @@ def _load(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, object]:
     cfg = resolve_config("cpu-small", state["config"])
     pose = PoseNet(1, eca=cfg.eca).to(device)
     depth = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
-    pose.load_state_dict(state["posenet"])
-    depth.load_state_dict(state["depthnet"])
-    return pose.eval(), depth.eval(), cfg
+    load_weights(pose, state["posenet"], f"{weights} (posenet)")
+    load_weights(depth, state["depthnet"], f"{weights} (depthnet)")
+    size = state.get("frame_size")
+    return pose.eval(), depth.eval(), cfg, (int(size[0]), int(size[1])) if size else None
+
+
+def load_weights(net: torch.nn.Module, weights: object, what: str) -> None:
+    """Load a state dict strictly; a mismatch raises :class:`ConfigError` naming the keys.
+
+    Raises:
+        ConfigError: not a state dict, or missing, unexpected or differently shaped keys (the first
+            five of each are named).
+    """
+    if not isinstance(weights, dict):
+        raise ConfigError(f"{what}: not a state dict")
+    own = net.state_dict()
+    missing = [k for k in own if k not in weights]
+    unexpected = [k for k in weights if k not in own]
+    shapes = [f"{k} {tuple(weights[k].shape)} != {tuple(v.shape)}" for k, v in own.items()
+              if k in weights and hasattr(weights[k], "shape") and tuple(weights[k].shape) != tuple(v.shape)]
+    if missing or unexpected or shapes:
+        parts = [f"{label} {len(keys)}: {', '.join(keys[:5])}{', ...' if len(keys) > 5 else ''}"
+                 for label, keys in (("missing keys", missing), ("unexpected keys", unexpected),
+                                     ("shape mismatches", shapes)) if keys]
+        raise ConfigError(f"{what}: weights of another architecture than {type(net).__name__} "
+                          f"({'; '.join(parts)})")
+    net.load_state_dict(weights)
 
 
 def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: str | Path, *,
@@ -85,25 +111,27 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
         raise ConfigError(f"depth_every must be >= 0 (0: no depth), got {depth_every}")
     if loop_closure and loop_weights is None:
         raise ConfigError("loop closure needs LoopNet weights (--loop-weights); or pass --no-loop-closure")
-    out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise DatasetError(f"{out}: exists and is not empty")
-    ds = Dataset(dataset)
-    if sequence not in ds.sequences:
-        raise DatasetError(f"{ds.root}: no sequence {sequence!r}; it has {', '.join(ds.sequences)}")
-    seq = ds.sequence(sequence)
-    pose_net, depth_net, cfg = _load(weights, device)
+    seq, out = open_run(dataset, sequence, out)
+    pose_net, depth_net, cfg, trained = _load(weights, device)
     loop_net = None
     if loop_closure:
         loop_net = LoopNet(1).to(device)
         try:
-            loop_net.load_state_dict(torch.load(loop_weights, map_location=device, weights_only=True))
+            loop_state = torch.load(loop_weights, map_location=device, weights_only=True)
         except _LOAD_ERRORS as exc:
             raise ConfigError(f"{loop_weights}: not readable LoopNet weights: {exc}") from exc
+        load_weights(loop_net, loop_state, str(loop_weights))
         loop_net.eval()
+    search = LoopSearchConfig(threshold=threshold)
+    if len(seq) < search.keyframe_every:
+        raise DatasetError(f"{seq.root}: {len(seq)} frames, fewer than one keyframe interval "
+                           f"({search.keyframe_every} frames)")
     frames = Triplets(seq, cfg)
     cam = seq.calib.thermal
-    search = LoopSearchConfig(threshold=threshold)
+    if trained is not None and tuple(trained) != (cam.width, cam.height):
+        log.warning("%s: frames are %dx%d, the weights were trained on %dx%d frames; both are resized to the "
+                    "network's %dx%d input (intrinsics scaled alike)", sequence, cam.width, cam.height,
+                    trained[0], trained[1], cfg.width, cfg.height)
     detector = LoopDetector(search)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
     depth_dir = out / "depth" / sequence
@@ -118,12 +146,17 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
     def tensor(i: int) -> torch.Tensor:
         return torch.from_numpy(frames.image(i))[None].to(device)
 
+    def relative(earlier: torch.Tensor, later: torch.Tensor) -> np.ndarray:
+        """``T_earlier_later`` (4, 4): PoseNet is queried in time order, as in training."""
+        T_later_earlier = pose_vec_to_mat(pose_net(earlier, later).double())[0].cpu().numpy()
+        return np.linalg.inv(T_later_earlier)
+
     with torch.no_grad():
         prev = None
         for i in range(len(seq)):
             cur = tensor(i)
             if prev is not None:
-                poses[i] = poses[i - 1] @ pose_vec_to_mat(pose_net(cur, prev).double())[0].cpu().numpy()
+                poses[i] = poses[i - 1] @ relative(prev, cur)
             if depth_every and i % depth_every == 0 or (map_path and i % search.keyframe_every == 0):
                 disp = depth_net(cur)[0][0, 0].cpu().numpy()
                 disp = cv2.resize(disp, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
@@ -135,7 +168,7 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
             if loop_net is not None and i % search.keyframe_every == 0:
                 det = detector.add(i, loop_net(cur)[0].cpu().numpy())
                 if det is not None:
-                    T = pose_vec_to_mat(pose_net(cur, tensor(det.match)).double())[0].cpu().numpy()  # T_match_query
+                    T = relative(tensor(det.match), cur)  # T_match_query
                     loops.append((det.match, det.query, T))
                     rows.append(f"{det.query},{det.match},{det.score:.6f}")
             prev = cur

@@ -1,7 +1,7 @@
 """Self-supervised training of DarkSLAM's PoseNet and DepthNet on a thermalbench dataset (no ground truth).
 
 ``thermalbench train darkslam --dataset DATASET --preset paper|cpu-small --out RUN_DIR [--max-steps N]``
-writes ``RUN_DIR/config.json`` (the resolved config), ``checkpoint.pt`` (atomically, every
+writes ``RUN_DIR/config.json`` (the resolved config and the code version), ``checkpoint.pt`` (atomically, every
 ``checkpoint_every`` steps and at the end; ``--resume`` continues from it) and ``log.csv`` (one row per step,
 validation rows with the depth metrics of ``thermalbench.metrics`` on held-out frames).
 
@@ -29,6 +29,7 @@ from baselines.darkslam.models import DepthNet, PoseNet
 from baselines.nn.losses import pair_loss, smoothness
 from baselines.nn.resnet import load_checkpoint
 from baselines.nn.warp import inverse_warp, pose_vec_to_mat
+from thermalbench import __version__
 from thermalbench.config import from_mapping
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError, DatasetError
@@ -38,17 +39,18 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainConfig:
+    # defaults = the cpu-small preset: 300 steps in about 5-7 minutes on 2 cores (measured 0.9-1.5 s/step)
     name: str = "cpu-small"
-    height: int = 96
-    width: int = 128
+    height: int = 64
+    width: int = 96
     batch: int = 2
-    lr: float = 2e-4
+    lr: float = 5e-4
     steps_per_epoch: int = 100
     epochs: int = 3
-    sources: tuple[int, ...] = (-1, 1)  # frame offsets of the source views
+    sources: tuple[int, ...] = (1,)  # frame offsets of the source views
     eca: bool = True
     ska: bool = True
-    depth_encoder: str = "resnet50"
+    depth_encoder: str = "resnet18"
     dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
     w_geo: float = 0.5
     w_smooth: float = 0.1
@@ -58,6 +60,7 @@ class TrainConfig:
     seed: int = 0
     sequences: tuple[str, ...] = ()  # () = the dataset's "train" split, or every sequence
     amp: bool = False  # mixed precision for the networks (bfloat16 on CPU, float16 + loss scaling on CUDA)
+    tensorboard: bool = True  # event files in RUN_DIR/tensorboard beside log.csv (needs the tensorboard package)
 
     def __post_init__(self) -> None:
         if self.height % 32 or self.width % 32:
@@ -75,7 +78,8 @@ class TrainConfig:
 PRESETS = {
     # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
     "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
-                         val_every=1000, val_frames=50, checkpoint_every=1000),
+                         sources=(-1, 1), depth_encoder="resnet50", val_every=1000, val_frames=50,
+                         checkpoint_every=1000),
     # minutes on 2 CPU cores
     "cpu-small": TrainConfig(),
 }
@@ -151,6 +155,17 @@ class TrainResult:
                 f"{self.first_photo:.4f} -> {self.last_photo:.4f}{'; validation ' + v if v else ''})")
 
 
+def time_ordered_pose(pose: Any, tgt: torch.Tensor, src: torch.Tensor, offset: int) -> torch.Tensor:
+    """``T_src_tgt`` ``(B, 4, 4)`` from PoseNet queried in time order only.
+
+    ``pose(a, b)`` takes the earlier frame ``a`` and the later ``b`` and gives ``T_b_a``; the other direction
+    is its inverse. Queried in both orders, a network from random init first settles on one order-blind
+    motion for both, which cannot be forward for both (measured: it moved backwards); in time order that
+    common part is the vehicle's usual forward motion.
+    """
+    return pose(tgt, src) if offset > 0 else torch.linalg.inv(pose(src, tgt))
+
+
 def _step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch.Tensor], K: torch.Tensor,
                cfg: TrainConfig) -> dict[str, torch.Tensor]:
     dev = tgt.device.type
@@ -169,9 +184,10 @@ def _step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torc
     d_t = depth(tgt)
     photo = geo = torch.zeros((), device=tgt.device)
     n = 0
-    for src in srcs:
+    for offset, src in zip(cfg.sources, srcs):
         d_s = depth(src)
-        for a, b, da, db, T in ((tgt, src, d_t, d_s, pose(tgt, src)), (src, tgt, d_s, d_t, pose(src, tgt))):
+        T_src_tgt = time_ordered_pose(pose, tgt, src, offset)
+        for a, b, da, db, T in ((tgt, src, d_t, d_s, T_src_tgt), (src, tgt, d_s, d_t, torch.linalg.inv(T_src_tgt))):
             warped, valid, computed, sampled = inverse_warp(b, da, T, K, src_depth=db)
             out = pair_loss(a, b, warped, valid, computed, sampled)
             photo = photo + out["photo"]
@@ -214,6 +230,22 @@ def _validate(depth_net: DepthNet, ds: Dataset, names: list[str], cfg: TrainConf
     return {k: getattr(m, k) for k in ("abs_rel", "sq_rel", "rmse", "a1")}
 
 
+def _board(path: Path, cfg: TrainConfig) -> Any:
+    """A TensorBoard writer, or None with ``tensorboard: false``.
+
+    Raises:
+        ConfigError: ``tensorboard: true`` without the tensorboard package.
+    """
+    if not cfg.tensorboard:
+        return None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as exc:
+        raise ConfigError("tensorboard: true needs the tensorboard package (the 'learn' extra installs it); "
+                          "or set tensorboard: false") from exc
+    return SummaryWriter(str(path))
+
+
 def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_steps: int | None = None,
                    overrides: dict[str, Any] | None = None, device: str = "cpu", resume: bool = False) -> TrainResult:
     """Train PoseNet and DepthNet; see the module docstring for what ``out`` receives.
@@ -235,6 +267,8 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
     names = _sequences(ds, cfg)
     data = [Triplets(ds.sequence(n), cfg) for n in names]
     index = [(k, j) for k, d in enumerate(data) for j in range(len(d))]
+    cam = data[0].seq.calib.thermal
+    frame_size = [cam.width, cam.height]  # the run records it: a SLAM run on other frames logs the resize
     if not index:
         raise DatasetError(f"{ds.root}: no usable training triplets in {', '.join(names)}")
     world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
@@ -273,8 +307,10 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
     lead = rank == 0  # only the first process writes the run folder
     if lead:
         (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": preset, "config": dataclasses.asdict(cfg),
-                                                 "torch": torch.__version__, "processes": world},
+                                                 "torch": torch.__version__, "thermalbench": __version__,
+                                                 "processes": world},
                                                 indent=2, sort_keys=True) + "\n")
+    board = _board(out / "tensorboard", cfg) if lead else None
     total = min(cfg.total_steps, max_steps) if max_steps is not None else cfg.total_steps
     new_log = not (out / "log.csv").exists()
     photos: list[float] = []
@@ -308,11 +344,19 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
                 row[-2:] = [f"{validation.get('abs_rel', float('nan')):.4f}", f"{validation.get('a1', float('nan')):.4f}"]
             w.writerow(row)
             fh.flush()  # the log follows the run (tail -f)
+            if board is not None:
+                for k in ("loss", "photo", "geometry", "smooth"):
+                    board.add_scalar(f"train/{k}", float(losses[k].detach()), step)
+                for k, x in validation.items() if row[-2] else ():
+                    board.add_scalar(f"val/{k}", x, step)
             if lead and (step % cfg.checkpoint_every == 0 or step == total):
                 tmp = ckpt_path.with_name(f".checkpoint.{os.getpid()}.partial")
                 torch.save({"step": step, "depthnet": depth_net.state_dict(), "posenet": pose_net.state_dict(),
-                            "optimizer": opt.state_dict(), "config": dataclasses.asdict(cfg)}, tmp)
+                            "optimizer": opt.state_dict(), "config": dataclasses.asdict(cfg),
+                            "frame_size": frame_size}, tmp)
                 os.replace(tmp, ckpt_path)
+    if board is not None:
+        board.close()
     if world > 1:
         import torch.distributed as dist
 

@@ -37,11 +37,11 @@ from thermalbench.errors import ConfigError, DatasetError
 @dataclass(frozen=True)
 class LoopTrainConfig:
     name: str = "cpu-small"
-    height: int = 96
-    width: int = 128
+    height: int = 64  # the resolution of DarkSLAM's cpu-small preset, at which the SLAM run feeds it
+    width: int = 96
     batch: int = 8
     lr: float = 1e-4
-    steps: int = 300
+    steps: int = 200
     margin: float = 1.0
     pos_radius_m: float = 5.0
     neg_radius_m: float = 30.0

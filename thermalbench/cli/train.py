@@ -21,12 +21,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     t.add_argument("--resume", action="store_true")
     t.set_defaults(run=run_train)
 
-    r = sub.add_parser("run", help="run a method on a dataset sequence and write a submission (darkslam)",
-                       description="DarkSLAM: PoseNet odometry, LoopNet loop closure, Sim(3) pose graph, depth, TSDF map.")
-    r.add_argument("method", help="darkslam")
+    r = sub.add_parser("run", help="run a method on a dataset sequence and write a submission (darkslam, constant-velocity)",
+                       description="darkslam: PoseNet odometry, LoopNet loop closure, Sim(3) pose graph, depth, TSDF map; "
+                                   "constant-velocity: the floor that uses no sensor data.")
+    r.add_argument("method", help="darkslam or constant-velocity")
     r.add_argument("--dataset", required=True)
     r.add_argument("--sequence", required=True)
-    r.add_argument("--weights", required=True, help="checkpoint.pt of thermalbench train darkslam")
+    r.add_argument("--weights", help="checkpoint.pt of thermalbench train darkslam (darkslam needs it)")
     r.add_argument("--loop-weights", help="LoopNet state dict")
     r.add_argument("--no-loop-closure", action="store_true", help="odometry only")
     r.add_argument("--threshold", type=float, default=0.9, help="loop similarity threshold (calibrated, frozen)")
@@ -50,8 +51,15 @@ def _registered(kind: str, name: str):  # type: ignore[no-untyped-def]
 
 
 def run_method(args: argparse.Namespace) -> int:
-    run_darkslam = _registered("run", args.method)
-    res = run_darkslam(args.dataset, args.sequence, args.weights, args.out, loop_weights=args.loop_weights,
+    run = _registered("run", args.method)
+    if args.method != "darkslam":
+        res = run(args.dataset, args.sequence, args.out)
+        if not args.quiet:
+            print(res.summary())
+        return 0
+    if not args.weights:
+        raise ConfigError("run darkslam needs --weights (the checkpoint.pt of thermalbench train darkslam)")
+    res = run(args.dataset, args.sequence, args.weights, args.out, loop_weights=args.loop_weights,
                        loop_closure=not args.no_loop_closure, threshold=args.threshold, depth_every=args.depth_every,
                        map_path=args.map, device=args.device)
     if not args.quiet:

@@ -1,0 +1,97 @@
+"""DarkSLAM's acceptance run: train the cpu-small presets on one synthetic drive, run the SLAM system on
+another drive that revisits its own streets, with and without loop closure, beside the constant-velocity
+floor, and score all three with the harness (ATE after Sim(3) alignment).
+
+Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 300] [--loop-steps 200]``
+(about 15 minutes on 2 CPU cores). Prints one line per run and writes ``WORK/acceptance.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from baselines.darkslam.models import LoopNet
+from baselines.darkslam.run import run_darkslam
+from baselines.darkslam.train import Triplets, resolve_config, train_darkslam
+from baselines.darkslam.train_loopnet import train_loopnet
+from baselines.floors import constant_velocity
+from baselines.slam.loopsearch import LoopSearchConfig, calibrate_threshold
+from thermalbench.dataset import Dataset
+from thermalbench.harness.score import score_submission
+from thermalbench.ingest import IngestConfig, ingest
+from thermalbench.synth import SynthConfig, synthesize
+
+
+def drive(work: Path, name: str, seed: int, duration: float) -> Path:
+    ds = work / f"{name}_ds"
+    if not (ds / "dataset.json").exists():
+        synthesize(work / f"{name}_src", SynthConfig(duration_s=duration, width=128, height=96, seed=seed), overwrite=True)
+        ingest([work / f"{name}_src" / "recording.bag"], work / f"{name}_src" / "calib.yaml", ds, "s",
+               IngestConfig(write_rgb=False))
+    return ds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("work", type=Path)
+    ap.add_argument("--duration", type=float, default=40.0)
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--loop-steps", type=int, default=200)
+    ap.add_argument("--train-seed", type=int, default=11)
+    ap.add_argument("--test-seed", type=int, default=3)
+    a = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    a.work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    train_ds = drive(a.work, "train", a.train_seed, a.duration)
+    test_ds = drive(a.work, "test", a.test_seed, a.duration)
+    run = a.work / "run"
+    if not (run / "checkpoint.pt").exists():
+        print(train_darkslam(train_ds, "cpu-small", run, max_steps=a.steps).summary(), flush=True)
+    loop = a.work / "loop"
+    if not (loop / "loopnet.pt").exists():
+        r = train_loopnet(train_ds, "cpu-small", loop, max_steps=a.loop_steps)
+        print(f"LoopNet {r['steps']} steps, contrastive loss {r['first_loss']:.4f} -> {r['last_loss']:.4f}", flush=True)
+    # the loop threshold, calibrated on the training drive and frozen for the test drive
+    net = LoopNet(1)
+    net.load_state_dict(torch.load(loop / "loopnet.pt", weights_only=True))
+    net.eval()
+    seq = Dataset(train_ds).sequence("s")
+    frames = Triplets(seq, resolve_config("cpu-small"))
+    search = LoopSearchConfig()
+    keys = np.arange(0, len(seq), search.keyframe_every)
+    with torch.no_grad():
+        emb = np.concatenate([net(torch.from_numpy(np.stack([frames.image(int(k)) for k in keys[s:s + 32]]))).numpy()
+                              for s in range(0, len(keys), 32)])
+    pos = np.full((len(seq), 3), np.nan)
+    valid = np.flatnonzero(seq.frames["pose_valid"])
+    pos[valid] = seq.poses().positions
+    threshold, found = calibrate_threshold([(keys, emb, pos)], search)
+    print(f"loop threshold {threshold:.4f} (calibrated on the training drive: {found} true loops, no false one)")
+    out: dict[str, dict[str, float]] = {}
+    subs = {"darkslam (loop closure)": a.work / "sub_lc", "darkslam (odometry only)": a.work / "sub_odo",
+            "constant-velocity floor": a.work / "sub_cv"}
+    for name, sub in subs.items():
+        if not sub.exists():
+            if name.startswith("constant"):
+                constant_velocity(test_ds, "s", sub)
+            else:
+                res = run_darkslam(test_ds, "s", run / "checkpoint.pt", sub, loop_weights=loop / "loopnet.pt",
+                                   loop_closure="loop closure" in name, threshold=threshold, depth_every=0)
+                print(res.summary(), flush=True)
+        m = score_submission(sub, test_ds).result["trajectory"]["s"]
+        out[name] = {k: m[k] for k in ("ate_rmse_m", "rpe_trans_m_rmse", "t_rel_pct", "scale") if k in m}
+        print(f"{name}: ATE (Sim(3)) {m['ate_rmse_m']:.2f} m, RPE {m['rpe_trans_m_rmse']:.3f} m", flush=True)
+    (a.work / "acceptance.json").write_text(json.dumps(out, indent=2) + "\n")
+    print(f"done in {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
