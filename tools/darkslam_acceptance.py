@@ -3,7 +3,9 @@ another drive that revisits its own streets, with and without loop closure, besi
 floor, and score all three with the harness (ATE after Sim(3) alignment).
 
 Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 300] [--loop-steps 200]``
-(about 15 minutes on 2 CPU cores). Prints one line per run and writes ``WORK/acceptance.json``.
+(about 10 minutes on 2 CPU cores with the defaults; steps beyond the presets' own lengths keep every other
+setting of the preset). Parts already in ``WORK`` (drives, ``run/checkpoint.pt``, ``loop/loopnet.pt``,
+submissions) are reused. Prints one line per run and writes ``WORK/acceptance.json``.
 """
 
 from __future__ import annotations
@@ -54,10 +56,12 @@ def main() -> None:
     test_ds = drive(a.work, "test", a.test_seed, a.duration)
     run = a.work / "run"
     if not (run / "checkpoint.pt").exists():
-        print(train_darkslam(train_ds, "cpu-small", run, max_steps=a.steps).summary(), flush=True)
+        # the cpu-small preset, run for --steps steps (its own length is 300)
+        print(train_darkslam(train_ds, "cpu-small", run, overrides={"epochs": -(-a.steps // 100)},
+                             max_steps=a.steps).summary(), flush=True)
     loop = a.work / "loop"
     if not (loop / "loopnet.pt").exists():
-        r = train_loopnet(train_ds, "cpu-small", loop, max_steps=a.loop_steps)
+        r = train_loopnet(train_ds, "cpu-small", loop, overrides={"steps": a.loop_steps})
         print(f"LoopNet {r['steps']} steps, contrastive loss {r['first_loss']:.4f} -> {r['last_loss']:.4f}", flush=True)
     # the loop threshold, calibrated on the training drive and frozen for the test drive
     net = LoopNet(1)

@@ -60,6 +60,11 @@ class TrainConfig:
     seed: int = 0
     sequences: tuple[str, ...] = ()  # () = the dataset's "train" split, or every sequence
     amp: bool = False  # mixed precision for the networks (bfloat16 on CPU, float16 + loss scaling on CUDA)
+    # steps before the auto-mask applies: it flattens the loss on the wrong side of zero motion (measured on
+    # turns: mirrored rotation 0.238, none 0.229, true 0.086 with it; 0.315 / 0.278 / 0.113 without), so a
+    # network from random init that starts turning the wrong way gets almost no gradient back
+    auto_mask_after: int = 0
+    flip: bool = True  # mirror half the samples left-right (K's cx mirrored too): left and right turns alike
     tensorboard: bool = True  # event files in RUN_DIR/tensorboard beside log.csv (needs the tensorboard package)
 
     def __post_init__(self) -> None:
@@ -81,7 +86,7 @@ PRESETS = {
                          sources=(-1, 1), depth_encoder="resnet50", val_every=1000, val_frames=50,
                          checkpoint_every=1000),
     # minutes on 2 CPU cores
-    "cpu-small": TrainConfig(),
+    "cpu-small": TrainConfig(auto_mask_after=1000),  # no moving objects in the synthetic drives
 }
 
 
@@ -131,6 +136,20 @@ class Triplets:
         return self.image(i), [self.image(i + o) for o in self.cfg.sources]
 
 
+def mirror(sample: tuple[np.ndarray, list[np.ndarray]], flip: bool) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A training sample ``(target (1, H, W), [sources])`` mirrored left-right when ``flip``."""
+    if not flip:
+        return sample
+    return np.ascontiguousarray(sample[0][..., ::-1]), [np.ascontiguousarray(x[..., ::-1]) for x in sample[1]]
+
+
+def mirror_K(K: np.ndarray, width: int) -> np.ndarray:
+    """The intrinsics of the left-right mirrored image: ``cx -> width - 1 - cx`` (pixel-centre convention)."""
+    K = K.copy()
+    K[0, 2] = width - 1 - K[0, 2]
+    return K
+
+
 def _sequences(ds: Dataset, cfg: TrainConfig) -> list[str]:
     names = list(cfg.sequences) or ds.split.get("train") or list(ds.sequences)
     unknown = [n for n in names if n not in ds.sequences]
@@ -167,7 +186,7 @@ def time_ordered_pose(pose: Any, tgt: torch.Tensor, src: torch.Tensor, offset: i
 
 
 def _step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch.Tensor], K: torch.Tensor,
-               cfg: TrainConfig) -> dict[str, torch.Tensor]:
+               cfg: TrainConfig, auto_mask: bool = True) -> dict[str, torch.Tensor]:
     dev = tgt.device.type
     amp = torch.autocast(dev, dtype=torch.bfloat16 if dev == "cpu" else torch.float16, enabled=cfg.amp)
 
@@ -189,7 +208,7 @@ def _step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torc
         T_src_tgt = time_ordered_pose(pose, tgt, src, offset)
         for a, b, da, db, T in ((tgt, src, d_t, d_s, T_src_tgt), (src, tgt, d_s, d_t, torch.linalg.inv(T_src_tgt))):
             warped, valid, computed, sampled = inverse_warp(b, da, T, K, src_depth=db)
-            out = pair_loss(a, b, warped, valid, computed, sampled)
+            out = pair_loss(a, b, warped, valid, computed, sampled, auto_mask=auto_mask)
             photo = photo + out["photo"]
             geo = geo + out["geometry"]
             n += 1
@@ -322,10 +341,15 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
         while step < total:
             picks = [index[int(k)] for k in rng.integers(0, len(index), cfg.batch)]
             samples = [data[k].sample(j) for k, j in picks]
+            Ks = [data[k].K for k, _ in picks]
+            if cfg.flip:
+                flips = rng.random(len(samples)) < 0.5
+                samples = [mirror(smp, f) for smp, f in zip(samples, flips)]
+                Ks = [mirror_K(k, cfg.width) if f else k for k, f in zip(Ks, flips)]
             tgt = torch.from_numpy(np.stack([s[0] for s in samples])).to(device)
             srcs = [torch.from_numpy(np.stack([s[1][m] for s in samples])).to(device) for m in range(len(cfg.sources))]
-            K = torch.from_numpy(np.stack([data[k].K for k, _ in picks])).to(device)
-            losses = _step_loss(depth_net, pose_net, tgt, srcs, K, cfg)
+            K = torch.from_numpy(np.stack(Ks)).to(device)
+            losses = _step_loss(depth_net, pose_net, tgt, srcs, K, cfg, auto_mask=step >= cfg.auto_mask_after)
             opt.zero_grad()
             scaler.scale(losses["loss"]).backward()
             if world > 1:
