@@ -5,20 +5,20 @@ The slowest test of the suite (about 5 minutes on 2 cores): it is the one that s
 Measured when written (2026-12-13): before flips and the auto-mask warm-up, on this drive and seed,
 photometric loss 0.163 -> 0.142 and next-frame PoseNet translation [-0.002, 0.003, -0.011] against the
 ground truth's [0.001, 0.001, -0.010] in the network's depth units; with them (the preset now), on a 40 s
-drive: 0.207 -> 0.188 over 300 steps, tz < 0 for every pair at step 250.
+drive: tz < 0 for every pair at step 250; on this drive (seed 5) the fixed-sample photometric loss
+0.219 untrained -> 0.198 after 300 steps, next-frame translation [-0.000, 0.001, -0.003], tz < 0 for every
+pair, yaw correlation with the truth 0.70.
 """
 
 from __future__ import annotations
-
-import csv
 
 import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for training")
 
-from baselines.darkslam.models import PoseNet  # noqa: E402
-from baselines.darkslam.train import Triplets, resolve_config, train_darkslam  # noqa: E402
+from baselines.darkslam.models import DepthNet, PoseNet  # noqa: E402
+from baselines.darkslam.train import Triplets, _step_loss, resolve_config, train_darkslam  # noqa: E402
 from thermalbench.dataset import Dataset  # noqa: E402
 from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
 from thermalbench.synth import SynthConfig, synthesize  # noqa: E402
@@ -31,15 +31,29 @@ def test_cpu_small_lowers_the_photometric_loss_and_learns_forward_motion(tmp_pat
     res = train_darkslam(tmp_path / "ds", "cpu-small", tmp_path / "run",
                          overrides={"val_every": 300, "checkpoint_every": 300, "tensorboard": False})
     assert res.steps == 300
-    photo = np.array([float(r["photo"]) for r in csv.DictReader(open(tmp_path / "run" / "log.csv"))])
-    first, last = photo[:20].mean(), photo[-20:].mean()
-    assert last < 0.95 * first, (first, last)
-    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
-    pose = PoseNet(1, eca=True)
-    pose.load_state_dict(state["posenet"])
-    pose.eval()
+    cfg = resolve_config("cpu-small")
     seq = Dataset(tmp_path / "ds").sequence("s")
-    frames = Triplets(seq, resolve_config("cpu-small"))
+    frames = Triplets(seq, cfg)
+    # the photometric loss on 16 fixed samples, the untrained networks (the same seed as training) against
+    # the trained ones: per-step values of batch 2 are too noisy to compare
+    picks = [frames.sample(k) for k in range(0, len(frames), max(1, len(frames) // 16))][:16]
+    tgt = torch.from_numpy(np.stack([p[0] for p in picks]))
+    src = [torch.from_numpy(np.stack([p[1][0] for p in picks]))]
+    K = torch.from_numpy(np.stack([frames.K] * len(picks)))
+    torch.manual_seed(cfg.seed)
+    nets = {"untrained": (DepthNet(1, encoder=cfg.depth_encoder), PoseNet(1))}
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    nets["trained"] = (DepthNet(1, encoder=cfg.depth_encoder), PoseNet(1))
+    nets["trained"][0].load_state_dict(state["depthnet"])
+    nets["trained"][1].load_state_dict(state["posenet"])
+    photo = {}
+    for name, (depth, pose) in nets.items():
+        depth.eval()
+        pose.eval()
+        with torch.no_grad():
+            photo[name] = float(_step_loss(depth, pose, tgt, src, K, cfg, auto_mask=False)["photo"])
+    assert photo["trained"] < 0.95 * photo["untrained"], photo
+    pose = nets["trained"][1]
     with torch.no_grad():  # time-ordered pairs (i, i + 1): T_{i+1,i}, whose tz is negative going forward
         t = np.array([pose(torch.from_numpy(frames.image(i))[None], torch.from_numpy(frames.image(i + 1))[None])[0, :3].numpy()
                       for i in frames.targets[::4]])
