@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -51,12 +52,26 @@ def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Conne
     Raises:
         ResultsDbError: the file is not a results database of this schema, or cannot be opened.
     """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            con = sqlite3.connect(str(path), timeout=timeout_s, isolation_level=None)
+        except sqlite3.Error as exc:
+            raise ResultsDbError(f"{path}: cannot open the results database: {exc}") from exc
+        try:
+            # switching a new file to WAL takes an exclusive lock that SQLite's busy handler does not wait
+            # for: when several scorers create the database at once, the losers retry
+            con.execute("PRAGMA journal_mode=WAL")
+            break
+        except sqlite3.OperationalError as exc:
+            con.close()
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise ResultsDbError(f"{path}: not a thermalbench results database: {exc}") from exc
+            time.sleep(0.05)
+        except sqlite3.DatabaseError as exc:
+            con.close()
+            raise ResultsDbError(f"{path}: not a thermalbench results database: {exc}") from exc
     try:
-        con = sqlite3.connect(str(path), timeout=timeout_s, isolation_level=None)
-    except sqlite3.Error as exc:
-        raise ResultsDbError(f"{path}: cannot open the results database: {exc}") from exc
-    try:
-        con.execute("PRAGMA journal_mode=WAL")
         con.execute("PRAGMA foreign_keys=ON")
         con.execute("BEGIN IMMEDIATE")
         for stmt in filter(None, (s.strip() for s in _SCHEMA.split(";"))):
