@@ -39,7 +39,7 @@ demo: $(STAMP)
 	$(BIN)/thermalbench score $(DEMO)/submission --dataset $(DEMO)/dataset --db $(DEMO)/results.db
 	$(BIN)/thermalbench leaderboard --db $(DEMO)/results.db --reported leaderboard/reported --format md \
 		--out $(DEMO)/leaderboard.md
-	@sed -n '1,/^$$/p;/rajector/,/^$$/p' $(DEMO)/leaderboard.md
+	@awk '/^## /{p=/^## Trajectory/} p' $(DEMO)/leaderboard.md
 	$(BIN)/thermalbench leaderboard --db $(DEMO)/results.db --reported leaderboard/reported --format html \
 		--out $(DEMO)/leaderboard.html
 
