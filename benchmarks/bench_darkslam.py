@@ -99,6 +99,7 @@ def _worker(mode: str, device: str, frames: int, steps: int) -> dict[str, float]
 
     with torch.no_grad():
         work(0, imgs[0], imgs[1])  # warm-up
+        detector = LoopDetector(LoopSearchConfig(threshold=0.99))  # the timed run starts from no keyframes
         sync()
         t0 = time.perf_counter()
         for i in range(frames):
