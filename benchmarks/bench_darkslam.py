@@ -36,7 +36,7 @@ def _worker(mode: str, device: str, frames: int, steps: int) -> dict[str, float]
     import torch
 
     from baselines.darkslam.models import DepthNet, LoopNet, PoseNet
-    from baselines.darkslam.train import _step_loss, resolve_config
+    from baselines.darkslam.train import resolve_config, step_loss
     from baselines.nn.resnet import resnet18, resnet50
     from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig
 
@@ -62,7 +62,7 @@ def _worker(mode: str, device: str, frames: int, steps: int) -> dict[str, float]
             return torch.from_numpy(rng.random((cfg.batch, 1, cfg.height, cfg.width), dtype=np.float32)).to(device)
 
         def step() -> None:
-            loss = _step_loss(depth, pose, batch(), [batch() for _ in cfg.sources], K, cfg)["loss"]
+            loss = step_loss(depth, pose, batch(), [batch() for _ in cfg.sources], K, cfg)["loss"]
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -18,7 +18,7 @@ import pytest
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for training")
 
 from baselines.darkslam.models import DepthNet, PoseNet  # noqa: E402
-from baselines.darkslam.train import Triplets, _step_loss, resolve_config, train_darkslam  # noqa: E402
+from baselines.darkslam.train import Triplets, resolve_config, step_loss, train_darkslam  # noqa: E402
 from thermalbench.dataset import Dataset  # noqa: E402
 from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
 from thermalbench.synth import SynthConfig, synthesize  # noqa: E402
@@ -51,7 +51,7 @@ def test_cpu_small_lowers_the_photometric_loss_and_learns_forward_motion(tmp_pat
         depth.eval()
         pose.eval()
         with torch.no_grad():
-            photo[name] = float(_step_loss(depth, pose, tgt, src, K, cfg, auto_mask=False)["photo"])
+            photo[name] = float(step_loss(depth, pose, tgt, src, K, cfg, auto_mask=False)["photo"])
     assert photo["trained"] < 0.95 * photo["untrained"], photo
     pose = nets["trained"][1]
     with torch.no_grad():  # time-ordered pairs (i, i + 1): T_{i+1,i}, whose tz is negative going forward

@@ -37,7 +37,7 @@ from baselines.slam.posegraph import PoseGraphConfig, optimize
 from thermalbench import __version__
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.fileio import atomic_write_text
-from thermalbench.geometry import write_tum
+from thermalbench.geometry import invert, write_tum
 
 log = logging.getLogger(__name__)
 _LOAD_ERRORS = (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError)
@@ -149,7 +149,7 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
     def relative(earlier: torch.Tensor, later: torch.Tensor) -> np.ndarray:
         """``T_earlier_later`` (4, 4): PoseNet is queried in time order, as in training."""
         T_later_earlier = pose_vec_to_mat(pose_net(earlier, later).double())[0].cpu().numpy()
-        return np.linalg.inv(T_later_earlier)
+        return invert(T_later_earlier)
 
     with torch.no_grad():
         prev = None

@@ -185,7 +185,7 @@ def time_ordered_pose(pose: Any, tgt: torch.Tensor, src: torch.Tensor, offset: i
     return pose(tgt, src) if offset > 0 else torch.linalg.inv(pose(src, tgt))
 
 
-def _step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch.Tensor], K: torch.Tensor,
+def step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch.Tensor], K: torch.Tensor,
                cfg: TrainConfig, auto_mask: bool = True) -> dict[str, torch.Tensor]:
     dev = tgt.device.type
     amp = torch.autocast(dev, dtype=torch.bfloat16 if dev == "cpu" else torch.float16, enabled=cfg.amp)
@@ -349,7 +349,7 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
             tgt = torch.from_numpy(np.stack([s[0] for s in samples])).to(device)
             srcs = [torch.from_numpy(np.stack([s[1][m] for s in samples])).to(device) for m in range(len(cfg.sources))]
             K = torch.from_numpy(np.stack(Ks)).to(device)
-            losses = _step_loss(depth_net, pose_net, tgt, srcs, K, cfg, auto_mask=step >= cfg.auto_mask_after)
+            losses = step_loss(depth_net, pose_net, tgt, srcs, K, cfg, auto_mask=step >= cfg.auto_mask_after)
             opt.zero_grad()
             scaler.scale(losses["loss"]).backward()
             if world > 1:
@@ -391,4 +391,5 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
                        float(np.mean(photos[-k:])) if photos else float("nan"), validation, time.perf_counter() - t0)
 
 
-__all__ = ["PRESETS", "TrainConfig", "TrainResult", "Triplets", "resolve_config", "train_darkslam"]
+__all__ = ["PRESETS", "TrainConfig", "TrainResult", "Triplets", "resolve_config", "step_loss", "time_ordered_pose",
+           "train_darkslam"]
