@@ -45,6 +45,17 @@ def test_encoder_and_network_shapes():
     assert e.shape == (2, 256) and torch.allclose(e.norm(dim=1), torch.ones(2), atol=1e-5)
 
 
+def test_posenet_rotation_scale_scales_only_the_rotation():
+    torch.manual_seed(0)
+    a, b = torch.rand(2, 1, 64, 96), torch.rand(2, 1, 64, 96)
+    base = PoseNet(rot_scale=0.01).eval()
+    big = PoseNet(rot_scale=0.1).eval()
+    big.load_state_dict(base.state_dict())  # the scale is not a weight: the same checkpoint loads in both
+    with torch.no_grad():
+        v, w = base(a, b), big(a, b)
+    assert torch.allclose(w[:, :3], v[:, :3]) and torch.allclose(w[:, 3:], 10 * v[:, 3:], rtol=1e-4)
+
+
 def test_eca_kernel_sizes_and_attention():
     # the ECA paper's rule with gamma 2, b 1 (methods.md): C = 64 -> 3, 128..1024 -> 5, 2048 -> 7
     assert [eca_kernel_size(c) for c in (64, 128, 256, 512, 1024, 2048)] == [3, 5, 5, 5, 5, 7]

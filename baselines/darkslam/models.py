@@ -24,8 +24,9 @@ MIN_DISP, MAX_DISP = 0.01, 10.01
 
 
 class PoseNet(nn.Module):
-    def __init__(self, image_channels: int = 1, eca: bool = True) -> None:
+    def __init__(self, image_channels: int = 1, eca: bool = True, rot_scale: float = 0.01) -> None:
         super().__init__()
+        self.rot_scale = rot_scale
         self.encoder = resnet18(2 * image_channels)
         self.squeeze = nn.Conv2d(512, 256, 1)
         self.conv1 = nn.Conv2d(256, 256, 3, padding=1)
@@ -40,7 +41,8 @@ class PoseNet(nn.Module):
         x = F.relu(self.squeeze(f))
         x = self.eca1(F.relu(self.conv1(x)))
         x = self.eca2(F.relu(self.conv2(x)))
-        return 0.01 * self.out(x).mean((2, 3))
+        v = self.out(x).mean((2, 3))
+        return torch.cat([0.01 * v[:, :3], self.rot_scale * v[:, 3:]], 1)
 
 
 class _ConvELU(nn.Module):

@@ -67,7 +67,7 @@ def _load(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, Any, tup
     if not isinstance(state, dict) or "posenet" not in state or "depthnet" not in state:
         raise ConfigError(f"{weights}: not a DarkSLAM checkpoint (no posenet / depthnet weights)")
     cfg = resolve_config("cpu-small", state["config"])
-    pose = PoseNet(1, eca=cfg.eca).to(device)
+    pose = PoseNet(1, eca=cfg.eca, rot_scale=cfg.rot_scale).to(device)
     depth = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
     load_weights(pose, state["posenet"], f"{weights} (posenet)")
     load_weights(depth, state["depthnet"], f"{weights} (depthnet)")

@@ -50,6 +50,7 @@ class TrainConfig:
     sources: tuple[int, ...] = (1,)  # frame offsets of the source views
     eca: bool = True
     ska: bool = True
+    rot_scale: float = 0.01  # PoseNet's rotation output scale (SC-SfMLearner: 0.01, as its translation's)
     depth_encoder: str = "resnet18"
     dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
     w_geo: float = 0.5
@@ -301,7 +302,7 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed + 1000 * rank)
     depth_net = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
-    pose_net = PoseNet(1, eca=cfg.eca).to(device)
+    pose_net = PoseNet(1, eca=cfg.eca, rot_scale=cfg.rot_scale).to(device)
     if cfg.dino_checkpoint:
         missing, unexpected = load_checkpoint(cfg.dino_checkpoint, depth_net.encoder)
         log.warning("DINO checkpoint %s: %d missing keys %s, %d unexpected keys %s", cfg.dino_checkpoint, len(missing),
