@@ -1,6 +1,7 @@
-"""DarkSLAM's acceptance run: train the cpu-small presets on one synthetic drive, run the SLAM system on
-another drive that revisits its own streets, with and without loop closure, beside the constant-velocity
-floor, and score all three with the harness (ATE after Sim(3) alignment).
+"""DarkSLAM's acceptance run: train the cpu-small presets on one synthetic drive, calibrate the loop
+threshold on a second, run the SLAM system on a third drive that revisits its own streets, with and
+without loop closure, beside the constant-velocity floor, and score all three with the harness (ATE after
+Sim(3) alignment).
 
 Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 300] [--loop-steps 200]``
 (about 10 minutes on 2 CPU cores with the defaults; steps beyond the presets' own lengths keep every other
@@ -48,12 +49,14 @@ def main() -> None:
     ap.add_argument("--loop-steps", type=int, default=200)
     ap.add_argument("--train-seed", type=int, default=11)
     ap.add_argument("--test-seed", type=int, default=3)
+    ap.add_argument("--calib-seed", type=int, default=12)
     a = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     a.work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     train_ds = drive(a.work, "train", a.train_seed, a.duration)
     test_ds = drive(a.work, "test", a.test_seed, a.duration)
+    calib_ds = drive(a.work, "calib", a.calib_seed, a.duration)
     run = a.work / "run"
     if not (run / "checkpoint.pt").exists():
         # the cpu-small preset, run for --steps steps (its own length is 300)
@@ -63,11 +66,12 @@ def main() -> None:
     if not (loop / "loopnet.pt").exists():
         r = train_loopnet(train_ds, "cpu-small", loop, overrides={"steps": a.loop_steps})
         print(f"LoopNet {r['steps']} steps, contrastive loss {r['first_loss']:.4f} -> {r['last_loss']:.4f}", flush=True)
-    # the loop threshold, calibrated on the training drive and frozen for the test drive
+    # the loop threshold, calibrated on a third drive (seen by no training: LoopNet's similarities on its own
+    # training drive are higher than on new streets) and frozen for the test drive
     net = LoopNet(1)
     net.load_state_dict(torch.load(loop / "loopnet.pt", weights_only=True))
     net.eval()
-    seq = Dataset(train_ds).sequence("s")
+    seq = Dataset(calib_ds).sequence("s")
     frames = Triplets(seq, resolve_config("cpu-small"))
     search = LoopSearchConfig()
     keys = np.arange(0, len(seq), search.keyframe_every)
@@ -78,7 +82,7 @@ def main() -> None:
     valid = np.flatnonzero(seq.frames["pose_valid"])
     pos[valid] = seq.poses().positions
     threshold, found = calibrate_threshold([(keys, emb, pos)], search)
-    print(f"loop threshold {threshold:.4f} (calibrated on the training drive: {found} true loops, no false one)")
+    print(f"loop threshold {threshold:.4f} (calibrated on the calibration drive: {found} true loops, no false one)")
     out: dict[str, dict[str, float]] = {}
     subs = {"darkslam (loop closure)": a.work / "sub_lc", "darkslam (odometry only)": a.work / "sub_odo",
             "constant-velocity floor": a.work / "sub_cv"}
