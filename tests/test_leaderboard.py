@@ -11,7 +11,7 @@ import pytest
 from thermalbench.cli import main
 from thermalbench.errors import ConfigError
 from thermalbench.harness.db import record
-from thermalbench.harness.leaderboard import build_tables, load_reported, write_leaderboard
+from thermalbench.harness.leaderboard import build_tables, load_reported, rows_from_db, write_leaderboard
 
 REPORTED = Path(__file__).parents[1] / "leaderboard" / "reported"
 
@@ -107,7 +107,10 @@ def test_html_renders_in_headless_chromium(tmp_path):
 
         def handle_starttag(self, tag, attrs):
             self.tags[tag] = self.tags.get(tag, 0) + 1
-            self._td = tag == "td"
+            self._td = self._td or tag == "td"  # a bold figure's text sits in a <b> inside its cell
+
+        def handle_endtag(self, tag):
+            self._td = self._td and tag != "td"
 
         def handle_data(self, data):
             if self._td and data.strip():
@@ -118,3 +121,16 @@ def test_html_renders_in_headless_chromium(tmp_path):
     # rendered by the browser: 4 tables (trajectory, depth, loops, efficiency); the plots' SVGs
     assert d.tags.get("table") == 4 and d.tags.get("polyline", 0) == 3 and d.tags.get("svg", 0) == 2
     assert "MyMethod 1" in d.cells and "DarkSLAM (reported)" in d.cells and "44.930" in d.cells and "20.0" in d.cells
+
+
+def test_averages_are_bolded_only_among_rows_over_the_same_sequences(tmp_path):
+    db = tmp_path / "r.sqlite"
+    record(db, _result("OneSequence", 0.5))  # Trajectory1 only: its average (0.5) beats every reported one
+    traj = build_tables(load_reported(REPORTED) + rows_from_db(db))[0]
+    by = {r[0]: i for i, r in enumerate(traj.rows)}
+    mine, orb, paper = by["OneSequence 1"], by["ORB-SLAM3 (RGB) (reported)"], by["DarkSLAM (reported)"]
+    assert traj.rows[mine][-2] == "0.500" and traj.rows[orb][-2] == "308.773"
+    # ORB-SLAM3 is reported on Trajectory1 only, too: the two averages compare, and 0.500 is the better
+    assert traj.bold[mine][-2] and not traj.bold[orb][-2]
+    # the best average of the five-trajectory rows stays bold (it lost to 0.500 when all averages compared)
+    assert traj.bold[paper][-2] and traj.rows[paper][-2] == "44.930"

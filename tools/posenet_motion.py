@@ -40,7 +40,7 @@ def main() -> None:
                 T = np.linalg.inv(truth.poses[at[i + 1]]) @ truth.poses[at[i]]  # T_{i+1,i}
                 true.append((np.arctan2(T[0, 2], T[2, 2]), T[0, 3]))
     p, t = np.array(pred), np.array(true)
-    print(f"{len(p)} pairs; mean {np.round(p.mean(0), 4).tolist()}; forward (tz < 0) {100 * (p[:, 2] < 0).mean():.0f} %")
+    print(f"{len(p)} pairs; mean {[round(float(x), 4) for x in p.mean(0)]}; forward (tz < 0) {100 * (p[:, 2] < 0).mean():.0f} %")
     print(f"yaw: correlation {np.corrcoef(p[:, 4], t[:, 0])[0, 1]:+.3f}, std {p[:, 4].std():.4f} (truth {t[:, 0].std():.4f})")
     print(f"lateral: tx vs true yaw {np.corrcoef(p[:, 0], t[:, 0])[0, 1]:+.3f} (truth {np.corrcoef(t[:, 1], t[:, 0])[0, 1]:+.3f})")
 

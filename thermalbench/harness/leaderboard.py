@@ -1,7 +1,7 @@
 """``thermalbench leaderboard``: the paper's tables from the results database and the reported rows.
 
 Three tables, as in the DarkSLAM paper: trajectories (ATE m / RPE deg per sequence and the average,
-best in bold), depth (AbsRel, SqRel, RMSE, a1..a3 per sequence and the average) and loops (ground-truth
+best in bold; an average is compared, and bolded, only among rows averaged over the same sequences), depth (AbsRel, SqRel, RMSE, a1..a3 per sequence and the average) and loops (ground-truth
 loop events, detected per sequence, success rate). Reported rows (``leaderboard/reported/*.yaml``: figures
 copied from papers, with their citation) are marked as such beside the scored submissions. Output:
 Markdown, LaTeX, CSV or a self-contained HTML page with sortable tables.
@@ -155,11 +155,18 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
             labels.append([r.label])
         directions = [c[2] for _ in seqs + ["Average"] for c in cols]
         groups = [list(range(len(rows)))]
+        # averages over different sequence sets do not compare: their best is bolded per set of sequences
+        n_avg = len(cols)
+        sets: dict[frozenset[str], list[int]] = {}
+        for i, r in enumerate(rows):
+            sets.setdefault(frozenset(s for s in seqs if s in getattr(r, task)), []).append(i)
+        avg_groups = list(sets.values())
     else:  # one row per (method, sequence), as the paper's depth table
         header = ["method", "sequence"] + [c[1] for c in cols]
         groups = []
         for s in seqs + ["average"]:
             g = []
+            avg_sets: dict[frozenset[str], list[int]] = {}
             for r in rows:
                 t = getattr(r, task)
                 if s == "average":
@@ -171,17 +178,30 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
                     vals = [t[s].get(k) for k, _, _ in cols]
                 else:
                     continue
+                if s == "average":  # averages compare only over the same sequences
+                    avg_sets.setdefault(frozenset(t), []).append(len(values))
                 g.append(len(values))
                 values.append(vals)
                 labels.append([r.label, s])
-            groups.append(g)
+            groups += list(avg_sets.values()) if s == "average" else [g]
         directions = [c[2] for c in cols]
+        n_avg = 0
+        avg_groups: list[list[int]] = []
     bold = [[False] * len(v) for v in values]
     for g in groups:  # best per column within each group of comparable rows
         for j, d in enumerate(directions):
+            if j >= len(directions) - n_avg:
+                continue  # the average columns: per sequence set, below
             col = [(values[i][j], i) for i in g if values[i][j] is not None]
             if len(col) > 1:
                 best = (min if d == "min" else max)(v for v, _ in col)
+                for v, i in col:
+                    bold[i][j] = v == best
+    for g in avg_groups:
+        for j in range(len(directions) - n_avg, len(directions)):
+            col = [(values[i][j], i) for i in g if values[i][j] is not None]
+            if len(col) > 1:
+                best = (min if directions[j] == "min" else max)(v for v, _ in col)
                 for v, i in col:
                     bold[i][j] = v == best
     out_rows = [lab + [_fmt(v, digits) for v in vals] for lab, vals in zip(labels, values)]
