@@ -320,6 +320,27 @@ def test_concurrent_scorers_lose_nothing(tmp_path):
     assert con.execute("SELECT COUNT(*) FROM metrics").fetchone()[0] == 32
 
 
+def test_a_database_locked_past_the_timeout_says_so(tmp_path):
+    from thermalbench.harness.db import ResultsDbError, connect
+
+    db = tmp_path / "l.sqlite"
+    _record_one((db, 0))
+    holder = sqlite3.connect(db, isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")  # another writer that does not let go
+    try:
+        with pytest.raises(ResultsDbError, match=r"l.sqlite: the results database stayed locked by another writer for 0.2 s"):
+            with connect(db, timeout_s=0.2):
+                pass
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    garbage = tmp_path / "g.sqlite"
+    garbage.write_bytes(b"not sqlite at all" * 100)
+    with pytest.raises(ResultsDbError, match="g.sqlite: not a thermalbench results database"):
+        with connect(garbage):
+            pass
+
+
 def test_eval_traj_cli_kitti_and_json(tmp_path, capsys):
     from .conftest import realdata
 

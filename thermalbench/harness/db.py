@@ -65,7 +65,10 @@ def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Conne
             break
         except sqlite3.OperationalError as exc:
             con.close()
-            if "locked" not in str(exc) or time.monotonic() > deadline:
+            if "locked" in str(exc) and time.monotonic() > deadline:
+                raise ResultsDbError(f"{path}: the results database stayed locked by another writer for "
+                                     f"{timeout_s:g} s") from exc
+            if "locked" not in str(exc):
                 raise ResultsDbError(f"{path}: not a thermalbench results database: {exc}") from exc
             time.sleep(0.05)
         except sqlite3.DatabaseError as exc:
@@ -84,6 +87,9 @@ def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Conne
         con.execute("COMMIT")
     except sqlite3.DatabaseError as exc:
         con.close()
+        if "locked" in str(exc):
+            raise ResultsDbError(f"{path}: the results database stayed locked by another writer for "
+                                 f"{timeout_s:g} s") from exc
         raise ResultsDbError(f"{path}: not a thermalbench results database: {exc}") from exc
     except BaseException:
         con.close()
