@@ -1,9 +1,10 @@
 """DarkSLAM's acceptance run: train the cpu-small presets on one synthetic drive, calibrate the loop
-threshold on a second, run the SLAM system on a third drive that revisits its own streets, with and
-without loop closure, beside the constant-velocity floor, and score all three with the harness (ATE after
-Sim(3) alignment).
+threshold on a second, run the SLAM system on test drives (one per ``--test-seeds`` seed) that revisit
+their own streets, with and without loop closure, beside the constant-velocity floor, and score all three
+with the harness (ATE after Sim(3) alignment).
 
-Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 300] [--loop-steps 200]``
+Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 300] [--loop-steps 200]
+[--test-seeds 3 4]``
 (about 10 minutes on 2 CPU cores with the defaults; steps beyond the presets' own lengths keep every other
 setting of the preset). Parts already in ``WORK`` (drives, ``run/checkpoint.pt``, ``loop/loopnet.pt``,
 submissions) are reused. Prints one line per run and writes ``WORK/acceptance.json``.
@@ -48,14 +49,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--loop-steps", type=int, default=200)
     ap.add_argument("--train-seed", type=int, default=11)
-    ap.add_argument("--test-seed", type=int, default=3)
+    ap.add_argument("--test-seeds", type=int, nargs="+", default=[3, 4], help="one test drive per seed")
     ap.add_argument("--calib-seed", type=int, default=12)
     a = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     a.work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     train_ds = drive(a.work, "train", a.train_seed, a.duration)
-    test_ds = drive(a.work, "test", a.test_seed, a.duration)
     calib_ds = drive(a.work, "calib", a.calib_seed, a.duration)
     run = a.work / "run"
     if not (run / "checkpoint.pt").exists():
@@ -83,20 +83,32 @@ def main() -> None:
     pos[valid] = seq.poses().positions
     threshold, found = calibrate_threshold([(keys, emb, pos)], search)
     print(f"loop threshold {threshold:.4f} (calibrated on the calibration drive: {found} true loops, no false one)")
-    out: dict[str, dict[str, float]] = {}
-    subs = {"darkslam (loop closure)": a.work / "sub_lc", "darkslam (odometry only)": a.work / "sub_odo",
-            "constant-velocity floor": a.work / "sub_cv"}
-    for name, sub in subs.items():
-        if not sub.exists():
-            if name.startswith("constant"):
-                constant_velocity(test_ds, "s", sub)
-            else:
-                res = run_darkslam(test_ds, "s", run / "checkpoint.pt", sub, loop_weights=loop / "loopnet.pt",
-                                   loop_closure="loop closure" in name, threshold=threshold, depth_every=0)
-                print(res.summary(), flush=True)
-        m = score_submission(sub, test_ds).result["trajectory"]["s"]
-        out[name] = {k: m[k] for k in ("ate_rmse_m", "rpe_trans_m_rmse", "t_rel_pct", "scale") if k in m}
-        print(f"{name}: ATE (Sim(3)) {m['ate_rmse_m']:.2f} m, RPE {m['rpe_trans_m_rmse']:.3f} m", flush=True)
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for seed in a.test_seeds:
+        test_ds = drive(a.work, f"test{seed}", seed, a.duration)
+        out[f"test drive seed {seed}"] = per = {}
+        subs = {"darkslam (loop closure)": "sub_lc", "darkslam (odometry only)": "sub_odo",
+                "constant-velocity floor": "sub_cv"}
+        for name, folder in subs.items():
+            sub = a.work / f"{folder}_{seed}"
+            if not sub.exists():
+                if name.startswith("constant"):
+                    constant_velocity(test_ds, "s", sub)
+                else:
+                    res = run_darkslam(test_ds, "s", run / "checkpoint.pt", sub, loop_weights=loop / "loopnet.pt",
+                                       loop_closure="loop closure" in name, threshold=threshold, depth_every=0)
+                    print(res.summary(), flush=True)
+            score = score_submission(sub, test_ds).result
+            m = score["trajectory"]["s"]
+            per[name] = {k: m[k] for k in ("ate_rmse_m", "rpe_trans_m_rmse", "t_rel_pct", "scale") if k in m}
+            loops = score.get("loops", {}).get("s", {})
+            extra = (f"; loops: {loops.get('detections', 0)} detected, {loops.get('false_detections', 0)} false"
+                     if "loop closure" in name and loops else "")
+            print(f"seed {seed} {name}: ATE (Sim(3)) {m['ate_rmse_m']:.2f} m, RPE {m['rpe_trans_m_rmse']:.3f} m{extra}",
+                  flush=True)
+        met = (per["darkslam (loop closure)"]["ate_rmse_m"] < per["darkslam (odometry only)"]["ate_rmse_m"]
+               < per["constant-velocity floor"]["ate_rmse_m"])
+        print(f"seed {seed}: loop closure < odometry < floor: {'yes' if met else 'no'}", flush=True)
     (a.work / "acceptance.json").write_text(json.dumps(out, indent=2) + "\n")
     print(f"done in {time.perf_counter() - t0:.0f} s")
 
