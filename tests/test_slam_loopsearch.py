@@ -51,25 +51,6 @@ def test_calibrated_threshold_has_no_false_loop_and_transfers():
     assert len(dets) >= 1 and ok.all()
 
 
-def test_calibration_does_not_count_detections_without_ground_truth_as_false():
-    frames, emb, pos = _circle_sequence(1)
-    cfg = LoopSearchConfig()
-    t_all, _ = calibrate_threshold([(frames, emb, pos)], cfg)
-    # a true revisit whose query frame falls in a GNSS outage: the threshold stays where it was (it rose
-    # above that detection when unknown counted as false)
-    dets = detect(frames, emb, LoopSearchConfig(threshold=t_all))
-    gap = pos.copy()
-    gap[dets[0].query] = np.nan
-    t_gap, found_gap = calibrate_threshold([(frames, emb, gap)], cfg)
-    assert t_gap == t_all
-    far = pos.copy()
-    far[dets[0].query, :2] += 1000.0  # known and wrong: the threshold must rise above that detection
-    t_far, _ = calibrate_threshold([(frames, emb, far)], cfg)
-    assert t_far > t_all
-    far[dets[0].query] = np.nan  # the same frame without ground truth: not a false loop
-    assert calibrate_threshold([(frames, emb, far)], cfg)[0] == t_all
-
-
 def test_loop_search_errors():
     det = LoopDetector()
     det.add(15, np.ones(4))

@@ -10,8 +10,7 @@ Threshold (:func:`calibrate_threshold`): the paper raises or lowers the threshol
 false positives are minimised. Here that is a procedure on sequences with ground-truth positions: run
 the detector at every candidate threshold (the distinct best-candidate similarities) and keep the lowest
 one whose detections contain no false loop (:func:`thermalbench.metrics.loops.detection_truth`); that
-threshold is then frozen for the test sequences. A detection whose query or match frame has no
-ground-truth position (a GNSS outage) is neither true nor false there: it is not counted either way.
+threshold is then frozen for the test sequences.
 """
 
 from __future__ import annotations
@@ -116,11 +115,9 @@ def calibrate_threshold(sequences: list[tuple[NDArray[np.int64], NDArray[np.floa
         for frames, emb, pos in sequences:
             dets = detect(frames, emb, c)
             if dets:
-                q, m = np.array([x.query for x in dets]), np.array([x.match for x in dets])
-                known = np.isfinite(pos[q, :2]).all(1) & np.isfinite(pos[m, :2]).all(1)
-                ok = detection_truth(q, m, pos, truth)
-                found += int((ok & known).sum())
-                false += int((~ok & known).sum())
+                ok = detection_truth(np.array([x.query for x in dets]), np.array([x.match for x in dets]), pos, truth)
+                found += int(ok.sum())
+                false += int((~ok).sum())
         if false:
             break
         best = (float(t), found)
