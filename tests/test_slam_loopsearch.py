@@ -51,6 +51,16 @@ def test_calibrated_threshold_has_no_false_loop_and_transfers():
     assert len(dets) >= 1 and ok.all()
 
 
+def test_calibration_counts_an_unconfirmable_detection_as_false():
+    frames, emb, pos = _circle_sequence(1)
+    cfg = LoopSearchConfig()
+    t_all, _ = calibrate_threshold([(frames, emb, pos)], cfg)
+    first = detect(frames, emb, LoopSearchConfig(threshold=t_all))[0]
+    gap = pos.copy()
+    gap[first.query] = np.nan  # a GNSS outage at the first detection's query frame
+    assert calibrate_threshold([(frames, emb, gap)], cfg)[0] > first.score  # it cannot be confirmed
+
+
 def test_loop_search_errors():
     det = LoopDetector()
     det.add(15, np.ones(4))

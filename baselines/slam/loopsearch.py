@@ -10,7 +10,9 @@ Threshold (:func:`calibrate_threshold`): the paper raises or lowers the threshol
 false positives are minimised. Here that is a procedure on sequences with ground-truth positions: run
 the detector at every candidate threshold (the distinct best-candidate similarities) and keep the lowest
 one whose detections contain no false loop (:func:`thermalbench.metrics.loops.detection_truth`); that
-threshold is then frozen for the test sequences.
+threshold is then frozen for the test sequences. A detection whose query or match frame has no
+ground-truth position (a GNSS outage) counts as false: it cannot be confirmed, and the criterion is no
+false loop.
 """
 
 from __future__ import annotations
