@@ -7,7 +7,8 @@ Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 300] 
 [--test-seeds 3 4]``
 (about 10 minutes on 2 CPU cores with the defaults; steps beyond the presets' own lengths keep every other
 setting of the preset). Parts already in ``WORK`` (drives, ``run/checkpoint.pt``, ``loop/loopnet.pt``,
-submissions) are reused. Prints one line per run and writes ``WORK/acceptance.json``.
+submissions) are reused. Prints one line per run and writes ``WORK/acceptance.json`` (the figures, the
+threshold, the arguments and the code versions).
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ from baselines.darkslam.train import Triplets, resolve_config, train_darkslam
 from baselines.darkslam.train_loopnet import train_loopnet
 from baselines.floors import constant_velocity
 from baselines.slam.loopsearch import LoopSearchConfig, calibrate_threshold
+from thermalbench import __version__
 from thermalbench.dataset import Dataset
+from thermalbench.fileio import atomic_write_text
 from thermalbench.harness.score import score_submission
 from thermalbench.ingest import IngestConfig, ingest
 from thermalbench.synth import SynthConfig, synthesize
@@ -109,7 +112,9 @@ def main() -> None:
         met = (per["darkslam (loop closure)"]["ate_rmse_m"] < per["darkslam (odometry only)"]["ate_rmse_m"]
                < per["constant-velocity floor"]["ate_rmse_m"])
         print(f"seed {seed}: loop closure < odometry < floor: {'yes' if met else 'no'}", flush=True)
-    (a.work / "acceptance.json").write_text(json.dumps(out, indent=2) + "\n")
+    record = {"thermalbench": __version__, "torch": torch.__version__, "threshold": threshold,
+              "arguments": {k: str(v) if isinstance(v, Path) else v for k, v in vars(a).items()}, "results": out}
+    atomic_write_text(a.work / "acceptance.json", json.dumps(record, indent=2) + "\n")
     print(f"done in {time.perf_counter() - t0:.0f} s")
 
 
