@@ -15,7 +15,7 @@ import argparse
 import numpy as np
 import torch
 
-from baselines.darkslam.run import _load
+from baselines.darkslam.run import load_networks
 from baselines.darkslam.train import Triplets
 from thermalbench.dataset import Dataset
 
@@ -26,7 +26,7 @@ def main() -> None:
     ap.add_argument("dataset")
     ap.add_argument("--sequence", default="s")
     a = ap.parse_args()
-    pose, _, cfg, _ = _load(a.checkpoint, "cpu")
+    pose, _, cfg, _ = load_networks(a.checkpoint, "cpu")
     seq = Dataset(a.dataset).sequence(a.sequence)
     frames = Triplets(seq, cfg)
     truth = seq.poses()

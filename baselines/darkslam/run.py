@@ -58,8 +58,13 @@ class RunResult:
                 f"peak RSS {self.peak_rss_mb:.0f} MiB{m}")
 
 
-def _load(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, Any, tuple[int, int] | None]:
-    """The networks, the training config and the frame size (width, height) of the training sequences."""
+def load_networks(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, Any, tuple[int, int] | None]:
+    """PoseNet and DepthNet of a training checkpoint (eval mode), its training config and the frame size
+    (width, height) of the training sequences (None for checkpoints that predate it).
+
+    Raises:
+        ConfigError: not a readable DarkSLAM checkpoint, or weights of another architecture.
+    """
     try:
         state = torch.load(weights, map_location=device, weights_only=False)
     except _LOAD_ERRORS as exc:
@@ -112,7 +117,7 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
     if loop_closure and loop_weights is None:
         raise ConfigError("loop closure needs LoopNet weights (--loop-weights); or pass --no-loop-closure")
     seq, out = open_run(dataset, sequence, out)
-    pose_net, depth_net, cfg, trained = _load(weights, device)
+    pose_net, depth_net, cfg, trained = load_networks(weights, device)
     loop_net = None
     if loop_closure:
         loop_net = LoopNet(1).to(device)
@@ -198,4 +203,4 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
     return RunResult(out, len(seq), len(loops), fps, rss, map_points)
 
 
-__all__ = ["RunResult", "run_darkslam"]
+__all__ = ["RunResult", "load_networks", "run_darkslam"]
