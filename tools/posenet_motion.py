@@ -18,6 +18,7 @@ import torch
 from baselines.darkslam.run import load_networks
 from baselines.darkslam.train import Triplets
 from thermalbench.dataset import Dataset
+from thermalbench.geometry import invert
 
 
 def main() -> None:
@@ -37,10 +38,11 @@ def main() -> None:
             if i in at and i + 1 in at:
                 v = pose(torch.from_numpy(frames.image(i))[None], torch.from_numpy(frames.image(i + 1))[None])
                 pred.append(v[0].numpy())
-                T = np.linalg.inv(truth.poses[at[i + 1]]) @ truth.poses[at[i]]  # T_{i+1,i}
+                T = invert(truth.poses[at[i + 1]]) @ truth.poses[at[i]]  # T_{i+1,i}
                 true.append((np.arctan2(T[0, 2], T[2, 2]), T[0, 3]))
     p, t = np.array(pred), np.array(true)
-    print(f"{len(p)} pairs; mean {[round(float(x), 4) for x in p.mean(0)]}; forward (tz < 0) {100 * (p[:, 2] < 0).mean():.0f} %")
+    mean = [round(float(x), 4) for x in p.mean(0)]
+    print(f"{len(p)} pairs; mean {mean}; forward (tz < 0) {100 * (p[:, 2] < 0).mean():.0f} %")
     print(f"yaw: correlation {np.corrcoef(p[:, 4], t[:, 0])[0, 1]:+.3f}, std {p[:, 4].std():.4f} (truth {t[:, 0].std():.4f})")
     print(f"lateral: tx vs true yaw {np.corrcoef(p[:, 0], t[:, 0])[0, 1]:+.3f} (truth {np.corrcoef(t[:, 1], t[:, 0])[0, 1]:+.3f})")
 

@@ -45,6 +45,10 @@ class ResultsDbError(ThermalBenchError):
     """The results database cannot be opened or written."""
 
 
+def _locked(path: str | Path, timeout_s: float) -> ResultsDbError:
+    return ResultsDbError(f"{path}: the results database stayed locked by another writer for {timeout_s:g} s")
+
+
 @contextmanager
 def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Connection]:
     """An open connection with the schema in place (created on first use).
@@ -66,8 +70,7 @@ def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Conne
         except sqlite3.OperationalError as exc:
             con.close()
             if "locked" in str(exc) and time.monotonic() > deadline:
-                raise ResultsDbError(f"{path}: the results database stayed locked by another writer for "
-                                     f"{timeout_s:g} s") from exc
+                raise _locked(path, timeout_s) from exc
             if "locked" not in str(exc):
                 raise ResultsDbError(f"{path}: not a thermalbench results database: {exc}") from exc
             time.sleep(0.05)
@@ -88,8 +91,7 @@ def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Conne
     except sqlite3.DatabaseError as exc:
         con.close()
         if "locked" in str(exc):
-            raise ResultsDbError(f"{path}: the results database stayed locked by another writer for "
-                                 f"{timeout_s:g} s") from exc
+            raise _locked(path, timeout_s) from exc
         raise ResultsDbError(f"{path}: not a thermalbench results database: {exc}") from exc
     except BaseException:
         con.close()

@@ -1,8 +1,8 @@
 """``thermalbench leaderboard``: the paper's tables from the results database and the reported rows.
 
 Three tables, as in the DarkSLAM paper: trajectories (ATE m / RPE deg per sequence and the average,
-best in bold; an average is compared, and bolded, only among rows averaged over the same sequences), depth (AbsRel, SqRel, RMSE, a1..a3 per sequence and the average) and loops (ground-truth
-loop events, detected per sequence, success rate). Reported rows (``leaderboard/reported/*.yaml``: figures
+best in bold; an average is compared, and bolded, only among rows averaged over the same sequences),
+depth (AbsRel, SqRel, RMSE, a1..a3 per sequence and the average) and loops (ground-truth loop events, detected per sequence, success rate). Reported rows (``leaderboard/reported/*.yaml``: figures
 copied from papers, with their citation) are marked as such beside the scored submissions. Output:
 Markdown, LaTeX, CSV or a self-contained HTML page with sortable tables.
 """
@@ -188,22 +188,19 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
         n_avg = 0
         avg_groups: list[list[int]] = []
     bold = [[False] * len(v) for v in values]
-    for g in groups:  # best per column within each group of comparable rows
-        for j, d in enumerate(directions):
-            if j >= len(directions) - n_avg:
-                continue  # the average columns: per sequence set, below
-            col = [(values[i][j], i) for i in g if values[i][j] is not None]
-            if len(col) > 1:
-                best = (min if d == "min" else max)(v for v, _ in col)
-                for v, i in col:
-                    bold[i][j] = v == best
-    for g in avg_groups:
-        for j in range(len(directions) - n_avg, len(directions)):
-            col = [(values[i][j], i) for i in g if values[i][j] is not None]
-            if len(col) > 1:
-                best = (min if directions[j] == "min" else max)(v for v, _ in col)
-                for v, i in col:
-                    bold[i][j] = v == best
+
+    def mark_best(row_groups: list[list[int]], columns: range) -> None:  # best per column within each group
+        for g in row_groups:
+            for j in columns:
+                col = [(values[i][j], i) for i in g if values[i][j] is not None]
+                if len(col) > 1:
+                    best = (min if directions[j] == "min" else max)(v for v, _ in col)
+                    for v, i in col:
+                        bold[i][j] = v == best
+
+    split = len(directions) - n_avg  # the average columns compare per sequence set
+    mark_best(groups, range(split))
+    mark_best(avg_groups, range(split, len(directions)))
     out_rows = [lab + [_fmt(v, digits) for v in vals] for lab, vals in zip(labels, values)]
     out_bold = [[False] * len(lab) + b for lab, b in zip(labels, bold)]
     return Table(title, header, out_rows, out_bold)
