@@ -199,6 +199,25 @@ def test_resume_after_kill_9(drive, tmp_path):
     assert _tree_digest(out / "s") == _tree_digest(tmp_path / "clean" / "s")
 
 
+def test_resume_removes_the_temporary_files_a_killed_writer_left(drive, tmp_path):
+    # what a SIGKILL between open() and os.replace() leaves: a final name missing, its .partial beside it
+    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "clean", "s")
+    out = tmp_path / "ds"
+    shutil.copytree(tmp_path / "clean", out)
+    seq = out / "s"
+    (seq / "manifest.json").unlink()
+    (seq / "thermal" / "raw" / "000005.png").unlink()
+    leftover = seq / "thermal" / "raw" / ".000005.png.4242.partial"
+    leftover.write_bytes(b"half a png")
+    planted = tmp_path / "clean" / "s" / "thermal" / "raw" / leftover.name  # verify names one in a finished sequence
+    shutil.copy(leftover, planted)
+    assert any(f"{planted}: temporary file of an interrupted write" in p for p in verify(tmp_path / "clean").problems)
+    planted.unlink()
+    r = ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s", resume=True)
+    assert r.written == 1 and not leftover.exists()
+    assert _tree_digest(seq) == _tree_digest(tmp_path / "clean" / "s")
+
+
 def verify_ok(out):
     try:
         return verify(out).ok

@@ -32,7 +32,8 @@ class VerifyResult:
 
 def verify(root: str | os.PathLike[str]) -> VerifyResult:
     """Check every sequence: manifest present, every listed file present with its sha256, no
-    unlisted files, a thermal frame pair for every row, poses for exactly the valid rows."""
+    unlisted files and no temporary files of an interrupted write, a thermal frame pair for
+    every row, poses for exactly the valid rows."""
     ds = Dataset(root)
     res = VerifyResult(Path(root), list(ds.sequences))
     for name in ds.sequences:
@@ -55,7 +56,11 @@ def _verify_sequence(seq: Sequence, res: VerifyResult) -> None:
         res.files_checked += 1
     for path in seq.root.rglob("*"):
         rel = path.relative_to(seq.root).as_posix()
-        if path.is_file() and rel != "manifest.json" and not path.name.startswith(".") and rel not in listed:
+        if not path.is_file():
+            continue
+        if path.name.endswith(".partial"):
+            res.problems.append(f"{path}: temporary file of an interrupted write (resume the ingest or delete it)")
+        elif rel != "manifest.json" and not path.name.startswith(".") and rel not in listed:
             res.problems.append(f"{path}: not listed in the manifest")
     n = len(seq)
     for i in range(n):

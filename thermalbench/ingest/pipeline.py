@@ -5,7 +5,8 @@ Two passes over the recording: the first reads stamps, GNSS fixes and the therma
 ground truth are decided. The second decodes and writes each frame's files, each atomically,
 in ``jobs`` worker processes; memory stays bounded whatever the recording's length.
 ``resume`` skips frames whose files already exist (a killed run never leaves a corrupt file
-under a final name), after checking that inputs and config are the same.
+under a final name), after checking that inputs and config are the same, and removes the
+temporary files a killed run left.
 """
 
 from __future__ import annotations
@@ -418,6 +419,13 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                 raise DatasetError(f"{root}: cannot resume: no readable {PLAN_FILE} ({exc})") from exc
             if old != plan_key:
                 raise DatasetError(f"{root}: cannot resume: the inputs, config, calibration or tool version changed")
+            # a killed writer can leave its temporary file (``.<name>.<pid>.partial``) beside the final
+            # names; it is never renamed now, so it goes (a clean run's tree has none)
+            stale = sorted(root.rglob("*.partial"))
+            for p in stale:
+                p.unlink(missing_ok=True)
+            if stale:
+                log.info("%s: removed %d temporary files left by the interrupted run", root, len(stale))
         # -------------------------------------------------- frame table
         off = calib.time_offsets_ns
         st = np.asarray(sc.thermal_stamp, np.int64) + off["thermal"]
