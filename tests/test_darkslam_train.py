@@ -6,12 +6,14 @@ import csv
 import json
 import math
 
+import numpy as np
 import pytest
 import yaml
 
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for training")
 
 from thermalbench.cli import main  # noqa: E402
+from thermalbench.errors import ConfigError  # noqa: E402
 from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
 from thermalbench.synth import SynthConfig, synthesize  # noqa: E402
 
@@ -202,3 +204,33 @@ def test_constant_velocity_floor_is_a_straight_submission_the_harness_scores(tin
     assert res["trajectory"]["s"]["completeness"] == 1.0 and res["trajectory"]["s"]["ate_rmse_m"] > 0
     assert main(["run", "constant-velocity", "--dataset", str(tiny), "--sequence", "s", "--out", str(sub)]) == 2
     assert "exists and is not empty" in capsys.readouterr().err
+
+
+def _ray_values(rays):
+    """A smooth function of the viewing ray, 0..255 (an image of the world that any camera can take)."""
+    return 127.5 + 100 * np.sin(7 * rays[..., 0]) * np.cos(6 * rays[..., 1])
+
+
+def test_frames_are_undistorted_to_the_networks_pinhole_camera_and_depth_goes_back_to_the_sensor(tiny):
+    from baselines.darkslam.train import Triplets, resolve_config
+    from thermalbench.dataset import Dataset
+
+    seq = Dataset(tiny).sequence("s")
+    sensor = seq.calib.thermal
+    assert sensor.distortion[0] < -0.1  # the synthetic rig's barrel distortion
+    seq.thermal_enhanced = lambda i: np.round(_ray_values(sensor.pixel_rays())).astype(np.uint8)
+    frames = Triplets(seq, resolve_config("cpu-small", SMALL))
+    raw = Triplets(seq, resolve_config("cpu-small", {**SMALL, "undistort": False}))
+    np.testing.assert_allclose(frames.K, raw.K)
+    pinhole = _ray_values(frames.camera.pinhole.pixel_rays()) / 255
+    inner = (slice(4, -4), slice(4, -4))
+    err, err_raw = (np.abs(f.image(0)[0] - pinhole)[inner] for f in (frames, raw))
+    assert err.max() < 0.01 and err_raw.max() > 0.025, (err.max(), err_raw.max())  # measured 0.0047 and 0.035
+    # a depth map over the network's pinhole input, back on the sensor's pixels (where the ground truth is)
+    back = frames.depth_to_sensor(pinhole.astype(np.float32))
+    assert back.shape == (96, 128)
+    expected = _ray_values(sensor.pixel_rays()) / 255
+    e, e_raw = (np.abs(f.depth_to_sensor(pinhole.astype(np.float32)) - expected)[inner].max() for f in (frames, raw))
+    assert e < 0.01 and e_raw > 0.025, (e, e_raw)  # measured 0.0004 and 0.037
+    with pytest.raises(ConfigError, match=r"depth_to_sensor: expected a 64x96 map, got \(96, 128\)"):
+        frames.depth_to_sensor(back)

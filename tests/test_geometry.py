@@ -113,6 +113,34 @@ def test_distortion_inverts_and_rays_project_to_pixel_centres():
     assert np.isnan(uv).all()
 
 
+def _ray_image(cam, rays=None):
+    """An image that is a smooth function of the viewing ray, seen by ``cam`` (H, W) float32."""
+    r = cam.pixel_rays() if rays is None else rays
+    return (np.sin(6 * r[..., 0]) * np.cos(5 * r[..., 1]) + 2).astype(np.float32)
+
+
+def test_undistort_map_gives_the_pinhole_image_and_to_pinhole_map_brings_it_back():
+    import cv2
+
+    # each map entry is where the same ray lands: exact at integer pixels
+    mx, my = CAM.undistort_map()
+    rays = CAM.pinhole.pixel_rays()
+    uv, _ = CAM.project(rays.reshape(-1, 3))
+    np.testing.assert_allclose(mx.reshape(-1), uv[:, 0], atol=1e-3)
+    np.testing.assert_allclose(my.reshape(-1), uv[:, 1], atol=1e-3)
+    # an image of the world, undistorted, is what a pinhole camera sees (inside the frame, by bilinear remap)
+    seen = _ray_image(CAM)
+    undist = cv2.remap(seen, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    np.testing.assert_allclose(undist[20:-20, 20:-20], _ray_image(CAM.pinhole)[20:-20, 20:-20], atol=2e-3)
+    assert np.abs(seen - _ray_image(CAM.pinhole))[20:-20, 20:-20].max() > 0.05  # the distortion is visible (0.072)
+    # and a low-resolution pinhole image goes back onto the full-resolution sensor
+    small = CAM.scaled(160, 120).pinhole
+    back = cv2.remap(_ray_image(small), *CAM.to_pinhole_map(small), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    np.testing.assert_allclose(back[20:-20, 20:-20], seen[20:-20, 20:-20], atol=0.02)
+    with pytest.raises(CalibError, match="must have no distortion"):
+        CAM.to_pinhole_map(CAM)
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(width=0), "size must be positive"),
     (dict(fx=-1.0), "focal lengths"),

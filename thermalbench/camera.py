@@ -116,6 +116,32 @@ class CameraModel:
         xy = cam.undistort(xd)
         return np.concatenate([xy, np.ones((xy.shape[0], 1))], -1).reshape(h, w, 3)
 
+    @property
+    def pinhole(self) -> CameraModel:
+        """The same intrinsics without distortion: the camera of this one's undistorted images."""
+        return CameraModel(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
+
+    def undistort_map(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """``cv2.remap`` maps ``(H, W)`` that turn this camera's images into :attr:`pinhole` images:
+        for each pinhole pixel, the (distorted) pixel of this camera on the same ray."""
+        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        xd = self.distort(np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy], -1))
+        return ((self.fx * xd[..., 0] + self.cx).astype(np.float32), (self.fy * xd[..., 1] + self.cy).astype(np.float32))
+
+    def to_pinhole_map(self, pinhole: CameraModel) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """``cv2.remap`` maps ``(H, W)`` (this camera's size) that bring images of the undistorted camera
+        ``pinhole`` (any size; e.g. ``self.scaled(w, h).pinhole``) onto this camera's pixels: for each of
+        this camera's pixels, the pinhole pixel on the same ray.
+
+        Raises:
+            CalibError: ``pinhole`` has distortion.
+        """
+        if pinhole.distortion_model != "none":
+            raise CalibError("to_pinhole_map: the target camera must have no distortion")
+        rays = self.pixel_rays()
+        return ((pinhole.fx * rays[..., 0] + pinhole.cx).astype(np.float32),
+                (pinhole.fy * rays[..., 1] + pinhole.cy).astype(np.float32))
+
     def to_dict(self) -> dict[str, object]:
         """Serialisable form used in ``calib.yaml``."""
         return {

@@ -2,13 +2,15 @@
 
 1. PoseNet chains consecutive frames: ``T_world_i = T_world_{i-1} @ T_{i-1,i}``, with ``T_{i-1,i}`` the
    inverse of the network's ``T_{i,i-1}`` for the time-ordered pair (``i - 1``, ``i``), as in training.
-2. DepthNet predicts every ``depth_every``-th frame's depth (written as ``.npy`` metres; monocular scale).
+2. DepthNet predicts every ``depth_every``-th frame's depth on the network's (undistorted) input, resampled
+   onto the sensor's pixels (written as ``.npy`` metres; monocular scale).
 3. Loop closure (unless ``--no-loop-closure``): keyframes every 15 frames, LoopNet embeddings, cosine
    search against earlier keyframes (``baselines.slam.loopsearch``: exclusion, 150-frame suspension, the
    threshold frozen from calibration); a loop edge is PoseNet's relative pose between the loop frame and
    the current one; the pose graph (``baselines.slam.posegraph``, Sim(3), Cauchy kernel on loops) is
    optimised once at the end.
-4. Optionally a dense map: TSDF fusion of the keyframes' predicted depth with the optimised poses (PLY).
+4. Optionally a dense map: TSDF fusion of the keyframes' predicted depth (the network's input grid and
+   intrinsics) with the optimised poses (PLY).
 5. The submission: ``meta.yaml`` (measured frames/s and peak RSS), ``trajectories/<seq>.tum``,
    ``depth/<seq>/*.npy``, ``loops/<seq>.csv``.
 """
@@ -23,7 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 import yaml
@@ -71,7 +72,8 @@ def load_networks(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, 
         raise ConfigError(f"{weights}: not a readable DarkSLAM checkpoint: {exc}") from exc
     if not isinstance(state, dict) or "posenet" not in state or "depthnet" not in state:
         raise ConfigError(f"{weights}: not a DarkSLAM checkpoint (no posenet / depthnet weights)")
-    cfg = resolve_config("cpu-small", state["config"])
+    # checkpoints from before the ``undistort`` key were trained on distorted frames
+    cfg = resolve_config("cpu-small", {"undistort": False, **state["config"]})
     pose = PoseNet(1, eca=cfg.eca, rot_scale=cfg.rot_scale).to(device)
     depth = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
     load_weights(pose, state["posenet"], f"{weights} (posenet)")
@@ -163,11 +165,9 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
             if prev is not None:
                 poses[i] = poses[i - 1] @ relative(prev, cur)
             if depth_every and i % depth_every == 0 or (map_path and i % search.keyframe_every == 0):
-                disp = depth_net(cur)[0][0, 0].cpu().numpy()
-                disp = cv2.resize(disp, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
-                d = (1.0 / disp).astype(np.float32)
+                d = (1.0 / depth_net(cur)[0][0, 0].cpu().numpy()).astype(np.float32)  # the network's input grid
                 if depth_every and i % depth_every == 0:
-                    np.save(depth_dir / f"{i:06d}.npy", d)
+                    np.save(depth_dir / f"{i:06d}.npy", frames.depth_to_sensor(d))  # the sensor's pixels
                 if map_path and i % search.keyframe_every == 0:
                     keyframe_depth.append((i, d))
             if loop_net is not None and i % search.keyframe_every == 0:
@@ -188,8 +188,8 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
     if map_path:
         from baselines.slam.tsdf import fuse
 
-        K = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]])
-        m = fuse(((d, poses[i]) for i, d in keyframe_depth), K)
+        # the depth of the network's input, seen through its intrinsics (pinhole when undistorted)
+        m = fuse(((d, poses[i]) for i, d in keyframe_depth), frames.K.astype(np.float64))
         m.save_ply(Path(map_path))
         map_points = len(m.points)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

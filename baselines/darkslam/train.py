@@ -66,6 +66,10 @@ class TrainConfig:
     # network from random init that starts turning the wrong way gets almost no gradient back
     auto_mask_after: int = 0
     flip: bool = True  # mirror half the samples left-right (K's cx mirrored too): left and right turns alike
+    # remove the lens distortion (calib.yaml) from the resized frames, so the pinhole warp of training holds
+    # (the synthetic rig's k1 = -0.16 bends rays by ~2 px at 96 px width; measured with tools/posenet_motion.py
+    # at step 500: yaw correlation with ground truth 0.95 undistorted, 0.85 distorted)
+    undistort: bool = True
     tensorboard: bool = True  # event files in RUN_DIR/tensorboard beside log.csv (needs the tensorboard package)
 
     def __post_init__(self) -> None:
@@ -109,7 +113,9 @@ def resolve_config(preset: str, overrides: dict[str, Any] | None = None) -> Trai
 class Triplets:
     """Training samples of one sequence: a target frame and its source frames (``cfg.sources`` offsets),
     all usable (not frozen, duplicate or blank; no gap between them), enhanced 8-bit thermal scaled to
-    [0, 1] and resized to ``height x width`` with the intrinsics scaled alike."""
+    [0, 1], resized to ``height x width`` with the intrinsics scaled alike (``K``) and, with
+    ``cfg.undistort``, undistorted to that pinhole camera (bilinear remap after the area resize).
+    :meth:`depth_to_sensor` brings a depth map of the network's input back onto the sensor's pixels."""
 
     def __init__(self, seq: Sequence, cfg: TrainConfig) -> None:
         self.seq, self.cfg = seq, cfg
@@ -119,10 +125,12 @@ class Triplets:
         lo, hi = min(cfg.sources), max(cfg.sources)
         self.targets = [i for i in range(max(0, -lo), len(seq) - max(0, hi))
                         if all(usable[i + o] for o in (0, *cfg.sources)) and not gap[i + min(lo, 0) + 1: i + max(hi, 0) + 1].any()]
-        cam = seq.calib.thermal
-        sx, sy = cfg.width / cam.width, cfg.height / cam.height
-        self.K = np.array([[cam.fx * sx, 0, (cam.cx + 0.5) * sx - 0.5], [0, cam.fy * sy, (cam.cy + 0.5) * sy - 0.5],
-                           [0, 0, 1]], np.float32)
+        self.sensor = seq.calib.thermal
+        self.camera = self.sensor.scaled(cfg.width, cfg.height)  # the lens at the network's resolution
+        self.K = self.camera.K.astype(np.float32)
+        distorted = self.sensor.distortion_model != "none" and any(self.sensor.distortion)
+        self._undistort = self.camera.undistort_map() if cfg.undistort and distorted else None
+        self._to_sensor: tuple[np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.targets)
@@ -130,7 +138,20 @@ class Triplets:
     def image(self, i: int) -> np.ndarray:
         img = self.seq.thermal_enhanced(i)
         img = cv2.resize(img, (self.cfg.width, self.cfg.height), interpolation=cv2.INTER_AREA)
+        if self._undistort is not None:
+            img = cv2.remap(img, *self._undistort, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return img.astype(np.float32)[None] / 255.0
+
+    def depth_to_sensor(self, depth: np.ndarray) -> np.ndarray:
+        """A map ``(height, width)`` over the network's input (undistorted with ``cfg.undistort``) resampled
+        onto the sensor's pixels ``(H, W)`` (bilinear), as the dataset's depth ground truth is."""
+        if depth.shape != (self.cfg.height, self.cfg.width):
+            raise ConfigError(f"depth_to_sensor: expected a {self.cfg.height}x{self.cfg.width} map, got {depth.shape}")
+        if self._undistort is None:
+            return cv2.resize(depth, (self.sensor.width, self.sensor.height), interpolation=cv2.INTER_LINEAR)
+        if self._to_sensor is None:
+            self._to_sensor = self.sensor.to_pinhole_map(self.camera.pinhole)
+        return cv2.remap(depth, *self._to_sensor, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
     def sample(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
         i = self.targets[k]
@@ -239,7 +260,8 @@ def _validate(depth_net: DepthNet, ds: Dataset, names: list[str], cfg: TrainConf
         with torch.no_grad():
             for seq, i in pairs:
                 x = torch.from_numpy(loaders[seq.root].image(i))[None].to(device)
-                yield (1.0 / depth_net(x)[0])[0, 0].cpu().numpy(), seq.depth(i)
+                d = (1.0 / depth_net(x)[0])[0, 0].cpu().numpy()
+                yield loaders[seq.root].depth_to_sensor(d), seq.depth(i)
 
     try:
         m = evaluate_depth(gen(), DepthConfig())
