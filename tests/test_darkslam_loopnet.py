@@ -21,7 +21,7 @@ def _pair_auc(net, seq, images, idx, pos, neg):
     """P(similarity of a revisit pair > similarity of a distant pair)."""
     net.eval()
     with torch.no_grad():
-        E = torch.cat([net(torch.from_numpy(np.stack([images.image(int(idx[k])) for k in range(a, min(a + 64, len(idx)))])))
+        E = torch.cat([net(torch.from_numpy(np.stack([images.frame(int(idx[k])) for k in range(a, min(a + 64, len(idx)))])))
                        for a in range(0, len(idx), 64)]).numpy()
     sp = np.sum(E[pos[:, 0]] * E[pos[:, 1]], 1)
     sn = np.sum(E[neg[:, 0]] * E[neg[:, 1]], 1)

@@ -68,6 +68,9 @@ def test_train_errors(tiny, tmp_path, capsys):
     odd = tmp_path / "odd.yaml"
     odd.write_text("height: 50\n")
     cases.append((["--out", str(tmp_path / "d"), "--config", str(odd)], "multiples of 32"))
+    flat = tmp_path / "flat.yaml"
+    flat.write_text("input_std: 0\n")
+    cases.append((["--out", str(tmp_path / "f"), "--config", str(flat)], "input_std must be positive, got 0"))
     for extra, msg in cases:
         assert main(["train", "darkslam", "--dataset", str(tiny), "--max-steps", "1", *extra]) == 2
         assert msg in capsys.readouterr().err
@@ -224,8 +227,10 @@ def test_frames_are_undistorted_to_the_networks_pinhole_camera_and_depth_goes_ba
     np.testing.assert_allclose(frames.K, raw.K)
     pinhole = _ray_values(frames.camera.pinhole.pixel_rays()) / 255
     inner = (slice(4, -4), slice(4, -4))
-    err, err_raw = (np.abs(f.image(0)[0] - pinhole)[inner] for f in (frames, raw))
+    err, err_raw = (np.abs(f.frame(0)[0] - pinhole)[inner] for f in (frames, raw))
     assert err.max() < 0.01 and err_raw.max() > 0.025, (err.max(), err_raw.max())  # measured 0.0047 and 0.035
+    # what the networks take: SC-SfMLearner's normalisation of the [0, 1] frame
+    np.testing.assert_allclose(frames.image(0), (frames.frame(0) - 0.45) / 0.225, rtol=1e-6)
     # a depth map over the network's pinhole input, back on the sensor's pixels (where the ground truth is)
     back = frames.depth_to_sensor(pinhole.astype(np.float32))
     assert back.shape == (96, 128)
@@ -234,3 +239,19 @@ def test_frames_are_undistorted_to_the_networks_pinhole_camera_and_depth_goes_ba
     assert e < 0.01 and e_raw > 0.025, (e, e_raw)  # measured 0.0004 and 0.037
     with pytest.raises(ConfigError, match=r"depth_to_sensor: expected a 64x96 map, got \(96, 128\)"):
         frames.depth_to_sensor(back)
+
+
+def test_checkpoints_without_the_input_keys_read_as_distorted_unnormalised_frames(tiny, tmp_path):
+    from baselines.darkslam.run import load_networks
+
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(SMALL))
+    assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(tmp_path / "run"), "--max-steps", "1",
+                 "--config", str(cfg)]) == 0
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    assert load_networks(tmp_path / "run" / "checkpoint.pt", "cpu")[2].undistort  # recorded: as trained
+    for key in ("undistort", "input_mean", "input_std"):
+        del state["config"][key]
+    torch.save(state, tmp_path / "old.pt")
+    old = load_networks(tmp_path / "old.pt", "cpu")[2]
+    assert (old.undistort, old.input_mean, old.input_std) == (False, 0.0, 1.0)

@@ -79,7 +79,7 @@ def main() -> None:
     search = LoopSearchConfig()
     keys = np.arange(0, len(seq), search.keyframe_every)
     with torch.no_grad():
-        emb = np.concatenate([net(torch.from_numpy(np.stack([frames.image(int(k)) for k in keys[s:s + 32]]))).numpy()
+        emb = np.concatenate([net(torch.from_numpy(np.stack([frames.frame(int(k)) for k in keys[s:s + 32]]))).numpy()
                               for s in range(0, len(keys), 32)])
     pos = np.full((len(seq), 3), np.nan)
     valid = np.flatnonzero(seq.frames["pose_valid"])

@@ -72,8 +72,8 @@ def load_networks(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, 
         raise ConfigError(f"{weights}: not a readable DarkSLAM checkpoint: {exc}") from exc
     if not isinstance(state, dict) or "posenet" not in state or "depthnet" not in state:
         raise ConfigError(f"{weights}: not a DarkSLAM checkpoint (no posenet / depthnet weights)")
-    # checkpoints from before the ``undistort`` key were trained on distorted frames
-    cfg = resolve_config("cpu-small", {"undistort": False, **state["config"]})
+    # checkpoints from before these keys were trained on distorted frames in [0, 1]
+    cfg = resolve_config("cpu-small", {"undistort": False, "input_mean": 0.0, "input_std": 1.0, **state["config"]})
     pose = PoseNet(1, eca=cfg.eca, rot_scale=cfg.rot_scale).to(device)
     depth = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
     load_weights(pose, state["posenet"], f"{weights} (posenet)")
@@ -171,7 +171,7 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
                 if map_path and i % search.keyframe_every == 0:
                     keyframe_depth.append((i, d))
             if loop_net is not None and i % search.keyframe_every == 0:
-                det = detector.add(i, loop_net(cur)[0].cpu().numpy())
+                det = detector.add(i, loop_net(torch.from_numpy(frames.frame(i))[None].to(device))[0].cpu().numpy())
                 if det is not None:
                     T = relative(tensor(det.match), cur)  # T_match_query
                     loops.append((det.match, det.query, T))

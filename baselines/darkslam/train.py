@@ -70,6 +70,11 @@ class TrainConfig:
     # (the synthetic rig's k1 = -0.16 bends rays by ~2 px at 96 px width; measured with tools/posenet_motion.py
     # at step 500: yaw correlation with ground truth 0.95 undistorted, 0.85 distorted)
     undistort: bool = True
+    # the networks see, and the losses compare, (frame - input_mean) / input_std, frames in [0, 1]
+    # (SC-SfMLearner's normalisation; measured on the acceptance drives at 300 steps: predicted depth spans
+    # 7.8x between its 5th and 95th percentiles normalised, 1.4x on [0, 1] frames, the truth ~10x)
+    input_mean: float = 0.45
+    input_std: float = 0.225
     tensorboard: bool = True  # event files in RUN_DIR/tensorboard beside log.csv (needs the tensorboard package)
 
     def __post_init__(self) -> None:
@@ -77,6 +82,8 @@ class TrainConfig:
             raise ConfigError(f"train: height and width must be multiples of 32, got {self.height}x{self.width}")
         if self.batch < 1 or self.lr <= 0 or not self.sources or 0 in self.sources:
             raise ConfigError("train: batch >= 1, lr > 0 and non-zero source offsets are required")
+        if not self.input_std > 0:
+            raise ConfigError(f"train: input_std must be positive, got {self.input_std}")
         if self.depth_encoder not in ("resnet50", "resnet18"):
             raise ConfigError(f"train: depth_encoder must be resnet50 or resnet18, got {self.depth_encoder!r}")
 
@@ -112,10 +119,13 @@ def resolve_config(preset: str, overrides: dict[str, Any] | None = None) -> Trai
 # ---------------------------------------------------------------- data
 class Triplets:
     """Training samples of one sequence: a target frame and its source frames (``cfg.sources`` offsets),
-    all usable (not frozen, duplicate or blank; no gap between them), enhanced 8-bit thermal scaled to
-    [0, 1], resized to ``height x width`` with the intrinsics scaled alike (``K``) and, with
-    ``cfg.undistort``, undistorted to that pinhole camera (bilinear remap after the area resize).
-    :meth:`depth_to_sensor` brings a depth map of the network's input back onto the sensor's pixels."""
+    all usable (not frozen, duplicate or blank; no gap between them).
+
+    :meth:`frame`: enhanced 8-bit thermal scaled to [0, 1], resized to ``height x width`` with the
+    intrinsics scaled alike (``K``) and, with ``cfg.undistort``, undistorted to that pinhole camera
+    (bilinear remap after the area resize); :meth:`image`: the same normalised by ``cfg.input_mean`` and
+    ``cfg.input_std``, what PoseNet and DepthNet take. :meth:`depth_to_sensor` brings a depth map of the
+    network's input back onto the sensor's pixels."""
 
     def __init__(self, seq: Sequence, cfg: TrainConfig) -> None:
         self.seq, self.cfg = seq, cfg
@@ -136,6 +146,11 @@ class Triplets:
         return len(self.targets)
 
     def image(self, i: int) -> np.ndarray:
+        """Frame ``i`` as PoseNet and DepthNet take it, ``(1, height, width)`` float32, normalised."""
+        return ((self.frame(i) - self.cfg.input_mean) / self.cfg.input_std).astype(np.float32)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame ``i`` in [0, 1], ``(1, height, width)`` float32 (LoopNet's input)."""
         img = self.seq.thermal_enhanced(i)
         img = cv2.resize(img, (self.cfg.width, self.cfg.height), interpolation=cv2.INTER_AREA)
         if self._undistort is not None:

@@ -108,14 +108,14 @@ def train_loopnet(dataset: str | Path, preset: str, out: str | Path, *, max_step
                 data, idx, pos_pairs, positions = seqs[int(rng.integers(len(seqs)))]
                 if k % 2 == 0:  # positive: a revisit, the second view with a brightness / contrast change
                     i, j = pos_pairs[int(rng.integers(len(pos_pairs)))]
-                    a, b = data.image(int(idx[i])), data.image(int(idx[j]))
+                    a, b = data.frame(int(idx[i])), data.frame(int(idx[j]))
                     b = np.clip(b * rng.uniform(0.7, 1.3) + rng.uniform(-0.15, 0.15), 0, 1).astype(np.float32)
                     y.append(0)
                 else:  # negative: a distant place, with a patch of the first pasted in
                     i = int(rng.integers(len(idx)))
                     far = np.flatnonzero(np.linalg.norm(positions[:, :2] - positions[i, :2], axis=1) > cfg.neg_radius_m)
                     j = int(far[rng.integers(len(far))]) if len(far) else (i + len(idx) // 2) % len(idx)
-                    a, b = data.image(int(idx[i])), data.image(int(idx[j])).copy()
+                    a, b = data.frame(int(idx[i])), data.frame(int(idx[j])).copy()
                     ph, pw = cfg.height // 4, cfg.width // 4
                     y0, x0 = int(rng.integers(0, cfg.height - ph)), int(rng.integers(0, cfg.width - pw))
                     b[:, y0:y0 + ph, x0:x0 + pw] = a[:, y0:y0 + ph, x0:x0 + pw]
