@@ -21,8 +21,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 ## demo: synthesise a 30 s drive (ROS1 bag, calib, truth), ingest it, make depth and loop ground truth, verify;
-## train DarkSLAM's cpu-small presets on it (minutes), run the SLAM system, score it, and print its row
-## beside the paper's reported rows
+## train DarkSLAM's cpu-small presets on it (DarkSLAM's first 300 steps: minutes), run the SLAM system,
+## score it, and print its row beside the paper's reported rows
 demo: $(STAMP)
 	$(BIN)/thermalbench synth $(DEMO)/drive --format ros1 --duration 30 --seed 0 --overwrite
 	rm -rf $(DEMO)/dataset
@@ -31,7 +31,8 @@ demo: $(STAMP)
 	$(BIN)/thermalbench loops $(DEMO)/dataset/synth_day_01
 	$(BIN)/thermalbench verify $(DEMO)/dataset
 	rm -rf $(DEMO)/darkslam $(DEMO)/loopnet $(DEMO)/submission $(DEMO)/results.db
-	$(BIN)/thermalbench train darkslam --dataset $(DEMO)/dataset --preset cpu-small --out $(DEMO)/darkslam
+	$(BIN)/thermalbench train darkslam --dataset $(DEMO)/dataset --preset cpu-small --out $(DEMO)/darkslam \
+		--max-steps 300
 	$(BIN)/thermalbench train loopnet --dataset $(DEMO)/dataset --preset cpu-small --out $(DEMO)/loopnet
 	$(BIN)/thermalbench run darkslam --dataset $(DEMO)/dataset --sequence synth_day_01 \
 		--weights $(DEMO)/darkslam/checkpoint.pt --loop-weights $(DEMO)/loopnet/loopnet.pt --depth-every 10 \

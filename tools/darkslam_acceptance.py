@@ -1,12 +1,12 @@
-"""DarkSLAM's acceptance run: train the cpu-small presets on one synthetic drive, calibrate the loop
-threshold on a second, run the SLAM system on test drives (one per ``--test-seeds`` seed) that revisit
-their own streets, with and without loop closure, beside the constant-velocity floor, and score all three
-with the harness (ATE after Sim(3) alignment).
+"""DarkSLAM's acceptance run: train the cpu-small presets on synthetic training drives (one sequence per
+``--train-seeds`` seed), calibrate the loop threshold on another drive, run the SLAM system on test drives
+(one per ``--test-seeds`` seed) that revisit their own streets, with and without loop closure, beside the
+constant-velocity floor, and score all three with the harness (ATE after Sim(3) alignment).
 
-Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 300] [--loop-steps 200]
-[--test-seeds 3 4]``
-(about 10 minutes on 2 CPU cores with the defaults; steps beyond the presets' own lengths keep every other
-setting of the preset). Parts already in ``WORK`` (drives, ``run/checkpoint.pt``, ``loop/loopnet.pt``,
+Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 1000] [--loop-steps 200]
+[--train-seeds 11 13 14 15] [--test-seeds 3 4]``
+(about 15-20 minutes on 2 CPU cores with the defaults; steps beyond the presets' own lengths keep every
+other setting of the preset). Parts already in ``WORK`` (drives, ``run/checkpoint.pt``, ``loop/loopnet.pt``,
 submissions) are reused. Prints one line per run and writes ``WORK/acceptance.json`` (the figures, the
 threshold, the arguments and the code versions).
 """
@@ -36,11 +36,13 @@ from thermalbench.ingest import IngestConfig, ingest
 from thermalbench.synth import SynthConfig, synthesize
 
 
-def drive(work: Path, name: str, seed: int, duration: float) -> Path:
-    ds = work / f"{name}_ds"
-    if not (ds / "dataset.json").exists():
+def drive(work: Path, name: str, seed: int, duration: float, ds: Path | None = None, sequence: str = "s") -> Path:
+    """The synthetic drive of ``seed`` as sequence ``sequence`` of the dataset ``ds`` (default
+    ``WORK/<name>_ds``), made unless there already."""
+    ds = ds or work / f"{name}_ds"
+    if not (ds / sequence / "manifest.json").exists():
         synthesize(work / f"{name}_src", SynthConfig(duration_s=duration, width=128, height=96, seed=seed), overwrite=True)
-        ingest([work / f"{name}_src" / "recording.bag"], work / f"{name}_src" / "calib.yaml", ds, "s",
+        ingest([work / f"{name}_src" / "recording.bag"], work / f"{name}_src" / "calib.yaml", ds, sequence,
                IngestConfig(write_rgb=False))
     return ds
 
@@ -49,20 +51,22 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("work", type=Path)
     ap.add_argument("--duration", type=float, default=40.0)
-    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--loop-steps", type=int, default=200)
-    ap.add_argument("--train-seed", type=int, default=11)
+    ap.add_argument("--train-seeds", type=int, nargs="+", default=[11, 13, 14, 15],
+                    help="one training drive per seed, each a sequence of WORK/train_ds (the first named s)")
     ap.add_argument("--test-seeds", type=int, nargs="+", default=[3, 4], help="one test drive per seed")
     ap.add_argument("--calib-seed", type=int, default=12)
     a = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     a.work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    train_ds = drive(a.work, "train", a.train_seed, a.duration)
+    for k, seed in enumerate(a.train_seeds):
+        train_ds = drive(a.work, f"train{seed}", seed, a.duration, a.work / "train_ds", "s" if k == 0 else f"s{seed}")
     calib_ds = drive(a.work, "calib", a.calib_seed, a.duration)
     run = a.work / "run"
     if not (run / "checkpoint.pt").exists():
-        # the cpu-small preset, run for --steps steps (its own length is 300)
+        # the cpu-small preset, run for --steps steps (its own length is 1000)
         print(train_darkslam(train_ds, "cpu-small", run, overrides={"epochs": -(-a.steps // 100)},
                              max_steps=a.steps).summary(), flush=True)
     loop = a.work / "loop"

@@ -3,8 +3,8 @@ next-frame pair (``i``, ``i + 1``) of a sequence, the network's ``T_{i+1,i}`` be
 
 Usage: ``python tools/posenet_motion.py CHECKPOINT DATASET [--sequence s]``. Prints the mean 6-vector
 ``[tx, ty, tz, rx, ry, rz]`` (network depth units, radians), the share of pairs moving forward (tz < 0),
-and the yaw: the correlation of the network's ``ry`` with the true yaw and both standard deviations (the
-true one in radians per frame), and the correlation of the lateral translation ``tx`` with the true yaw
+and the yaw: the correlation of the network's ``ry`` with the true yaw, both means and both standard
+deviations (the true ones in radians per frame), and the correlation of the lateral translation ``tx`` with the true yaw
 (the truth's own is printed beside it: the camera sits ahead of the rear axle, so turning moves it sideways).
 """
 
@@ -43,7 +43,8 @@ def main() -> None:
     p, t = np.array(pred), np.array(true)
     mean = [round(float(x), 4) for x in p.mean(0)]
     print(f"{len(p)} pairs; mean {mean}; forward (tz < 0) {100 * (p[:, 2] < 0).mean():.0f} %")
-    print(f"yaw: correlation {np.corrcoef(p[:, 4], t[:, 0])[0, 1]:+.3f}, std {p[:, 4].std():.4f} (truth {t[:, 0].std():.4f})")
+    print(f"yaw: correlation {np.corrcoef(p[:, 4], t[:, 0])[0, 1]:+.3f}, mean {p[:, 4].mean():+.4f} (truth "
+          f"{t[:, 0].mean():+.4f}), std {p[:, 4].std():.4f} (truth {t[:, 0].std():.4f})")
     print(f"lateral: tx vs true yaw {np.corrcoef(p[:, 0], t[:, 0])[0, 1]:+.3f} (truth {np.corrcoef(t[:, 1], t[:, 0])[0, 1]:+.3f})")
 
 

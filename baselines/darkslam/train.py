@@ -39,18 +39,20 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    # defaults = the cpu-small preset: 300 steps in about 5-7 minutes on 2 cores (measured 0.9-1.5 s/step)
+    # defaults = the cpu-small preset: 1000 steps in about 6-8 minutes on 2 idle cores (0.35-0.5 s/step)
     name: str = "cpu-small"
     height: int = 64
     width: int = 96
-    batch: int = 2
-    lr: float = 5e-4
+    batch: int = 4
+    lr: float = 2e-4
     steps_per_epoch: int = 100
-    epochs: int = 3
+    epochs: int = 10
     sources: tuple[int, ...] = (1,)  # frame offsets of the source views
     eca: bool = True
     ska: bool = True
-    rot_scale: float = 0.01  # PoseNet's rotation output scale (SC-SfMLearner: 0.01, as its translation's)
+    # PoseNet's rotation output scale (SC-SfMLearner, and the paper preset: 0.01, as its translation's; with
+    # 0.01 a few thousand CPU steps leave the yaw 100x too small, see docs/darkslam.md)
+    rot_scale: float = 0.1
     depth_encoder: str = "resnet18"
     dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
     w_geo: float = 0.5
@@ -95,7 +97,7 @@ class TrainConfig:
 PRESETS = {
     # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
     "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
-                         sources=(-1, 1), depth_encoder="resnet50", val_every=1000, val_frames=50,
+                         sources=(-1, 1), depth_encoder="resnet50", rot_scale=0.01, val_every=1000, val_frames=50,
                          checkpoint_every=1000),
     # minutes on 2 CPU cores
     "cpu-small": TrainConfig(auto_mask_after=1000),  # no moving objects in the synthetic drives
