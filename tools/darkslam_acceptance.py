@@ -3,9 +3,9 @@
 (one per ``--test-seeds`` seed) that revisit their own streets, with and without loop closure, beside the
 constant-velocity floor, and score all three with the harness (ATE after Sim(3) alignment).
 
-Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 1000] [--loop-steps 200]
+Usage: ``python tools/darkslam_acceptance.py WORK [--duration 40] [--steps 1500] [--loop-steps 400]
 [--train-seeds 11 13 14 15] [--test-seeds 3 4]``
-(about 15-20 minutes on 2 CPU cores with the defaults; steps beyond the presets' own lengths keep every
+(about 20 minutes on 2 CPU cores with the defaults; steps beyond the presets' own lengths keep every
 other setting of the preset). Parts already in ``WORK`` (drives, ``run/checkpoint.pt``, ``loop/loopnet.pt``,
 submissions) are reused. Prints one line per run and writes ``WORK/acceptance.json`` (the figures, the
 threshold, the arguments and the code versions).
@@ -51,8 +51,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("work", type=Path)
     ap.add_argument("--duration", type=float, default=40.0)
-    ap.add_argument("--steps", type=int, default=1000)
-    ap.add_argument("--loop-steps", type=int, default=200)
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--loop-steps", type=int, default=400)
     ap.add_argument("--train-seeds", type=int, nargs="+", default=[11, 13, 14, 15],
                     help="one training drive per seed, each a sequence of WORK/train_ds (the first named s)")
     ap.add_argument("--test-seeds", type=int, nargs="+", default=[3, 4], help="one test drive per seed")
@@ -66,7 +66,7 @@ def main() -> None:
     calib_ds = drive(a.work, "calib", a.calib_seed, a.duration)
     run = a.work / "run"
     if not (run / "checkpoint.pt").exists():
-        # the cpu-small preset, run for --steps steps (its own length is 1000)
+        # the cpu-small preset, run for --steps steps (its own length is 1500)
         print(train_darkslam(train_ds, "cpu-small", run, overrides={"epochs": -(-a.steps // 100)},
                              max_steps=a.steps).summary(), flush=True)
     loop = a.work / "loop"

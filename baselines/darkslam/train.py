@@ -39,14 +39,14 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    # defaults = the cpu-small preset: 1000 steps in about 6-8 minutes on 2 idle cores (0.35-0.5 s/step)
+    # defaults = the cpu-small preset: 1500 steps in about 10 minutes on 2 idle cores (0.35-0.5 s/step)
     name: str = "cpu-small"
     height: int = 64
     width: int = 96
     batch: int = 4
     lr: float = 2e-4
     steps_per_epoch: int = 100
-    epochs: int = 10
+    epochs: int = 15
     sources: tuple[int, ...] = (1,)  # frame offsets of the source views
     eca: bool = True
     ska: bool = True

@@ -41,10 +41,12 @@ class LoopTrainConfig:
     width: int = 96
     batch: int = 8
     lr: float = 1e-4
-    steps: int = 200
+    steps: int = 400
     margin: float = 1.0
     pos_radius_m: float = 5.0
-    neg_radius_m: float = 30.0
+    # nearer than the harness's loop radius (10 m) plus a margin: places 10-30 m apart count as false loops
+    # (with 30 m LoopNet scored a 28 m pair of every test drive above its true revisits)
+    neg_radius_m: float = 15.0
     min_separation_frames: int = 150
     seed: int = 0
 
