@@ -51,7 +51,8 @@ class TrainConfig:
     eca: bool = True
     ska: bool = True
     # PoseNet's rotation output scale (SC-SfMLearner, and the paper preset: 0.01, as its translation's; with
-    # 0.01 a few thousand CPU steps leave the yaw 100x too small, see docs/darkslam.md)
+    # 0.01 the yaw stayed 100x too small here: std 0.0001-0.0002 rad at steps 300-800 against the truth's
+    # 0.0245; see docs/darkslam.md)
     rot_scale: float = 0.1
     depth_encoder: str = "resnet18"
     dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
