@@ -113,21 +113,24 @@ def test_distortion_inverts_and_rays_project_to_pixel_centres():
     assert np.isnan(uv).all()
 
 
-def _ray_image(cam, rays=None):
+def _ray_image(cam):
     """An image that is a smooth function of the viewing ray, seen by ``cam`` (H, W) float32."""
-    r = cam.pixel_rays() if rays is None else rays
+    r = cam.pixel_rays()
     return (np.sin(6 * r[..., 0]) * np.cos(5 * r[..., 1]) + 2).astype(np.float32)
 
 
 def test_undistort_map_gives_the_pinhole_image_and_to_pinhole_map_brings_it_back():
     import cv2
 
-    # each map entry is where the same ray lands: exact at integer pixels
+    # the map sampled where a sensor pixel's ray (found by the iterative undistort) meets the pinhole image
+    # gives that sensor pixel back
     mx, my = CAM.undistort_map()
-    rays = CAM.pinhole.pixel_rays()
-    uv, _ = CAM.project(rays.reshape(-1, 3))
-    np.testing.assert_allclose(mx.reshape(-1), uv[:, 0], atol=1e-3)
-    np.testing.assert_allclose(my.reshape(-1), uv[:, 1], atol=1e-3)
+    rays = CAM.pixel_rays()[100:380:40, 100:540:40].reshape(-1, 3)
+    pu, pv = CAM.fx * rays[:, 0] + CAM.cx, CAM.fy * rays[:, 1] + CAM.cy
+    v, u = np.mgrid[100:380:40, 100:540:40]
+    got = np.stack([cv2.remap(m, pu.astype(np.float32)[None], pv.astype(np.float32)[None], cv2.INTER_LINEAR)[0]
+                    for m in (mx, my)], -1)
+    np.testing.assert_allclose(got, np.stack([u.ravel(), v.ravel()], -1), atol=0.01)
     # an image of the world, undistorted, is what a pinhole camera sees (inside the frame, by bilinear remap)
     seen = _ray_image(CAM)
     undist = cv2.remap(seen, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

@@ -124,9 +124,9 @@ class CameraModel:
     def undistort_map(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """``cv2.remap`` maps ``(H, W)`` that turn this camera's images into :attr:`pinhole` images:
         for each pinhole pixel, the (distorted) pixel of this camera on the same ray."""
-        u, v = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
-        xd = self.distort(np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy], -1))
-        return ((self.fx * xd[..., 0] + self.cx).astype(np.float32), (self.fy * xd[..., 1] + self.cy).astype(np.float32))
+        uv, _ = self.project(self.pinhole.pixel_rays().reshape(-1, 3))
+        uv = uv.reshape(self.height, self.width, 2).astype(np.float32)
+        return uv[..., 0], uv[..., 1]
 
     def to_pinhole_map(self, pinhole: CameraModel) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """``cv2.remap`` maps ``(H, W)`` (this camera's size) that bring images of the undistorted camera
@@ -138,9 +138,9 @@ class CameraModel:
         """
         if pinhole.distortion_model != "none":
             raise CalibError("to_pinhole_map: the target camera must have no distortion")
-        rays = self.pixel_rays()
-        return ((pinhole.fx * rays[..., 0] + pinhole.cx).astype(np.float32),
-                (pinhole.fy * rays[..., 1] + pinhole.cy).astype(np.float32))
+        uv, _ = pinhole.project(self.pixel_rays().reshape(-1, 3))
+        uv = uv.reshape(self.height, self.width, 2).astype(np.float32)
+        return uv[..., 0], uv[..., 1]
 
     def to_dict(self) -> dict[str, object]:
         """Serialisable form used in ``calib.yaml``."""

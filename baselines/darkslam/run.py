@@ -161,7 +161,8 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
     with torch.no_grad():
         prev = None
         for i in range(len(seq)):
-            cur = tensor(i)
+            raw = frames.frame(i)  # read and resampled once: LoopNet takes it as is, the others normalised
+            cur = torch.from_numpy(frames.normalise(raw))[None].to(device)
             if prev is not None:
                 poses[i] = poses[i - 1] @ relative(prev, cur)
             if depth_every and i % depth_every == 0 or (map_path and i % search.keyframe_every == 0):
@@ -171,7 +172,7 @@ def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: s
                 if map_path and i % search.keyframe_every == 0:
                     keyframe_depth.append((i, d))
             if loop_net is not None and i % search.keyframe_every == 0:
-                det = detector.add(i, loop_net(torch.from_numpy(frames.frame(i))[None].to(device))[0].cpu().numpy())
+                det = detector.add(i, loop_net(torch.from_numpy(raw)[None].to(device))[0].cpu().numpy())
                 if det is not None:
                     T = relative(tensor(det.match), cur)  # T_match_query
                     loops.append((det.match, det.query, T))

@@ -70,8 +70,8 @@ class TrainConfig:
     auto_mask_after: int = 0
     flip: bool = True  # mirror half the samples left-right (K's cx mirrored too): left and right turns alike
     # remove the lens distortion (calib.yaml) from the resized frames, so the pinhole warp of training holds
-    # (the synthetic rig's k1 = -0.16 bends rays by ~2 px at 96 px width; measured with tools/posenet_motion.py
-    # at step 500: yaw correlation with ground truth 0.95 undistorted, 0.85 distorted)
+    # (the synthetic rig's k1 = -0.16 bends rays by ~2 px at 96 px width; measured 2026-12-14 with the former
+    # preset, batch 2, at step 500: yaw correlation with ground truth 0.95 undistorted, 0.85 distorted)
     undistort: bool = True
     # the networks see, and the losses compare, (frame - input_mean) / input_std, frames in [0, 1]
     # (SC-SfMLearner's normalisation; measured on the acceptance drives at 300 steps: predicted depth spans
@@ -150,7 +150,11 @@ class Triplets:
 
     def image(self, i: int) -> np.ndarray:
         """Frame ``i`` as PoseNet and DepthNet take it, ``(1, height, width)`` float32, normalised."""
-        return ((self.frame(i) - self.cfg.input_mean) / self.cfg.input_std).astype(np.float32)
+        return self.normalise(self.frame(i))
+
+    def normalise(self, frame: np.ndarray) -> np.ndarray:
+        """A :meth:`frame` as the networks take it: ``(frame - input_mean) / input_std``, float32."""
+        return ((frame - self.cfg.input_mean) / self.cfg.input_std).astype(np.float32)
 
     def frame(self, i: int) -> np.ndarray:
         """Frame ``i`` in [0, 1], ``(1, height, width)`` float32 (LoopNet's input)."""
