@@ -35,7 +35,7 @@ demo: $(STAMP)
 		--max-steps 300
 	$(BIN)/thermalbench train loopnet --dataset $(DEMO)/dataset --preset cpu-small --out $(DEMO)/loopnet
 	$(BIN)/thermalbench run darkslam --dataset $(DEMO)/dataset --sequence synth_day_01 \
-		--weights $(DEMO)/darkslam/checkpoint.pt --loop-weights $(DEMO)/loopnet/loopnet.pt --depth-every 10 \
+		--weights $(DEMO)/darkslam --set loop_weights=$(DEMO)/loopnet --set depth_every=10 \
 		--out $(DEMO)/submission
 	$(BIN)/thermalbench score $(DEMO)/submission --dataset $(DEMO)/dataset --db $(DEMO)/results.db
 	$(BIN)/thermalbench leaderboard --db $(DEMO)/results.db --reported leaderboard/reported --format md \

@@ -1,50 +1,55 @@
 """Floors: trajectories that use no sensor data, so a method's error can be read against "knowing nothing".
 
-``constant_velocity``: the camera goes straight ahead (its +z axis) at a constant speed, one metre per frame,
-without turning. The speed does not matter once the harness aligns with Sim(3) (monocular protocol); what
-is left is how far the drive is from a straight line. ``thermalbench run constant-velocity --dataset D
---sequence S --out SUBMISSION`` writes it as a trajectory-only submission for the same harness.
+:class:`ConstantVelocity`: the camera goes straight ahead (its +z axis) at a constant speed, ``step_m``
+metres per frame, without turning. The speed does not matter once the harness aligns with Sim(3)
+(monocular protocol); what is left is how far the drive is from a straight line.
+``thermalbench run constant-velocity --dataset D --sequence S --out SUBMISSION`` writes it as a
+trajectory-only submission for the same harness.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import yaml
 
-from baselines.runs import open_run
-from thermalbench import __version__
-from thermalbench.fileio import atomic_write_text
-from thermalbench.geometry import write_tum
-
-
-@dataclass
-class FloorResult:
-    submission: Path
-    frames: int
-
-    def summary(self) -> str:
-        return f"wrote {self.submission}: {self.frames} poses (constant velocity, straight ahead)"
+from baselines.method import Method, Preset
+from thermalbench.dataset import Sequence
+from thermalbench.errors import ConfigError
+from thermalbench.harness.writer import SequenceWriter
 
 
-def constant_velocity(dataset: str | Path, sequence: str, out: str | Path) -> FloorResult:
-    """Write the constant-velocity trajectory of ``dataset/sequence`` as a submission folder ``out``.
+@dataclass(frozen=True)
+class FloorConfig:
+    step_m: float = 1.0  # metres per frame along the camera's +z axis
 
-    Raises:
-        DatasetError: unknown sequence, an existing non-empty ``out``.
-    """
-    seq, out = open_run(dataset, sequence, out)
-    poses = np.broadcast_to(np.eye(4), (len(seq), 4, 4)).copy()
-    poses[:, 2, 3] = np.arange(len(seq), dtype=np.float64)
-    (out / "trajectories").mkdir(parents=True, exist_ok=True)
-    write_tum(out / "trajectories" / f"{sequence}.tum", seq.stamps_ns, poses)
-    meta = {"method": "constant-velocity floor", "version": __version__, "authors": ["thermalbench"],
-            "inputs": {"thermal": False, "rgb": False, "lidar": False, "gnss": False, "external_data": False},
-            "description": "straight ahead at one metre per frame; uses no sensor data"}
-    atomic_write_text(out / "meta.yaml", yaml.safe_dump(meta, sort_keys=True))
-    return FloorResult(out, len(seq))
+    def __post_init__(self) -> None:
+        if not self.step_m > 0:
+            raise ConfigError(f"step_m must be positive, got {self.step_m}")
 
 
-__all__ = ["FloorResult", "constant_velocity"]
+def constant_velocity_poses(frames: int, step_m: float = 1.0) -> np.ndarray:
+    """``T_world_cam (frames, 4, 4)``: identity rotations, ``step_m`` metres along +z per frame."""
+    poses = np.broadcast_to(np.eye(4), (frames, 4, 4)).copy()
+    poses[:, 2, 3] = step_m * np.arange(frames, dtype=np.float64)
+    return poses
+
+
+class ConstantVelocity(Method):
+    name = "constant-velocity"
+    display_name = "constant-velocity floor"
+    summary = "straight ahead at one metre per frame; uses no sensor data"
+    inputs = frozenset()
+    tasks = frozenset({"trajectory"})
+    Config = FloorConfig
+    presets = {"default": Preset(FloorConfig(), None, "the floor every method should beat")}
+    measures_efficiency = False  # it reads nothing: its speed says nothing
+
+    def run(self, sequence: Sequence, writer: SequenceWriter) -> None:
+        writer.trajectory(sequence.stamps_ns, constant_velocity_poses(len(sequence), self.config.step_m))
+
+    def describe(self) -> str:
+        return f"straight ahead at {self.config.step_m:g} m per frame; uses no sensor data"
+
+
+__all__ = ["ConstantVelocity", "FloorConfig", "constant_velocity_poses"]

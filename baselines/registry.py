@@ -1,25 +1,69 @@
-"""The one list of methods the CLI can train and run: name -> ``module:function`` (imported on use, so
-listing them needs no torch). ``tests/test_registry.py`` walks it."""
+"""The one list of methods: name -> ``module:Class`` of a :class:`~baselines.method.Method` (imported on
+use; the method modules import torch only when they train or run, so listing needs none).
+``tests/test_registry.py`` instantiates every one with its default config.
+
+Another package (or a test) adds a method with :func:`register`.
+"""
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
-from typing import Any
 
-TRAIN: dict[str, str] = {
-    "darkslam": "baselines.darkslam.train:train_darkslam",  # PoseNet + DepthNet, self-supervised
-    "loopnet": "baselines.darkslam.train_loopnet:train_loopnet",  # DarkSLAM's loop-closure embedding
+from baselines.method import Method, check_declaration
+from thermalbench.errors import ConfigError
+
+METHODS: dict[str, str] = {
+    "darkslam": "baselines.darkslam.method:DarkSLAM",  # PoseNet + DepthNet odometry, LoopNet loop closure, depth
+    "loopnet": "baselines.darkslam.method:LoopNetMethod",  # DarkSLAM's loop detector on its own
+    "constant-velocity": "baselines.floors:ConstantVelocity",  # the floor: no sensor data
 }
-RUN: dict[str, str] = {
-    "darkslam": "baselines.darkslam.run:run_darkslam",  # needs --weights (and --loop-weights for loop closure)
-    "constant-velocity": "baselines.floors:constant_velocity",  # the floor: no sensor data
-}
+_ADDED: dict[str, type[Method]] = {}
 
 
-def resolve(table: dict[str, str], name: str) -> Callable[..., Any]:
-    """The function registered under ``name``; KeyError names the registered ones."""
-    if name not in table:
-        raise KeyError(f"{name!r}; registered: {', '.join(table)}")
-    module, func = table[name].split(":")
-    return getattr(importlib.import_module(module), func)  # type: ignore[no-any-return]
+def names() -> list[str]:
+    """Every registered method's name, in registration order."""
+    return [*METHODS, *(n for n in _ADDED if n not in METHODS)]
+
+
+def get(name: str) -> type[Method]:
+    """The method class registered as ``name``, its declarations checked.
+
+    Raises:
+        ConfigError: an unknown name (the registered ones are listed), a class that does not declare
+            what a method must, or a module that cannot be imported.
+    """
+    if name in _ADDED:
+        cls = _ADDED[name]
+    elif name in METHODS:
+        module, attr = METHODS[name].split(":")
+        try:
+            cls = getattr(importlib.import_module(module), attr)
+        except ImportError as exc:
+            raise ConfigError(f"method {name} cannot be imported: {exc} (pip install -e '.[learn]'?)") from exc
+    else:
+        raise ConfigError(f"unknown method {name!r}; methods: {', '.join(names())}")
+    check_declaration(cls)
+    if cls.name != name:
+        raise ConfigError(f"method {name!r} is registered as a class named {cls.name!r}")
+    return cls
+
+
+def register(cls: type[Method]) -> type[Method]:
+    """Add a method class under its ``name`` (usable as a decorator).
+
+    Raises:
+        ConfigError: the class does not declare what a method must, or the name is taken.
+    """
+    check_declaration(cls)
+    if cls.name in METHODS or (cls.name in _ADDED and _ADDED[cls.name] is not cls):
+        raise ConfigError(f"method name {cls.name!r} is taken")
+    _ADDED[cls.name] = cls
+    return cls
+
+
+def unregister(name: str) -> None:
+    """Remove a method added with :func:`register` (the built-in ones stay)."""
+    _ADDED.pop(name, None)
+
+
+__all__ = ["METHODS", "get", "names", "register", "unregister"]

@@ -39,3 +39,15 @@ def warp_drive(tmp_path_factory: pytest.TempPathFactory):
     d = tmp_path_factory.mktemp("synth_warp")
     return synthesize(d, SynthConfig(format="ros1", duration_s=2.5, width=320, height=240, seed=5,
                                      thermal_drop_prob=0.0, duplicate_prob=0.0, truth_depth_every=5))
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """A dataset of one 3 s synthetic sequence ``s`` (no RGB, no depth ground truth): (root, sequence)."""
+    from thermalbench.ingest import IngestConfig, ingest
+
+    src = tmp_path_factory.mktemp("tiny_src")
+    synthesize(src, SynthConfig(duration_s=3.0, width=96, height=64, seed=2))
+    root = tmp_path_factory.mktemp("tiny_ds")
+    ingest([src / "recording.bag"], src / "calib.yaml", root, "s", IngestConfig(write_rgb=False, depth_gt=False))
+    return root, "s"

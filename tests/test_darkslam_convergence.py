@@ -29,8 +29,9 @@ def test_cpu_small_lowers_the_photometric_loss_and_learns_forward_motion(tmp_pat
     src = tmp_path / "src"
     synthesize(src, SynthConfig(duration_s=10.0, width=128, height=96, seed=5))
     ingest([src / "recording.bag"], src / "calib.yaml", tmp_path / "ds", "s", IngestConfig(write_rgb=False))
-    res = train_darkslam(tmp_path / "ds", "cpu-small", tmp_path / "run",
-                         overrides={"val_every": 300, "checkpoint_every": 300, "tensorboard": False}, max_steps=300)
+    res = train_darkslam(tmp_path / "ds", resolve_config("cpu-small", {"val_every": 300, "checkpoint_every": 300,
+                                                                       "tensorboard": False}),
+                         tmp_path / "run", max_steps=300)
     assert res.steps == 300
     cfg = resolve_config("cpu-small")
     seq = Dataset(tmp_path / "ds").sequence("s")

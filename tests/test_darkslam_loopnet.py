@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,9 @@ torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed
 
 from scipy.spatial import cKDTree  # noqa: E402
 
+from baselines.darkslam.config import LOOP_PRESETS  # noqa: E402
 from baselines.darkslam.models import LoopNet  # noqa: E402
+from baselines.darkslam.run import load_loopnet  # noqa: E402
 from baselines.darkslam.train import TrainConfig, Triplets  # noqa: E402
 from baselines.darkslam.train_loopnet import train_loopnet  # noqa: E402
 from thermalbench.dataset import Dataset  # noqa: E402
@@ -44,12 +48,11 @@ def test_trained_loopnet_ranks_revisits_above_distant_places(tmp_path):
     images = Triplets(seq, TrainConfig(height=64, width=96, sources=(1,)))
     torch.manual_seed(0)
     untrained = _pair_auc(LoopNet(1), seq, images, idx, pos, neg)
-    r = train_loopnet(tmp_path / "ds", "cpu-small", tmp_path / "loop", max_steps=150,
-                      overrides={"height": 64, "width": 96, "batch": 8})
-    net = LoopNet(1)
-    net.load_state_dict(torch.load(tmp_path / "loop" / "loopnet.pt", weights_only=True))
+    cfg = dataclasses.replace(LOOP_PRESETS["cpu-small"], height=64, width=96, batch=8)
+    r = train_loopnet(tmp_path / "ds", cfg, tmp_path / "loop", max_steps=150)
+    net = load_loopnet(tmp_path / "loop" / "loopnet.pt", "cpu")[0]
     trained = _pair_auc(net, seq, images, idx, pos, neg)
     # measured 2026-12-13: AUC 0.849 untrained (revisits look alike in pixels too), 0.9987 after 150 steps;
     # contrastive loss 0.096 -> 0.011
-    assert r["last_loss"] < 0.5 * r["first_loss"]
+    assert r.last_loss < 0.5 * r.first_loss
     assert trained > 0.95 and trained > untrained

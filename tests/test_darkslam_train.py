@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,6 +29,12 @@ def tiny(tmp_path_factory):
     ds = tmp_path_factory.mktemp("train_ds")
     ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", IngestConfig(write_rgb=False))
     return ds
+
+
+def meta_frames(ds):
+    from thermalbench.dataset import Dataset
+
+    return len(Dataset(ds).sequence("s"))
 
 
 def test_train_writes_config_checkpoint_and_log_and_resumes(tiny, tmp_path, capsys):
@@ -60,7 +67,7 @@ def test_train_errors(tiny, tmp_path, capsys):
     capsys.readouterr()
     cases = [
         (["--out", str(run), "--config", str(cfg)], "holds a run already; pass --resume"),
-        (["--out", str(tmp_path / "b"), "--preset", "huge"], "unknown preset 'huge'; presets: paper, cpu-small"),
+        (["--out", str(tmp_path / "b"), "--preset", "huge"], "unknown preset 'huge'; presets: cpu-small, paper, paper-no-eca"),
     ]
     bad = tmp_path / "bad.yaml"
     bad.write_text("heigth: 64\n")
@@ -75,7 +82,11 @@ def test_train_errors(tiny, tmp_path, capsys):
         assert main(["train", "darkslam", "--dataset", str(tiny), "--max-steps", "1", *extra]) == 2
         assert msg in capsys.readouterr().err
     assert main(["train", "orbslam", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
-    assert "trainable: darkslam, loopnet" in capsys.readouterr().err
+    assert "unknown method 'orbslam'; methods: darkslam, loopnet, constant-velocity" in capsys.readouterr().err
+    assert main(["train", "constant-velocity", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
+    assert "constant-velocity is not trainable; trainable: darkslam, loopnet" in capsys.readouterr().err
+    assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(tmp_path / "e"), "--resume"]) == 2
+    assert "loopnet does not resume an interrupted training (--resume)" in capsys.readouterr().err
 
 
 def test_train_loopnet_writes_weights_that_run_darkslam_takes(tiny, tmp_path, capsys):
@@ -84,9 +95,10 @@ def test_train_loopnet_writes_weights_that_run_darkslam_takes(tiny, tmp_path, ca
     run = tmp_path / "loop"
     assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(run), "--config", str(cfg)]) == 0
     assert "trained LoopNet 3 steps" in capsys.readouterr().out
-    from baselines.darkslam.models import LoopNet
+    from baselines.darkslam.run import load_loopnet
 
-    LoopNet(1).load_state_dict(torch.load(run / "loopnet.pt", weights_only=True))  # loads: the keys match
+    _, spec = load_loopnet(run / "loopnet.pt", "cpu")  # loads: the keys match, and it says what it takes
+    assert (spec.width, spec.height, spec.mean, spec.std, spec.undistort) == (96, 64, 0.0, 1.0, True)
     rows = list(csv.DictReader(open(run / "log.csv")))
     assert len(rows) == 3 and all(math.isfinite(float(r["loss"])) for r in rows)
     assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(run), "--config", str(cfg)]) == 2
@@ -103,14 +115,18 @@ def test_run_writes_a_submission_that_validates_and_scores(tiny, tmp_path, capsy
     torch.manual_seed(0)
     torch.save(LoopNet(1).state_dict(), tmp_path / "loopnet.pt")
     sub = tmp_path / "sub"
-    assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run / "checkpoint.pt"),
-                 "--loop-weights", str(tmp_path / "loopnet.pt"), "--depth-every", "10", "--map", str(tmp_path / "map.ply"),
-                 "--out", str(sub)]) == 0
+    assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
+                 "--set", f"loop_weights={tmp_path / 'loopnet.pt'}", "--set", "depth_every=10",
+                 "--set", f"map={tmp_path / 'map'}", "--out", str(sub)]) == 0
     out = capsys.readouterr().out
-    assert "poses" in out and "frames/s" in out
+    assert "darkslam on s (" in out and "depth, loops, trajectory" in out and "frames/s" in out
     meta = yaml.safe_load((sub / "meta.yaml").read_text())
     assert meta["efficiency_measured"] and meta["fps"] > 0 and meta["memory_mb"] > 0
-    assert (tmp_path / "map.ply").read_text().startswith("ply")
+    assert (tmp_path / "map" / "s.ply").read_text().startswith("ply")
+    record = json.loads((sub / "run.json").read_text())  # what made it: the config, the weights' digests
+    assert record["method"] == "darkslam" and record["config"]["depth_every"] == 10
+    assert sorted(Path(p).name for p in record["weights_sha256"]) == ["checkpoint.pt", "loopnet.pt"]
+    assert record["sequences"]["s"]["frames"] == meta_frames(tiny)
     # the harness accepts and scores it: every task present
     assert main(["validate", str(sub), "--dataset", str(tiny)]) == 0
     assert main(["score", str(sub), "--dataset", str(tiny), "--json", str(tmp_path / "r.json")]) == 0
@@ -119,18 +135,22 @@ def test_run_writes_a_submission_that_validates_and_scores(tiny, tmp_path, capsy
     assert res["trajectory"]["s"]["completeness"] == 1.0 and res["efficiency"]["source"] == "measured"
     # odometry only, and the errors
     assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run / "checkpoint.pt"),
-                 "--no-loop-closure", "--depth-every", "0", "--out", str(tmp_path / "odo")]) == 0
+                 "--preset", "odometry", "--set", "depth_every=0", "--out", str(tmp_path / "odo")]) == 0
     assert not (tmp_path / "odo" / "loops").exists()
     capsys.readouterr()
-    for extra, msg in ((["--out", str(sub), "--no-loop-closure"], "exists and is not empty"),
+    for extra, msg in ((["--out", str(sub), "--preset", "odometry"], "exists and is not empty"),
                        (["--out", str(tmp_path / "x")], "loop closure needs LoopNet weights"),
-                       (["--out", str(tmp_path / "y"), "--no-loop-closure", "--sequence", "nope"], "no sequence 'nope'")):
+                       (["--out", str(tmp_path / "y"), "--preset", "odometry", "--sequence", "nope"], "no sequence 'nope'"),
+                       (["--out", str(tmp_path / "y"), "--set", "loop_closure=maybe"], "loop_closure must be true or false"),
+                       (["--out", str(tmp_path / "y"), "--set", "depth_every=-1"], "depth_every must be >= 0"),
+                       (["--out", str(tmp_path / "y"), "--set", "treshold=0.9"], "unknown keys treshold; its keys: weights")):
         args = ["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run / "checkpoint.pt"), *extra]
         assert main(args) == 2
         assert msg in capsys.readouterr().err
-    assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(cfg), "--no-loop-closure",
+    assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(cfg), "--preset", "odometry",
                  "--out", str(tmp_path / "z")]) == 2
     assert "not a readable DarkSLAM checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "z").exists() and not list(tmp_path.glob(".z.*"))  # nothing half-written
 
 
 def test_mixed_precision_and_two_process_ddp_on_cpu(tiny, tmp_path):
@@ -166,7 +186,7 @@ def test_run_rejects_other_architectures_short_sequences_and_logs_a_resize(tiny,
     wrong = tmp_path / "wrong.pt"  # LoopNet weights where PoseNet's belong
     torch.save(state | {"posenet": LoopNet(1).state_dict()}, wrong)
     capsys.readouterr()
-    args = ["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--no-loop-closure", "--depth-every", "0"]
+    args = ["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--preset", "odometry", "--set", "depth_every=0"]
     assert main([*args, "--weights", str(wrong), "--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err
     assert "(posenet): weights of another architecture than PoseNet" in err and "missing keys" in err
@@ -176,8 +196,19 @@ def test_run_rejects_other_architectures_short_sequences_and_logs_a_resize(tiny,
     torch.save(state, wrong)
     assert main([*args, "--weights", str(wrong), "--out", str(tmp_path / "b")]) == 2
     assert "unexpected keys 2: eca1.conv.weight, eca2.conv.weight" in capsys.readouterr().err
+    # a checkpoint of another method; LoopNet weights trained on other frames than DarkSLAM's
+    small_loop = ["--set", "steps=1", "--set", "batch=2", "--set", "height=32", "--set", "width=64"]
+    assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(tmp_path / "loop"), *small_loop]) == 0
+    capsys.readouterr()
+    assert main([*args, "--weights", str(tmp_path / "loop" / "loopnet.pt"), "--out", str(tmp_path / "b2")]) == 2
+    assert "loopnet.pt: a checkpoint of loopnet, not of darkslam" in capsys.readouterr().err
+    slam = ["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run)]
+    assert main([*slam, "--set", f"loop_weights={tmp_path / 'loop'}", "--out", str(tmp_path / "b3")]) == 2
+    assert ("LoopNet was trained on 64x32x1 [0, 1], undistorted frames; DarkSLAM's frames are 96x64x1 [0, 1]"
+            in capsys.readouterr().err)
+    assert torch.load(run / "checkpoint.pt", weights_only=False)["input_spec"]["width"] == 96  # it says what it takes
     assert main([*args, "--out", str(tmp_path / "c")]) == 2
-    assert "run darkslam needs --weights" in capsys.readouterr().err
+    assert "darkslam needs weights (--weights" in capsys.readouterr().err
     # weights trained on other frames: resized, with a logged note
     state = torch.load(run / "checkpoint.pt", weights_only=False)
     torch.save(state | {"frame_size": [640, 480]}, tmp_path / "big.pt")
@@ -188,7 +219,7 @@ def test_run_rejects_other_architectures_short_sequences_and_logs_a_resize(tiny,
     src = tmp_path / "short_src"
     synthesize(src, SynthConfig(duration_s=1.0, width=128, height=96, seed=5))
     ingest([src / "recording.bag"], src / "calib.yaml", tmp_path / "short", "s", IngestConfig(write_rgb=False))
-    assert main(["run", "darkslam", "--dataset", str(tmp_path / "short"), "--sequence", "s", "--no-loop-closure",
+    assert main(["run", "darkslam", "--dataset", str(tmp_path / "short"), "--sequence", "s", "--preset", "odometry",
                  "--weights", str(run / "checkpoint.pt"), "--out", str(tmp_path / "e")]) == 2
     assert "fewer than one keyframe interval (15 frames)" in capsys.readouterr().err
 
@@ -198,7 +229,8 @@ def test_constant_velocity_floor_is_a_straight_submission_the_harness_scores(tin
 
     sub = tmp_path / "cv"
     assert main(["run", "constant-velocity", "--dataset", str(tiny), "--sequence", "s", "--out", str(sub)]) == 0
-    assert "constant velocity" in capsys.readouterr().out
+    assert "constant-velocity on s (" in capsys.readouterr().out
+    assert "fps" not in yaml.safe_load((sub / "meta.yaml").read_text())  # a floor's speed means nothing
     traj = read_tum(sub / "trajectories" / "s.tum")
     assert abs(traj.poses[:, :3, :3] - torch.eye(3).numpy()).max() < 1e-9
     assert abs(traj.poses[1:, 2, 3] - traj.poses[:-1, 2, 3] - 1.0).max() < 1e-6

@@ -14,22 +14,22 @@ threshold, the arguments and the code versions).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from baselines.darkslam.models import LoopNet
-from baselines.darkslam.run import run_darkslam
-from baselines.darkslam.train import Triplets, resolve_config, train_darkslam
+from baselines.calibration import calibrate_loops
+from baselines.darkslam.config import LOOP_PRESETS, SlamConfig, resolve_config
+from baselines.darkslam.method import DarkSLAM, LoopNetConfig, LoopNetMethod
+from baselines.darkslam.train import train_darkslam
 from baselines.darkslam.train_loopnet import train_loopnet
-from baselines.floors import constant_velocity
-from baselines.slam.loopsearch import LoopSearchConfig, calibrate_threshold
+from baselines.floors import ConstantVelocity, FloorConfig
+from baselines.runner import run_method
 from thermalbench import __version__
-from thermalbench.dataset import Dataset
 from thermalbench.fileio import atomic_write_text
 from thermalbench.harness.score import score_submission
 from thermalbench.ingest import IngestConfig, ingest
@@ -67,29 +67,17 @@ def main() -> None:
     run = a.work / "run"
     if not (run / "checkpoint.pt").exists():
         # the cpu-small preset, run for --steps steps (its own length is 1500)
-        print(train_darkslam(train_ds, "cpu-small", run, overrides={"epochs": -(-a.steps // 100)},
-                             max_steps=a.steps).summary(), flush=True)
+        cfg = resolve_config("cpu-small", {"epochs": -(-a.steps // 100)})
+        print(train_darkslam(train_ds, cfg, run, max_steps=a.steps).summary(), flush=True)
     loop = a.work / "loop"
     if not (loop / "loopnet.pt").exists():
-        r = train_loopnet(train_ds, "cpu-small", loop, overrides={"steps": a.loop_steps})
-        print(f"LoopNet {r['steps']} steps, contrastive loss {r['first_loss']:.4f} -> {r['last_loss']:.4f}", flush=True)
+        r = train_loopnet(train_ds, dataclasses.replace(LOOP_PRESETS["cpu-small"], steps=a.loop_steps), loop)
+        print(r.summary(), flush=True)
     # the loop threshold, calibrated on a third drive (seen by no training: LoopNet's similarities on its own
     # training drive are higher than on new streets) and frozen for the test drive
-    net = LoopNet(1)
-    net.load_state_dict(torch.load(loop / "loopnet.pt", weights_only=True))
-    net.eval()
-    seq = Dataset(calib_ds).sequence("s")
-    frames = Triplets(seq, resolve_config("cpu-small"))
-    search = LoopSearchConfig()
-    keys = np.arange(0, len(seq), search.keyframe_every)
-    with torch.no_grad():
-        emb = np.concatenate([net(torch.from_numpy(np.stack([frames.frame(int(k)) for k in keys[s:s + 32]]))).numpy()
-                              for s in range(0, len(keys), 32)])
-    pos = np.full((len(seq), 3), np.nan)
-    valid = np.flatnonzero(seq.frames["pose_valid"])
-    pos[valid] = seq.poses().positions
-    threshold, found = calibrate_threshold([(keys, emb, pos)], search)
-    print(f"loop threshold {threshold:.4f} (calibrated on the calibration drive: {found} true loops, no false one)")
+    cal = calibrate_loops(LoopNetMethod(LoopNetConfig(weights=str(loop))), calib_ds, ["s"])
+    threshold = cal.threshold
+    print(cal.summary())
     out: dict[str, dict[str, dict[str, float]]] = {}
     for seed in a.test_seeds:
         test_ds = drive(a.work, f"test{seed}", seed, a.duration)
@@ -100,11 +88,11 @@ def main() -> None:
             sub = a.work / f"{folder}_{seed}"
             if not sub.exists():
                 if name.startswith("constant"):
-                    constant_velocity(test_ds, "s", sub)
+                    method: DarkSLAM | ConstantVelocity = ConstantVelocity(FloorConfig())
                 else:
-                    res = run_darkslam(test_ds, "s", run / "checkpoint.pt", sub, loop_weights=loop / "loopnet.pt",
-                                       loop_closure="loop closure" in name, threshold=threshold, depth_every=0)
-                    print(res.summary(), flush=True)
+                    method = DarkSLAM(SlamConfig(weights=str(run), loop_weights=str(loop), threshold=threshold,
+                                                 loop_closure="loop closure" in name, depth_every=0))
+                print(run_method(method, test_ds, sub, sequences=["s"]).summary(), flush=True)
             score = score_submission(sub, test_ds).result
             m = score["trajectory"]["s"]
             per[name] = {k: m[k] for k in ("ate_rmse_m", "rpe_trans_m_rmse", "t_rel_pct", "scale") if k in m}

@@ -1,4 +1,4 @@
-"""``thermalbench run darkslam``: the SLAM system on one dataset sequence, writing a submission.
+"""``thermalbench run darkslam``: the SLAM system on one dataset sequence, through a submission writer.
 
 1. PoseNet chains consecutive frames: ``T_world_i = T_world_{i-1} @ T_{i-1,i}``, with ``T_{i-1,i}`` the
    inverse of the network's ``T_{i,i-1}`` for the time-ordered pair (``i - 1``, ``i``), as in training.
@@ -11,52 +11,35 @@
    optimised once at the end.
 4. Optionally a dense map: TSDF fusion of the keyframes' predicted depth (the network's input grid and
    intrinsics) with the optimised poses (PLY).
-5. The submission: ``meta.yaml`` (measured frames/s and peak RSS), ``trajectories/<seq>.tum``,
-   ``depth/<seq>/*.npy``, ``loops/<seq>.csv``.
+5. What it writes (``baselines.runner`` makes the submission of it): ``trajectories/<seq>.tum``,
+   ``depth/<seq>/*.npy``, ``loops/<seq>.csv``; the map as ``<map>/<seq>.ply``.
 """
 
 from __future__ import annotations
 
 import logging
 import pickle
-import resource
-import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
+from baselines.darkslam.config import SlamConfig, resolve_config
 from baselines.darkslam.models import DepthNet, LoopNet, PoseNet
-from baselines.darkslam.train import Triplets, resolve_config
+from baselines.darkslam.train import Triplets
+from baselines.method import InputSpec, check_checkpoint
 from baselines.nn.warp import pose_vec_to_mat
-from baselines.runs import open_run
 from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig
 from baselines.slam.posegraph import PoseGraphConfig, optimize
-from thermalbench import __version__
+from thermalbench.dataset import Sequence
 from thermalbench.errors import ConfigError, DatasetError
-from thermalbench.fileio import atomic_write_text
-from thermalbench.geometry import invert, write_tum
+from thermalbench.geometry import invert
+from thermalbench.harness.writer import SequenceWriter
 
 log = logging.getLogger(__name__)
 _LOAD_ERRORS = (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError)
-
-
-@dataclass
-class RunResult:
-    submission: Path
-    frames: int
-    loops: int
-    fps: float
-    peak_rss_mb: float
-    map_points: int | None
-
-    def summary(self) -> str:
-        m = f", map {self.map_points} points" if self.map_points is not None else ""
-        return (f"wrote {self.submission}: {self.frames} poses, {self.loops} loop closures, {self.fps:.1f} frames/s, "
-                f"peak RSS {self.peak_rss_mb:.0f} MiB{m}")
 
 
 def load_networks(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, Any, tuple[int, int] | None]:
@@ -70,6 +53,7 @@ def load_networks(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, 
         state = torch.load(weights, map_location=device, weights_only=False)
     except _LOAD_ERRORS as exc:
         raise ConfigError(f"{weights}: not a readable DarkSLAM checkpoint: {exc}") from exc
+    check_checkpoint(state, "darkslam", str(weights))
     if not isinstance(state, dict) or "posenet" not in state or "depthnet" not in state:
         raise ConfigError(f"{weights}: not a DarkSLAM checkpoint (no posenet / depthnet weights)")
     # checkpoints from before these keys were trained on distorted frames in [0, 1]
@@ -105,103 +89,138 @@ def load_weights(net: torch.nn.Module, weights: object, what: str) -> None:
     net.load_state_dict(weights)
 
 
-def run_darkslam(dataset: str | Path, sequence: str, weights: str | Path, out: str | Path, *,
-                 loop_weights: str | Path | None = None, loop_closure: bool = True, threshold: float = 0.9,
-                 depth_every: int = 1, map_path: str | Path | None = None, device: str = "cpu") -> RunResult:
-    """Run DarkSLAM on ``dataset/sequence`` and write a submission folder ``out``.
+def checkpoint_file(path: str | Path, name: str) -> Path:
+    """``path`` itself, or ``path/name`` for a run folder.
 
     Raises:
-        ConfigError: unreadable weights, loop closure without LoopNet weights, bad options;
-            DatasetError: unknown sequence, an existing non-empty ``out``.
+        ConfigError: neither exists.
     """
-    if depth_every < 0:
-        raise ConfigError(f"depth_every must be >= 0 (0: no depth), got {depth_every}")
-    if loop_closure and loop_weights is None:
-        raise ConfigError("loop closure needs LoopNet weights (--loop-weights); or pass --no-loop-closure")
-    seq, out = open_run(dataset, sequence, out)
-    pose_net, depth_net, cfg, trained = load_networks(weights, device)
-    loop_net = None
-    if loop_closure:
-        loop_net = LoopNet(1).to(device)
-        try:
-            loop_state = torch.load(loop_weights, map_location=device, weights_only=True)
-        except _LOAD_ERRORS as exc:
-            raise ConfigError(f"{loop_weights}: not readable LoopNet weights: {exc}") from exc
-        load_weights(loop_net, loop_state, str(loop_weights))
-        loop_net.eval()
-    search = LoopSearchConfig(threshold=threshold)
-    if len(seq) < search.keyframe_every:
-        raise DatasetError(f"{seq.root}: {len(seq)} frames, fewer than one keyframe interval "
-                           f"({search.keyframe_every} frames)")
-    frames = Triplets(seq, cfg)
-    cam = seq.calib.thermal
-    if trained is not None and tuple(trained) != (cam.width, cam.height):
-        log.warning("%s: frames are %dx%d, the weights were trained on %dx%d frames; both are resized to the "
-                    "network's %dx%d input (intrinsics scaled alike)", sequence, cam.width, cam.height,
-                    trained[0], trained[1], cfg.width, cfg.height)
-    detector = LoopDetector(search)
-    (out / "trajectories").mkdir(parents=True, exist_ok=True)
-    depth_dir = out / "depth" / sequence
-    if depth_every:
-        depth_dir.mkdir(parents=True, exist_ok=True)
-    poses = np.broadcast_to(np.eye(4), (len(seq), 4, 4)).copy()
-    loops: list[tuple[int, int, np.ndarray]] = []
-    rows = ["query,match,score"]
-    keyframe_depth: list[tuple[int, np.ndarray]] = []
-    t0 = time.perf_counter()
+    p = Path(path)
+    f = p / name if p.is_dir() else p
+    if not f.is_file():
+        raise ConfigError(f"{f}: no such file{' (a run folder holds ' + name + ')' if p.is_dir() else ''}")
+    return f
 
-    def tensor(i: int) -> torch.Tensor:
-        return torch.from_numpy(frames.image(i))[None].to(device)
 
-    def relative(earlier: torch.Tensor, later: torch.Tensor) -> np.ndarray:
+def load_loopnet(weights: str | Path, device: str) -> tuple[LoopNet, InputSpec | None]:
+    """LoopNet (eval mode) and the input it was trained on (None for a bare state dict, which predates it).
+
+    Raises:
+        ConfigError: unreadable, another method's checkpoint, or weights of another architecture.
+    """
+    try:
+        state = torch.load(weights, map_location=device, weights_only=True)
+    except _LOAD_ERRORS as exc:
+        raise ConfigError(f"{weights}: not readable LoopNet weights: {exc}") from exc
+    check_checkpoint(state, "loopnet", str(weights))
+    spec = None
+    if isinstance(state, dict) and "state_dict" in state:
+        spec = InputSpec.from_dict(state.get("input_spec"), str(weights))
+        state = state["state_dict"]
+    net = LoopNet(1).to(device)
+    load_weights(net, state, str(weights))
+    return net.eval(), spec
+
+
+@dataclass
+class SlamState:
+    """What one sequence's SLAM run accumulates: poses, loop edges and detections, keyframe depth."""
+
+    poses: np.ndarray
+    loops: list[tuple[int, int, np.ndarray]] = field(default_factory=list)
+    detections: list[tuple[int, int, float]] = field(default_factory=list)
+    keyframe_depth: list[tuple[int, np.ndarray]] = field(default_factory=list)
+
+
+class SlamRunner:
+    """DarkSLAM's networks loaded once (:meth:`run` per sequence), configured by a :class:`SlamConfig`.
+
+    Raises:
+        ConfigError: unreadable weights, loop closure without LoopNet weights, LoopNet weights trained on
+            another input than DarkSLAM's networks take.
+    """
+
+    def __init__(self, cfg: SlamConfig) -> None:
+        if cfg.weights is None:
+            raise ConfigError("darkslam needs weights (--weights: a `thermalbench train darkslam` run folder)")
+        if cfg.loop_closure and cfg.loop_weights is None:
+            raise ConfigError("loop closure needs LoopNet weights (loop_weights); or set loop_closure: false")
+        self.cfg, dev = cfg, cfg.device
+        self.files = [checkpoint_file(cfg.weights, "checkpoint.pt")]
+        self.pose_net, self.depth_net, self.train_cfg, self.trained = load_networks(self.files[0], dev)
+        self.loop_net: LoopNet | None = None
+        if cfg.loop_closure and cfg.loop_weights is not None:
+            self.files.append(checkpoint_file(cfg.loop_weights, "loopnet.pt"))
+            self.loop_net, spec = load_loopnet(self.files[1], dev)
+            own = (self.train_cfg.width, self.train_cfg.height)
+            if spec is not None and ((spec.width, spec.height) != own or (spec.mean, spec.std) != (0.0, 1.0)):
+                raise ConfigError(f"{self.files[1]}: LoopNet was trained on {spec.describe()} frames; DarkSLAM's "
+                                  f"frames are {own[0]}x{own[1]}x1 [0, 1]")
+        self.search = LoopSearchConfig(threshold=cfg.threshold)
+        self.loops_found = 0
+        self.map_points: dict[str, int] = {}
+
+    def _relative(self, earlier: torch.Tensor, later: torch.Tensor) -> np.ndarray:
         """``T_earlier_later`` (4, 4): PoseNet is queried in time order, as in training."""
-        T_later_earlier = pose_vec_to_mat(pose_net(earlier, later).double())[0].cpu().numpy()
+        T_later_earlier = pose_vec_to_mat(self.pose_net(earlier, later).double())[0].cpu().numpy()
         return invert(T_later_earlier)
 
-    with torch.no_grad():
-        prev = None
-        for i in range(len(seq)):
-            raw = frames.frame(i)  # read and resampled once: LoopNet takes it as is, the others normalised
-            cur = torch.from_numpy(frames.normalise(raw))[None].to(device)
-            if prev is not None:
-                poses[i] = poses[i - 1] @ relative(prev, cur)
-            if depth_every and i % depth_every == 0 or (map_path and i % search.keyframe_every == 0):
-                d = (1.0 / depth_net(cur)[0][0, 0].cpu().numpy()).astype(np.float32)  # the network's input grid
-                if depth_every and i % depth_every == 0:
-                    np.save(depth_dir / f"{i:06d}.npy", frames.depth_to_sensor(d))  # the sensor's pixels
-                if map_path and i % search.keyframe_every == 0:
-                    keyframe_depth.append((i, d))
-            if loop_net is not None and i % search.keyframe_every == 0:
-                det = detector.add(i, loop_net(torch.from_numpy(raw)[None].to(device))[0].cpu().numpy())
-                if det is not None:
-                    T = relative(tensor(det.match), cur)  # T_match_query
-                    loops.append((det.match, det.query, T))
-                    rows.append(f"{det.query},{det.match},{det.score:.6f}")
-            prev = cur
-    elapsed = time.perf_counter() - t0
-    if loops:
-        poses = optimize(poses, loops, PoseGraphConfig(mode="sim3"))
-    write_tum(out / "trajectories" / f"{sequence}.tum", seq.stamps_ns, poses)
-    if loop_net is not None:
-        (out / "loops").mkdir(exist_ok=True)
-        atomic_write_text(out / "loops" / f"{sequence}.csv", "\n".join(rows) + "\n")
-    map_points = None
-    if map_path:
-        from baselines.slam.tsdf import fuse
+    def _frames(self, seq: Sequence) -> Triplets:
+        if len(seq) < self.search.keyframe_every:
+            raise DatasetError(f"{seq.root}: {len(seq)} frames, fewer than one keyframe interval "
+                               f"({self.search.keyframe_every} frames)")
+        cam, cfg = seq.calib.thermal, self.train_cfg
+        if self.trained is not None and tuple(self.trained) != (cam.width, cam.height):
+            log.warning("%s: frames are %dx%d, the weights were trained on %dx%d frames; both are resized to the "
+                        "network's %dx%d input (intrinsics scaled alike)", seq.root.name, cam.width, cam.height,
+                        self.trained[0], self.trained[1], cfg.width, cfg.height)
+        return Triplets(seq, cfg)
 
-        # the depth of the network's input, seen through its intrinsics (pinhole when undistorted)
-        m = fuse(((d, poses[i]) for i, d in keyframe_depth), frames.K.astype(np.float64))
-        m.save_ply(Path(map_path))
-        map_points = len(m.points)
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    fps = len(seq) / elapsed if elapsed > 0 else 0.0
-    meta = {"method": "DarkSLAM", "version": __version__, "authors": ["thermalbench"],
-            "inputs": {"thermal": True, "rgb": False, "lidar": False, "gnss": False, "external_data": False},
-            "hardware": f"{device} (torch {torch.__version__})", "fps": round(fps, 3), "memory_mb": round(rss, 1),
-            "efficiency_measured": True,
-            "description": f"loop closure {'on' if loop_net is not None else 'off'}; preset {cfg.name}"}
-    atomic_write_text(out / "meta.yaml", yaml.safe_dump(meta, sort_keys=True))
-    return RunResult(out, len(seq), len(loops), fps, rss, map_points)
+    def _step(self, i: int, frames: Triplets, prev: torch.Tensor | None, st: SlamState,
+              detector: LoopDetector, writer: SequenceWriter) -> torch.Tensor:
+        """Frame ``i``: chain its pose, write its depth, search it for a loop (keyframes); returns its tensor."""
+        dev, every, k = self.cfg.device, self.cfg.depth_every, self.search.keyframe_every
+        raw = frames.frame(i)  # read and resampled once: LoopNet takes it as is, the others normalised
+        cur = torch.from_numpy(frames.normalise(raw))[None].to(dev)
+        if prev is not None:
+            st.poses[i] = st.poses[i - 1] @ self._relative(prev, cur)
+        want_map = self.cfg.map is not None and i % k == 0
+        if every and i % every == 0 or want_map:
+            d = (1.0 / self.depth_net(cur)[0][0, 0].cpu().numpy()).astype(np.float32)  # the network's input grid
+            if every and i % every == 0:
+                writer.depth(i, frames.depth_to_sensor(d))  # the sensor's pixels
+            if want_map:
+                st.keyframe_depth.append((i, d))
+        if self.loop_net is not None and i % k == 0:
+            det = detector.add(i, self.loop_net(torch.from_numpy(raw)[None].to(dev))[0].cpu().numpy())
+            if det is not None:
+                match = torch.from_numpy(frames.image(det.match))[None].to(dev)
+                st.loops.append((det.match, det.query, self._relative(match, cur)))  # T_match_query
+                st.detections.append((det.query, det.match, det.score))
+        return cur
+
+    def run(self, seq: Sequence, writer: SequenceWriter) -> None:
+        """Odometry, depth and loop search over the frames, the pose graph, then the trajectory, loops and map."""
+        frames = self._frames(seq)
+        st = SlamState(np.broadcast_to(np.eye(4), (len(seq), 4, 4)).copy())
+        detector = LoopDetector(self.search)
+        with torch.no_grad():
+            prev = None
+            for i in range(len(seq)):
+                prev = self._step(i, frames, prev, st, detector, writer)
+        if st.loops:
+            st.poses = optimize(st.poses, st.loops, PoseGraphConfig(mode="sim3"))
+        writer.trajectory(seq.stamps_ns, st.poses)
+        if self.loop_net is not None:
+            writer.loops(st.detections)
+        self.loops_found += len(st.loops)
+        if self.cfg.map is not None:
+            from baselines.slam.tsdf import fuse
+
+            # the depth of the network's input, seen through its intrinsics (pinhole when undistorted)
+            m = fuse(((d, st.poses[i]) for i, d in st.keyframe_depth), frames.K.astype(np.float64))
+            m.save_ply(Path(self.cfg.map) / f"{writer.name}.ply")
+            self.map_points[writer.name] = len(m.points)
 
 
-__all__ = ["RunResult", "load_networks", "run_darkslam"]
+__all__ = ["SlamRunner", "checkpoint_file", "load_loopnet", "load_networks", "load_weights"]

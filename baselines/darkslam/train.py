@@ -25,98 +25,16 @@ import cv2
 import numpy as np
 import torch
 
+from baselines.darkslam.config import PRESETS, TrainConfig, input_spec, resolve_config
 from baselines.darkslam.models import DepthNet, PoseNet
 from baselines.nn.losses import pair_loss, smoothness
 from baselines.nn.resnet import load_checkpoint
 from baselines.nn.warp import inverse_warp, pose_vec_to_mat
 from thermalbench import __version__
-from thermalbench.config import from_mapping
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError, DatasetError
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    # defaults = the cpu-small preset: 1500 steps in about 10 minutes on 2 idle cores (0.35-0.5 s/step)
-    name: str = "cpu-small"
-    height: int = 64
-    width: int = 96
-    batch: int = 4
-    lr: float = 2e-4
-    steps_per_epoch: int = 100
-    epochs: int = 15
-    sources: tuple[int, ...] = (1,)  # frame offsets of the source views
-    eca: bool = True
-    ska: bool = True
-    # PoseNet's rotation output scale (SC-SfMLearner, and the paper preset: 0.01, as its translation's; with
-    # 0.01 the yaw stayed 100x too small here: std 0.0001-0.0002 rad at steps 300-800 against the truth's
-    # 0.0245; see docs/darkslam.md)
-    rot_scale: float = 0.1
-    depth_encoder: str = "resnet18"
-    dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
-    w_geo: float = 0.5
-    w_smooth: float = 0.1
-    val_every: int = 50
-    val_frames: int = 8
-    checkpoint_every: int = 50
-    seed: int = 0
-    sequences: tuple[str, ...] = ()  # () = the dataset's "train" split, or every sequence
-    amp: bool = False  # mixed precision for the networks (bfloat16 on CPU, float16 + loss scaling on CUDA)
-    # steps before the auto-mask applies: it flattens the loss on the wrong side of zero motion (measured on
-    # turns: mirrored rotation 0.238, none 0.229, true 0.086 with it; 0.315 / 0.278 / 0.113 without), so a
-    # network from random init that starts turning the wrong way gets almost no gradient back
-    auto_mask_after: int = 0
-    flip: bool = True  # mirror half the samples left-right (K's cx mirrored too): left and right turns alike
-    # remove the lens distortion (calib.yaml) from the resized frames, so the pinhole warp of training holds
-    # (the synthetic rig's k1 = -0.16 bends rays by ~2 px at 96 px width; measured 2026-12-14 with the former
-    # preset, batch 2, at step 500: yaw correlation with ground truth 0.95 undistorted, 0.85 distorted)
-    undistort: bool = True
-    # the networks see, and the losses compare, (frame - input_mean) / input_std, frames in [0, 1]
-    # (SC-SfMLearner's normalisation; measured on the acceptance drives at 300 steps: predicted depth spans
-    # 7.8x between its 5th and 95th percentiles normalised, 1.4x on [0, 1] frames, the truth ~10x)
-    input_mean: float = 0.45
-    input_std: float = 0.225
-    tensorboard: bool = True  # event files in RUN_DIR/tensorboard beside log.csv (needs the tensorboard package)
-
-    def __post_init__(self) -> None:
-        if self.height % 32 or self.width % 32:
-            raise ConfigError(f"train: height and width must be multiples of 32, got {self.height}x{self.width}")
-        if self.batch < 1 or self.lr <= 0 or not self.sources or 0 in self.sources:
-            raise ConfigError("train: batch >= 1, lr > 0 and non-zero source offsets are required")
-        if not self.input_std > 0:
-            raise ConfigError(f"train: input_std must be positive, got {self.input_std}")
-        if self.depth_encoder not in ("resnet50", "resnet18"):
-            raise ConfigError(f"train: depth_encoder must be resnet50 or resnet18, got {self.depth_encoder!r}")
-
-    @property
-    def total_steps(self) -> int:
-        return self.steps_per_epoch * self.epochs
-
-
-PRESETS = {
-    # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
-    "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
-                         sources=(-1, 1), depth_encoder="resnet50", rot_scale=0.01, val_every=1000, val_frames=50,
-                         checkpoint_every=1000),
-    # minutes on 2 CPU cores
-    "cpu-small": TrainConfig(auto_mask_after=1000),  # no moving objects in the synthetic drives
-}
-
-
-def resolve_config(preset: str, overrides: dict[str, Any] | None = None) -> TrainConfig:
-    """A preset with ``overrides`` (YAML keys of :class:`TrainConfig`) applied.
-
-    Raises:
-        ConfigError: unknown preset (the known ones are listed) or key.
-    """
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
-    base = dataclasses.asdict(PRESETS[preset])
-    base.update(overrides or {})
-    return from_mapping(TrainConfig, base, f"train preset {preset}",
-                        {"sources": lambda v: tuple(int(x) for x in v), "sequences": lambda v: tuple(str(x) for x in v)})
 
 
 # ---------------------------------------------------------------- data
@@ -310,16 +228,16 @@ def _board(path: Path, cfg: TrainConfig) -> Any:
     return SummaryWriter(str(path))
 
 
-def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_steps: int | None = None,
-                   overrides: dict[str, Any] | None = None, device: str = "cpu", resume: bool = False) -> TrainResult:
-    """Train PoseNet and DepthNet; see the module docstring for what ``out`` receives.
+def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | Path, *, max_steps: int | None = None,
+                   device: str = "cpu", resume: bool = False) -> TrainResult:
+    """Train PoseNet and DepthNet with ``cfg`` (:func:`resolve_config` makes one of a preset); see the module
+    docstring for what ``out`` receives.
 
     Raises:
-        ConfigError: bad preset, override or device; DatasetError: no usable training frames, or an
-            existing run folder without ``resume``.
+        ConfigError: a device torch does not see; DatasetError: no usable training frames, or an existing
+            run folder without ``resume``.
     """
     t0 = time.perf_counter()
-    cfg = resolve_config(preset, overrides)
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("device cuda requested, but torch sees no CUDA device")
     out = Path(out)
@@ -327,12 +245,13 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
     if ckpt_path.exists() and not resume:
         raise DatasetError(f"{out}: holds a run already; pass --resume to continue it or choose another folder")
     out.mkdir(parents=True, exist_ok=True)
-    ds = Dataset(dataset)
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     names = _sequences(ds, cfg)
     data = [Triplets(ds.sequence(n), cfg) for n in names]
     index = [(k, j) for k, d in enumerate(data) for j in range(len(d))]
     cam = data[0].seq.calib.thermal
     frame_size = [cam.width, cam.height]  # the run records it: a SLAM run on other frames logs the resize
+    spec = input_spec(cfg).to_dict()
     if not index:
         raise DatasetError(f"{ds.root}: no usable training triplets in {', '.join(names)}")
     world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
@@ -370,7 +289,7 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
             dist.broadcast(t.data, 0)
     lead = rank == 0  # only the first process writes the run folder
     if lead:
-        (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": preset, "config": dataclasses.asdict(cfg),
+        (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": cfg.name, "config": dataclasses.asdict(cfg),
                                                  "torch": torch.__version__, "thermalbench": __version__,
                                                  "processes": world},
                                                 indent=2, sort_keys=True) + "\n")
@@ -420,9 +339,9 @@ def train_darkslam(dataset: str | Path, preset: str, out: str | Path, *, max_ste
                     board.add_scalar(f"val/{k}", x, step)
             if lead and (step % cfg.checkpoint_every == 0 or step == total):
                 tmp = ckpt_path.with_name(f".checkpoint.{os.getpid()}.partial")
-                torch.save({"step": step, "depthnet": depth_net.state_dict(), "posenet": pose_net.state_dict(),
-                            "optimizer": opt.state_dict(), "config": dataclasses.asdict(cfg),
-                            "frame_size": frame_size}, tmp)
+                torch.save({"method": "darkslam", "step": step, "depthnet": depth_net.state_dict(),
+                            "posenet": pose_net.state_dict(), "optimizer": opt.state_dict(),
+                            "config": dataclasses.asdict(cfg), "input_spec": spec, "frame_size": frame_size}, tmp)
                 os.replace(tmp, ckpt_path)
     if board is not None:
         board.close()

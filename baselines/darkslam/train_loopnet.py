@@ -7,7 +7,8 @@ positive gets a random brightness and contrast change; a negative's second image
 pasted in, so shared content alone cannot make two places look alike. Loss: Hadsell's contrastive loss
 with ``margin`` (``baselines.nn.losses.contrastive_loss``) on L2-normalised embeddings.
 
-Writes ``RUN_DIR/loopnet.pt`` (the state dict ``thermalbench run darkslam --loop-weights`` takes),
+Writes ``RUN_DIR/loopnet.pt`` (the state dict with the method's name and its input spec; DarkSLAM's
+``loop_weights`` and ``thermalbench run loopnet --weights`` take the folder),
 ``config.json`` and ``log.csv``.
 """
 
@@ -20,43 +21,18 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from baselines.darkslam.config import LoopTrainConfig, TrainConfig
 from baselines.darkslam.models import LoopNet
-from baselines.darkslam.train import TrainConfig, Triplets
+from baselines.darkslam.train import Triplets
+from baselines.method import InputSpec
 from baselines.nn.losses import contrastive_loss
-from thermalbench.config import from_mapping
 from thermalbench.dataset import Dataset
-from thermalbench.errors import ConfigError, DatasetError
-
-
-@dataclass(frozen=True)
-class LoopTrainConfig:
-    name: str = "cpu-small"
-    height: int = 64  # the resolution of DarkSLAM's cpu-small preset, at which the SLAM run feeds it
-    width: int = 96
-    batch: int = 8
-    lr: float = 1e-4
-    steps: int = 400
-    margin: float = 1.0
-    pos_radius_m: float = 5.0
-    # nearer than the harness's loop radius (10 m) plus a margin: places 10-30 m apart count as false loops
-    # (with 30 m LoopNet scored a 28 m pair of every test drive above its true revisits)
-    neg_radius_m: float = 15.0
-    min_separation_frames: int = 150
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        if self.height % 32 or self.width % 32 or self.batch < 2 or self.steps < 1:
-            raise ConfigError("train loopnet: height and width multiples of 32, batch >= 2, steps >= 1")
-
-
-PRESETS = {"paper": LoopTrainConfig(name="paper", height=480, width=640, batch=32, lr=1e-4, steps=100_000),
-           "cpu-small": LoopTrainConfig()}
+from thermalbench.errors import DatasetError
 
 
 def _pairs(positions: np.ndarray, cfg: LoopTrainConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -67,22 +43,31 @@ def _pairs(positions: np.ndarray, cfg: LoopTrainConfig) -> tuple[np.ndarray, np.
     return pos, positions
 
 
-def train_loopnet(dataset: str | Path, preset: str, out: str | Path, *, max_steps: int | None = None,
-                  overrides: dict[str, Any] | None = None, device: str = "cpu") -> dict[str, Any]:
-    """Train LoopNet; returns ``{"steps", "first_loss", "last_loss", "positives", "run_dir"}``.
+@dataclass
+class LoopTrainResult:
+    run_dir: Path
+    steps: int
+    first_loss: float
+    last_loss: float
+    positives: int
+
+    def summary(self) -> str:
+        return (f"trained LoopNet {self.steps} steps on {self.positives} positive pairs -> {self.run_dir}/loopnet.pt "
+                f"(contrastive loss {self.first_loss:.4f} -> {self.last_loss:.4f})")
+
+
+def train_loopnet(dataset: str | Path | Dataset, cfg: LoopTrainConfig, out: str | Path, *,
+                  max_steps: int | None = None, device: str = "cpu") -> LoopTrainResult:
+    """Train LoopNet with ``cfg`` from the dataset's train split (every sequence when it has none).
 
     Raises:
-        ConfigError: unknown preset or key; DatasetError: no positive pairs, or an existing run.
+        DatasetError: no positive pairs, or an existing run.
     """
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
-    base = dataclasses.asdict(PRESETS[preset]) | dict(overrides or {})
-    cfg = from_mapping(LoopTrainConfig, base, f"loopnet preset {preset}")
     out = Path(out)
     if (out / "loopnet.pt").exists():
         raise DatasetError(f"{out}: holds a LoopNet run already; choose another folder")
     out.mkdir(parents=True, exist_ok=True)
-    ds = Dataset(dataset)
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     names = ds.split.get("train") or list(ds.sequences)
     img_cfg = TrainConfig(height=cfg.height, width=cfg.width, sources=(1,))
     seqs = []
@@ -132,11 +117,14 @@ def train_loopnet(dataset: str | Path, preset: str, out: str | Path, *, max_step
             opt.step()
             losses.append(float(loss.detach()))
             w.writerow([step, f"{losses[-1]:.6f}", f"{time.perf_counter() - t0:.1f}"])
+    # what DarkSLAM's SLAM run and ``run loopnet`` check: the method, and the frames it was trained on
+    spec = InputSpec(cfg.width, cfg.height, 1, 0.0, 1.0, img_cfg.undistort, {"loopnet": "resnet18", "dim": 256})
     tmp = out / f".loopnet.{os.getpid()}.partial"
-    torch.save(net.state_dict(), tmp)
+    torch.save({"method": "loopnet", "state_dict": net.state_dict(), "input_spec": spec.to_dict(),
+                "config": dataclasses.asdict(cfg)}, tmp)
     os.replace(tmp, out / "loopnet.pt")
-    (out / "config.json").write_text(json.dumps({"method": "loopnet", "preset": preset, "config": dataclasses.asdict(cfg),
+    (out / "config.json").write_text(json.dumps({"method": "loopnet", "preset": cfg.name, "config": dataclasses.asdict(cfg),
                                                  "torch": torch.__version__}, indent=2, sort_keys=True) + "\n")
     k = max(1, min(20, len(losses) // 4))
-    return {"steps": steps, "first_loss": float(np.mean(losses[:k])), "last_loss": float(np.mean(losses[-k:])),
-            "positives": int(sum(len(s[2]) for s in seqs)), "run_dir": str(out)}
+    return LoopTrainResult(out, steps, float(np.mean(losses[:k])), float(np.mean(losses[-k:])),
+                           int(sum(len(s[2]) for s in seqs)))

@@ -15,12 +15,12 @@ from thermalbench import __version__
 from thermalbench.cli import groundtruth as groundtruth_cli
 from thermalbench.cli import harness as harness_cli
 from thermalbench.cli import ingest as ingest_cli
+from thermalbench.cli import methods as methods_cli
 from thermalbench.cli import synth as synth_cli
-from thermalbench.cli import train as train_cli
 from thermalbench.errors import ThermalBenchError
 
 EXIT_USAGE = 2
-VERBS = (synth_cli, ingest_cli, groundtruth_cli, harness_cli, train_cli)
+VERBS = (synth_cli, ingest_cli, groundtruth_cli, harness_cli, methods_cli)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -142,7 +142,7 @@ def score_submission(submission: str | Path, dataset_root: str | Path, config: s
         metrics = score_parsed(sub, dataset, cfg)
     result = {"benchmark_config": cfg.name, "metric_version": METRIC_VERSION, "tool_version": __version__,
               "dataset": dataset.root.name, "scored_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-              "submission": {"meta": sub.meta, "sha256": sha256_tree(Path(submission)), "tasks": sub.tasks,
+              "submission": {"meta": sub.meta.to_dict(), "sha256": sha256_tree(Path(submission)), "tasks": sub.tasks,
                              "warnings": sub.warnings},
               "config": cfg.to_dict(),
               "efficiency": {"fps": sub.meta.get("fps"), "memory_mb": sub.meta.get("memory_mb"),

@@ -20,7 +20,6 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,11 +28,10 @@ from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import SubmissionError, ThermalBenchError
 from thermalbench.geometry import Trajectory, nearest_stamps, read_kitti, read_tum
 from thermalbench.harness.config import SubmissionLimits
+from thermalbench.harness.meta import INPUT_KINDS, SubmissionMeta
 
-INPUT_KINDS = ("thermal", "rgb", "lidar", "gnss", "external_data")
-META_REQUIRED = ("method", "version", "authors", "inputs")
-META_OPTIONAL = ("hardware", "fps", "memory_mb", "efficiency_measured", "depth_is_metric", "description", "url")
-TOP_LEVEL = {"meta.yaml", "trajectories", "depth", "loops"}
+# run.json: what the run that wrote it recorded (config, weight digests, speed); not read when scoring
+TOP_LEVEL = {"meta.yaml", "run.json", "trajectories", "depth", "loops"}
 
 
 # ----------------------------------------------------------------- opening
@@ -146,7 +144,7 @@ class Submission:
     paths of its depth maps (read one at a time when scoring)."""
 
     root: Path
-    meta: dict[str, Any]
+    meta: SubmissionMeta
     sequences: dict[str, SequenceParts]
     trajectories: dict[str, Trajectory]
     loops: dict[str, tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]]
@@ -158,14 +156,14 @@ class Submission:
                                  ("loops", self.loops)) if has]
 
     def summary(self) -> str:
-        parts = [f"{self.meta['method']} {self.meta['version']}: "
+        parts = [f"{self.meta.method} {self.meta.version}: "
                  f"{len(self.trajectories)} trajectories, {sum(len(p.depth) for p in self.sequences.values())} depth maps, "
                  f"{len(self.loops)} loop files"]
         parts += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(parts)
 
 
-def _read_meta(root: Path) -> dict[str, Any]:
+def _read_meta(root: Path) -> SubmissionMeta:
     import yaml
 
     path = root / "meta.yaml"
@@ -175,40 +173,13 @@ def _read_meta(root: Path) -> dict[str, Any]:
         meta = yaml.safe_load(path.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise SubmissionError(f"{path}: not valid YAML: {exc}") from exc
-    if not isinstance(meta, dict):
-        raise SubmissionError(f"{path}: must be a mapping of keys to values")
-    missing = [k for k in META_REQUIRED if k not in meta]
-    if missing:
-        raise SubmissionError(f"{path}: missing key(s) {', '.join(missing)}")
-    unknown = sorted(set(meta) - set(META_REQUIRED) - set(META_OPTIONAL))
-    if unknown:
-        raise SubmissionError(f"{path}: unknown key(s) {', '.join(unknown)}")
-    for k in ("method", "version"):
-        if not isinstance(meta[k], (str, int, float)) or not str(meta[k]).strip():
-            raise SubmissionError(f"{path}: {k} must be a non-empty string")
-        meta[k] = str(meta[k])
-    if isinstance(meta["authors"], str):
-        meta["authors"] = [meta["authors"]]
-    if not isinstance(meta["authors"], list) or not meta["authors"]:
-        raise SubmissionError(f"{path}: authors must be a name or a list of names")
-    inputs = meta["inputs"]
-    if not isinstance(inputs, dict) or set(inputs) - set(INPUT_KINDS) or not all(isinstance(v, bool) for v in inputs.values()):
-        raise SubmissionError(f"{path}: inputs must map some of {', '.join(INPUT_KINDS)} to true/false")
-    meta["inputs"] = {k: bool(inputs.get(k, False)) for k in INPUT_KINDS}
-    for k in ("fps", "memory_mb"):
-        if k in meta and (not isinstance(meta[k], (int, float)) or isinstance(meta[k], bool) or not np.isfinite(meta[k])
-                          or meta[k] <= 0):
-            raise SubmissionError(f"{path}: {k} must be a positive number")
-    for k in ("depth_is_metric", "efficiency_measured"):
-        if k in meta and not isinstance(meta[k], bool):
-            raise SubmissionError(f"{path}: {k} must be true or false")
-    return meta
+    return SubmissionMeta.from_mapping(meta, str(path))
 
 
 def _collect(root: Path) -> dict[str, SequenceParts]:
     extra = sorted(e.name for e in root.iterdir() if e.name not in TOP_LEVEL)
     if extra:
-        raise SubmissionError(f"{root}: unexpected entries {', '.join(extra)} (expected meta.yaml, trajectories/, depth/, loops/)")
+        raise SubmissionError(f"{root}: unexpected entries {', '.join(extra)} (expected meta.yaml, run.json, trajectories/, depth/, loops/)")
     seqs: dict[str, SequenceParts] = {}
     tdir = root / "trajectories"
     if tdir.is_dir():
@@ -396,5 +367,5 @@ def validate_submission(root: Path, dataset: Dataset, limits: SubmissionLimits |
     return Submission(root, meta, parts, trajectories, loops, warnings)
 
 
-__all__ = ["Submission", "SubmissionError", "open_submission", "read_depth", "read_loops", "read_trajectory",
+__all__ = ["INPUT_KINDS", "Submission", "SubmissionError", "open_submission", "read_depth", "read_loops", "read_trajectory",
            "validate_submission"]

@@ -1,0 +1,160 @@
+"""DarkSLAM's configs (no torch: ``thermalbench methods`` lists them without it): :class:`TrainConfig` of
+PoseNet + DepthNet training with its presets (the paper's settings, ``cpu-small``, the paper's two ablation
+rows and SC-SfM-Learner), :class:`LoopTrainConfig` of LoopNet training, and :class:`SlamConfig` of the SLAM
+run."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from baselines.method import InputSpec
+from thermalbench.config import from_mapping
+from thermalbench.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # defaults = the cpu-small preset: 1500 steps in about 10 minutes on 2 idle cores (0.35-0.5 s/step)
+    name: str = "cpu-small"
+    height: int = 64
+    width: int = 96
+    batch: int = 4
+    lr: float = 2e-4
+    steps_per_epoch: int = 100
+    epochs: int = 15
+    sources: tuple[int, ...] = (1,)  # frame offsets of the source views
+    eca: bool = True
+    ska: bool = True
+    # PoseNet's rotation output scale (SC-SfMLearner, and the paper preset: 0.01, as its translation's; with
+    # 0.01 the yaw stayed 100x too small here: std 0.0001-0.0002 rad at steps 300-800 against the truth's
+    # 0.0245; see docs/darkslam.md)
+    rot_scale: float = 0.1
+    depth_encoder: str = "resnet18"
+    dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
+    w_geo: float = 0.5
+    w_smooth: float = 0.1
+    val_every: int = 50
+    val_frames: int = 8
+    checkpoint_every: int = 50
+    seed: int = 0
+    sequences: tuple[str, ...] = ()  # () = the dataset's "train" split, or every sequence
+    amp: bool = False  # mixed precision for the networks (bfloat16 on CPU, float16 + loss scaling on CUDA)
+    # steps before the auto-mask applies: it flattens the loss on the wrong side of zero motion (measured on
+    # turns: mirrored rotation 0.238, none 0.229, true 0.086 with it; 0.315 / 0.278 / 0.113 without), so a
+    # network from random init that starts turning the wrong way gets almost no gradient back
+    auto_mask_after: int = 0
+    flip: bool = True  # mirror half the samples left-right (K's cx mirrored too): left and right turns alike
+    # remove the lens distortion (calib.yaml) from the resized frames, so the pinhole warp of training holds
+    # (the synthetic rig's k1 = -0.16 bends rays by ~2 px at 96 px width; measured 2026-12-14 with the former
+    # preset, batch 2, at step 500: yaw correlation with ground truth 0.95 undistorted, 0.85 distorted)
+    undistort: bool = True
+    # the networks see, and the losses compare, (frame - input_mean) / input_std, frames in [0, 1]
+    # (SC-SfMLearner's normalisation; measured on the acceptance drives at 300 steps: predicted depth spans
+    # 7.8x between its 5th and 95th percentiles normalised, 1.4x on [0, 1] frames, the truth ~10x)
+    input_mean: float = 0.45
+    input_std: float = 0.225
+    tensorboard: bool = True  # event files in RUN_DIR/tensorboard beside log.csv (needs the tensorboard package)
+
+    def __post_init__(self) -> None:
+        if self.height % 32 or self.width % 32:
+            raise ConfigError(f"train: height and width must be multiples of 32, got {self.height}x{self.width}")
+        if self.batch < 1 or self.lr <= 0 or not self.sources or 0 in self.sources:
+            raise ConfigError("train: batch >= 1, lr > 0 and non-zero source offsets are required")
+        if not self.input_std > 0:
+            raise ConfigError(f"train: input_std must be positive, got {self.input_std}")
+        if self.depth_encoder not in ("resnet50", "resnet18"):
+            raise ConfigError(f"train: depth_encoder must be resnet50 or resnet18, got {self.depth_encoder!r}")
+
+    @property
+    def total_steps(self) -> int:
+        return self.steps_per_epoch * self.epochs
+
+
+PRESETS = {  # the first is the default
+    # minutes on 2 CPU cores
+    "cpu-small": TrainConfig(auto_mask_after=1000),  # no moving objects in the synthetic drives
+    # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
+    "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
+                         sources=(-1, 1), depth_encoder="resnet50", rot_scale=0.01, val_every=1000, val_frames=50,
+                         checkpoint_every=1000),
+}
+# the paper's ablation rows: its settings with one attention module left out
+PRESETS["paper-no-eca"] = dataclasses.replace(PRESETS["paper"], name="paper-no-eca", eca=False)
+PRESETS["paper-no-ska"] = dataclasses.replace(PRESETS["paper"], name="paper-no-ska", ska=False)
+# SC-SfM-Learner (SC-Depth V1) as the paper compares it: PoseResNet18 without ECA, DispResNet50 without SKA,
+# its own schedule (Adam 1e-4, batch 4, 200 epochs x 1000 iterations), on the same 640x480 thermal frames
+PRESETS["sc-sfmlearner"] = dataclasses.replace(PRESETS["paper"], name="sc-sfmlearner", eca=False, ska=False, lr=1e-4,
+                                               epochs=200)
+# the rows of the paper's tables that a preset stands for (docs/methods.md)
+PAPER_ROWS = {"paper": "DarkSLAM", "paper-no-eca": "DarkSLAM without ECA", "paper-no-ska": "DarkSLAM without SKA",
+              "sc-sfmlearner": "SC-SfM-Learner"}
+
+
+def resolve_config(preset: str, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """A preset with ``overrides`` (YAML keys of :class:`TrainConfig`) applied.
+
+    Raises:
+        ConfigError: unknown preset (the known ones are listed) or key.
+    """
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
+    base = dataclasses.asdict(PRESETS[preset])
+    base.update(overrides or {})
+    return from_mapping(TrainConfig, base, f"train preset {preset}",
+                        {"sources": lambda v: tuple(int(x) for x in v), "sequences": lambda v: tuple(str(x) for x in v)})
+
+
+def input_spec(cfg: TrainConfig) -> InputSpec:
+    """What PoseNet and DepthNet trained with ``cfg`` take (recorded in the checkpoint)."""
+    return InputSpec(cfg.width, cfg.height, 1, cfg.input_mean, cfg.input_std, cfg.undistort,
+                     {"posenet": "resnet18", "eca": cfg.eca, "rot_scale": cfg.rot_scale,
+                      "depthnet": cfg.depth_encoder, "ska": cfg.ska})
+
+
+@dataclass(frozen=True)
+class LoopTrainConfig:
+    name: str = "cpu-small"
+    height: int = 64  # the resolution of DarkSLAM's cpu-small preset, at which the SLAM run feeds it
+    width: int = 96
+    batch: int = 8
+    lr: float = 1e-4
+    steps: int = 400
+    margin: float = 1.0
+    pos_radius_m: float = 5.0
+    # nearer than the harness's loop radius (10 m) plus a margin: places 10-30 m apart count as false loops
+    # (with 30 m LoopNet scored a 28 m pair of every test drive above its true revisits)
+    neg_radius_m: float = 15.0
+    min_separation_frames: int = 150
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.height % 32 or self.width % 32 or self.batch < 2 or self.steps < 1:
+            raise ConfigError("train loopnet: height and width multiples of 32, batch >= 2, steps >= 1")
+
+
+LOOP_PRESETS = {"cpu-small": LoopTrainConfig(),  # the first is the default
+                "paper": LoopTrainConfig(name="paper", height=480, width=640, batch=32, lr=1e-4, steps=100_000)}
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """The SLAM run (``thermalbench run darkslam``): which weights, and what it writes."""
+
+    weights: str | None = None  # a ``train darkslam`` run folder, or its checkpoint.pt
+    loop_weights: str | None = None  # a ``train loopnet`` run folder, or its loopnet.pt
+    loop_closure: bool = True
+    threshold: float = 0.9  # LoopNet similarity threshold (``thermalbench calibrate-loops``, then frozen)
+    depth_every: int = 1  # depth for every N-th frame (0: none)
+    map: str | None = None  # write the TSDF map of the keyframes here (PLY)
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.depth_every < 0:
+            raise ConfigError(f"depth_every must be >= 0 (0: no depth), got {self.depth_every}")
+
+
+SLAM_PRESETS = {"slam": SlamConfig(), "odometry": SlamConfig(loop_closure=False)}
+
+

@@ -1,0 +1,188 @@
+"""DarkSLAM and its loop detector as :class:`~baselines.method.Method` s (torch is imported only when they
+train or run).
+
+- ``darkslam``: PoseNet odometry, DepthNet depth, LoopNet loop closure and the Sim(3) pose graph
+  (:class:`~baselines.darkslam.run.SlamRunner`); trained by ``baselines.darkslam.train``. Its training
+  presets hold the paper's settings, ``cpu-small``, the paper's two ablation rows and SC-SfM-Learner; its run
+  presets ``slam`` (loop closure) and ``odometry``.
+- ``loopnet``: LoopNet on its own: keyframe embeddings, the cosine search, ``loops/<seq>.csv``; trained by
+  ``baselines.darkslam.train_loopnet``; its keyframe embeddings are what ``thermalbench calibrate-loops``
+  calibrates the threshold on.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
+
+import numpy as np
+from numpy.typing import NDArray
+
+from baselines.darkslam.config import (
+    LOOP_PRESETS,
+    PAPER_ROWS,
+    PRESETS,
+    SLAM_PRESETS,
+    LoopTrainConfig,
+    SlamConfig,
+    TrainConfig,
+)
+from baselines.method import Method, Preset, TrainOptions, TrainReport
+from thermalbench.dataset import Dataset, Sequence
+from thermalbench.errors import ConfigError
+from thermalbench.harness.writer import SequenceWriter
+
+if TYPE_CHECKING:
+    from baselines.darkslam.run import SlamRunner
+
+log = logging.getLogger(__name__)
+
+
+def _torch_device(device: str) -> str:
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("device cuda requested, but torch sees no CUDA device")
+    return device
+
+
+def _hardware(device: str) -> str:
+    import torch
+
+    return f"{device} (torch {torch.__version__})"
+
+
+class DarkSLAM(Method):
+    name = "darkslam"
+    display_name = "DarkSLAM"
+    summary = "self-supervised PoseNet (ECA) + DepthNet (SKA) odometry and depth, LoopNet loop closure, Sim(3) pose graph"
+    inputs = frozenset({"thermal"})
+    tasks = frozenset({"trajectory", "depth", "loops"})
+    Config = SlamConfig
+    presets = {"slam": Preset(SLAM_PRESETS["slam"], "DarkSLAM", "loop closure on (needs loop_weights)"),
+               "odometry": Preset(SLAM_PRESETS["odometry"], None,
+                                  "PoseNet odometry and depth only: the PoseNet rows of the paper's Table 1")}
+    TrainConfig = TrainConfig
+    train_presets = {k: Preset(c, PAPER_ROWS.get(k), f"{c.width}x{c.height}, {c.total_steps} steps, depth "
+                               f"{c.depth_encoder}, ECA {'on' if c.eca else 'off'}, SKA {'on' if c.ska else 'off'}")
+                     for k, c in PRESETS.items()}
+    resumable = True
+
+    def __init__(self, config: SlamConfig) -> None:
+        super().__init__(config)
+        self._runner: SlamRunner | None = None
+
+    def prepare(self) -> None:
+        from baselines.darkslam.run import SlamRunner
+
+        _torch_device(self.config.device)
+        self._runner = SlamRunner(self.config)
+
+    def run(self, sequence: Sequence, writer: SequenceWriter) -> None:
+        if self._runner is None:
+            self.prepare()
+        cast("SlamRunner", self._runner).run(sequence, writer)
+
+    def weight_files(self) -> list[Path]:
+        return list(self._runner.files) if self._runner is not None else []
+
+    def hardware(self) -> str:
+        return _hardware(self.config.device)
+
+    def describe(self) -> str:
+        preset = self._runner.train_cfg.name if self._runner is not None else "?"
+        return f"loop closure {'on' if self.config.loop_closure else 'off'}; preset {preset}"
+
+    def notes(self) -> list[str]:
+        if self._runner is None:
+            return []
+        maps = [f"map {k}: {n} points" for k, n in self._runner.map_points.items()]
+        return [f"{self._runner.loops_found} loop closures", *maps]
+
+    @classmethod
+    def train(cls, dataset: Dataset, run_dir: Path, config: Any, options: TrainOptions) -> TrainReport:
+        from baselines.darkslam.train import train_darkslam
+
+        return train_darkslam(dataset, config, run_dir, max_steps=options.max_steps,
+                              device=_torch_device(options.device), resume=options.resume)
+
+
+@dataclass(frozen=True)
+class LoopNetConfig:
+    """LoopNet's loop search on its own (``thermalbench run loopnet``)."""
+
+    weights: str | None = None  # a ``train loopnet`` run folder, or its loopnet.pt
+    threshold: float = 0.9  # calibrated with ``thermalbench calibrate-loops``, then frozen
+    device: str = "cpu"
+
+
+class LoopNetMethod(Method):
+    name = "loopnet"
+    display_name = "DarkSLAM LoopNet"
+    summary = "DarkSLAM's Siamese ResNet18 keyframe embedding and cosine loop search, without odometry"
+    inputs = frozenset({"thermal"})
+    tasks = frozenset({"loops"})
+    Config = LoopNetConfig
+    presets = {"default": Preset(LoopNetConfig(), None, "loop detections of keyframes every 15 frames")}
+    TrainConfig = LoopTrainConfig
+    train_presets = {k: Preset(c, "DarkSLAM" if k == "paper" else None, f"{c.width}x{c.height}, {c.steps} steps")
+                     for k, c in LOOP_PRESETS.items()}
+
+    def __init__(self, config: LoopNetConfig) -> None:
+        super().__init__(config)
+        self._net: Any = None
+        self._size = (96, 64)
+        self._file: Path | None = None
+
+    def prepare(self) -> None:
+        from baselines.darkslam.run import checkpoint_file, load_loopnet
+
+        if self.config.weights is None:
+            raise ConfigError("loopnet needs weights (--weights: a `thermalbench train loopnet` run folder)")
+        self._file = checkpoint_file(self.config.weights, "loopnet.pt")
+        self._net, spec = load_loopnet(self._file, _torch_device(self.config.device))
+        if spec is None:
+            log.warning("%s: a bare state dict (no input spec); feeding it %dx%d frames", self._file, *self._size)
+        else:
+            self._size = (spec.width, spec.height)
+
+    def embed_keyframes(self, sequence: Sequence) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+        """Keyframe indices ``(K,)`` (every 15th frame) and their LoopNet embeddings ``(K, D)``."""
+        import torch
+
+        from baselines.darkslam.train import Triplets
+        from baselines.slam.loopsearch import LoopSearchConfig
+
+        if self._net is None:
+            self.prepare()
+        frames = Triplets(sequence, TrainConfig(width=self._size[0], height=self._size[1], sources=(1,)))
+        keys = np.arange(0, len(sequence), LoopSearchConfig().keyframe_every, dtype=np.int64)
+        with torch.no_grad():
+            emb = [self._net(torch.from_numpy(np.stack([frames.frame(int(k)) for k in keys[s:s + 32]]))
+                             .to(self.config.device)).cpu().numpy() for s in range(0, len(keys), 32)]
+        return keys, np.concatenate(emb).astype(np.float64) if emb else np.zeros((0, 1))
+
+    def run(self, sequence: Sequence, writer: SequenceWriter) -> None:
+        from baselines.slam.loopsearch import LoopSearchConfig, detect
+
+        keys, emb = self.embed_keyframes(sequence)
+        dets = detect(keys, emb, LoopSearchConfig(threshold=self.config.threshold))
+        writer.loops([(d.query, d.match, d.score) for d in dets])
+
+    def weight_files(self) -> list[Path]:
+        return [self._file] if self._file is not None else []
+
+    def hardware(self) -> str:
+        return _hardware(self.config.device)
+
+    @classmethod
+    def train(cls, dataset: Dataset, run_dir: Path, config: Any, options: TrainOptions) -> TrainReport:
+        from baselines.darkslam.train_loopnet import train_loopnet
+
+        return train_loopnet(dataset, config, run_dir, max_steps=options.max_steps,
+                             device=_torch_device(options.device))
+
+
+__all__ = ["DarkSLAM", "LoopNetConfig", "LoopNetMethod"]

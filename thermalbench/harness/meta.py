@@ -1,0 +1,102 @@
+"""``meta.yaml`` of a submission: one typed record, read by the validator and written by
+:class:`~thermalbench.harness.writer.SubmissionWriter` (docs/submission-format.md).
+
+Required keys: ``method``, ``version``, ``authors`` (a name or a list), ``inputs`` (some of
+:data:`INPUT_KINDS` mapped to true/false). Optional: ``hardware``, ``fps``, ``memory_mb``,
+``efficiency_measured``, ``depth_is_metric``, ``description``, ``url``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from thermalbench.errors import SubmissionError
+
+INPUT_KINDS = ("thermal", "rgb", "lidar", "gnss", "external_data")
+TASKS = ("trajectory", "depth", "loops")
+META_REQUIRED = ("method", "version", "authors", "inputs")
+META_OPTIONAL = ("hardware", "fps", "memory_mb", "efficiency_measured", "depth_is_metric", "description", "url")
+
+
+@dataclass(frozen=True)
+class SubmissionMeta:
+    """What ``meta.yaml`` says of a submission; :meth:`to_dict` leaves out the optional keys that are None."""
+
+    method: str
+    version: str
+    authors: tuple[str, ...]
+    inputs: Mapping[str, bool] = field(default_factory=dict)
+    hardware: str | None = None
+    fps: float | None = None
+    memory_mb: float | None = None
+    efficiency_measured: bool | None = None
+    depth_is_metric: bool | None = None
+    description: str | None = None
+    url: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The mapping written to ``meta.yaml`` (and recorded in the score JSON)."""
+        out: dict[str, Any] = {"method": self.method, "version": self.version, "authors": list(self.authors),
+                               "inputs": {k: bool(self.inputs.get(k, False)) for k in INPUT_KINDS}}
+        for k in META_OPTIONAL:
+            v = getattr(self, k)
+            if v is not None:
+                out[k] = v
+        return out
+
+    def get(self, key: str, default: Any = None) -> Any:
+        """``meta.yaml``'s value of ``key`` (None-valued optional keys read as ``default``)."""
+        v = getattr(self, key, None) if key in META_REQUIRED + META_OPTIONAL else None
+        return default if v is None else v
+
+    @classmethod
+    def from_mapping(cls, meta: object, where: str) -> SubmissionMeta:
+        """Check a parsed ``meta.yaml``; every error names ``where`` (the file).
+
+        Raises:
+            SubmissionError: not a mapping, a missing or unknown key, or a value of the wrong kind.
+        """
+        if not isinstance(meta, dict):
+            raise SubmissionError(f"{where}: must be a mapping of keys to values")
+        missing = [k for k in META_REQUIRED if k not in meta]
+        if missing:
+            raise SubmissionError(f"{where}: missing key(s) {', '.join(missing)}")
+        unknown = sorted(str(k) for k in set(meta) - set(META_REQUIRED) - set(META_OPTIONAL))
+        if unknown:
+            raise SubmissionError(f"{where}: unknown key(s) {', '.join(unknown)}")
+        values: dict[str, Any] = {}
+        for k in ("method", "version"):
+            if not isinstance(meta[k], (str, int, float)) or not str(meta[k]).strip():
+                raise SubmissionError(f"{where}: {k} must be a non-empty string")
+            values[k] = str(meta[k])
+        authors = [meta["authors"]] if isinstance(meta["authors"], str) else meta["authors"]
+        if not isinstance(authors, list) or not authors:
+            raise SubmissionError(f"{where}: authors must be a name or a list of names")
+        values["authors"] = tuple(authors)
+        inputs = meta["inputs"]
+        if (not isinstance(inputs, dict) or set(inputs) - set(INPUT_KINDS)
+                or not all(isinstance(v, bool) for v in inputs.values())):
+            raise SubmissionError(f"{where}: inputs must map some of {', '.join(INPUT_KINDS)} to true/false")
+        values["inputs"] = {k: bool(inputs.get(k, False)) for k in INPUT_KINDS}
+        for k in ("fps", "memory_mb"):
+            v = meta.get(k)
+            if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v)
+                                  or v <= 0):
+                raise SubmissionError(f"{where}: {k} must be a positive number")
+        for k in ("depth_is_metric", "efficiency_measured"):
+            if k in meta and not isinstance(meta[k], bool):
+                raise SubmissionError(f"{where}: {k} must be true or false")
+        for k in META_OPTIONAL:
+            if k in meta:
+                values[k] = meta[k]
+        return cls(**values)
+
+    def replace(self, **changes: Any) -> SubmissionMeta:
+        """A copy with ``changes`` applied (checked like a parsed file)."""
+        return SubmissionMeta.from_mapping({**self.to_dict(), **changes}, "meta")
+
+
+__all__ = ["INPUT_KINDS", "META_OPTIONAL", "META_REQUIRED", "TASKS", "SubmissionMeta"]
