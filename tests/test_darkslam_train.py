@@ -287,3 +287,36 @@ def test_checkpoints_without_the_input_keys_read_as_distorted_unnormalised_frame
     torch.save(state, tmp_path / "old.pt")
     old = load_networks(tmp_path / "old.pt", "cpu")[2]
     assert (old.undistort, old.input_mean, old.input_std) == (False, 0.0, 1.0)
+
+
+def test_calibrate_loops_writes_a_threshold_that_run_takes_and_refuses_test_sequences(tiny, tmp_path, capsys):
+    import shutil
+
+    from thermalbench.dataset import write_dataset_json
+
+    loop = tmp_path / "loop"
+    assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(loop), "--set", "steps=2",
+                 "--set", "batch=2"]) == 0
+    assert main(["calibrate-loops", "loopnet", "--dataset", str(tiny), "--sequence", "s", "--weights", str(loop),
+                 "--out", str(tmp_path / "t.yaml")]) == 0
+    assert "loop threshold" in capsys.readouterr().out
+    threshold = yaml.safe_load((tmp_path / "t.yaml").read_text())["threshold"]
+    assert -1.0 <= threshold <= 1.0  # a 5 s drive has no revisit: no candidate, nothing false at any threshold
+    sub = tmp_path / "sub"
+    assert main(["run", "loopnet", "--dataset", str(tiny), "--sequence", "s", "--weights", str(loop),
+                 "--config", str(tmp_path / "t.yaml"), "--out", str(sub)]) == 0
+    assert json.loads((sub / "run.json").read_text())["config"]["threshold"] == threshold
+    assert (sub / "loops" / "s.csv").read_text().startswith("query,match,score")
+    assert not (sub / "trajectories").exists()
+    assert main(["validate", str(sub), "--dataset", str(tiny)]) == 0
+    # calibration reads ground truth: never on a test sequence
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny, ds)
+    write_dataset_json(ds, ["s"], {"test": ["s"]})
+    capsys.readouterr()
+    assert main(["calibrate-loops", "loopnet", "--dataset", str(ds), "--sequence", "s", "--weights", str(loop)]) == 2
+    assert "s is a test sequence; calibration reads ground truth" in capsys.readouterr().err
+    # and --split runs every sequence of a split
+    assert main(["run", "loopnet", "--dataset", str(ds), "--split", "test", "--weights", str(loop),
+                 "--out", str(tmp_path / "split")]) == 0
+    assert (tmp_path / "split" / "loops" / "s.csv").is_file()
