@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 DEMO   ?= demo
 
-.PHONY: demo test lint bench clean install
+.PHONY: demo test test-fast lint typecheck bench clean install
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -44,13 +44,22 @@ demo: $(STAMP)
 	$(BIN)/thermalbench leaderboard --db $(DEMO)/results.db --reported leaderboard/reported --format html \
 		--out $(DEMO)/leaderboard.html
 
-## test: the whole test suite (pytest's "no tests collected" counts as a failure)
-test: $(STAMP)
+## test: lint, types, then the whole test suite (pytest's "no tests collected" counts as a failure)
+test: lint typecheck
 	@$(BIN)/python -m pytest -q; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: no tests were collected"; exit 1; fi; exit $$rc
 
+## test-fast: the tests not marked slow (about a third of the suite's time)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
 lint: $(STAMP)
 	$(BIN)/ruff check thermalbench baselines tests tools benchmarks
+
+## typecheck: strict mypy on the toolkit, the default level on the methods
+typecheck: $(STAMP)
+	$(BIN)/mypy --strict thermalbench
+	$(BIN)/mypy baselines
 
 ## bench: speed benchmarks (scripts, not timed tests); see benchmarks/README.md
 bench: $(STAMP)

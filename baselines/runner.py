@@ -95,11 +95,12 @@ def run_method(method: Method, dataset: str | Path | Dataset, out: str | Path, *
         total_s = sum(seconds.values())
         fps = sum(frames.values()) / total_s if total_s > 0 else 0.0
         rss = _peak_rss_mb()
+        measured = method.measures_efficiency and fps > 0
         meta = SubmissionMeta(
             method=method.display_name, version=__version__, authors=("thermalbench",),
             inputs={k: k in method.inputs for k in INPUT_KINDS}, description=method.describe(),
-            **({"hardware": method.hardware(), "fps": round(fps, 3), "memory_mb": round(rss, 1),
-                "efficiency_measured": True} if method.measures_efficiency and fps > 0 else {}))
+            hardware=method.hardware() if measured else None, fps=round(fps, 3) if measured else None,
+            memory_mb=round(rss, 1) if measured else None, efficiency_measured=True if measured else None)
         weights = {str(p): sha256_file(p) for p in method.weight_files()}
         run = {"method": method.name, "preset": preset, "config": dataclasses.asdict(method.config),
                "weights_sha256": weights, "sequences": {n: {"frames": frames[n], "seconds": round(seconds[n], 3)}

@@ -15,6 +15,7 @@ from thermalbench.geometry import (
     make_transform,
     parse_stamp_ns,
     quat_to_rot,
+    read_kitti,
     read_tum,
     rot_to_quat,
     rot_x,
@@ -69,9 +70,49 @@ def test_tum_round_trip_keeps_every_nanosecond(tmp_path):
     assert parse_stamp_ns("1e-9") == 1
 
 
+def test_stamps_parse_as_exact_decimals_in_plain_and_exponent_notation():
+    assert parse_stamp_ns("1.403715273262142976e+09") == 1_403_715_273_262_142_976
+    assert parse_stamp_ns("1403715273.262142976") == 1_403_715_273_262_142_976
+    assert parse_stamp_ns("1.4037E+09") == 1_403_700_000_000_000_000
+    assert parse_stamp_ns("-0.5") == -500_000_000 and parse_stamp_ns("+3") == 3_000_000_000
+    assert parse_stamp_ns("0.0000000015") == 2 and parse_stamp_ns("0.0000000025") == 2  # half to even
+    # through a float64, as before, this one moved by 247 ns (the most of 200,000 random stamps of 2014-2023,
+    # measured 2026-12-16; a float's spacing at 1.4e9 s is 238 ns)
+    assert parse_stamp_ns("1.470006356793405175e+09") == 1_470_006_356_793_405_175
+    assert int(round(float("1.470006356793405175e+09") * 1e9)) == 1_470_006_356_793_405_175 - 247
+    for bad in ("nan", "inf", "1e", "", "1.2.3", "0x10"):
+        with pytest.raises(ValueError, match="not a timestamp"):
+            parse_stamp_ns(bad)
+
+
+def test_real_kitti_times_in_exponent_notation_parse_exactly():
+    """evo's KITTI 00 times file writes every stamp as ``1.037359e-01``."""
+    from decimal import Decimal
+
+    path = realdata("evo_kitti00/KITTI_00_gt_times.txt")
+    texts = path.read_text().split()
+    assert all("e" in t for t in texts)
+    keys, _ = read_kitti(realdata("evo_kitti00/KITTI_00_gt.txt"), path)
+    assert keys.tolist() == [int(Decimal(t) * 10**9) for t in texts]  # every stamp has at most 9 decimals
+
+
+def test_exactly_repeated_tum_rows_are_kept_once_and_counted(tmp_path, caplog):
+    """A real TUM ground truth (Caltech aerial RGB-T) with rows repeated, as recorders write them."""
+    lines = realdata("caltech_rgbt_gt/NorthField-2022-07-26-10-39-11.txt").read_text().splitlines()
+    original = read_tum(realdata("caltech_rgbt_gt/NorthField-2022-07-26-10-39-11.txt"))
+    doubled = lines[:10] + [lines[9], lines[9]] + lines[10:500] + [lines[499]] + lines[500:]
+    (tmp_path / "p.tum").write_text("\n".join(doubled) + "\n")
+    with caplog.at_level("WARNING"):
+        tr = read_tum(tmp_path / "p.tum")
+    assert tr.repeated_rows == 3 and "3 exactly repeated rows" in caplog.text
+    assert tr.stamps_ns.tolist() == original.stamps_ns.tolist()
+    np.testing.assert_array_equal(tr.poses, original.poses)
+
+
 @pytest.mark.parametrize("text, match", [
     ("1 2 3\n", r"p\.tum:1: expected 8 columns"),
-    ("1 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n", r"p\.tum:2: timestamp .* not after"),
+    ("1 0 0 0 0 0 0 1\n1 0 0 1 0 0 0 1\n", r"p\.tum:2: timestamp .* not after"),  # same stamp, other pose
+    ("2 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n", r"p\.tum:2: timestamp .* not after"),
     ("1 0 0 nan 0 0 0 1\n", r"p\.tum:1: non-finite"),
     ("1 0 0 0 0 0 0 0\n", r"p\.tum:1: zero quaternion"),
     ("x 0 0 0 0 0 0 1\n", r"p\.tum:1: not a number"),

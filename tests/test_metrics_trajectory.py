@@ -144,3 +144,24 @@ def test_metric_errors():
         TrajectoryConfig(align="7dof")
     with pytest.raises(ConfigError, match="unknown keys bogus"):
         TrajectoryConfig.from_dict({"bogus": 1})
+
+
+def test_rpe_pairs_frames_a_delta_apart_and_drops_pairs_across_gaps():
+    """A ground truth with an outage (frames 100-149 have no pose) and an estimate that turns 20 deg
+    during it: 1.0.0 paired 99 with 150 as one step and counted the whole turn as an RPE error."""
+    gt = _circle()
+    est = gt.poses.copy()
+    turn = make_transform(rot_z(np.radians(20.0)), [0.0, 0.0, 0.0])
+    est[150:] = est[150:] @ turn  # the estimate's frames agree in relative motion, except across the outage
+    keep = np.ones(len(gt), bool)
+    keep[100:150] = False
+    gap_gt = Trajectory(gt.stamps_ns[keep], gt.poses[keep])
+    m = evaluate_trajectory(gap_gt, Trajectory(gt.stamps_ns, est), TrajectoryConfig(align="none"))
+    assert m.rpe_gap_pairs == 1 and m.rpe_pairs == keep.sum() - 2  # 349 neighbours, one across the gap
+    assert m.rpe_rot_deg_rmse < 1e-6  # every kept pair agrees
+    # an estimate that misses frames: pairs only where both neighbours are there
+    sparse = Trajectory(gt.stamps_ns[::2], gt.poses[::2])
+    m = evaluate_trajectory(gt, sparse, TrajectoryConfig(align="none"))
+    assert m.rpe_pairs == 0 and m.rpe_gap_pairs == len(sparse) - 1
+    m = evaluate_trajectory(gt, sparse, TrajectoryConfig(align="none", rpe_delta=2))
+    assert m.rpe_pairs == len(sparse) - 1 and m.rpe_gap_pairs == 0

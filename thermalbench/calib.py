@@ -114,7 +114,7 @@ class Calib:
                 if len(intr) != 4:
                     raise CalibError(f"{source}: '{where}.intrinsics' needs 4 values [fx, fy, cx, cy]")
                 models[name] = CameraModel(
-                    int(need(cam, "width", where)), int(need(cam, "height", where)), *intr,
+                    int(need(cam, "width", where)), int(need(cam, "height", where)), intr[0], intr[1], intr[2], intr[3],
                     distortion_model=str(need(cam, "distortion_model", where)),
                     distortion=tuple(float(x) for x in need(cam, "distortion", where)),
                 )

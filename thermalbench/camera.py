@@ -64,25 +64,26 @@ class CameraModel:
 
     def distort(self, xy: ArrayLike) -> NDArray[np.float64]:
         """Normalised undistorted coordinates ``(N, 2)`` to distorted ones ``(N, 2)``."""
-        xy = np.asarray(xy, dtype=np.float64)
+        a = np.asarray(xy, dtype=np.float64)
         if self.distortion_model == "none":
-            return xy.copy()
+            return np.array(a, dtype=np.float64)
         k1, k2, p1, p2, k3 = self.distortion
-        x, y = xy[..., 0], xy[..., 1]
+        x, y = a[..., 0], a[..., 1]
         r2 = x * x + y * y
         radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
         xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        return np.stack([xd, yd], -1)
+        out: NDArray[np.float64] = np.stack([xd, yd], -1)
+        return out
 
     def undistort(self, xy_d: ArrayLike, iterations: int = 20) -> NDArray[np.float64]:
         """Invert :meth:`distort` by fixed-point iteration; ``(N, 2)`` to ``(N, 2)``."""
-        xy_d = np.asarray(xy_d, dtype=np.float64)
+        target = np.asarray(xy_d, dtype=np.float64)
         if self.distortion_model == "none":
-            return xy_d.copy()
-        xy = xy_d.copy()
+            return np.array(target, dtype=np.float64)
+        xy: NDArray[np.float64] = np.array(target, dtype=np.float64)
         for _ in range(iterations):
-            err = self.distort(xy) - xy_d
+            err = self.distort(xy) - target
             xy = xy - err
         return xy
 
@@ -125,8 +126,8 @@ class CameraModel:
         """``cv2.remap`` maps ``(H, W)`` that turn this camera's images into :attr:`pinhole` images:
         for each pinhole pixel, the (distorted) pixel of this camera on the same ray."""
         uv, _ = self.project(self.pinhole.pixel_rays().reshape(-1, 3))
-        uv = uv.reshape(self.height, self.width, 2).astype(np.float32)
-        return uv[..., 0], uv[..., 1]
+        maps = uv.reshape(self.height, self.width, 2).astype(np.float32)
+        return maps[..., 0], maps[..., 1]
 
     def to_pinhole_map(self, pinhole: CameraModel) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """``cv2.remap`` maps ``(H, W)`` (this camera's size) that bring images of the undistorted camera
@@ -139,8 +140,8 @@ class CameraModel:
         if pinhole.distortion_model != "none":
             raise CalibError("to_pinhole_map: the target camera must have no distortion")
         uv, _ = pinhole.project(self.pixel_rays().reshape(-1, 3))
-        uv = uv.reshape(self.height, self.width, 2).astype(np.float32)
-        return uv[..., 0], uv[..., 1]
+        maps = uv.reshape(self.height, self.width, 2).astype(np.float32)
+        return maps[..., 0], maps[..., 1]
 
     def to_dict(self) -> dict[str, object]:
         """Serialisable form used in ``calib.yaml``."""

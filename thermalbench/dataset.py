@@ -259,7 +259,7 @@ class Sequence:
         path = self._path("rgb", index, ".png")
         if not path.exists():
             return None
-        return cv2.cvtColor(self._read_png(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        return np.asarray(cv2.cvtColor(self._read_png(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
     def lidar(self, index: int) -> NDArray[np.float32] | None:
         """``(N, 6)`` float32 sweep (x y z intensity ring t) matched to frame ``index``, or None."""

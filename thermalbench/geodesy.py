@@ -38,7 +38,8 @@ class EnuOrigin:
 
     def ecef(self) -> NDArray[np.float64]:
         """``(3,)`` ECEF position of the origin."""
-        return geodetic_to_ecef(np.array([[self.lat_deg, self.lon_deg, self.height_m]]))[0]
+        out: NDArray[np.float64] = geodetic_to_ecef(np.array([[self.lat_deg, self.lon_deg, self.height_m]]))[0]
+        return out
 
     def to_dict(self) -> dict[str, float]:
         return {"lat_deg": self.lat_deg, "lon_deg": self.lon_deg, "height_m": self.height_m}
@@ -63,7 +64,8 @@ def ecef_to_geodetic(xyz: ArrayLike) -> NDArray[np.float64]:
 def geodetic_to_enu(lla: ArrayLike, origin: EnuOrigin) -> NDArray[np.float64]:
     """``(N, 3)`` [lat_deg, lon_deg, height_m] to ``(N, 3)`` ENU metres about ``origin``."""
     d = geodetic_to_ecef(lla) - origin.ecef()
-    return d @ origin.rotation_ecef_to_enu().T
+    out: NDArray[np.float64] = d @ origin.rotation_ecef_to_enu().T
+    return out
 
 
 def enu_to_geodetic(enu: ArrayLike, origin: EnuOrigin) -> NDArray[np.float64]:

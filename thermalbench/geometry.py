@@ -12,8 +12,10 @@ Conventions (used everywhere in thermalbench):
 from __future__ import annotations
 
 import functools
+import logging
 import os
 from dataclasses import dataclass
+from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from thermalbench.errors import ConfigError, ThermalBenchError
 
 FloatArray = NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 
 class PoseFileError(ThermalBenchError, ValueError):
@@ -51,9 +54,10 @@ def invert(T: ArrayLike) -> FloatArray:
 
 def transform_points(T: ArrayLike, points: ArrayLike) -> FloatArray:
     """Apply ``T (4, 4)`` to ``points (N, 3)``; returns ``(N, 3)``."""
-    T = np.asarray(T, dtype=np.float64)
+    M = np.asarray(T, dtype=np.float64)
     p = np.asarray(points, dtype=np.float64)
-    return p @ T[:3, :3].T + T[:3, 3]
+    out: FloatArray = p @ M[:3, :3].T + M[:3, 3]
+    return out
 
 
 def rot_x(a: ArrayLike) -> FloatArray:
@@ -90,9 +94,9 @@ def is_rotation(R: ArrayLike, tol: float = 1e-6) -> bool:
 
 def quat_to_rot(q: ArrayLike) -> FloatArray:
     """Quaternions ``(..., 4)`` as ``(qx, qy, qz, qw)`` to rotations ``(..., 3, 3)``; normalises first."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
+    qa = np.asarray(q, dtype=np.float64)
+    qa = qa / np.linalg.norm(qa, axis=-1, keepdims=True)
+    x, y, z, w = (qa[..., k] for k in range(4))
     R = np.stack(
         [
             1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
@@ -101,7 +105,8 @@ def quat_to_rot(q: ArrayLike) -> FloatArray:
         ],
         -1,
     )
-    return R.reshape(q.shape[:-1] + (3, 3))
+    out: FloatArray = R.reshape(qa.shape[:-1] + (3, 3))
+    return out
 
 
 def rot_to_quat(R: ArrayLike) -> FloatArray:
@@ -154,7 +159,8 @@ def slerp_quats(q0: ArrayLike, q1: ArrayLike, alpha: ArrayLike) -> FloatArray:
     sin_t = np.where(small, 1.0, np.sin(theta))
     w0 = np.where(small, 1.0 - alpha, np.sin((1.0 - alpha) * theta) / sin_t)
     w1 = np.where(small, alpha, np.sin(alpha * theta) / sin_t)
-    return w0 * q0 + w1 * q1
+    out: FloatArray = w0 * q0 + w1 * q1
+    return out
 
 
 @dataclass(frozen=True)
@@ -168,6 +174,7 @@ class Trajectory:
 
     stamps_ns: NDArray[np.int64]
     poses: FloatArray
+    repeated_rows: int = 0  # exactly repeated rows of the file it was read from, kept once
 
     def __post_init__(self) -> None:
         if self.stamps_ns.ndim != 1 or self.poses.shape != (len(self.stamps_ns), 4, 4):
@@ -242,22 +249,22 @@ def write_tum(path: str | os.PathLike[str], stamps_ns: ArrayLike, poses: ArrayLi
 
 
 def parse_stamp_ns(text: str) -> int:
-    """Parse a decimal seconds string into int64 nanoseconds without float rounding."""
-    text = text.strip()
-    neg = text.startswith("-")
-    if neg:
-        text = text[1:]
-    if "e" in text.lower():
-        value = int(round(float(text) * 1e9))
-        return -value if neg else value
-    whole, _, frac = text.partition(".")
-    if not whole.isdigit() and whole != "":
+    """Parse decimal seconds (plain ``1403715273.262142976`` or exponent ``1.4037e+09``) into int64
+    nanoseconds exactly: the text is read as a decimal, never through a float (a float keeps 15-16
+    significant digits, so ``1403715273.2621429`` would move by up to a few hundred ns); digits below the
+    nanosecond round half to even.
+
+    Raises:
+        ValueError: not a finite decimal number.
+    """
+    t = text.strip()
+    try:
+        d = Decimal(t)
+    except InvalidOperation:
+        raise ValueError(f"not a timestamp: {text!r}") from None
+    if not d.is_finite() or t.lower().lstrip("+-").startswith(("nan", "inf", "snan")):
         raise ValueError(f"not a timestamp: {text!r}")
-    if frac and not frac.isdigit():
-        raise ValueError(f"not a timestamp: {text!r}")
-    frac = (frac + "000000000")[:9]
-    value = int(whole or "0") * 1_000_000_000 + int(frac)
-    return -value if neg else value
+    return int(d.scaleb(9).to_integral_value(rounding=ROUND_HALF_EVEN))
 
 
 def read_tum(path: str | os.PathLike[str]) -> Trajectory:
@@ -274,6 +281,7 @@ def read_tum(path: str | os.PathLike[str]) -> Trajectory:
         raise PoseFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
     stamps: list[int] = []
     rows: list[list[float]] = []
+    repeated = 0
     for lineno, line in enumerate(text.splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
@@ -290,13 +298,18 @@ def read_tum(path: str | os.PathLike[str]) -> Trajectory:
             raise PoseFileError(f"{path}:{lineno}: non-finite value")
         if np.linalg.norm(vals[3:]) < 1e-9:
             raise PoseFileError(f"{path}:{lineno}: zero quaternion")
+        if stamps and stamp == stamps[-1] and vals == rows[-1]:
+            repeated += 1  # an exactly repeated row (recorders write them): kept once, as evo does
+            continue
         if stamps and stamp <= stamps[-1]:
             raise PoseFileError(f"{path}:{lineno}: timestamp {parts[0]} is not after the previous one")
         stamps.append(stamp)
         rows.append(vals)
+    if repeated:
+        log.warning("%s: %d exactly repeated rows, each kept once", path, repeated)
     arr = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
     poses = make_transform(quat_to_rot(arr[:, 3:]) if len(arr) else np.zeros((0, 3, 3)), arr[:, :3])
-    return Trajectory(np.asarray(stamps, dtype=np.int64), poses)
+    return Trajectory(np.asarray(stamps, dtype=np.int64), poses, repeated)
 
 
 def read_kitti(path: str | os.PathLike[str], times: str | os.PathLike[str] | None = None
@@ -361,10 +374,11 @@ def read_kitti(path: str | os.PathLike[str], times: str | os.PathLike[str] | Non
 def rotation_angle(R: ArrayLike) -> FloatArray:
     """Angle (rad) of rotations ``(..., 3, 3)``: ``atan2(sin, cos)`` of the axis-angle, exact near 0
     and pi, unlike ``arccos((tr R - 1) / 2)`` (which it equals mathematically)."""
-    R = np.asarray(R, dtype=np.float64)
-    c = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0) / 2.0
-    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
-    return np.arctan2(np.linalg.norm(v, axis=-1) / 2.0, c)
+    M = np.asarray(R, dtype=np.float64)
+    c = (M[..., 0, 0] + M[..., 1, 1] + M[..., 2, 2] - 1.0) / 2.0
+    v = np.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]], -1)
+    out: FloatArray = np.arctan2(np.linalg.norm(v, axis=-1) / 2.0, c)
+    return out
 
 
 def umeyama(src: ArrayLike, dst: ArrayLike, with_scale: bool) -> tuple[float, FloatArray, FloatArray]:

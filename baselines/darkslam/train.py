@@ -76,10 +76,11 @@ class Triplets:
 
     def frame(self, i: int) -> np.ndarray:
         """Frame ``i`` in [0, 1], ``(1, height, width)`` float32 (LoopNet's input)."""
-        img = self.seq.thermal_enhanced(i)
-        img = cv2.resize(img, (self.cfg.width, self.cfg.height), interpolation=cv2.INTER_AREA)
+        img = np.asarray(cv2.resize(self.seq.thermal_enhanced(i), (self.cfg.width, self.cfg.height),
+                                    interpolation=cv2.INTER_AREA))
         if self._undistort is not None:
-            img = cv2.remap(img, *self._undistort, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            mx, my = self._undistort
+            img = np.asarray(cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
         return img.astype(np.float32)[None] / 255.0
 
     def depth_to_sensor(self, depth: np.ndarray) -> np.ndarray:
@@ -91,7 +92,8 @@ class Triplets:
             return cv2.resize(depth, (self.sensor.width, self.sensor.height), interpolation=cv2.INTER_LINEAR)
         if self._to_sensor is None:
             self._to_sensor = self.sensor.to_pinhole_map(self.camera.pinhole)
-        return cv2.remap(depth, *self._to_sensor, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        mx, my = self._to_sensor
+        return np.asarray(cv2.remap(depth, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
 
     def sample(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
         i = self.targets[k]
@@ -170,6 +172,8 @@ def step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch
         T_src_tgt = time_ordered_pose(pose, tgt, src, offset)
         for a, b, da, db, T in ((tgt, src, d_t, d_s, T_src_tgt), (src, tgt, d_s, d_t, torch.linalg.inv(T_src_tgt))):
             warped, valid, computed, sampled = inverse_warp(b, da, T, K, src_depth=db)
+            if sampled is None:  # inverse_warp gives it whenever src_depth is passed
+                raise ConfigError("inverse_warp returned no sampled source depth")
             out = pair_loss(a, b, warped, valid, computed, sampled, auto_mask=auto_mask)
             photo = photo + out["photo"]
             geo = geo + out["geometry"]
@@ -350,9 +354,10 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
 
         dist.barrier()  # the checkpoint is written before any process returns
         dist.destroy_process_group()
-    k = max(1, min(20, len(photos) // 4))
-    return TrainResult(out, step, float(np.mean(photos[:k])) if photos else float("nan"),
-                       float(np.mean(photos[-k:])) if photos else float("nan"), validation, time.perf_counter() - t0)
+    n_mean = max(1, min(20, len(photos) // 4))  # the first and last photometric losses: means of up to 20 steps
+    return TrainResult(out, step, float(np.mean(photos[:n_mean])) if photos else float("nan"),
+                       float(np.mean(photos[-n_mean:])) if photos else float("nan"), validation,
+                       time.perf_counter() - t0)
 
 
 __all__ = ["PRESETS", "TrainConfig", "TrainResult", "Triplets", "resolve_config", "step_loss", "time_ordered_pose",

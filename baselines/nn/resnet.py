@@ -68,6 +68,10 @@ class ResNetEncoder(nn.Module):
         self.bn1 = nn.BatchNorm2d(64)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, 2, 1)
+        self.layer1: nn.Sequential  # set below by name (torchvision's keys: layer1.0.conv1 ...)
+        self.layer2: nn.Sequential
+        self.layer3: nn.Sequential
+        self.layer4: nn.Sequential
         cin = 64
         for i, (planes, n) in enumerate(zip((64, 128, 256, 512), layers)):
             blocks = []

@@ -112,10 +112,10 @@ def calibrate_threshold(sequences: list[tuple[NDArray[np.int64], NDArray[np.floa
             d.add(int(f), e)
     best: tuple[float, int] = (1.0, 0)
     for t in sorted(cands, reverse=True):
-        c = LoopSearchConfig(cfg.keyframe_every, cfg.exclusion_frames, cfg.suspension_frames, min(1.0, t))
+        at_t = LoopSearchConfig(cfg.keyframe_every, cfg.exclusion_frames, cfg.suspension_frames, min(1.0, t))
         found, false = 0, 0
         for frames, emb, pos in sequences:
-            dets = detect(frames, emb, c)
+            dets = detect(frames, emb, at_t)
             if dets:
                 ok = detection_truth(np.array([x.query for x in dets]), np.array([x.match for x in dets]), pos, truth)
                 found += int(ok.sum())

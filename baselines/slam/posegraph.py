@@ -71,7 +71,8 @@ def optimize(poses: NDArray[np.float64], loops: list[tuple[int, int, NDArray[np.
     kernels = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
                "geman_mcclure": gtsam.noiseModel.mEstimator.GemanMcClure}
     loop_noise = (loop_base if cfg.loop_kernel == "none" else
-                  gtsam.noiseModel.Robust.Create(kernels[cfg.loop_kernel].Create(cfg.loop_kernel_width), loop_base))
+                  gtsam.noiseModel.Robust.Create(kernels[cfg.loop_kernel].Create(cfg.loop_kernel_width),  # type: ignore[attr-defined]
+                                                 loop_base))
 
     def pose(T: NDArray[np.float64]):  # type: ignore[no-untyped-def]
         if sim:

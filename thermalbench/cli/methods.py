@@ -137,7 +137,7 @@ def run_train(args: argparse.Namespace) -> int:
     from baselines.runner import train_method
 
     cls = registry.get(args.method)
-    if not cls.trainable():
+    if cls.TrainConfig is None:
         raise ConfigError(f"{cls.name} is not trainable; trainable: "
                           f"{', '.join(n for n in registry.names() if registry.get(n).trainable())}")
     config = resolve(cls.TrainConfig, cls.train_presets, args.preset, _overrides(args, {}), f"train {cls.name}")

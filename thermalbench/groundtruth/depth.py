@@ -140,11 +140,11 @@ class DepthProjector:
         filters of the config (``_depth_kernels.filter_chain`` defines them); ``owner`` says which
         sweep each pixel's point came from, ``single`` is the ``reference`` sweep's own map."""
         c = self.cfg
-        return K.filter_chain(depth, owner, single, -1 if reference is None else reference,
+        return np.asarray(K.filter_chain(depth, owner, single, -1 if reference is None else reference,
                               max(1, round(c.dynamic_radius_px * self.scale)), c.dynamic_rel, c.dynamic_abs_m,
                               max(1, round(c.occlusion_radius_px * self.scale)), c.occlusion_rel, c.occlusion_abs_m,
                               c.edge_radius_px, c.edge_rel, c.dynamic_filter and reference is not None,
-                              c.occlusion_filter, c.edge_filter)
+                              c.occlusion_filter, c.edge_filter), dtype=np.float32)
 
 
 def compare_depth(pred: NDArray[np.floating], truth: NDArray[np.floating]) -> dict[str, float]:
@@ -249,7 +249,8 @@ def _depth_range(root: Path, cfg: DepthConfig, trajectory: Trajectory | None, ha
                 continue
             js = [j for j in range(i - cfg.sweeps_each_side, i + cfg.sweeps_each_side + 1)
                   if 0 <= j < n and valid_pose[j] and world(j) is not None]
-            out = proj.project([world(j) for j in js], int(seq.stamps_ns[i]), js.index(i) if i in js else None)
+            clouds = [c for j in js if (c := world(j)) is not None]  # all present: js is filtered on it
+            out = proj.project(clouds, int(seq.stamps_ns[i]), js.index(i) if i in js else None)
             if out is None:
                 res.no_pose += 1
                 continue

@@ -32,9 +32,9 @@ class Row:
     method: str
     reported: bool
     citation: str | None
-    trajectory: dict[str, dict[str, float]] = field(default_factory=dict)
-    depth: dict[str, dict[str, float]] = field(default_factory=dict)
-    loops: dict[str, dict[str, float]] = field(default_factory=dict)
+    trajectory: dict[str, dict[str, Any]] = field(default_factory=dict)
+    depth: dict[str, dict[str, Any]] = field(default_factory=dict)
+    loops: dict[str, dict[str, Any]] = field(default_factory=dict)
     efficiency: dict[str, Any] = field(default_factory=dict)
     inputs: dict[str, bool] = field(default_factory=dict)
 
@@ -140,6 +140,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
     rows = [r for r in rows if getattr(r, task)]
     seqs = _seqs(rows, task)
     values: list[list[float | None]] = []
+    avg_groups: list[list[int]]
     labels: list[list[str]] = []
     if not by_sequence_rows:  # one row per method: per sequence, then the average
         header = ["method"] + [f"{s} {c[1]}" for s in seqs + ["Average"] for c in cols]
@@ -186,13 +187,13 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
             groups += list(avg_sets.values()) if s == "average" else [g]
         directions = [c[2] for c in cols]
         n_avg = 0
-        avg_groups: list[list[int]] = []
+        avg_groups = []
     bold = [[False] * len(v) for v in values]
 
     def mark_best(row_groups: list[list[int]], columns: range) -> None:  # best per column within each group
         for g in row_groups:
             for j in columns:
-                col = [(values[i][j], i) for i in g if values[i][j] is not None]
+                col = [(float(v), i) for i in g if (v := values[i][j]) is not None]
                 if len(col) > 1:
                     best = (min if directions[j] == "min" else max)(v for v, _ in col)
                     for v, i in col:
@@ -336,9 +337,9 @@ def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) 
     if plotted:
         parts.append("<h2>Per-method plots</h2><p>Trajectories: ground truth in black, the estimate after the "
                      "benchmark's alignment in red (top view).</p>")
-    for r in plotted:
-        parts.append(f"<h3>{html.escape(r.label)}</h3><div class='plots'>")
-        parts += [f"<figure>{svg}<figcaption>{html.escape(title)}</figcaption></figure>" for title, svg in r.plots]
+    for row in plotted:
+        parts.append(f"<h3>{html.escape(row.label)}</h3><div class='plots'>")
+        parts += [f"<figure>{svg}<figcaption>{html.escape(title)}</figcaption></figure>" for title, svg in row.plots]
         parts.append("</div>")
     parts.append(f"<script>{_SORT_JS}</script></body></html>")
     return "\n".join(parts) + "\n"

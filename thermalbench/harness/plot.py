@@ -27,7 +27,7 @@ class PlotResult:
         return f"wrote {self.path} ({self.what})"
 
 
-def _figure():  # type: ignore[no-untyped-def]
+def _figure() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")

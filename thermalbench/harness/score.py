@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import datetime as _dt
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from thermalbench import __version__
 from thermalbench.dataset import Dataset
@@ -34,9 +36,11 @@ from thermalbench.metrics.depth import DepthConfig
 from thermalbench.metrics.trajectory import MetricError, TrajectoryConfig, aligned_track
 
 log = logging.getLogger(__name__)
-SUM_KEYS = {"gt_events", "detected_events", "false_detections", "detections", "gt_queries", "images", "pairs"}
+SUM_KEYS = {"gt_events", "detected_events", "false_detections", "detections", "gt_queries", "images", "pairs",
+            "rpe_pairs", "rpe_gap_pairs"}
 TRAJ_KEYS = ("ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m", "rpe_trans_m_rmse", "rpe_rot_deg_rmse",
-             "rpe_trans_m_mean", "rpe_rot_deg_mean", "t_rel_pct", "r_rel_deg_per_100m", "scale", "completeness", "pairs")
+             "rpe_trans_m_mean", "rpe_rot_deg_mean", "t_rel_pct", "r_rel_deg_per_100m", "scale", "completeness", "pairs",
+             "rpe_pairs", "rpe_gap_pairs")
 
 
 @dataclass
@@ -99,7 +103,8 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
         if not scored:
             raise SubmissionError(f"depth/{name}: none of its {len(parts.depth)} maps is of a frame with ground-truth depth")
 
-        def pairs(seq=seq, parts=parts, scored=scored, shape=shape):  # type: ignore[no-untyped-def]
+        def pairs(seq: Any = seq, parts: Any = parts, scored: list[int] = scored, shape: tuple[int, int] = shape
+                  ) -> Iterator[tuple[NDArray[np.float32], NDArray[np.float32]]]:
             for i in scored:
                 yield read_depth(parts.depth[i], shape, cfg.submission), seq.depth(i)
 
@@ -120,8 +125,8 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
         labels = label_loops(idx, gt.stamps_ns, gt.positions, headings_of(gt.poses),
                              LoopConfig(keyframe_every=lc.keyframe_every, radius_m=lc.radius_m,
                                         min_separation_frames=lc.min_separation_frames))
-        m = evaluate_loops(q, mt, s, positions, labels.pairs, lc)
-        out["loops"][name] = m.to_dict(curve=True)
+        lm = evaluate_loops(q, mt, s, positions, labels.pairs, lc)
+        out["loops"][name] = lm.to_dict(curve=True)
     out["average"] = {task: _average(out[task]) for task in ("trajectory", "depth", "loops") if out[task]}
     return out
 
@@ -168,7 +173,9 @@ class EvalTrajResult:
         t = f", t_rel {m['t_rel_pct']:.3f} %, r_rel {m['r_rel_deg_per_100m']:.3f} deg/100 m" if m["t_rel_pct"] is not None else ""
         return (f"ATE ({m['align']}) rmse {m['ate_rmse_m']:.6f} m, mean {m['ate_mean_m']:.6f}, median {m['ate_median_m']:.6f}, "
                 f"max {m['ate_max_m']:.6f}; RPE {m['rpe_trans_m_rmse']:.6f} m / {m['rpe_rot_deg_rmse']:.6f} deg (rmse){t}; "
-                f"scale {m['scale']:.6f}; {m['pairs']} pairs, completeness {m['completeness']:.4f}")
+                f"scale {m['scale']:.6f}; {m['pairs']} pairs, completeness {m['completeness']:.4f}"
+                + (f"; {m['rpe_gap_pairs']} RPE pairs across a gap left out" if m["rpe_gap_pairs"] else "")
+                + (f"; {m['repeated_rows']} repeated rows kept once" if m["repeated_rows"] else ""))
 
 
 def eval_traj(gt_path: str | Path, est_path: str | Path, *, align: str = "sim3", fmt: str = "tum",

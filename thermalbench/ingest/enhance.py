@@ -84,7 +84,8 @@ class Enhancer:
         if f > 1:
             background = cv2.resize(background, (w, h), interpolation=cv2.INTER_LINEAR)
         # background_gain B + detail_gain (y - B), rounded and saturated to [0, 255]
-        return cv2.addWeighted(y, c.detail_gain, background, c.background_gain - c.detail_gain, 0.0, dtype=cv2.CV_8U)
+        return np.asarray(cv2.addWeighted(y, c.detail_gain, background, c.background_gain - c.detail_gain, 0.0,
+                                          dtype=cv2.CV_8U), dtype=np.uint8)
 
     def to_dict(self) -> dict[str, object]:
         return {"method": self.cfg.method, "lo_counts": self.lo, "hi_counts": self.hi}

@@ -246,7 +246,7 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
 
 def _header_or_record(m: Any, cfg: IngestConfig) -> int:
     if not cfg.time.use_header_stamp or not hasattr(m.msg, "header"):
-        return m.record_ns
+        return int(m.record_ns)
     st = m.msg.header.stamp
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
 

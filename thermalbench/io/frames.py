@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -46,7 +47,7 @@ class FrameFolderReader(RecordingReader):
             raise RecordingError(f"{self.folder}: no timestamps file ({ts_path} is missing); "
                                  "give one line '<file> <stamp>' per frame")
         stamps = self._read_stamps(ts_path, files)
-        raw_meta = {}
+        raw_meta: dict[str, Any] = {}
         if any(f.suffix.lower() == ".raw" for f in files):
             meta_path = self.folder / "frames.yaml"
             try:

@@ -64,7 +64,7 @@ class GpxReader(RecordingReader):
             except (KeyError, ValueError) as exc:
                 raise RecordingError(f"{self.path}: track point {k}: {exc}") from exc
             if stamp < GPS_EPOCH_NS:
-                raise RecordingError(f"{self.path}: track point {k} has time {time_el.text.strip()}, before the "
+                raise RecordingError(f"{self.path}: track point {k} has time {(time_el.text or '').strip()}, before the "
                                      "GPS epoch (1980-01-06): the file's timestamps are bogus")
             self.fixes.append(GpxFix(stamp, lat, lon, ele))
         if not self.fixes:

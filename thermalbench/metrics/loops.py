@@ -73,7 +73,8 @@ def detection_truth(query: NDArray[np.int64], match: NDArray[np.int64], position
     """Whether each detection is a true revisit (see the module docstring)."""
     q, m = np.asarray(query, np.int64), np.asarray(match, np.int64)
     d = np.linalg.norm(positions[q, :2] - positions[m, :2], axis=1)
-    return np.isfinite(d) & (d <= cfg.radius_m) & (q - m >= cfg.min_separation_frames)
+    out: NDArray[np.bool_] = np.isfinite(d) & (d <= cfg.radius_m) & (q - m >= cfg.min_separation_frames)
+    return out
 
 
 def evaluate_loops(query: NDArray[np.int64], match: NDArray[np.int64], score: NDArray[np.float64],

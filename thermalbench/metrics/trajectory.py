@@ -9,8 +9,12 @@ Definitions (docs/metrics.md; the frozen benchmark configs name their parameters
   scale, the monocular default), ``se3`` (Umeyama without scale) or ``none``. The estimate's poses are
   then ``T' = [s R_a R, s R_a t + t_a]``; ``scale`` is ``s``.
 - **ATE**: ``|t_gt - t'|`` per pair; RMSE, mean, median and max.
-- **RPE** at ``delta`` pairs (consecutive pairs for 1): ``E = inv(inv(G_i) G_j) inv(T'_i) T'_j``;
-  translation ``|t_E|`` (m) and rotation angle of ``R_E`` (deg); RMSE and mean. At fixed distances ``d``:
+- **RPE** at a frame delta ``delta``: pairs ``i``, ``j`` whose ground-truth stamps are ``delta`` frames
+  apart (``t_j - t_i <= (delta + 1/2)`` frame periods, the period being the median step of the ground
+  truth's stamps), so a pair across a GNSS outage, a dropped frame or a frame without an estimate is
+  dropped (``rpe_pairs`` kept, ``rpe_gap_pairs`` dropped) rather than counted as one step;
+  ``E = inv(inv(G_i) G_j) inv(T'_i) T'_j``; translation ``|t_E|`` (m) and rotation angle of ``R_E`` (deg);
+  RMSE and mean. At fixed distances ``d``:
   from every pair ``i``, ``j`` is the first pair whose ground-truth path length from ``i`` reaches ``d``.
 - **KITTI t_rel / r_rel**: starts every ``kitti_step`` ground-truth frames; for each length in
   ``kitti_lengths_m`` the segment ends at the first ground-truth frame whose path length from the start
@@ -86,6 +90,9 @@ class TrajectoryMetrics:
     align: str
     rpe_by_distance: dict[str, dict[str, float]] = field(default_factory=dict)
     kitti_segments: int = 0
+    rpe_pairs: int = 0  # the frame-delta pairs RPE is computed on
+    rpe_gap_pairs: int = 0  # pairs left out because a gap lies between them
+    repeated_rows: int = 0  # exactly repeated rows of the estimate's file, kept once
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -142,6 +149,28 @@ def relative_errors(gt: NDArray[np.float64], est: NDArray[np.float64], i: NDArra
     de = invert(est[i]) @ est[j]
     E = invert(dg) @ de
     return np.linalg.norm(E[:, :3, 3], axis=1), rotation_angle(E[:, :3, :3])
+
+
+def delta_pairs(stamps_ns: NDArray[np.int64], period_ns: float, delta: int
+                ) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+    """Index pairs ``(i, j)`` of ``stamps_ns (N,)`` (increasing) with ``t_j`` within half a period of
+    ``t_i + delta`` periods, and how many ``i`` had no such ``j`` although the stamps reach that far
+    (a gap: an outage, a dropped frame, a frame without an estimate)."""
+    t = np.asarray(stamps_ns, np.int64)
+    if len(t) < 2 or period_ns <= 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), 0
+    target = t + delta * period_ns
+    j = np.clip(np.searchsorted(t, target), 1, len(t) - 1)
+    j = np.where(np.abs(t[j - 1] - target) < np.abs(t[j] - target), j - 1, j)  # the nearest stamp
+    ok = (np.abs(t[j] - target) <= 0.5 * period_ns) & (j > np.arange(len(t)))
+    reachable = target <= t[-1] + 0.5 * period_ns
+    i = np.flatnonzero(ok)
+    return i.astype(np.int64), j[ok].astype(np.int64), int((reachable & ~ok).sum())
+
+
+def frame_period_ns(stamps_ns: NDArray[np.int64]) -> float:
+    """The median step of ``stamps_ns`` (the frame period of a ground truth with gaps)."""
+    return float(np.median(np.diff(stamps_ns))) if len(stamps_ns) > 1 else 0.0
 
 
 def path_length(positions: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -218,8 +247,8 @@ def evaluate_trajectory(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig |
     cfg = cfg or TrajectoryConfig()
     gi, G, A, scale = _pair_and_align(gt, est, cfg)
     ate = np.linalg.norm(G[:, :3, 3] - A[:, :3, 3], axis=1)
-    k = np.arange(len(G) - cfg.rpe_delta)
-    tr, rot = relative_errors(G, A, k, k + cfg.rpe_delta)
+    i, j, gaps = delta_pairs(gt.stamps_ns[gi], frame_period_ns(gt.stamps_ns), cfg.rpe_delta)
+    tr, rot = relative_errors(G, A, i, j)
     rot_deg = np.degrees(rot)
     tr_rmse, tr_mean = _stats(tr)
     rot_rmse, rot_mean = _stats(rot_deg)
@@ -244,8 +273,8 @@ def evaluate_trajectory(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig |
         ate_max_m=float(ate.max()), rpe_trans_m_rmse=tr_rmse, rpe_rot_deg_rmse=rot_rmse, rpe_trans_m_mean=tr_mean,
         rpe_rot_deg_mean=rot_mean, t_rel_pct=t_rel, r_rel_deg_per_100m=r_rel, scale=scale,
         completeness=len(gi) / len(gt), pairs=len(gi), align=cfg.align, rpe_by_distance=by_dist,
-        kitti_segments=segs)
+        kitti_segments=segs, rpe_pairs=len(i), rpe_gap_pairs=gaps, repeated_rows=est.repeated_rows)
 
 
 __all__ = ["ALIGNMENTS", "MetricError", "TrajectoryConfig", "TrajectoryMetrics", "align_poses", "aligned_track", "associate",
-           "evaluate_trajectory", "kitti_relative", "path_length", "relative_errors"]
+           "delta_pairs", "evaluate_trajectory", "frame_period_ns", "kitti_relative", "path_length", "relative_errors"]

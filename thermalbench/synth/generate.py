@@ -192,6 +192,8 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
                     if not frozen[k]:
                         last_img = thermal.counts(t_app, float(t), float(t) - last_ffc)
                 img = last_img
+                if img is None:  # the first frame is never frozen (freezes follow a flat-field correction)
+                    raise SynthError(f"thermal frame {k}: frozen before any frame was rendered")
                 published = 0 if t_drop[k] else (2 if t_dup[k] else 1)
                 thermal_rows.append({"index": k, "capture_ns": capture, "header_ns": header if published else "",
                                      "published": published, "frozen": int(frozen[k]),
@@ -368,4 +370,5 @@ def _write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str] | None 
 
 def settings_of(out: str | Path) -> dict[str, Any]:
     """Read ``truth/settings.json`` of a synthetic output folder."""
-    return json.loads((Path(out) / "truth" / "settings.json").read_text())
+    settings: dict[str, Any] = json.loads((Path(out) / "truth" / "settings.json").read_text())
+    return settings

@@ -17,6 +17,8 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
+from thermalbench.errors import SynthError
+
 MSGTYPE_IMAGE = "sensor_msgs/msg/Image"
 MSGTYPE_CLOUD = "sensor_msgs/msg/PointCloud2"
 MSGTYPE_FIX = "sensor_msgs/msg/NavSatFix"
@@ -89,6 +91,8 @@ class Recorder:
 
     def cloud(self, topic: str, stamp_ns: int, frame_id: str, cloud: NDArray[np.void]) -> Any:
         dt = cloud.dtype
+        if dt.fields is None or dt.names is None:
+            raise SynthError(f"{topic}: a point cloud needs a structured dtype, got {dt}")
         codes = {"<f4": 7, "<f8": 8, "<u2": 4, "<u4": 6, "<i4": 5, "|u1": 2}
         fields = [self.Field(name=n, offset=dt.fields[n][1], datatype=codes[dt.fields[n][0].str], count=1)
                   for n in dt.names]

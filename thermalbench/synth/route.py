@@ -163,11 +163,13 @@ class Route:
 
     def arc_length(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """Distance travelled (m) at times ``t`` (s from the start), linear in the 0.25 m table."""
-        return np.interp(t, self._t_table, self._s_table)
+        out: NDArray[np.float64] = np.interp(t, self._t_table, self._s_table)
+        return out
 
     def speed(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """Speed (m/s) at times ``t``."""
-        return np.interp(t, self._t_table, self._v_table)
+        out: NDArray[np.float64] = np.interp(t, self._t_table, self._v_table)
+        return out
 
     def body_poses(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """True ``T_world_body`` at times ``t`` (seconds from the start), shape ``(N, 4, 4)``.

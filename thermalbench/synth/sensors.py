@@ -48,7 +48,8 @@ class _CameraBase:
 
     def pose(self, t: float) -> NDArray[np.float64]:
         """True ``T_world_cam`` at ``t`` seconds from the start."""
-        return self.route.body_poses(np.array([t]))[0] @ self.T_body_cam
+        out: NDArray[np.float64] = self.route.body_poses(np.array([t]))[0] @ self.T_body_cam
+        return out
 
     def cast(self, t: float, texture: int) -> tuple[NDArray[np.float32], Hits]:
         """World rays ``(N, 6)`` of every pixel at ``t`` and what they hit."""
@@ -126,8 +127,8 @@ class ThermalCamera(_CameraBase):
         drift = cfg.thermal_drift_counts * np.sin(2 * np.pi * t / 260.0 + self.drift_phase[1]) + 1.0 * t_since_ffc
         noise = self.rng.standard_normal(t_app.shape, dtype=np.float32)
         noise *= np.float32(cfg.thermal_noise_counts)
-        return _kernels.thermal_counts(t_app, np.float32(COUNTS_PER_K * gain), np.float32(C0_COUNTS + drift),
-                                       self._fixed, noise)
+        return np.asarray(_kernels.thermal_counts(t_app, np.float32(COUNTS_PER_K * gain), np.float32(C0_COUNTS + drift),
+                                                  self._fixed, noise), dtype=np.uint16)
 
 
 class RgbCamera(_CameraBase):
@@ -160,7 +161,8 @@ class RgbCamera(_CameraBase):
         if (h, w) != (self.cam.height, self.cam.width):
             col = cv2.resize(col, (self.cam.width, self.cam.height), interpolation=cv2.INTER_LINEAR)
         start = int(rng.integers(0, self.noise_bank.size - col.size))
-        return _kernels.rgb_encode(np.ascontiguousarray(col), self.noise_bank, start, self.gamma_lut)
+        return np.asarray(_kernels.rgb_encode(np.ascontiguousarray(col), self.noise_bank, start, self.gamma_lut),
+                          dtype=np.uint8)
 
 
 # RS16 point layout as the rslidar driver publishes it (point_step 32)
