@@ -23,6 +23,7 @@ from thermalbench import __version__
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.fileio import atomic_write_text
+from thermalbench.harness.config import DEFAULT_CONFIG, load_benchmark_config
 
 
 @runtime_checkable
@@ -81,7 +82,8 @@ def calibrate_loops(method: Method, dataset: str | Path | Dataset, sequences: Se
         seq = ds.sequence(name)
         keys, emb = method.embed_keyframes(seq)
         data.append((keys, emb, ground_truth_positions(seq)))
-    threshold, found = calibrate_threshold(data, LoopSearchConfig())
+    protocol = load_benchmark_config(DEFAULT_CONFIG).loops  # what the benchmark counts as a true loop
+    threshold, found = calibrate_threshold(data, LoopSearchConfig.from_protocol(protocol), protocol)
     return LoopCalibration(method.name, threshold, found, list(sequences))
 
 

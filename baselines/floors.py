@@ -16,7 +16,7 @@ import numpy as np
 from baselines.method import Method, Preset
 from thermalbench.dataset import Sequence
 from thermalbench.errors import ConfigError
-from thermalbench.harness.writer import SequenceWriter
+from thermalbench.harness.writer import SubmissionSequence
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class ConstantVelocity(Method):
     presets = {"default": Preset(FloorConfig(), None, "the floor every method should beat")}
     measures_efficiency = False  # it reads nothing: its speed says nothing
 
-    def run(self, sequence: Sequence, writer: SequenceWriter) -> None:
+    def run(self, sequence: Sequence, writer: SubmissionSequence) -> None:
         writer.trajectory(sequence.stamps_ns, constant_velocity_poses(len(sequence), self.config.step_m))
 
     def describe(self) -> str:

@@ -10,7 +10,7 @@ A method is a :class:`Method` subclass, registered by name in :mod:`baselines.re
 
 It is made from one config (``Method(config)``: cheap, no file read), :meth:`~Method.prepare` loads what it
 needs once (weights; not timed), and :meth:`~Method.run` turns one dataset sequence into what a
-:class:`~thermalbench.harness.writer.SequenceWriter` takes. :func:`baselines.runner.run_method` does the rest
+:class:`~thermalbench.harness.writer.SubmissionSequence` takes. :func:`baselines.runner.run_method` does the rest
 (the submission folder, ``meta.yaml`` from the declarations, ``run.json``, the timing and peak RSS).
 
 A trainable method also declares ``TrainConfig`` and ``train_presets`` and implements the class method
@@ -33,7 +33,7 @@ from typing import Any, ClassVar, Protocol
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError
 from thermalbench.harness.meta import INPUT_KINDS, TASKS
-from thermalbench.harness.writer import SequenceWriter
+from thermalbench.harness.writer import SubmissionSequence
 
 
 @dataclass(frozen=True)
@@ -137,7 +137,7 @@ class Method(ABC):
         """Load what :meth:`run` needs (weights), once, before any sequence; not timed."""
 
     @abstractmethod
-    def run(self, sequence: Sequence, writer: SequenceWriter) -> None:
+    def run(self, sequence: Sequence, writer: SubmissionSequence) -> None:
         """Write what the method makes of ``sequence`` (one pass, in frame order) through ``writer``."""
 
     def weight_files(self) -> list[Path]:

@@ -42,11 +42,12 @@ class RunReport:
     peak_rss_mb: float
     fps: float
     notes: list[str] = field(default_factory=list)
+    measured: bool = True  # False: the method's speed means nothing (a floor)
 
     def summary(self) -> str:
         seqs = ", ".join(f"{k} ({self.frames[k]} frames: {', '.join(self.written[k]) or 'nothing'})" for k in self.frames)
-        return (f"wrote {self.submission}: {self.method} on {seqs}; {self.fps:.1f} frames/s, "
-                f"peak RSS {self.peak_rss_mb:.0f} MiB" + "".join(f"; {n}" for n in self.notes))
+        speed = f"; {self.fps:.1f} frames/s, peak RSS {self.peak_rss_mb:.0f} MiB" if self.measured else ""
+        return f"wrote {self.submission}: {self.method} on {seqs}{speed}" + "".join(f"; {n}" for n in self.notes)
 
 
 def select_sequences(ds: Dataset, sequences: Seq[str] = (), split: str | None = None) -> list[str]:
@@ -109,7 +110,7 @@ def run_method(method: Method, dataset: str | Path | Dataset, out: str | Path, *
                "thermalbench": __version__, "python": platform.python_version(), "dataset": str(ds.root)}
         written = {n: sorted(writer.sequences[n].written) for n in names}
         writer.commit(meta, run)
-    return RunReport(Path(out), method.name, frames, seconds, written, rss, fps, method.notes())
+    return RunReport(Path(out), method.name, frames, seconds, written, rss, fps, method.notes(), measured)
 
 
 def train_method(cls: type[Method], dataset: str | Path | Dataset, run_dir: str | Path, config: Any,

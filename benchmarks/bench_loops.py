@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from thermalbench.groundtruth.loops import LoopConfig, headings_of, label_loops
+from thermalbench.groundtruth.loops import LoopProtocol, headings_of, label_loops
 from thermalbench.synth import SynthConfig
 from thermalbench.synth.render import World
 from thermalbench.synth.rig import Rig
@@ -30,7 +30,7 @@ def main() -> None:
     t0 = time.perf_counter()
     labels = label_loops(np.arange(n), stamps, poses[:, :3, 3], headings_of(poses))
     t_tree = time.perf_counter() - t0
-    key = poses[:: LoopConfig().keyframe_every, :2, 3]
+    key = poses[:: LoopProtocol().keyframe_every, :2, 3]
     t0 = time.perf_counter()
     d = np.linalg.norm(key[:, None, :] - key[None, :, :], axis=-1)
     close = int((d <= 10.0).sum())

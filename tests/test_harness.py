@@ -296,7 +296,7 @@ def test_bad_submissions(bench, tmp_path, capsys, case, match):
 def test_unknown_config_is_an_error(bench, tmp_path):
     from thermalbench.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="unknown benchmark config 'ltd-v9'; shipped: ltd-v1"):
+    with pytest.raises(ConfigError, match="unknown benchmark config .ltd-v9.; shipped: ltd-v1, ltd-v2"):
         load_benchmark_config("ltd-v9")
 
 
@@ -376,3 +376,34 @@ def test_plots_of_trajectories_pr_curves_and_depth_ranges(bench, tmp_path, capsy
     assert main(["plot", "pr", str(tmp_path / "traj.png"), "--out", str(tmp_path / "x.png")]) == 2
     assert "not a readable score JSON" in capsys.readouterr().err
     assert main(["plot", "bogus", "a", "--out", str(tmp_path / "x.png")]) == 2
+
+
+def test_ltd_v2_states_the_whole_loop_protocol_with_ltd_v1s_numbers():
+    import dataclasses
+
+    from thermalbench.metrics.loops import LoopProtocol
+
+    v1, v2 = load_benchmark_config("ltd-v1"), load_benchmark_config("ltd-v2")
+    assert v2.loops == v1.loops == LoopProtocol()  # ltd-v1 left three settings to these same defaults
+    text = (Path(__file__).resolve().parents[1] / "thermalbench" / "configs" / "ltd-v2.yaml").read_text()
+    for f in dataclasses.fields(LoopProtocol):
+        assert f"\n  {f.name}: " in text, f.name  # written out, not left to the code
+    assert dataclasses.replace(v2, name="ltd-v1", description=v1.description) == v1  # and nothing else changed
+
+
+def test_scoring_reads_loops_csv_made_with_the_protocol_and_refuses_another(bench, tmp_path):
+    import shutil
+
+    from thermalbench.cli import main
+    from thermalbench.errors import DatasetError
+
+    ds = tmp_path / "ds"
+    shutil.copytree(bench, ds)
+    sub = _oracle(ds, tmp_path, depth=None)
+    fresh = score_submission(sub, ds).result["loops"]["traj1"]  # no loops.csv: labelled from poses.tum
+    assert main(["loops", str(ds / "traj1")]) == 0  # the default config's protocol
+    assert score_submission(sub, ds).result["loops"]["traj1"] == fresh
+    assert main(["loops", str(ds / "traj1"), "--radius", "3"]) == 0
+    with pytest.raises(DatasetError, match=r"loops.csv: labelled with another loop protocol than ltd-v2's: "
+                                           r"radius_m 3.0 \(needs 10.0\); run `thermalbench loops .*traj1 --config ltd-v2`"):
+        score_submission(sub, ds)

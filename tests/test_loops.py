@@ -10,7 +10,7 @@ import pytest
 from thermalbench.cli import main
 from thermalbench.errors import ConfigError
 from thermalbench.geometry import read_tum
-from thermalbench.groundtruth.loops import LoopConfig, headings_of, label_loops
+from thermalbench.groundtruth.loops import LoopProtocol, headings_of, label_loops
 from thermalbench.ingest import ingest
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.verify import verify
@@ -63,7 +63,7 @@ def test_kitti00_revisits():
     assert same == [(1575, 1635), (2445, 2475), (3285, 3840), (4440, 4530)]
     assert sum(e.direction == "opposite" for e in labels.events) == 2
     wider = label_loops(np.arange(n), np.arange(n) * 100_000_000, Tw[:, :3, 3], headings_of(Tw),
-                        LoopConfig(radius_m=20.0))
+                        LoopProtocol(radius_m=20.0))
     assert len(wider.pairs) > len(labels.pairs)  # the radius is sweepable
 
 
@@ -71,7 +71,7 @@ def test_caltech_and_gpx_tracks():
     tr = read_tum(realdata("caltech_rgbt_gt/NorthField-2022-07-26-10-39-11.txt"))
     v = np.gradient(tr.positions[:, :2], axis=0)  # position-only truth: heading from the track
     lab = label_loops(np.arange(len(tr)), tr.stamps_ns, tr.positions, np.arctan2(v[:, 1], v[:, 0]),
-                      LoopConfig(keyframe_every=30, min_separation_frames=300))  # 20 Hz: the paper's 1.5 s / 15 s
+                      LoopProtocol(keyframe_every=30, min_separation_frames=300))  # 20 Hz: the paper's 1.5 s / 15 s
     s = lab.summary()
     assert (s["events_same"], s["events_opposite"]) == (3, 5)
     from thermalbench.geodesy import EnuOrigin, geodetic_to_enu
@@ -83,7 +83,7 @@ def test_caltech_and_gpx_tracks():
     e = geodetic_to_enu(lla, EnuOrigin(*lla[0]))
     v = np.gradient(e[:, :2], axis=0)
     lab = label_loops(np.arange(len(fx)), np.array([f.stamp_ns for f in fx]), e, np.arctan2(v[:, 1], v[:, 0]),
-                      LoopConfig(keyframe_every=1, min_separation_frames=20, radius_m=30.0))
+                      LoopProtocol(keyframe_every=1, min_separation_frames=20, radius_m=30.0))
     assert any(ev.direction == "same" and ev.query_first >= 90 for ev in lab.events)  # the loop closes at the end
 
 
@@ -105,6 +105,6 @@ def test_loops_cli_writes_product_and_keeps_manifest_valid(tmp_path, capsys):
 
 def test_loop_config_errors():
     with pytest.raises(ConfigError, match="heading_tol_deg must be in"):
-        LoopConfig(heading_tol_deg=95)
+        LoopProtocol(heading_tol_deg=95)
     with pytest.raises(ConfigError, match="keyframe_every >= 1"):
-        LoopConfig(keyframe_every=0)
+        LoopProtocol(keyframe_every=0)

@@ -7,7 +7,7 @@ import pytest
 
 from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig, calibrate_threshold, detect
 from thermalbench.errors import ConfigError
-from thermalbench.metrics.loops import LoopMetricConfig, detection_truth
+from thermalbench.metrics.loops import LoopProtocol, detection_truth
 
 LAP = 300
 
@@ -33,7 +33,7 @@ def test_detections_are_true_revisits_respecting_exclusion_and_suspension():
     q = np.array([d.query for d in dets])
     m = np.array([d.match for d in dets])
     assert len(dets) >= 2  # lap 2 revisits lap 1
-    assert detection_truth(q, m, pos, LoopMetricConfig()).all()
+    assert detection_truth(q, m, pos, LoopProtocol()).all()
     assert (q - m >= 150).all() and (np.diff(q) >= 150).all()  # exclusion window, 150-frame suspension
     assert q.min() >= LAP - 15  # no loop before the circle closes
 
@@ -45,7 +45,7 @@ def test_calibrated_threshold_has_no_false_loop_and_transfers():
     assert -1 < t < 1 and found >= 2
     frames, emb, pos = _circle_sequence(3)  # a held-out sequence
     dets = detect(frames, emb, LoopSearchConfig(threshold=t))
-    ok = detection_truth(np.array([d.query for d in dets]), np.array([d.match for d in dets]), pos, LoopMetricConfig())
+    ok = detection_truth(np.array([d.query for d in dets]), np.array([d.match for d in dets]), pos, LoopProtocol())
     # measured 2026-12-13: threshold 0.925, 4 true loops on the two calibration sequences, 2 of 2
     # detections true on the held-out one
     assert len(dets) >= 1 and ok.all()

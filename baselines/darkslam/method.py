@@ -32,7 +32,7 @@ from baselines.darkslam.config import (
 from baselines.method import Method, Preset, TrainOptions, TrainReport
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError
-from thermalbench.harness.writer import SequenceWriter
+from thermalbench.harness.writer import SubmissionSequence
 
 if TYPE_CHECKING:
     from baselines.darkslam.run import SlamRunner
@@ -80,7 +80,7 @@ class DarkSLAM(Method):
         _torch_device(self.config.device)
         self._runner = SlamRunner(self.config)
 
-    def run(self, sequence: Sequence, writer: SequenceWriter) -> None:
+    def run(self, sequence: Sequence, writer: SubmissionSequence) -> None:
         if self._runner is None:
             self.prepare()
         cast("SlamRunner", self._runner).run(sequence, writer)
@@ -158,17 +158,17 @@ class LoopNetMethod(Method):
         if self._net is None:
             self.prepare()
         frames = Triplets(sequence, TrainConfig(width=self._size[0], height=self._size[1], sources=(1,)))
-        keys = np.arange(0, len(sequence), LoopSearchConfig().keyframe_every, dtype=np.int64)
+        keys = np.arange(0, len(sequence), LoopSearchConfig.for_benchmark().keyframe_every, dtype=np.int64)
         with torch.no_grad():
             emb = [self._net(torch.from_numpy(np.stack([frames.frame(int(k)) for k in keys[s:s + 32]]))
                              .to(self.config.device)).cpu().numpy() for s in range(0, len(keys), 32)]
         return keys, np.concatenate(emb).astype(np.float64) if emb else np.zeros((0, 1))
 
-    def run(self, sequence: Sequence, writer: SequenceWriter) -> None:
+    def run(self, sequence: Sequence, writer: SubmissionSequence) -> None:
         from baselines.slam.loopsearch import LoopSearchConfig, detect
 
         keys, emb = self.embed_keyframes(sequence)
-        dets = detect(keys, emb, LoopSearchConfig(threshold=self.config.threshold))
+        dets = detect(keys, emb, LoopSearchConfig.for_benchmark(self.config.threshold))
         writer.loops([(d.query, d.match, d.score) for d in dets])
 
     def weight_files(self) -> list[Path]:

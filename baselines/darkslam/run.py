@@ -36,7 +36,7 @@ from baselines.slam.posegraph import PoseGraphConfig, optimize
 from thermalbench.dataset import Sequence
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.geometry import invert
-from thermalbench.harness.writer import SequenceWriter
+from thermalbench.harness.writer import SubmissionSequence
 
 log = logging.getLogger(__name__)
 _LOAD_ERRORS = (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError)
@@ -156,7 +156,7 @@ class SlamRunner:
             if spec is not None and ((spec.width, spec.height) != own or (spec.mean, spec.std) != (0.0, 1.0)):
                 raise ConfigError(f"{self.files[1]}: LoopNet was trained on {spec.describe()} frames; DarkSLAM's "
                                   f"frames are {own[0]}x{own[1]}x1 [0, 1]")
-        self.search = LoopSearchConfig(threshold=cfg.threshold)
+        self.search = LoopSearchConfig.for_benchmark(cfg.threshold)
         self.loops_found = 0
         self.map_points: dict[str, int] = {}
 
@@ -177,7 +177,7 @@ class SlamRunner:
         return Triplets(seq, cfg)
 
     def _step(self, i: int, frames: Triplets, prev: torch.Tensor | None, st: SlamState,
-              detector: LoopDetector, writer: SequenceWriter) -> torch.Tensor:
+              detector: LoopDetector, writer: SubmissionSequence) -> torch.Tensor:
         """Frame ``i``: chain its pose, write its depth, search it for a loop (keyframes); returns its tensor."""
         dev, every, k = self.cfg.device, self.cfg.depth_every, self.search.keyframe_every
         raw = frames.frame(i)  # read and resampled once: LoopNet takes it as is, the others normalised
@@ -199,7 +199,7 @@ class SlamRunner:
                 st.detections.append((det.query, det.match, det.score))
         return cur
 
-    def run(self, seq: Sequence, writer: SequenceWriter) -> None:
+    def run(self, seq: Sequence, writer: SubmissionSequence) -> None:
         """Odometry, depth and loop search over the frames, the pose graph, then the trajectory, loops and map."""
         frames = self._frames(seq)
         st = SlamState(np.broadcast_to(np.eye(4), (len(seq), 4, 4)).copy())

@@ -23,15 +23,31 @@ import numpy as np
 from numpy.typing import NDArray
 
 from thermalbench.errors import ConfigError
-from thermalbench.metrics.loops import LoopMetricConfig, detection_truth
+from thermalbench.harness.config import DEFAULT_CONFIG, load_benchmark_config
+from thermalbench.metrics.loops import LoopProtocol, detection_truth
+
+_PROTOCOL = LoopProtocol()
 
 
 @dataclass(frozen=True)
 class LoopSearchConfig:
-    keyframe_every: int = 15
-    exclusion_frames: int = 150
-    suspension_frames: int = 150
+    """The search's settings; the defaults are the default loop protocol's (:meth:`from_protocol` takes
+    a benchmark config's: keyframes, the exclusion window = the protocol's minimum separation, and the
+    suspension after a detection)."""
+
+    keyframe_every: int = _PROTOCOL.keyframe_every
+    exclusion_frames: int = _PROTOCOL.min_separation_frames
+    suspension_frames: int = _PROTOCOL.suspension_frames
     threshold: float = 0.9
+
+    @classmethod
+    def from_protocol(cls, protocol: LoopProtocol, threshold: float = 0.9) -> LoopSearchConfig:
+        return cls(protocol.keyframe_every, protocol.min_separation_frames, protocol.suspension_frames, threshold)
+
+    @classmethod
+    def for_benchmark(cls, threshold: float = 0.9, config: str = DEFAULT_CONFIG) -> LoopSearchConfig:
+        """The search of a method scored under the frozen benchmark config ``config`` (its loop protocol)."""
+        return cls.from_protocol(load_benchmark_config(config).loops, threshold)
 
     def __post_init__(self) -> None:
         if self.keyframe_every < 1 or self.exclusion_frames < 0 or self.suspension_frames < 0:
@@ -94,14 +110,14 @@ def detect(frames: NDArray[np.int64], embeddings: NDArray[np.float64], cfg: Loop
 
 
 def calibrate_threshold(sequences: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]],
-                        cfg: LoopSearchConfig, truth: LoopMetricConfig | None = None) -> tuple[float, int]:
+                        cfg: LoopSearchConfig, truth: LoopProtocol | None = None) -> tuple[float, int]:
     """The lowest threshold at which no sequence yields a false loop, and the true loops found at it.
 
     Args:
         sequences: per calibration sequence ``(keyframe frames (K,), embeddings (K, D), positions (N, 3))``
             with ``positions`` the ground truth of every frame (NaN where none).
     """
-    truth = truth or LoopMetricConfig(min_separation_frames=cfg.exclusion_frames)
+    truth = truth or LoopProtocol(keyframe_every=cfg.keyframe_every, min_separation_frames=cfg.exclusion_frames)
     cands: set[float] = set()
     for frames, emb, _ in sequences:
         d = LoopDetector(LoopSearchConfig(cfg.keyframe_every, cfg.exclusion_frames, 0, -1.0))

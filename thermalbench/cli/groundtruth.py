@@ -5,15 +5,19 @@ from __future__ import annotations
 import argparse
 import os
 
+from thermalbench.harness.config import DEFAULT_CONFIG
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("loops", help="label keyframe loop closures of a sequence from its ground truth",
                        description="Write DATASET/SEQUENCE/loops.csv from poses.tum (see docs/ground-truth.md).")
     p.add_argument("sequence", help="DATASET/SEQUENCE folder")
-    p.add_argument("--keyframe-every", type=int, default=15)
-    p.add_argument("--radius", type=float, default=10.0, help="metres")
-    p.add_argument("--min-separation", type=int, default=150, help="frames between query and match")
-    p.add_argument("--heading-tol", type=float, default=45.0, help="degrees")
+    p.add_argument("--config", default=DEFAULT_CONFIG,
+                   help=f"the benchmark config whose loop protocol labels the loops (default {DEFAULT_CONFIG})")
+    p.add_argument("--keyframe-every", type=int, help="override the protocol's keyframe interval")
+    p.add_argument("--radius", type=float, help="override the protocol's radius (metres)")
+    p.add_argument("--min-separation", type=int, help="override the frames between query and match")
+    p.add_argument("--heading-tol", type=float, help="override the heading tolerance (degrees)")
     p.set_defaults(run=run_loops)
 
     d = sub.add_parser("depth-gt", help="LiDAR depth ground truth of a sequence (deskew, accumulate, filter)",
@@ -30,11 +34,16 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run_loops(args: argparse.Namespace) -> int:
-    from thermalbench.groundtruth import LoopConfig, label_sequence
+    import dataclasses
 
-    cfg = LoopConfig(keyframe_every=args.keyframe_every, radius_m=args.radius,
-                     min_separation_frames=args.min_separation, heading_tol_deg=args.heading_tol)
-    labels = label_sequence(args.sequence, cfg)
+    from thermalbench.groundtruth import label_sequence
+    from thermalbench.harness.config import load_benchmark_config
+
+    protocol = load_benchmark_config(args.config).loops
+    given = {k: v for k, v in (("keyframe_every", args.keyframe_every), ("radius_m", args.radius),
+                               ("min_separation_frames", args.min_separation), ("heading_tol_deg", args.heading_tol))
+             if v is not None}
+    labels = label_sequence(args.sequence, dataclasses.replace(protocol, **given))
     if not args.quiet:
         s = labels.summary()
         print(f"{args.sequence}: {s['keyframes']} keyframes, {s['pairs']} loop pairs, {s['events']} events "

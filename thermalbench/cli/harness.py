@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from thermalbench.errors import ConfigError
+from thermalbench.harness.config import DEFAULT_CONFIG
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -13,14 +14,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                        description="Strict checks of a submission; see docs/submission-format.md.")
     v.add_argument("submission")
     v.add_argument("--dataset", required=True)
-    v.add_argument("--config", default="ltd-v1", help="benchmark config name or YAML file (default ltd-v1)")
+    v.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config name or YAML file (default {DEFAULT_CONFIG})")
     v.set_defaults(run=run_validate)
 
     s = sub.add_parser("score", help="validate and score a submission; record it in a results database",
                        description="Score a submission with a frozen benchmark config (docs/metrics.md).")
     s.add_argument("submission")
     s.add_argument("--dataset", required=True)
-    s.add_argument("--config", default="ltd-v1", help="benchmark config name or YAML file (default ltd-v1)")
+    s.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config name or YAML file (default {DEFAULT_CONFIG})")
     s.add_argument("--db", help="results database (SQLite) to record the result in")
     s.add_argument("--json", dest="json_out", help="write the result JSON here")
     s.set_defaults(run=run_score)

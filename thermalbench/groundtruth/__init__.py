@@ -1,5 +1,6 @@
-"""Ground truth derived from a sequence: keyframe loop-closure labels (and, later, LiDAR depth)."""
+"""Ground truth derived from a sequence: keyframe loop-closure labels and LiDAR depth."""
 
-from thermalbench.groundtruth.loops import LoopConfig, LoopLabels, label_loops, label_sequence
+from thermalbench.groundtruth.loops import LoopLabels, label_loops, label_sequence
+from thermalbench.metrics.loops import LoopProtocol
 
-__all__ = ["LoopConfig", "LoopLabels", "label_loops", "label_sequence"]
+__all__ = ["LoopLabels", "LoopProtocol", "label_loops", "label_sequence"]

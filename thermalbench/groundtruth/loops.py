@@ -23,29 +23,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from thermalbench.errors import ConfigError
 from thermalbench.fileio import atomic_write_text
+from thermalbench.metrics.loops import LoopProtocol
 
 LOOP_FIELDS = ["query", "match", "query_stamp_ns", "match_stamp_ns", "distance_m", "heading_diff_deg",
                "event_id", "direction"]
-
-
-@dataclass(frozen=True)
-class LoopConfig:
-    """Loop-labelling parameters; ``name`` is recorded with every output."""
-
-    name: str = "loops-v1"
-    keyframe_every: int = 15
-    radius_m: float = 10.0
-    min_separation_frames: int = 150
-    heading_tol_deg: float = 45.0
-    event_gap_keyframes: int = 2
-
-    def __post_init__(self) -> None:
-        if self.keyframe_every < 1 or self.min_separation_frames < 0 or self.radius_m <= 0:
-            raise ConfigError("loops: keyframe_every >= 1, min_separation_frames >= 0 and radius_m > 0 are required")
-        if not 0 < self.heading_tol_deg < 90:
-            raise ConfigError(f"loops: heading_tol_deg must be in (0, 90), got {self.heading_tol_deg}")
 
 
 @dataclass(frozen=True)
@@ -65,7 +47,7 @@ class LoopLabels:
     pairs: list[dict[str, Any]]
     events: list[LoopEvent]
     keyframes: int
-    config: LoopConfig
+    config: LoopProtocol
 
     def summary(self) -> dict[str, Any]:
         return {"config": asdict(self.config), "keyframes": self.keyframes, "pairs": len(self.pairs),
@@ -89,14 +71,14 @@ def headings_of(poses: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def label_loops(frame_index: NDArray[np.int64], stamps_ns: NDArray[np.int64], positions: NDArray[np.float64],
-                headings: NDArray[np.float64], cfg: LoopConfig | None = None) -> LoopLabels:
+                headings: NDArray[np.float64], cfg: LoopProtocol | None = None) -> LoopLabels:
     """Label loops among frames that have a pose.
 
     Args:
         frame_index: ``(N,)`` frame numbers (keyframes are multiples of ``keyframe_every``).
         stamps_ns, positions ``(N, 3)``, headings ``(N,)``: the ground truth at those frames.
     """
-    cfg = cfg or LoopConfig()
+    cfg = cfg or LoopProtocol()
     key = np.flatnonzero(np.asarray(frame_index) % cfg.keyframe_every == 0)
     fi = np.asarray(frame_index)[key]
     xy = np.asarray(positions)[key, :2]
@@ -148,7 +130,7 @@ def label_loops(frame_index: NDArray[np.int64], stamps_ns: NDArray[np.int64], po
     return LoopLabels(pairs, events, len(key), cfg)
 
 
-def label_sequence(seq_root: str | os.PathLike[str], cfg: LoopConfig | None = None) -> LoopLabels:
+def label_sequence(seq_root: str | os.PathLike[str], cfg: LoopProtocol | None = None) -> LoopLabels:
     """``thermalbench loops``: label a dataset sequence and write its ``loops.csv`` (manifest updated)."""
     from thermalbench.dataset import Sequence, update_manifest
 

@@ -1,4 +1,7 @@
-"""Frozen, versioned benchmark configs, shipped as package data (``thermalbench/configs/<name>.yaml``)."""
+"""Frozen, versioned benchmark configs, shipped as package data (``thermalbench/configs/<name>.yaml``).
+
+``ltd-v2`` (the default) has ltd-v1's numbers and states the whole loop protocol (ltd-v1 left three of its
+settings to the code's defaults, which a ltd-v1 load still fills in with the same values)."""
 
 from __future__ import annotations
 
@@ -10,7 +13,9 @@ from typing import Any
 from thermalbench.config import from_mapping
 from thermalbench.errors import ConfigError
 from thermalbench.fileio import read_yaml
-from thermalbench.metrics import DepthConfig, LoopMetricConfig, TrajectoryConfig
+from thermalbench.metrics import DepthConfig, LoopProtocol, TrajectoryConfig
+
+DEFAULT_CONFIG = "ltd-v2"
 
 
 @dataclass(frozen=True)
@@ -35,7 +40,7 @@ class BenchmarkConfig:
     description: str
     trajectory: TrajectoryConfig
     depth: DepthConfig
-    loops: LoopMetricConfig
+    loops: LoopProtocol
     submission: SubmissionLimits
 
     def to_dict(self) -> dict[str, Any]:
@@ -47,7 +52,7 @@ def available_configs() -> list[str]:
 
 
 def load_benchmark_config(name_or_path: str) -> BenchmarkConfig:
-    """A shipped config by name (``ltd-v1``) or a YAML file.
+    """A shipped config by name (``ltd-v2``) or a YAML file.
 
     Raises:
         ConfigError: unknown name (the shipped ones are listed), bad file, unknown or missing keys.
@@ -72,6 +77,9 @@ def load_benchmark_config(name_or_path: str) -> BenchmarkConfig:
     try:
         return BenchmarkConfig(str(data["name"]), str(data.get("description", "")),
                                TrajectoryConfig.from_dict(data["trajectory"]), DepthConfig.from_dict(data["depth"]),
-                               LoopMetricConfig.from_dict(data["loops"]), SubmissionLimits.from_dict(data["submission"]))
+                               LoopProtocol.from_dict(data["loops"]), SubmissionLimits.from_dict(data["submission"]))
     except TypeError as exc:
         raise ConfigError(f"{where}: {exc}") from exc
+
+
+__all__ = ["DEFAULT_CONFIG", "BenchmarkConfig", "SubmissionLimits", "available_configs", "load_benchmark_config"]

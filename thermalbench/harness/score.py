@@ -2,7 +2,7 @@
 
 The score JSON (keys stable, documented in docs/submission-format.md)::
 
-    {"benchmark_config": "ltd-v1", "metric_version": "...", "tool_version": "...", "dataset": NAME,
+    {"benchmark_config": "ltd-v2", "metric_version": "...", "tool_version": "...", "dataset": NAME,
      "scored_at": ISO-8601, "submission": {"meta": {...}, "sha256": ...},
      "trajectory": {SEQ: {ate_rmse_m, ate_mean_m, ..., t_rel_pct, r_rel_deg_per_100m, scale, completeness}},
      "depth": {SEQ: {abs_rel, sq_rel, sq_rel_kitti, rmse, rmse_log, a1, a2, a3, images, completeness, ...}},
@@ -25,14 +25,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from thermalbench import __version__
-from thermalbench.dataset import Dataset
-from thermalbench.errors import ConfigError, SubmissionError
+from thermalbench.dataset import Dataset, Sequence
+from thermalbench.errors import ConfigError, DatasetError, SubmissionError
 from thermalbench.fileio import atomic_write_json, sha256_tree
 from thermalbench.geometry import Trajectory, read_kitti, read_tum
-from thermalbench.harness.config import BenchmarkConfig, load_benchmark_config
+from thermalbench.harness.config import DEFAULT_CONFIG, BenchmarkConfig, load_benchmark_config
 from thermalbench.harness.submission import Submission, open_submission, read_depth, validate_submission
 from thermalbench.metrics import METRIC_VERSION, evaluate_depth, evaluate_loops, evaluate_trajectory
 from thermalbench.metrics.depth import DepthConfig
+from thermalbench.metrics.loops import LoopProtocol
 from thermalbench.metrics.trajectory import MetricError, TrajectoryConfig, aligned_track
 
 log = logging.getLogger(__name__)
@@ -68,6 +69,30 @@ class ScoreResult:
 
 def _gt_trajectory(dataset: Dataset, name: str) -> Trajectory:
     return dataset.sequence(name).poses()
+
+
+def loop_labels(seq: Sequence, protocol: LoopProtocol, config_name: str) -> list[dict[str, Any]]:
+    """The sequence's ground-truth loop pairs under ``protocol``: its ``loops.csv`` when the manifest says it
+    was labelled with that protocol, otherwise labelled now from ``poses.tum`` (the same function).
+
+    Raises:
+        DatasetError: ``loops.csv`` was labelled with another protocol (the differing settings are named).
+    """
+    from thermalbench.groundtruth.loops import headings_of, label_loops
+
+    want = protocol.labelling()
+    recorded = seq.manifest.config.get("loops", {}).get("config") if (seq.root / "loops.csv").is_file() else None
+    if isinstance(recorded, dict):
+        diff = [f"{k} {recorded.get(k)!r} (needs {v!r})" for k, v in want.items() if recorded.get(k) != v]
+        if diff:
+            raise DatasetError(f"{seq.root / 'loops.csv'}: labelled with another loop protocol than {config_name}'s: "
+                               f"{', '.join(diff)}; run `thermalbench loops {seq.root} --config {config_name}`")
+        return [{"query": int(r["query"]), "match": int(r["match"]), "event_id": int(r["event_id"]),
+                 "direction": r["direction"]} for r in seq.loops()]
+    log.info("%s: no loops.csv labelled with a recorded protocol; labelling from poses.tum", seq.root)
+    gt = seq.poses()
+    idx = np.flatnonzero(seq.frames["pose_valid"])
+    return label_loops(idx, gt.stamps_ns, gt.positions, headings_of(gt.poses), protocol).pairs
 
 
 def _average(per_seq: dict[str, dict[str, Any]]) -> dict[str, float | None]:
@@ -114,24 +139,17 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
             raise SubmissionError(f"depth/{name}: {exc}") from exc
         out["depth"][name] = d.to_dict() | {"completeness": len(scored) / len(gt_frames)}
     for name, (q, mt, s) in sorted(sub.loops.items()):
-        from thermalbench.groundtruth.loops import LoopConfig, headings_of, label_loops
-
         seq = dataset.sequence(name)
         gt = seq.poses()
-        idx = np.flatnonzero(seq.frames["pose_valid"])
         positions = np.full((len(seq), 3), np.nan)
-        positions[idx] = gt.positions
-        lc = cfg.loops
-        labels = label_loops(idx, gt.stamps_ns, gt.positions, headings_of(gt.poses),
-                             LoopConfig(keyframe_every=lc.keyframe_every, radius_m=lc.radius_m,
-                                        min_separation_frames=lc.min_separation_frames))
-        lm = evaluate_loops(q, mt, s, positions, labels.pairs, lc)
+        positions[np.flatnonzero(seq.frames["pose_valid"])] = gt.positions
+        lm = evaluate_loops(q, mt, s, positions, loop_labels(seq, cfg.loops, cfg.name), cfg.loops)
         out["loops"][name] = lm.to_dict(curve=True)
     out["average"] = {task: _average(out[task]) for task in ("trajectory", "depth", "loops") if out[task]}
     return out
 
 
-def score_submission(submission: str | Path, dataset_root: str | Path, config: str = "ltd-v1", *,
+def score_submission(submission: str | Path, dataset_root: str | Path, config: str = DEFAULT_CONFIG, *,
                      db: str | Path | None = None, json_out: str | Path | None = None) -> ScoreResult:
     """Validate and score a submission (folder or ``.zip``) against a dataset; optionally record it in
     the results database and write the JSON.

@@ -3,7 +3,7 @@ that reads it back.
 
 A :class:`SubmissionWriter` writes into a hidden folder beside ``out`` and renames it onto ``out`` in
 :meth:`~SubmissionWriter.commit`, after ``meta.yaml`` and ``run.json``; a run that fails leaves no
-submission behind (the hidden folder is removed). Per sequence a :class:`SequenceWriter` writes the
+submission behind (the hidden folder is removed). Per sequence a :class:`SubmissionSequence` writes the
 trajectory (TUM), depth maps (float32 metres, ``.npy``) and loop detections (``query,match,score``), and
 refuses a task the method did not declare, a sequence it was not given, or values the validator would
 refuse.
@@ -30,7 +30,7 @@ from thermalbench.geometry import write_tum
 from thermalbench.harness.meta import TASKS, SubmissionMeta
 
 
-class SequenceWriter:
+class SubmissionSequence:
     """What a method writes for one sequence of ``frames`` frames."""
 
     def __init__(self, root: Path, name: str, frames: int, tasks: frozenset[str]) -> None:
@@ -120,9 +120,9 @@ class SubmissionWriter:
             raise SubmissionError(f"{self.out}: exists and is not empty")
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self._work = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".partial", dir=self.out.parent))
-        self.sequences: dict[str, SequenceWriter] = {}
+        self.sequences: dict[str, SubmissionSequence] = {}
 
-    def sequence(self, name: str, frames: int) -> SequenceWriter:
+    def sequence(self, name: str, frames: int) -> SubmissionSequence:
         """The writer of sequence ``name`` (``frames`` frames); one per sequence.
 
         Raises:
@@ -130,7 +130,7 @@ class SubmissionWriter:
         """
         if name in self.sequences:
             raise SubmissionError(f"sequence {name}: written already in this submission")
-        self.sequences[name] = w = SequenceWriter(self._work, name, frames, self.tasks)
+        self.sequences[name] = w = SubmissionSequence(self._work, name, frames, self.tasks)
         return w
 
     def commit(self, meta: SubmissionMeta, run: Mapping[str, Any]) -> Path:
@@ -161,4 +161,4 @@ class SubmissionWriter:
             self.abort()
 
 
-__all__ = ["SequenceWriter", "SubmissionWriter"]
+__all__ = ["SubmissionSequence", "SubmissionWriter"]

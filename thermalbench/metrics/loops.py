@@ -30,21 +30,45 @@ from thermalbench.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class LoopMetricConfig:
-    """Settings of the loop metrics (part of a frozen benchmark config)."""
+class LoopProtocol:
+    """Every setting that decides loop ground truth and loop scoring, in one place (the ``loops`` section of
+    a frozen benchmark config): labelling (``thermalbench.groundtruth.loops``), scoring (here), and the
+    loop search of the methods (``baselines.slam.loopsearch``) and the CLI's defaults all read it.
 
+    - ``keyframe_every``: keyframes are every N-th frame (the paper: 15);
+    - ``radius_m``: a revisit is within this horizontal distance (10 m);
+    - ``min_separation_frames``: the match lies at least this many frames before the query (150);
+    - ``heading_tol_deg``: same direction within it, opposite beyond ``180 - heading_tol_deg`` (45);
+    - ``event_gap_keyframes``: runs of query keyframes this close are one loop event (2);
+    - ``event_window_frames``: a detection within this many frames of an event's queries detects it (15);
+    - ``suspension_frames``: a method's loop search pauses this long after a detection (the paper: 150).
+    """
+
+    name: str = "loops-v1"  # the labelling algorithm's version, recorded with loops.csv
+    keyframe_every: int = 15
     radius_m: float = 10.0
     min_separation_frames: int = 150
-    keyframe_every: int = 15
+    heading_tol_deg: float = 45.0
+    event_gap_keyframes: int = 2
     event_window_frames: int = 15
+    suspension_frames: int = 150
 
     def __post_init__(self) -> None:
-        if self.radius_m <= 0 or self.keyframe_every < 1 or self.min_separation_frames < 0 or self.event_window_frames < 0:
-            raise ConfigError("loop metrics: radius_m > 0, keyframe_every >= 1 and non-negative frame counts are required")
+        if self.keyframe_every < 1 or self.min_separation_frames < 0 or self.radius_m <= 0:
+            raise ConfigError("loops: keyframe_every >= 1, min_separation_frames >= 0 and radius_m > 0 are required")
+        if self.event_window_frames < 0 or self.event_gap_keyframes < 0 or self.suspension_frames < 0:
+            raise ConfigError("loops: event_window_frames, event_gap_keyframes and suspension_frames must be >= 0")
+        if not 0 < self.heading_tol_deg < 90:
+            raise ConfigError(f"loops: heading_tol_deg must be in (0, 90), got {self.heading_tol_deg}")
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> LoopMetricConfig:
-        return from_mapping(cls, d, "loop config")
+    def from_dict(cls, d: dict[str, Any]) -> LoopProtocol:
+        return from_mapping(cls, d, "loop protocol")
+
+    def labelling(self) -> dict[str, Any]:
+        """The settings that decide ``loops.csv`` (what a dataset's labels are checked against)."""
+        return {k: getattr(self, k) for k in ("name", "keyframe_every", "radius_m", "min_separation_frames",
+                                              "heading_tol_deg", "event_gap_keyframes")}
 
 
 @dataclass
@@ -69,7 +93,7 @@ class LoopMetrics:
 
 
 def detection_truth(query: NDArray[np.int64], match: NDArray[np.int64], positions: NDArray[np.float64],
-                    cfg: LoopMetricConfig) -> NDArray[np.bool_]:
+                    cfg: LoopProtocol) -> NDArray[np.bool_]:
     """Whether each detection is a true revisit (see the module docstring)."""
     q, m = np.asarray(query, np.int64), np.asarray(match, np.int64)
     d = np.linalg.norm(positions[q, :2] - positions[m, :2], axis=1)
@@ -78,7 +102,7 @@ def detection_truth(query: NDArray[np.int64], match: NDArray[np.int64], position
 
 
 def evaluate_loops(query: NDArray[np.int64], match: NDArray[np.int64], score: NDArray[np.float64],
-                   positions: NDArray[np.float64], gt_pairs: list[dict[str, Any]], cfg: LoopMetricConfig | None = None
+                   positions: NDArray[np.float64], gt_pairs: list[dict[str, Any]], cfg: LoopProtocol | None = None
                    ) -> LoopMetrics:
     """Loop metrics of detections against a sequence's ground truth.
 
@@ -87,7 +111,7 @@ def evaluate_loops(query: NDArray[np.int64], match: NDArray[np.int64], score: ND
         positions: ``(N, 3)`` ground-truth position per frame, NaN where there is none.
         gt_pairs: the sequence's loops.csv rows (``query``, ``match``, ``event_id``, ``direction``).
     """
-    cfg = cfg or LoopMetricConfig()
+    cfg = cfg or LoopProtocol()
     q = np.asarray(query, np.int64)
     s = np.asarray(score, np.float64)
     true = detection_truth(q, np.asarray(match, np.int64), positions, cfg) if len(q) else np.zeros(0, bool)
@@ -128,4 +152,4 @@ def evaluate_loops(query: NDArray[np.int64], match: NDArray[np.int64], score: ND
         pr_curve={"threshold": thresholds.tolist(), "precision": P.tolist(), "recall": R.tolist()})
 
 
-__all__ = ["LoopMetricConfig", "LoopMetrics", "detection_truth", "evaluate_loops"]
+__all__ = ["LoopProtocol", "LoopMetrics", "detection_truth", "evaluate_loops"]
