@@ -9,9 +9,10 @@ import pytest
 import yaml
 
 from thermalbench.calib import Calib
-from thermalbench.dataset import MISSING_INT, Dataset, FrameTable, Sequence, SequenceWriter, write_dataset_json
+from thermalbench.dataset import Dataset, FrameTable, Sequence, SequenceWriter, write_dataset_json
 from thermalbench.errors import CalibError, DatasetError
 from thermalbench.geometry import make_transform, rot_z
+from thermalbench.layout import MISSING_INT
 from thermalbench.synth import SynthConfig
 from thermalbench.synth.rig import Rig
 
@@ -173,3 +174,40 @@ def test_writer_rejects_wrong_types(tmp_path):
         w.thermal(0, np.zeros((4, 4), np.uint8), np.zeros((4, 4), np.uint8))
     with pytest.raises(DatasetError, match=r"lidar points must be \(N, 6\)"):
         w.lidar(0, np.zeros((4, 3), np.float32))
+
+
+def test_the_layout_names_every_frame_file_once_and_parses_it_back(tmp_path):
+    from thermalbench.errors import DatasetError
+    from thermalbench.layout import SequenceLayout, SubmissionLayout
+
+    for kind in SequenceLayout.KINDS:
+        rel = SequenceLayout.rel(kind, 42)
+        assert SequenceLayout.parse(rel) == (SequenceLayout.kind(kind), 42)
+    assert SequenceLayout.rel("thermal/raw", 7) == "thermal/raw/000007.png"
+    assert SequenceLayout.rel("lidar", 7) == "lidar/000007.bin"
+    assert SequenceLayout.parse("thermal/raw/7.png") is None and SequenceLayout.parse("calib.yaml") is None
+    assert SubmissionLayout.depth("s", 3) == "depth/s/000003.npy" and SubmissionLayout.loops("s") == "loops/s.csv"
+    with pytest.raises(DatasetError, match="unknown frame kind 'ir'; kinds: thermal/raw, thermal/enhanced, rgb"):
+        SequenceLayout.rel("ir", 0)
+
+
+def test_dataset_json_has_one_reader_with_named_errors(tmp_path):
+    from thermalbench.dataset import read_dataset_json
+
+    write_dataset_json(tmp_path, ["a", "b"], {"train": ["a"], "test": ["b"]})
+    info = read_dataset_json(tmp_path)
+    assert info.sequences == ["a", "b"] and info.split == {"train": ["a"], "test": ["b"]}
+    cases = [('{"format": "other"}', "'format' must be 'thermalbench-dataset'"),
+             ('{"format": "thermalbench-dataset", "version": 9}', "unsupported version 9"),
+             ('{"format": "thermalbench-dataset", "version": 1, "sequences": "a"}', "'sequences' must be a list"),
+             ('{"format": "thermalbench-dataset", "version": 1, "sequences": ["a"], "split": {"test": "a"}}',
+              "'split' must map parts to lists"),
+             ('{"format": "thermalbench-dataset", "version": 1, "sequences": ["a"], "split": {"test": ["z"]}}',
+              "split 'test' names unknown sequence"),
+             ("{", "unreadable")]
+    for text, match in cases:
+        (tmp_path / "dataset.json").write_text(text)
+        with pytest.raises(DatasetError, match=match):
+            read_dataset_json(tmp_path)
+    with pytest.raises(DatasetError, match="not a thermalbench dataset"):
+        read_dataset_json(tmp_path / "none")

@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # minutes of training on 2 cores (make test-fast leaves it out)
+
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for training")
 
 from baselines.darkslam.models import DepthNet, PoseNet  # noqa: E402

@@ -7,6 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # minutes of training on 2 cores (make test-fast leaves it out)
+
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for LoopNet")
 
 from scipy.spatial import cKDTree  # noqa: E402

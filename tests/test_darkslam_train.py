@@ -153,6 +153,7 @@ def test_run_writes_a_submission_that_validates_and_scores(tiny, tmp_path, capsy
     assert not (tmp_path / "z").exists() and not list(tmp_path.glob(".z.*"))  # nothing half-written
 
 
+@pytest.mark.slow  # two torchrun processes (15 s)
 def test_mixed_precision_and_two_process_ddp_on_cpu(tiny, tmp_path):
     import subprocess
     import sys

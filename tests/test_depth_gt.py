@@ -142,6 +142,7 @@ def test_depth_config_errors():
         DepthConfig(sweeps_each_side=-1)
 
 
+@pytest.mark.realdata
 def test_kitti_velodyne_raw_is_reproduced_by_the_same_code():
     """Real HDL-64 scan + official calib and OXTS: our projection matches KITTI's velodyne_raw."""
     import subprocess
@@ -253,8 +254,9 @@ def test_depth_filters_match_their_pixel_by_pixel_definitions(radius, switches):
 
 
 def test_png_products_follow_the_dataset_depth_convention():
-    from thermalbench.dataset import DEPTH_SCALE, depth_to_png16
+    from thermalbench.dataset import depth_to_png16
     from thermalbench.groundtruth._depth_kernels import png_products
+    from thermalbench.layout import DEPTH_SCALE
 
     rng = np.random.default_rng(3)
     acc = rng.uniform(-5, 300, (30, 40)).astype(np.float32)

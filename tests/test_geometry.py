@@ -85,6 +85,7 @@ def test_stamps_parse_as_exact_decimals_in_plain_and_exponent_notation():
             parse_stamp_ns(bad)
 
 
+@pytest.mark.realdata
 def test_real_kitti_times_in_exponent_notation_parse_exactly():
     """evo's KITTI 00 times file writes every stamp as ``1.037359e-01``."""
     from decimal import Decimal
@@ -96,6 +97,7 @@ def test_real_kitti_times_in_exponent_notation_parse_exactly():
     assert keys.tolist() == [int(Decimal(t) * 10**9) for t in texts]  # every stamp has at most 9 decimals
 
 
+@pytest.mark.realdata
 def test_exactly_repeated_tum_rows_are_kept_once_and_counted(tmp_path, caplog):
     """A real TUM ground truth (Caltech aerial RGB-T) with rows repeated, as recorders write them."""
     lines = realdata("caltech_rgbt_gt/NorthField-2022-07-26-10-39-11.txt").read_text().splitlines()
@@ -128,6 +130,7 @@ def test_tum_missing_file(tmp_path):
         read_tum(tmp_path / "none.tum")
 
 
+@pytest.mark.realdata
 def test_real_tum_file_reads(tmp_path):
     """A real thermal dataset's TUM ground truth (Caltech aerial RGB-T, 20 Hz, identity quaternions)."""
     path = realdata("caltech_rgbt_gt/NorthField-2022-07-26-10-39-11.txt")

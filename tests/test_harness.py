@@ -341,6 +341,7 @@ def test_a_database_locked_past_the_timeout_says_so(tmp_path):
             pass
 
 
+@pytest.mark.realdata
 def test_eval_traj_cli_kitti_and_json(tmp_path, capsys):
     from .conftest import realdata
 
@@ -355,6 +356,7 @@ def test_eval_traj_cli_kitti_and_json(tmp_path, capsys):
     assert main(["eval-traj", "a", "b", "--align", "7dof"]) == 2
 
 
+@pytest.mark.realdata
 def test_plots_of_trajectories_pr_curves_and_depth_ranges(bench, tmp_path, capsys):
     import cv2
 

@@ -223,6 +223,7 @@ def test_dump_config_round_trips(tmp_path, capsys):
 
 
 # -------------------------------------------------------------- real data
+@pytest.mark.realdata
 def test_real_flir_16bit_tiff_folder_through_enhancement(tmp_path):
     folder = realdata("flir_adas_16bit")
     files = sorted(folder.glob("*.tiff"))
@@ -254,6 +255,7 @@ def test_real_flir_16bit_tiff_folder_through_enhancement(tmp_path):
         assert len(fast.detect(enh(f))) > 4 * len(fast.detect(naive))
 
 
+@pytest.mark.realdata
 def test_real_ros1_navsatfix_track_to_enu():
     bag = realdata("husky_navsat_ros1/test1.bag")
     reader = open_recording([bag])
@@ -278,6 +280,7 @@ def test_real_ros1_navsatfix_track_to_enu():
     assert gt.valid.mean() > 0.8 and gt.origin.lat_deg == pytest.approx(fixes[0].lat)
 
 
+@pytest.mark.realdata
 def test_real_rosbag2_and_mcap_from_other_tools():
     folder = realdata("ros2_tf_example")
     r = open_recording([folder])
@@ -291,6 +294,7 @@ def test_real_rosbag2_and_mcap_from_other_tools():
     assert first.msg.header.frame_id
 
 
+@pytest.mark.realdata
 def test_real_gpx_track_as_gnss_and_bogus_1901_times(tmp_path):
     gpx = realdata("gpx_car_loop/around-visnjan-with-car.gpx")
     r = open_recording([gpx])

@@ -43,6 +43,7 @@ def _truth_frames(src):
     return list(csv.DictReader(open(src / "truth" / "thermal_frames.csv")))
 
 
+@pytest.mark.slow  # one drive per format (45 s of fixtures)
 def test_ground_truth_accuracy_and_stamps(ingested):
     src, out, r = ingested
     seq = Dataset(out).sequence("seq")
@@ -125,6 +126,7 @@ def test_association_and_files(ingested):
     assert verify(out).ok
 
 
+@pytest.mark.slow  # a drive of its own (7 s)
 def test_without_attitude_the_orientation_is_derived_from_the_track(tmp_path):
     src = tmp_path / "src"
     res = synthesize(src, SynthConfig(duration_s=16.0, width=64, height=48, seed=11, attitude=False))

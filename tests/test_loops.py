@@ -53,6 +53,7 @@ def test_synthetic_revisit_events_are_found_without_false_events(tmp_path):
         assert p["query"] % 15 == 0 and p["query"] - p["match"] >= 150 and p["distance_m"] <= 10
 
 
+@pytest.mark.realdata
 def test_kitti00_revisits():
     """KITTI 00 ground truth: the four known same-direction revisits of the start and the loops."""
     Tw = _kitti_enu(realdata("evo_kitti00/KITTI_00_gt.txt"))
@@ -67,6 +68,7 @@ def test_kitti00_revisits():
     assert len(wider.pairs) > len(labels.pairs)  # the radius is sweepable
 
 
+@pytest.mark.realdata
 def test_caltech_and_gpx_tracks():
     tr = read_tum(realdata("caltech_rgbt_gt/NorthField-2022-07-26-10-39-11.txt"))
     v = np.gradient(tr.positions[:, :2], axis=0)  # position-only truth: heading from the track
@@ -87,6 +89,7 @@ def test_caltech_and_gpx_tracks():
     assert any(ev.direction == "same" and ev.query_first >= 90 for ev in lab.events)  # the loop closes at the end
 
 
+@pytest.mark.slow  # a 30 s drive synthesised and ingested (12 s)
 def test_loops_cli_writes_product_and_keeps_manifest_valid(tmp_path, capsys):
     src = tmp_path / "src"
     res = synthesize(src, SynthConfig(duration_s=30.0, width=64, height=48, seed=7))

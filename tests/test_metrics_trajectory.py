@@ -26,6 +26,7 @@ def _kitti(path):
 BY_INDEX = {"max_time_diff_ns": 0}  # KITTI files: stamps are frame indices, pairs by equal index
 
 
+@pytest.mark.realdata
 @pytest.mark.parametrize("seq,ate,t_rel,r_rel,rpe_m", [
     # published by kitti-odom-eval's README for example_0 with --align 7dof (../shared/realdata/README.md)
     ("09", 8.38661922878607, 2.884112511407129, 0.24905618674615418, 0.34341307706920193),
@@ -41,6 +42,7 @@ def test_kitti_odom_eval_published_numbers(seq, ate, t_rel, r_rel, rpe_m):
     assert m.completeness < 1 and m.kitti_segments > 100  # the example skips its first frames
 
 
+@pytest.mark.realdata
 def test_evo_published_ape_of_kitti00_orb():
     root = realdata("evo_kitti00")
     m = evaluate_trajectory(_kitti(root / "KITTI_00_gt.txt"), _kitti(root / "KITTI_00_ORB.txt"),
@@ -49,6 +51,7 @@ def test_evo_published_ape_of_kitti00_orb():
     assert m.scale == 1.0 and m.completeness == 1.0
 
 
+@pytest.mark.realdata
 @pytest.mark.parametrize("align", ["se3", "sim3"])
 def test_ate_and_rpe_equal_evo_on_the_same_inputs(align):
     evo = pytest.importorskip("evo", reason="evo (dev extra) is the cross-check oracle")

@@ -1,14 +1,8 @@
 """Dataset format v1: reading (and writing) a thermalbench dataset on disk.
 
-Layout (see docs/dataset-format.md)::
-
-    DATASET/dataset.json
-    DATASET/<sequence>/calib.yaml, frames.csv, poses.tum, loops.csv, manifest.json
-    DATASET/<sequence>/thermal/raw/<index:06d>.png        uint16 raw counts
-    DATASET/<sequence>/thermal/enhanced/<index:06d>.png   uint8 enhanced
-    DATASET/<sequence>/rgb/<index:06d>.png                rgb8 (saved as PNG, RGB order on read)
-    DATASET/<sequence>/lidar/<index:06d>.bin              float32 (N, 6): x y z intensity ring t
-    DATASET/<sequence>/depth/<index:06d>.png              uint16 metres x 256, 0 invalid
+Layout (see docs/dataset-format.md): ``DATASET/dataset.json`` (:func:`read_dataset_json`,
+:func:`write_dataset_json`) and one folder per sequence, whose files :class:`thermalbench.layout.SequenceLayout`
+names (``thermal/raw/<index:06d>.png``, ``depth/<index:06d>.png`` in uint16 metres x ``DEPTH_SCALE``, ...).
 
 Every file is written under a temporary name and renamed; ``manifest.json`` lists the
 sha256 of every file and is written last, so a sequence without a manifest is incomplete.
@@ -34,10 +28,10 @@ from thermalbench.calib import Calib
 from thermalbench.errors import DatasetError
 from thermalbench.fileio import atomic_path, atomic_write_bytes, atomic_write_json, atomic_write_text, sha256_file
 from thermalbench.geometry import PoseFileError, Trajectory, read_tum, write_tum
+from thermalbench.layout import DEPTH_MAX_M, DEPTH_MISSING, DEPTH_SCALE, MISSING_INT, SequenceLayout
 
 DATASET_FORMAT = "thermalbench-dataset"
 FORMAT_VERSION = 1
-DEPTH_SCALE = 256.0
 LIDAR_COLUMNS = ("x", "y", "z", "intensity", "ring", "t")
 
 # frames.csv: column -> (kind, required). Integer columns may be empty where marked optional.
@@ -56,7 +50,6 @@ FRAME_COLUMNS: dict[str, tuple[str, bool]] = {
     "blank": ("flag", True),
     "depth_valid_px": ("int", False),
 }
-MISSING_INT = np.iinfo(np.int64).min
 
 
 @dataclass(frozen=True)
@@ -195,9 +188,9 @@ class Sequence:
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         self.name = self.root.name
-        if not (self.root / "frames.csv").is_file():
+        if not (self.root / SequenceLayout.FRAMES).is_file():
             raise DatasetError(f"{self.root}: not a sequence (no frames.csv)")
-        self.frames = FrameTable.read(self.root / "frames.csv")
+        self.frames = FrameTable.read(self.root / SequenceLayout.FRAMES)
         self._calib: Calib | None = None
 
     def __len__(self) -> int:
@@ -214,12 +207,12 @@ class Sequence:
     @property
     def calib(self) -> Calib:
         if self._calib is None:
-            self._calib = Calib.load(self.root / "calib.yaml")
+            self._calib = Calib.load(self.root / SequenceLayout.CALIB)
         return self._calib
 
     @property
     def manifest(self) -> Manifest:
-        path = self.root / "manifest.json"
+        path = self.root / SequenceLayout.MANIFEST
         if not path.is_file():
             raise DatasetError(f"{path}: missing: the sequence is incomplete")
         try:
@@ -230,14 +223,22 @@ class Sequence:
     def poses(self) -> Trajectory:
         """Ground truth ``T_world_thermal`` at the stamps of frames with a valid pose."""
         try:
-            return read_tum(self.root / "poses.tum")
+            return read_tum(self.root / SequenceLayout.POSES)
         except PoseFileError as exc:
             raise DatasetError(str(exc)) from exc
 
-    def _path(self, kind: str, index: int, ext: str) -> Path:
+    def _path(self, kind: str, index: int) -> Path:
         if not 0 <= index < len(self):
             raise DatasetError(f"{self.name}: frame index {index} out of range [0, {len(self)})")
-        return self.root / kind / f"{index:06d}{ext}"
+        return SequenceLayout.path(self.root, kind, index)
+
+    def has(self, kind: str, index: int) -> bool:
+        """Whether frame ``index`` has a ``kind`` file (``depth``: LiDAR depth ground truth)."""
+        return self._path(kind, index).is_file()
+
+    def frames_with(self, kind: str) -> list[int]:
+        """The frames that have a ``kind`` file, in order."""
+        return [i for i in range(len(self)) if self.has(kind, i)]
 
     @staticmethod
     def _read_png(path: Path, flags: int) -> NDArray[Any]:
@@ -248,22 +249,22 @@ class Sequence:
 
     def thermal_raw(self, index: int) -> NDArray[np.uint16]:
         """``(H, W)`` uint16 raw counts of frame ``index``."""
-        return self._read_png(self._path("thermal/raw", index, ".png"), cv2.IMREAD_UNCHANGED)
+        return self._read_png(self._path("thermal/raw", index), cv2.IMREAD_UNCHANGED)
 
     def thermal_enhanced(self, index: int) -> NDArray[np.uint8]:
         """``(H, W)`` uint8 enhanced frame ``index``."""
-        return self._read_png(self._path("thermal/enhanced", index, ".png"), cv2.IMREAD_UNCHANGED)
+        return self._read_png(self._path("thermal/enhanced", index), cv2.IMREAD_UNCHANGED)
 
     def rgb(self, index: int) -> NDArray[np.uint8] | None:
         """``(H, W, 3)`` RGB image matched to frame ``index``, or None when none matched."""
-        path = self._path("rgb", index, ".png")
+        path = self._path("rgb", index)
         if not path.exists():
             return None
         return np.asarray(cv2.cvtColor(self._read_png(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
     def lidar(self, index: int) -> NDArray[np.float32] | None:
         """``(N, 6)`` float32 sweep (x y z intensity ring t) matched to frame ``index``, or None."""
-        path = self._path("lidar", index, ".bin")
+        path = self._path("lidar", index)
         if not path.exists():
             return None
         data = np.fromfile(path, dtype=np.float32)
@@ -272,8 +273,8 @@ class Sequence:
         return data.reshape(-1, len(LIDAR_COLUMNS))
 
     def depth(self, index: int, product: str = "depth") -> NDArray[np.float32] | None:
-        """``(H, W)`` float32 depth in metres (0 = invalid) of frame ``index``, or None if absent."""
-        path = self._path(product, index, ".png")
+        """``(H, W)`` float32 depth in metres (``DEPTH_MISSING`` = none) of frame ``index``, or None if absent."""
+        path = self._path(product, index)
         if not path.exists():
             return None
         d = self._read_png(path, cv2.IMREAD_UNCHANGED)
@@ -283,7 +284,7 @@ class Sequence:
 
     def loops(self) -> list[dict[str, str]]:
         """Rows of ``loops.csv`` (query, match, stamps, distance, heading, event id, direction)."""
-        path = self.root / "loops.csv"
+        path = self.root / SequenceLayout.LOOPS
         if not path.exists():
             return []
         return list(csv.DictReader(io.StringIO(path.read_text())))
@@ -299,27 +300,10 @@ class Dataset:
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
-        meta_path = self.root / "dataset.json"
-        try:
-            meta = json.loads(meta_path.read_text())
-        except FileNotFoundError as exc:
-            raise DatasetError(f"{self.root}: not a thermalbench dataset (no dataset.json)") from exc
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DatasetError(f"{meta_path}: unreadable: {exc}") from exc
-        if not isinstance(meta, dict) or meta.get("format") != DATASET_FORMAT:
-            raise DatasetError(f"{meta_path}: 'format' must be {DATASET_FORMAT!r}")
-        if meta.get("version") != FORMAT_VERSION:
-            raise DatasetError(f"{meta_path}: unsupported version {meta.get('version')!r} (this tool reads {FORMAT_VERSION})")
-        seqs = meta.get("sequences")
-        if not isinstance(seqs, list) or not all(isinstance(s, str) for s in seqs):
-            raise DatasetError(f"{meta_path}: 'sequences' must be a list of names")
-        self.meta = meta
-        self.sequences: list[str] = seqs
-        self.split: dict[str, list[str]] = {k: list(v) for k, v in (meta.get("split") or {}).items()}
-        for part, names in self.split.items():
-            unknown = [n for n in names if n not in seqs]
-            if unknown:
-                raise DatasetError(f"{meta_path}: split '{part}' names unknown sequence(s) {', '.join(unknown)}")
+        info = read_dataset_json(self.root)
+        self.meta = info.meta
+        self.sequences: list[str] = info.sequences
+        self.split: dict[str, list[str]] = info.split
 
     def __repr__(self) -> str:
         return f"Dataset({str(self.root)!r}, sequences={self.sequences})"
@@ -334,7 +318,7 @@ def update_manifest(root: Path, changed: list[str], key: str, value: Any,
                     hashes: Mapping[str, str] | None = None) -> Manifest:
     """Re-checksum ``changed`` files of a complete sequence (from ``hashes`` where known) and record
     ``value`` under ``config[key]``."""
-    path = Path(root) / "manifest.json"
+    path = Path(root) / SequenceLayout.MANIFEST
     if not path.is_file():
         raise DatasetError(f"{path}: missing: the sequence is incomplete")
     data = json.loads(path.read_text())
@@ -345,9 +329,50 @@ def update_manifest(root: Path, changed: list[str], key: str, value: Any,
     return Manifest(data)
 
 
+@dataclass(frozen=True)
+class DatasetInfo:
+    """``dataset.json``: the sequences in order, the split (part -> sequences), and the whole mapping."""
+
+    sequences: list[str]
+    split: dict[str, list[str]]
+    meta: dict[str, Any]
+
+
+def read_dataset_json(root: Path) -> DatasetInfo:
+    """The one reader of ``DATASET/dataset.json``.
+
+    Raises:
+        DatasetError: missing (not a dataset), unreadable, of another format or version, sequences that
+            are not a list of names, a split naming an unknown sequence.
+    """
+    meta_path = Path(root) / "dataset.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except FileNotFoundError as exc:
+        raise DatasetError(f"{root}: not a thermalbench dataset (no dataset.json)") from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{meta_path}: unreadable: {exc}") from exc
+    if not isinstance(meta, dict) or meta.get("format") != DATASET_FORMAT:
+        raise DatasetError(f"{meta_path}: 'format' must be {DATASET_FORMAT!r}")
+    if meta.get("version") != FORMAT_VERSION:
+        raise DatasetError(f"{meta_path}: unsupported version {meta.get('version')!r} (this tool reads {FORMAT_VERSION})")
+    seqs = meta.get("sequences")
+    if not isinstance(seqs, list) or not all(isinstance(s, str) for s in seqs):
+        raise DatasetError(f"{meta_path}: 'sequences' must be a list of names")
+    raw_split = meta.get("split") or {}
+    if not isinstance(raw_split, dict) or not all(isinstance(v, list) for v in raw_split.values()):
+        raise DatasetError(f"{meta_path}: 'split' must map parts to lists of sequence names")
+    split = {str(k): [str(n) for n in v] for k, v in raw_split.items()}
+    for part, names in split.items():
+        unknown = [n for n in names if n not in seqs]
+        if unknown:
+            raise DatasetError(f"{meta_path}: split '{part}' names unknown sequence(s) {', '.join(unknown)}")
+    return DatasetInfo(list(seqs), split, meta)
+
+
 def write_dataset_json(root: Path, sequences: list[str], split: dict[str, list[str]] | None = None,
                        name: str | None = None) -> None:
-    """Write ``dataset.json`` (atomically) for the given sequences and split."""
+    """The one writer of ``dataset.json`` (atomically) for the given sequences and split."""
     atomic_write_json(root / "dataset.json", {
         "format": DATASET_FORMAT, "version": FORMAT_VERSION, "name": name or root.name,
         "sequences": sequences, "split": split or {}, "tool": {"name": "thermalbench", "version": __version__},
@@ -359,8 +384,8 @@ def depth_to_png16(depth_m: NDArray[np.floating]) -> NDArray[np.uint16]:
     d = np.asarray(depth_m)
     if d.dtype not in (np.float32, np.float64):
         d = d.astype(np.float64)
-    ok = (d > 0) & (d < 65535 / DEPTH_SCALE)  # false for NaN; x 256 is exact in float32 too
-    scaled = np.rint(np.where(ok, d, 0) * DEPTH_SCALE)
+    ok = (d > 0) & (d < DEPTH_MAX_M)  # false for NaN; x 256 is exact in float32 too
+    scaled = np.rint(np.where(ok, d, DEPTH_MISSING) * DEPTH_SCALE)
     return scaled.astype(np.uint16)
 
 
@@ -383,12 +408,12 @@ def thermal_files(index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint
     if raw.dtype != np.uint16 or enhanced.dtype != np.uint8:
         raise DatasetError(f"frame {index}: raw must be uint16 and enhanced uint8")
     return [(rel, png_bytes(img, rel)) for rel, img in
-            ((f"thermal/raw/{index:06d}.png", raw), (f"thermal/enhanced/{index:06d}.png", enhanced))]
+            ((SequenceLayout.rel("thermal/raw", index), raw), (SequenceLayout.rel("thermal/enhanced", index), enhanced))]
 
 
 def rgb_files(index: int, img: NDArray[np.uint8]) -> FileBytes:
     """``rgb/<index>.png`` from an RGB-ordered image."""
-    rel = f"rgb/{index:06d}.png"
+    rel = SequenceLayout.rel("rgb", index)
     return [(rel, png_bytes(cv2.cvtColor(img, cv2.COLOR_RGB2BGR), rel))]
 
 
@@ -397,7 +422,7 @@ def lidar_files(index: int, points: NDArray[np.float32]) -> FileBytes:
     pts = np.ascontiguousarray(points, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != len(LIDAR_COLUMNS):
         raise DatasetError(f"frame {index}: lidar points must be (N, {len(LIDAR_COLUMNS)}), got {pts.shape}")
-    return [(f"lidar/{index:06d}.bin", pts.tobytes())]
+    return [(SequenceLayout.rel("lidar", index), pts.tobytes())]
 
 
 def write_files(root: Path, files: FileBytes) -> dict[str, str]:
@@ -442,7 +467,7 @@ class SequenceWriter:
         self.enu_origin = dict(enu_origin) if enu_origin else None
         # sha256 of files written in this run (rel path -> hex); finish() hashes the others from disk
         self.hashes: dict[str, str] = {}
-        (self.root / "manifest.json").unlink(missing_ok=True)  # incomplete until finish()
+        (self.root / SequenceLayout.MANIFEST).unlink(missing_ok=True)  # incomplete until finish()
 
     def thermal(self, index: int, raw: NDArray[np.uint16], enhanced: NDArray[np.uint8]) -> None:
         self.hashes.update(write_thermal(self.root, index, raw, enhanced))
@@ -454,17 +479,17 @@ class SequenceWriter:
         self.hashes.update(write_lidar(self.root, index, points))
 
     def depth(self, index: int, depth_m: NDArray[np.floating], product: str = "depth") -> None:
-        rel = f"{product}/{index:06d}.png"
+        rel = SequenceLayout.rel(product, index)
         self.hashes[rel] = write_png(self.root / rel, depth_to_png16(depth_m))
 
     def calib(self, calib: Calib) -> None:
-        calib.save(self.root / "calib.yaml")
+        calib.save(self.root / SequenceLayout.CALIB)
 
     def poses(self, stamps_ns: NDArray[np.int64], poses: NDArray[np.float64]) -> None:
-        write_tum(self.root / "poses.tum", stamps_ns, poses)
+        write_tum(self.root / SequenceLayout.POSES, stamps_ns, poses)
 
     def frames(self, table: FrameTable) -> None:
-        atomic_write_text(self.root / "frames.csv", table.to_csv())
+        atomic_write_text(self.root / SequenceLayout.FRAMES, table.to_csv())
 
     def loops(self, rows: list[Mapping[str, Any]], fields: list[str]) -> None:
         buf = io.StringIO()
@@ -472,14 +497,14 @@ class SequenceWriter:
         w.writeheader()
         for r in rows:
             w.writerow(r)
-        atomic_write_text(self.root / "loops.csv", buf.getvalue())
+        atomic_write_text(self.root / SequenceLayout.LOOPS, buf.getvalue())
 
     def finish(self) -> Manifest:
         """Checksum every file (those in :attr:`hashes` from their recorded sha256) and write
         ``manifest.json`` last."""
         files = {}
         for path in sorted(self.root.rglob("*")):
-            if path.is_file() and path.name != "manifest.json" and not path.name.endswith(".partial"):
+            if path.is_file() and path.name != SequenceLayout.MANIFEST and not path.name.endswith(".partial"):
                 rel = path.relative_to(self.root).as_posix()
                 files[rel] = self.hashes.get(rel) or sha256_file(path)
         data = {
@@ -491,8 +516,8 @@ class SequenceWriter:
             "enu_origin": self.enu_origin,
             "files": files,
         }
-        atomic_write_json(self.root / "manifest.json", data)
+        atomic_write_json(self.root / SequenceLayout.MANIFEST, data)
         return Manifest(data)
 
 
-__all__ = ["Dataset", "FrameTable", "Manifest", "Sequence", "SequenceWriter", "atomic_path", "write_dataset_json"]
+__all__ = ["Dataset", "DatasetInfo", "FrameTable", "Manifest", "Sequence", "SequenceWriter", "atomic_path", "read_dataset_json", "write_dataset_json"]

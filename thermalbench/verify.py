@@ -9,6 +9,7 @@ from pathlib import Path
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ThermalBenchError
 from thermalbench.fileio import sha256_file
+from thermalbench.layout import SequenceLayout
 
 
 @dataclass
@@ -60,13 +61,13 @@ def _verify_sequence(seq: Sequence, res: VerifyResult) -> None:
             continue
         if path.name.endswith(".partial"):
             res.problems.append(f"{path}: temporary file of an interrupted write (resume the ingest or delete it)")
-        elif rel != "manifest.json" and not path.name.startswith(".") and rel not in listed:
+        elif rel != SequenceLayout.MANIFEST and not path.name.startswith(".") and rel not in listed:
             res.problems.append(f"{path}: not listed in the manifest")
     n = len(seq)
     for i in range(n):
-        for kind in ("thermal/raw", "thermal/enhanced"):
-            if f"{kind}/{i:06d}.png" not in listed:
-                res.problems.append(f"{seq.root / kind / f'{i:06d}.png'}: frame {i} has no file")
+        for kind in SequenceLayout.THERMAL:
+            if SequenceLayout.rel(kind, i) not in listed:
+                res.problems.append(f"{SequenceLayout.path(seq.root, kind, i)}: frame {i} has no file")
     valid = seq.frames["pose_valid"]
     traj = seq.poses()
     if len(traj) != int(valid.sum()):

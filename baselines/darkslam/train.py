@@ -191,7 +191,7 @@ def _validate(depth_net: DepthNet, ds: Dataset, names: list[str], cfg: TrainConf
     pairs = []
     for name in names:
         seq = ds.sequence(name)
-        have = [i for i in range(len(seq)) if (seq.root / "depth" / f"{i:06d}.png").is_file()]
+        have = seq.frames_with("depth")
         for i in have[:: max(1, len(have) // max(1, cfg.val_frames))][: cfg.val_frames]:
             pairs.append((seq, i))
     if not pairs:

@@ -34,6 +34,7 @@ from thermalbench.camera import CameraModel
 from thermalbench.errors import ConfigError
 from thermalbench.geometry import Trajectory, interpolate_poses, invert
 from thermalbench.groundtruth import _depth_kernels as K
+from thermalbench.layout import DEPTH_SCALE, MISSING_INT, SequenceLayout
 
 log = logging.getLogger(__name__)
 
@@ -197,7 +198,7 @@ class _RangeResult:
     hashes: dict[str, str]
 
 
-_MISSING = np.iinfo(np.int64).min
+
 
 
 def _depth_range(root: Path, cfg: DepthConfig, trajectory: Trajectory | None, has_time: bool, start: int, stop: int,
@@ -206,7 +207,7 @@ def _depth_range(root: Path, cfg: DepthConfig, trajectory: Trajectory | None, ha
     too). Runs in-process or in a worker; ``tick()`` after each frame when given."""
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    from thermalbench.dataset import DEPTH_SCALE, Sequence, write_png
+    from thermalbench.dataset import Sequence, write_png
 
     seq = Sequence(root)
     traj = trajectory if trajectory is not None else seq.poses()
@@ -215,11 +216,11 @@ def _depth_range(root: Path, cfg: DepthConfig, trajectory: Trajectory | None, ha
     n = len(seq)
     valid_pose = seq.frames["pose_valid"] if trajectory is None else np.ones(n, bool)
     cache: dict[int, NDArray[np.float64] | None] = {}
-    res = _RangeResult(np.full(stop - start, _MISSING, np.int64), 0, 0, 0, 0, {})
+    res = _RangeResult(np.full(stop - start, MISSING_INT, np.int64), 0, 0, 0, 0, {})
 
     def world(j: int) -> NDArray[np.float64] | None:
         if j not in cache:
-            pts = seq.lidar(j) if lid[j] != _MISSING else None
+            pts = seq.lidar(j) if lid[j] != MISSING_INT else None
             if pts is None:
                 cache[j] = None
             else:
@@ -244,7 +245,7 @@ def _depth_range(root: Path, cfg: DepthConfig, trajectory: Trajectory | None, ha
             if not valid_pose[i]:
                 res.no_pose += 1
                 continue
-            if lid[i] == _MISSING:
+            if lid[i] == MISSING_INT:
                 res.no_lidar += 1
                 continue
             js = [j for j in range(i - cfg.sweeps_each_side, i + cfg.sweeps_each_side + 1)
@@ -256,9 +257,8 @@ def _depth_range(root: Path, cfg: DepthConfig, trajectory: Trajectory | None, ha
                 continue
             single, acc, support = out
             d16, r16, s8, n_valid = K.png_products(acc, single, support, DEPTH_SCALE)
-            pending.append(writer.submit(write, f"depth_raw/{i:06d}.png", r16))
-            pending.append(writer.submit(write, f"depth/{i:06d}.png", d16))
-            pending.append(writer.submit(write, f"depth_support/{i:06d}.png", s8))
+            for kind, img in (("depth_raw", r16), ("depth", d16), ("depth_support", s8)):
+                pending.append(writer.submit(write, SequenceLayout.rel(kind, i), img))
             while len(pending) > 12:
                 res.hashes.update([pending.pop(0).result()])
             res.valid_px[i - start] = n_valid
@@ -340,9 +340,9 @@ def depth_sequence(seq_root: str | Path, cfg: DepthConfig | None = None, traject
         hashes.update(written)
     cols = dict(seq.frames.columns)
     cols["depth_valid_px"] = valid_px
-    atomic_write_text(seq.root / "frames.csv", FrameTable(cols, seq.frames.extra).to_csv())
+    atomic_write_text(seq.root / SequenceLayout.FRAMES, FrameTable(cols, seq.frames.extra).to_csv())
     res = DepthResult(done, sum(p.no_pose for p in parts), sum(p.no_lidar for p in parts), cfg.deskew and has_time,
-                      sum(p.dropped for p in parts), float(valid_px[valid_px != _MISSING].mean()) if done else 0.0,
+                      sum(p.dropped for p in parts), float(valid_px[valid_px != MISSING_INT].mean()) if done else 0.0,
                       time.perf_counter() - t0)
     if update_manifest_after:
         from thermalbench.dataset import update_manifest

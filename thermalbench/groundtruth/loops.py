@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from thermalbench.fileio import atomic_write_text
+from thermalbench.layout import SequenceLayout
 from thermalbench.metrics.loops import LoopProtocol
 
 LOOP_FIELDS = ["query", "match", "query_stamp_ns", "match_stamp_ns", "distance_m", "heading_diff_deg",
@@ -139,6 +140,6 @@ def label_sequence(seq_root: str | os.PathLike[str], cfg: LoopProtocol | None = 
     traj = seq.poses()
     idx = np.flatnonzero(valid)
     labels = label_loops(idx, traj.stamps_ns, traj.positions, headings_of(traj.poses), cfg)
-    atomic_write_text(seq.root / "loops.csv", labels.to_csv())
-    update_manifest(seq.root, ["loops.csv"], "loops", labels.summary())
+    atomic_write_text(seq.root / SequenceLayout.LOOPS, labels.to_csv())
+    update_manifest(seq.root, [SequenceLayout.LOOPS], "loops", labels.summary())
     return labels

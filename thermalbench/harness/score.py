@@ -31,6 +31,7 @@ from thermalbench.fileio import atomic_write_json, sha256_tree
 from thermalbench.geometry import Trajectory, read_kitti, read_tum
 from thermalbench.harness.config import DEFAULT_CONFIG, BenchmarkConfig, load_benchmark_config
 from thermalbench.harness.submission import Submission, open_submission, read_depth, validate_submission
+from thermalbench.layout import SequenceLayout
 from thermalbench.metrics import METRIC_VERSION, evaluate_depth, evaluate_loops, evaluate_trajectory
 from thermalbench.metrics.depth import DepthConfig
 from thermalbench.metrics.loops import LoopProtocol
@@ -81,7 +82,7 @@ def loop_labels(seq: Sequence, protocol: LoopProtocol, config_name: str) -> list
     from thermalbench.groundtruth.loops import headings_of, label_loops
 
     want = protocol.labelling()
-    recorded = seq.manifest.config.get("loops", {}).get("config") if (seq.root / "loops.csv").is_file() else None
+    recorded = seq.manifest.config.get("loops", {}).get("config") if (seq.root / SequenceLayout.LOOPS).is_file() else None
     if isinstance(recorded, dict):
         diff = [f"{k} {recorded.get(k)!r} (needs {v!r})" for k, v in want.items() if recorded.get(k) != v]
         if diff:
@@ -123,7 +124,7 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
             continue
         seq = dataset.sequence(name)
         shape = (seq.calib.thermal.height, seq.calib.thermal.width)
-        gt_frames = [i for i in range(len(seq)) if (seq.root / "depth" / f"{i:06d}.png").is_file()]
+        gt_frames = seq.frames_with("depth")
         scored = [i for i in gt_frames if i in parts.depth]
         if not scored:
             raise SubmissionError(f"depth/{name}: none of its {len(parts.depth)} maps is of a frame with ground-truth depth")

@@ -29,9 +29,10 @@ from thermalbench.errors import SubmissionError, ThermalBenchError
 from thermalbench.geometry import Trajectory, nearest_stamps, read_kitti, read_tum
 from thermalbench.harness.config import SubmissionLimits
 from thermalbench.harness.meta import INPUT_KINDS, SubmissionMeta
+from thermalbench.layout import DEPTH_SCALE, SubmissionLayout
 
 # run.json: what the run that wrote it recorded (config, weight digests, speed); not read when scoring
-TOP_LEVEL = {"meta.yaml", "run.json", "trajectories", "depth", "loops"}
+TOP_LEVEL = SubmissionLayout.TOP_LEVEL
 
 
 # ----------------------------------------------------------------- opening
@@ -122,7 +123,7 @@ def _extract(archive: Path, work: Path, limits: SubmissionLimits) -> None:
                 raise SubmissionError(f"{archive}: entry {info.filename!r} is damaged: {exc} (truncated zip?)") from exc
     # archives made by zipping the folder itself hold one top-level folder: use it
     entries = [e for e in work.iterdir() if e.name != "__MACOSX"]
-    if len(entries) == 1 and entries[0].is_dir() and (entries[0] / "meta.yaml").exists():
+    if len(entries) == 1 and entries[0].is_dir() and (entries[0] / SubmissionLayout.META).exists():
         for e in entries[0].iterdir():
             e.rename(work / e.name)
         entries[0].rmdir()
@@ -166,7 +167,7 @@ class Submission:
 def _read_meta(root: Path) -> SubmissionMeta:
     import yaml
 
-    path = root / "meta.yaml"
+    path = root / SubmissionLayout.META
     if not path.is_file():
         raise SubmissionError(f"{path}: missing (every submission needs meta.yaml)")
     try:
@@ -181,29 +182,29 @@ def _collect(root: Path) -> dict[str, SequenceParts]:
     if extra:
         raise SubmissionError(f"{root}: unexpected entries {', '.join(extra)} (expected meta.yaml, run.json, trajectories/, depth/, loops/)")
     seqs: dict[str, SequenceParts] = {}
-    tdir = root / "trajectories"
+    tdir = root / SubmissionLayout.TRAJECTORIES
     if tdir.is_dir():
         for f in sorted(tdir.iterdir()):
-            if f.suffix not in (".tum", ".txt") or not f.is_file():
+            if f.suffix not in SubmissionLayout.TRAJECTORY_EXTS or not f.is_file():
                 raise SubmissionError(f"{f}: a trajectory must be <sequence>.tum or <sequence>.txt (KITTI)")
             parts = seqs.setdefault(f.stem, SequenceParts())
             if parts.trajectory is not None:
                 raise SubmissionError(f"{f}: sequence {f.stem} has two trajectory files")
             parts.trajectory = f
-    ddir = root / "depth"
+    ddir = root / SubmissionLayout.DEPTH
     if ddir.is_dir():
         for sd in sorted(ddir.iterdir()):
             if not sd.is_dir():
                 raise SubmissionError(f"{sd}: depth/ holds one folder per sequence")
             parts = seqs.setdefault(sd.name, SequenceParts())
             for f in sorted(sd.iterdir()):
-                if f.suffix not in (".png", ".npy") or not f.stem.isdigit():
+                if f.suffix not in SubmissionLayout.DEPTH_EXTS or not f.stem.isdigit():
                     raise SubmissionError(f"{f}: depth maps are named <frame>.png (uint16, m x 256) or <frame>.npy (float32 m)")
                 idx = int(f.stem)
                 if idx in parts.depth:
                     raise SubmissionError(f"{f}: frame {idx} has two depth maps")
                 parts.depth[idx] = f
-    ldir = root / "loops"
+    ldir = root / SubmissionLayout.LOOPS
     if ldir.is_dir():
         for f in sorted(ldir.iterdir()):
             if f.suffix != ".csv":
@@ -279,7 +280,7 @@ def read_depth(path: Path, shape: tuple[int, int], limits: SubmissionLimits) -> 
         if img.dtype != np.uint16 or img.ndim != 2:
             raise SubmissionError(f"{path}: depth PNG must be single-channel uint16 (metres x 256), got {img.dtype} "
                                   f"with shape {img.shape}")
-        d = img.astype(np.float32) / 256.0
+        d = img.astype(np.float32) / DEPTH_SCALE
     else:
         try:
             arr = np.load(path, allow_pickle=False)

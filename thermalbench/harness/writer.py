@@ -28,6 +28,7 @@ from thermalbench.errors import SubmissionError
 from thermalbench.fileio import atomic_write_text
 from thermalbench.geometry import write_tum
 from thermalbench.harness.meta import TASKS, SubmissionMeta
+from thermalbench.layout import SubmissionLayout
 
 
 class SubmissionSequence:
@@ -62,7 +63,7 @@ class SubmissionSequence:
         if "trajectory" in self.written:
             raise SubmissionError(f"sequence {self.name}: the trajectory was written already")
         self._task("trajectory")
-        write_tum(self._root / "trajectories" / f"{self.name}.tum", stamps, P)
+        write_tum(self._root / SubmissionLayout.trajectory(self.name), stamps, P)
 
     def depth(self, index: int, depth_m: NDArray[np.floating[Any]]) -> None:
         """Frame ``index``'s depth ``(H, W)`` in metres (0: no prediction) as ``depth/<seq>/<index:06d>.npy``.
@@ -79,9 +80,9 @@ class SubmissionSequence:
             raise SubmissionError(f"sequence {self.name}: frame {index}'s depth holds NaN, infinite or negative values "
                                   "(0 means no prediction)")
         self._task("depth")
-        folder = self._root / "depth" / self.name
-        folder.mkdir(parents=True, exist_ok=True)
-        np.save(folder / f"{index:06d}.npy", d)
+        path = self._root / SubmissionLayout.depth(self.name, index, ".npy")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(path, d)
         self.depth_maps += 1
 
     def loops(self, detections: Iterable[tuple[int, int, float]]) -> None:
@@ -98,7 +99,7 @@ class SubmissionSequence:
                                       f"0 <= match < query < {self.frames} and a finite score")
             rows.append(f"{int(q)},{int(m)},{float(s):.6f}")
         self._task("loops")
-        atomic_write_text(self._root / "loops" / f"{self.name}.csv", "\n".join(rows) + "\n")
+        atomic_write_text(self._root / SubmissionLayout.loops(self.name), "\n".join(rows) + "\n")
 
 
 class SubmissionWriter:
@@ -141,8 +142,8 @@ class SubmissionWriter:
         """
         if not any(w.written for w in self.sequences.values()):
             raise SubmissionError(f"{self.out}: the method wrote nothing")
-        atomic_write_text(self._work / "meta.yaml", yaml.safe_dump(meta.to_dict(), sort_keys=True))
-        atomic_write_text(self._work / "run.json", json.dumps(run, indent=2, sort_keys=True, default=str) + "\n")
+        atomic_write_text(self._work / SubmissionLayout.META, yaml.safe_dump(meta.to_dict(), sort_keys=True))
+        atomic_write_text(self._work / SubmissionLayout.RUN, json.dumps(run, indent=2, sort_keys=True, default=str) + "\n")
         if self.out.exists():
             self.out.rmdir()  # empty (checked when opened)
         os.replace(self._work, self.out)

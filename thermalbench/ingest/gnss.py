@@ -28,6 +28,7 @@ from thermalbench.geodesy import EnuOrigin, geodetic_to_enu
 from thermalbench.geometry import Trajectory, interpolate_poses, invert, make_transform, quat_to_rot, rot_y, rot_z
 from thermalbench.ingest.config import GnssConfig
 from thermalbench.io.decode import Attitude, Fix
+from thermalbench.layout import MISSING_INT
 
 
 class GroundTruthError(ThermalBenchError):
@@ -110,7 +111,7 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
     t_body_gnss = (T_body_thermal @ calib.T_thermal_gnss)[:3, 3]
     poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
     valid = np.zeros(n, bool)
-    out_status = np.full(n, np.iinfo(np.int64).min, np.int64)
+    out_status = np.full(n, MISSING_INT, np.int64)
     out_std = np.full(n, np.nan)
     derived = np.zeros(n, bool)
     tf = (t_fix - t_fix[0]) / 1e9

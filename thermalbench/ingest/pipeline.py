@@ -27,13 +27,11 @@ from numpy.typing import NDArray
 from thermalbench import __version__
 from thermalbench.calib import Calib
 from thermalbench.dataset import (
-    DATASET_FORMAT,
-    FORMAT_VERSION,
-    MISSING_INT,
     FileBytes,
     FrameTable,
     SequenceWriter,
     lidar_files,
+    read_dataset_json,
     rgb_files,
     thermal_files,
     write_dataset_json,
@@ -57,6 +55,7 @@ from thermalbench.io.decode import (
     decode_image,
     has_orientation,
 )
+from thermalbench.layout import MISSING_INT, SequenceLayout
 
 log = logging.getLogger(__name__)
 PLAN_FILE = ".ingest-plan.json"
@@ -318,8 +317,8 @@ def _frame_files(kind: str, index: int, payload: Any, enhancer: Enhancer) -> Fil
 
 def _frame_done(root: Path, kind: str, index: int) -> bool:
     if kind == "thermal":
-        return (root / f"thermal/raw/{index:06d}.png").exists() and (root / f"thermal/enhanced/{index:06d}.png").exists()
-    return (root / (f"rgb/{index:06d}.png" if kind == "rgb" else f"lidar/{index:06d}.bin")).exists()
+        return all(SequenceLayout.path(root, k, index).exists() for k in SequenceLayout.THERMAL)
+    return SequenceLayout.path(root, kind, index).exists()
 
 
 def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = None,
@@ -571,17 +570,11 @@ def _identity(path: Path) -> dict[str, Any]:
 
 
 def _register(out: Path, sequence: str) -> None:
-    meta_path = out / "dataset.json"
     seqs: list[str] = []
     split: dict[str, list[str]] = {}
-    if meta_path.exists():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{meta_path}: not valid JSON: {exc}") from exc
-        if meta.get("format") != DATASET_FORMAT or meta.get("version") != FORMAT_VERSION:
-            raise DatasetError(f"{meta_path}: not a thermalbench dataset v{FORMAT_VERSION}")
-        seqs, split = list(meta.get("sequences", [])), dict(meta.get("split", {}))
+    if (out / "dataset.json").exists():
+        info = read_dataset_json(out)
+        seqs, split = info.sequences, info.split
     if sequence not in seqs:
         seqs.append(sequence)
     write_dataset_json(out, seqs, split)

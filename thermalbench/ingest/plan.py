@@ -16,13 +16,12 @@ Plan file (paths relative to the plan file's folder)::
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from thermalbench.dataset import write_dataset_json
+from thermalbench.dataset import read_dataset_json, write_dataset_json
 from thermalbench.errors import ConfigError
 from thermalbench.fileio import read_yaml
 from thermalbench.ingest.config import IngestConfig
@@ -81,6 +80,6 @@ def ingest_plan(plan_path: str | os.PathLike[str], out: str | os.PathLike[str], 
                               progress=progress))
         if d.get("split"):
             split.setdefault(str(d["split"]), []).append(d["sequence"])
-    meta = json.loads((out / "dataset.json").read_text())
-    write_dataset_json(out, meta["sequences"], {**meta.get("split", {}), **split})
+    info = read_dataset_json(out)
+    write_dataset_json(out, info.sequences, {**info.split, **split})
     return PlanResult(out, results, split)
