@@ -453,3 +453,25 @@ def test_header_only_reading_gives_the_deserialised_stamps(small_drives, fmt):
     full = [(m.topic, header_ns(m.msg)) for m in open_recording([rec]).messages(topics)]
     fast = [(m.topic, header_ns(m.msg)) for m in open_recording([rec]).messages(topics, header_only=topics)]
     assert fast == full and len(full) > 100
+
+
+def test_plan_frames_sorts_drops_repeated_stamps_flags_gaps_and_associates_on_arrays():
+    from thermalbench.ingest.config import IngestConfig
+    from thermalbench.ingest.pipeline import plan_frames
+
+    ms = 1_000_000
+    thermal = np.array([0, 100, 300, 200, 300, 400, 900, 1000], np.int64) * ms  # 300 twice, 300 before 200
+    frozen = np.zeros(8, bool)
+    frozen[1] = True
+    rgb = np.array([5, 101, 199, 610], np.int64) * ms
+    lidar = np.array([-50, 150, 350], np.int64) * ms  # sweep starts, matched within 51 ms (half a sweep)
+    offsets = {"thermal": 0, "rgb": 0, "lidar": 0}
+    p = plan_frames(thermal, frozen, np.zeros(8, bool), rgb, lidar, offsets, IngestConfig())
+    assert (p.stamps // ms).tolist() == [0, 100, 200, 300, 400, 900, 1000] and p.reordered == 2
+    assert p.duplicate.tolist() == [False, False, False, True, False, False, False]
+    assert p.ordinal_to_index.tolist() == [0, 1, 3, 2, -1, 4, 5, 6]  # the second 300 is dropped
+    assert p.gap_before.tolist() == [False] * 5 + [True, False] and p.frozen[1]
+    assert p.rgb_idx.tolist() == [0, 1, 2, -1, -1, -1, -1]  # within half the RGB period (~100 ms)
+    assert p.lidar_idx.tolist() == [0, 1, 1, 2, -1, -1, -1]  # a sweep may serve two frames
+    none = plan_frames(thermal, frozen, np.zeros(8, bool), rgb, lidar, offsets, IngestConfig(), rgb=False, lidar=False)
+    assert (none.rgb_idx < 0).all() and (none.lidar_idx < 0).all()

@@ -67,6 +67,78 @@ def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str
     return ok, reasons
 
 
+def _usable_fixes(fixes: list[Fix], cfg: GnssConfig, gnss_offset_ns: int
+                  ) -> tuple[list[Fix], NDArray[np.int64], NDArray[np.bool_], dict[str, int]]:
+    """The fixes that pass the gate, in time order without repeated epochs, their times (offset added),
+    the gate's verdict per fix and its reasons.
+
+    Raises:
+        GroundTruthError: when no fix passes the gate.
+    """
+    ok, reasons = gate(fixes, cfg)
+    if not ok.any():
+        raise GroundTruthError(f"no usable GNSS fix among {len(fixes)} (rejected: "
+                               + ", ".join(f"{k} {v}" for k, v in reasons.items()) + ")")
+    good = [f for f, g in zip(fixes, ok) if g]
+    t_fix = np.array([f.stamp_ns + gnss_offset_ns for f in good], np.int64)
+    order = np.argsort(t_fix, kind="stable")
+    good = [good[i] for i in order]
+    t_fix = t_fix[order]
+    keep = np.concatenate([[True], np.diff(t_fix) > 0])  # drop duplicate epochs
+    return [f for f, k in zip(good, keep) if k], t_fix[keep], ok, reasons
+
+
+def _attitude_at(attitudes: list[Attitude], gnss_offset_ns: int, stamps_ns: NDArray[np.int64], max_gap_s: float
+                 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The receiver's orientation slerped at ``stamps_ns`` (poses ``(N, 4, 4)``) and where it exists."""
+    a_t = np.array([a.stamp_ns + gnss_offset_ns for a in attitudes], np.int64)
+    order = np.argsort(a_t, kind="stable")
+    a_t = a_t[order]
+    keep_a = np.concatenate([[True], np.diff(a_t) > 0])
+    R_a = quat_to_rot(np.array([attitudes[i].q_xyzw for i in order]))[keep_a]
+    att_traj = Trajectory(a_t[keep_a], make_transform(R_a, np.zeros((len(R_a), 3))))
+    return interpolate_poses(att_traj, np.asarray(stamps_ns, np.int64), int(max_gap_s * 1e9))
+
+
+@dataclass
+class _TrackFit:
+    """Local polynomial fits of the ENU track ``enu (M, 3)`` at fix times ``tf (M,)`` (s from the first)."""
+
+    tf: NDArray[np.float64]
+    enu: NDArray[np.float64]
+    cfg: GnssConfig
+    t_body_gnss: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        # runs of fixes without a gap longer than max_gap_s: first and last fix of each fix's run
+        tf = self.tf
+        breaks = np.concatenate([[0], np.flatnonzero(np.diff(tf) > self.cfg.max_gap_s) + 1, [len(tf)]])
+        self.run_start = np.repeat(breaks[:-1], np.diff(breaks))
+        self.run_end = np.repeat(breaks[1:] - 1, np.diff(breaks))
+
+    def window(self, t: float) -> float | None:
+        """The room for a two-sided fit at ``t`` (s), or None outside the fixes, in a gap or too near one."""
+        tf, cfg = self.tf, self.cfg
+        left = int(np.searchsorted(tf, t, side="right")) - 1  # last valid fix at or before t
+        right = int(np.searchsorted(tf, t, side="left"))  # first valid fix at or after t
+        if left < 0 or right >= len(tf) or tf[right] - tf[left] > cfg.max_gap_s:
+            return None  # outside the fixes (no extrapolation) or inside a gap
+        # symmetric windows inside the run of valid fixes around t keep the fits unbiased at t
+        room = float(min(t - tf[self.run_start[left]], tf[self.run_end[right]] - t))
+        return None if room < cfg.edge_margin_s - 1e-9 else room
+
+    def heading(self, v: NDArray[np.float64], acc: NDArray[np.float64], vz: NDArray[np.float64]) -> tuple[float, float]:
+        """Yaw and pitch of the body from the antenna's velocity, its lever arm's share removed."""
+        speed_h = float(np.hypot(v[0], v[1]))
+        omega = float(v[0] * acc[1] - v[1] * acc[0]) / speed_h**2
+        yaw = float(np.arctan2(v[1], v[0]))
+        for _ in range(2):
+            arm = rot_z(yaw) @ self.t_body_gnss
+            vb = v[:2] - omega * np.array([-arm[1], arm[0]])
+            yaw = float(np.arctan2(vb[1], vb[0]))
+        return yaw, float(-np.arctan2(vz[0], speed_h))  # nose up = negative rotation about body y
+
+
 def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, cfg: GnssConfig,
                  gnss_offset_ns: int, attitudes: list[Attitude] | None = None) -> GroundTruth:
     """Poses ``T_world_thermal`` at ``stamps_ns`` from ``fixes`` (header stamps; the offset is added).
@@ -79,58 +151,28 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
         GroundTruthError: when no fix passes the gate.
     """
     n = len(stamps_ns)
-    ok, reasons = gate(fixes, cfg)
-    if not ok.any():
-        raise GroundTruthError(f"no usable GNSS fix among {len(fixes)} (rejected: "
-                               + ", ".join(f"{k} {v}" for k, v in reasons.items()) + ")")
-    good = [f for f, g in zip(fixes, ok) if g]
-    t_fix = np.array([f.stamp_ns + gnss_offset_ns for f in good], np.int64)
-    order = np.argsort(t_fix, kind="stable")
-    good = [good[i] for i in order]
-    t_fix = t_fix[order]
-    keep = np.concatenate([[True], np.diff(t_fix) > 0])  # drop duplicate epochs
-    good = [f for f, k in zip(good, keep) if k]
-    t_fix = t_fix[keep]
+    good, t_fix, ok, reasons = _usable_fixes(fixes, cfg, gnss_offset_ns)
     lla = np.array([[f.lat, f.lon, f.alt if np.isfinite(f.alt) else 0.0] for f in good])
     origin = EnuOrigin(*cfg.origin) if cfg.origin else EnuOrigin(*lla[0])
     enu = geodetic_to_enu(lla, origin)
     std = np.array([np.sqrt(max(f.cov[0], f.cov[4])) if f.cov_type > 0 and np.isfinite(f.cov[0]) else np.nan
                     for f in good])
     status = np.array([f.status for f in good], np.int64)
-
-    att_traj = None
-    if attitudes:
-        a_t = np.array([a.stamp_ns + gnss_offset_ns for a in attitudes], np.int64)
-        order = np.argsort(a_t, kind="stable")
-        a_t = a_t[order]
-        keep_a = np.concatenate([[True], np.diff(a_t) > 0])
-        R_a = quat_to_rot(np.array([attitudes[i].q_xyzw for i in order]))[keep_a]
-        att_traj = Trajectory(a_t[keep_a], make_transform(R_a, np.zeros((len(R_a), 3))))
-        R_att, att_ok = interpolate_poses(att_traj, np.asarray(stamps_ns, np.int64), int(cfg.max_gap_s * 1e9))
+    att = _attitude_at(attitudes, gnss_offset_ns, stamps_ns, cfg.max_gap_s) if attitudes else None
     T_body_thermal = calib.T_body_thermal
-    t_body_gnss = (T_body_thermal @ calib.T_thermal_gnss)[:3, 3]
+    fit = _TrackFit((t_fix - t_fix[0]) / 1e9, enu, cfg, (T_body_thermal @ calib.T_thermal_gnss)[:3, 3])
     poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
     valid = np.zeros(n, bool)
     out_status = np.full(n, MISSING_INT, np.int64)
     out_std = np.full(n, np.nan)
     derived = np.zeros(n, bool)
-    tf = (t_fix - t_fix[0]) / 1e9
-    ts = (np.asarray(stamps_ns, np.int64) - t_fix[0]) / 1e9
+    tf = fit.tf
     yaw_prev: float | None = None
     pitch_prev = 0.0
-    # runs of fixes without a gap longer than max_gap_s: first and last fix of each fix's run
-    breaks = np.concatenate([[0], np.flatnonzero(np.diff(tf) > cfg.max_gap_s) + 1, [len(tf)]])
-    run_start = np.repeat(breaks[:-1], np.diff(breaks))
-    run_end = np.repeat(breaks[1:] - 1, np.diff(breaks))
-    for i, t in enumerate(ts):
-        left = int(np.searchsorted(tf, t, side="right")) - 1  # last valid fix at or before t
-        right = int(np.searchsorted(tf, t, side="left"))  # first valid fix at or after t
-        if left < 0 or right >= len(tf) or tf[right] - tf[left] > cfg.max_gap_s:
-            continue  # outside the fixes (no extrapolation) or inside a gap
-        # symmetric windows inside the run of valid fixes around t keep the fits unbiased at t
-        room = min(t - tf[run_start[left]], tf[run_end[right]] - t)
-        if room < cfg.edge_margin_s - 1e-9:
-            continue  # too close to a gap or the end of the fixes for a two-sided fit
+    for i, t in enumerate((np.asarray(stamps_ns, np.int64) - t_fix[0]) / 1e9):
+        room = fit.window(t)
+        if room is None:
+            continue
         sel = _window(tf, t, min(cfg.window_s, room))
         if sel.stop - sel.start < 2:
             continue
@@ -139,30 +181,20 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
         _, v, acc = _poly(tf[hs] - t, enu[hs], 3)
         zs = _window(tf, t, min(cfg.pitch_window_s, room))
         _, vz, _ = _poly(tf[zs] - t, enu[zs, 2:3], 1)
-        speed_h = float(np.hypot(v[0], v[1]))
-        if speed_h >= cfg.min_speed_mps:
-            # the antenna is not at the body origin: remove the lever arm's share of its velocity
-            omega = float(v[0] * acc[1] - v[1] * acc[0]) / speed_h**2
-            yaw = float(np.arctan2(v[1], v[0]))
-            for _ in range(2):
-                arm = rot_z(yaw) @ t_body_gnss
-                vb = v[:2] - omega * np.array([-arm[1], arm[0]])
-                yaw = float(np.arctan2(vb[1], vb[0]))
-            pitch = float(-np.arctan2(vz[0], speed_h))  # nose up = negative rotation about body y
+        if float(np.hypot(v[0], v[1])) >= cfg.min_speed_mps:
+            yaw, pitch = fit.heading(v, acc, vz)
         elif yaw_prev is not None:
             yaw, pitch = yaw_prev, pitch_prev
         else:
             continue  # no heading yet: standing still at the start
         yaw_prev, pitch_prev = yaw, pitch
         R_wb = rot_z(yaw) @ rot_y(pitch)
-        from_track = True
-        if att_traj is not None and att_ok[i]:
-            R_wb = R_att[i, :3, :3]
-            from_track = False
-        T_wb = make_transform(R_wb, p - R_wb @ t_body_gnss)
-        poses[i] = T_wb @ T_body_thermal
+        if att is not None and att[1][i]:
+            R_wb = att[0][i, :3, :3]  # the receiver's attitude
+        else:
+            derived[i] = True
+        poses[i] = make_transform(R_wb, p - R_wb @ fit.t_body_gnss) @ T_body_thermal
         valid[i] = True
-        derived[i] = from_track
         out_status[i] = int(status[sel].min())  # the worst fix the position rests on
         s = std[sel]
         out_std[i] = float(np.nanmax(s)) if np.isfinite(s).any() else np.nan

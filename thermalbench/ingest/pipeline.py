@@ -42,7 +42,7 @@ from thermalbench.fileio import atomic_write_json, sha256_file, sha256_tree
 from thermalbench.geometry import nearest_stamps
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
-from thermalbench.ingest.gnss import ground_truth
+from thermalbench.ingest.gnss import GroundTruth, ground_truth
 from thermalbench.io import RecordingReader, open_recording
 from thermalbench.io.decode import (
     CLOUD,
@@ -377,10 +377,198 @@ def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = N
     return hashes, written, skipped
 
 
+# ------------------------------------------------------- frame table (pure)
+@dataclass
+class FramePlan:
+    """The frame table of a drive before ground truth: which thermal messages become frames (sorted by stamp,
+    exact-duplicate stamps dropped), their flags, and the RGB and LiDAR message each frame is matched to."""
+
+    stamps: NDArray[np.int64]  # (N,) frame stamps, clock offsets applied
+    ordinal_to_index: NDArray[np.int64]  # thermal message ordinal -> frame index (-1: dropped duplicate)
+    duplicate: NDArray[np.bool_]  # (N,) the frame's stamp was repeated (the repeat was dropped)
+    gap_before: NDArray[np.bool_]
+    frozen: NDArray[np.bool_]
+    blank: NDArray[np.bool_]
+    rgb_idx: NDArray[np.int64]  # (N,) matched RGB message ordinal, -1 none
+    rgb_stamps: NDArray[np.int64]  # every RGB message's stamp, offsets applied
+    lidar_idx: NDArray[np.int64]
+    lidar_stamps: NDArray[np.int64]
+    reordered: int  # thermal messages out of stamp order in the recording
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+
+def plan_frames(thermal_stamps: NDArray[np.int64], frozen: NDArray[np.bool_], blank: NDArray[np.bool_],
+                rgb_stamps: NDArray[np.int64], lidar_stamps: NDArray[np.int64], offsets: dict[str, int],
+                cfg: IngestConfig, *, rgb: bool = True, lidar: bool = True) -> FramePlan:
+    """Frames and their association from the stamps of pass one (arrays in message order, before offsets).
+
+    ``rgb`` / ``lidar``: whether that sensor is associated at all (a topic was found and is written).
+    """
+    st = np.asarray(thermal_stamps, np.int64) + offsets["thermal"]
+    order = np.argsort(st, kind="stable")
+    reordered = int(np.sum(order != np.arange(len(order))))
+    st_sorted = st[order]
+    dup = np.concatenate([[False], np.diff(st_sorted) == 0])
+    keep = order[~dup]  # message ordinals kept, in stamp order
+    dup_of_kept = np.zeros(len(keep), bool)
+    kept_pos = np.cumsum(~dup) - 1
+    dup_of_kept[kept_pos[dup]] = True
+    stamps = st[keep]
+    n = len(stamps)
+    period = float(np.median(np.diff(stamps))) if n > 1 else 1e8
+    gap = np.concatenate([[False], np.diff(stamps) > cfg.time.gap_factor * period])
+    ordinal_to_index = np.full(len(st), -1, np.int64)
+    ordinal_to_index[keep] = np.arange(n)
+    rgb_idx = np.full(n, -1, np.int64)
+    rgb_st = np.asarray(rgb_stamps, np.int64) + offsets["rgb"]
+    if rgb and len(rgb_st):
+        tol = (cfg.time.rgb_tolerance_ms * 1e6 if cfg.time.rgb_tolerance_ms is not None
+               else 0.5 * float(np.median(np.diff(np.sort(rgb_st)))) if len(rgb_st) > 1 else 5e7)
+        rgb_idx = nearest_stamps(stamps, rgb_st, tol)
+    lidar_idx = np.full(n, -1, np.int64)
+    lidar_st = np.asarray(lidar_stamps, np.int64) + offsets["lidar"]
+    if lidar and len(lidar_st):
+        ref = lidar_st.copy()
+        if cfg.time.lidar_reference == "middle" and len(ref) > 1:
+            ref = ref + int(np.median(np.diff(np.sort(ref))) // 2)
+        lidar_idx = nearest_stamps(stamps, ref, cfg.time.lidar_tolerance_ms * 1e6)
+    return FramePlan(stamps, ordinal_to_index, dup_of_kept, gap, np.asarray(frozen, bool)[keep],
+                     np.asarray(blank, bool)[keep], rgb_idx, rgb_st, lidar_idx, lidar_st, reordered)
+
+
+def frame_table(plan: FramePlan, gt: GroundTruth) -> FrameTable:
+    """``frames.csv`` of a planned drive and its ground truth."""
+    return FrameTable.from_records({
+        "index": i, "thermal_stamp_ns": int(plan.stamps[i]),
+        "rgb_stamp_ns": int(plan.rgb_stamps[plan.rgb_idx[i]]) if plan.rgb_idx[i] >= 0 else None,
+        "lidar_stamp_ns": int(plan.lidar_stamps[plan.lidar_idx[i]]) if plan.lidar_idx[i] >= 0 else None,
+        "frozen": bool(plan.frozen[i]), "duplicate": bool(plan.duplicate[i]), "gap_before": bool(plan.gap_before[i]),
+        "pose_valid": bool(gt.valid[i]), "blank": bool(plan.blank[i]),
+        "gnss_status": int(gt.status[i]) if gt.status[i] != MISSING_INT else None,
+        "pos_std_m": float(gt.std_m[i]) if np.isfinite(gt.std_m[i]) else None,
+        "orientation_derived": bool(gt.derived[i]),
+    } for i in range(len(plan)))
+
+
+# ----------------------------------------------------------------- resume
+def _check_resume(root: Path, plan_key: dict[str, Any]) -> None:
+    """A resumed run must see the same inputs, config, calibration and tool; the temporary files a killed
+    writer left (``.<name>.<pid>.partial``, never renamed now) are removed (a clean run's tree has none).
+
+    Raises:
+        DatasetError: no readable plan, or a changed one.
+    """
+    try:
+        old = json.loads((root / PLAN_FILE).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{root}: cannot resume: no readable {PLAN_FILE} ({exc})") from exc
+    if old != plan_key:
+        raise DatasetError(f"{root}: cannot resume: the inputs, config, calibration or tool version changed")
+    stale = sorted(root.rglob("*.partial"))
+    for p in stale:
+        p.unlink(missing_ok=True)
+    if stale:
+        log.info("%s: removed %d temporary files left by the interrupted run", root, len(stale))
+
+
+# ------------------------------------------------------------- pass two
+def _header_stats(sc: _Scan, topics: dict[str, str | None], cfg: IngestConfig,
+                  warnings: list[str]) -> dict[str, dict[str, float]]:
+    """Header minus record time per sensor (ms); a warning where they differ beyond the config's limit."""
+    hr = {s: _record_stats(h, r) for s, h, r in (("thermal", sc.thermal_stamp, sc.thermal_record),
+                                                 ("rgb", sc.rgb_stamp, sc.rgb_record),
+                                                 ("lidar", sc.lidar_stamp, sc.lidar_record),
+                                                 ("gnss", [f.stamp_ns for f in sc.fixes], sc.fix_record))}
+    for s, stats in hr.items():
+        if stats and max(abs(stats["min"]), abs(stats["max"])) > cfg.time.header_record_warn_ms:
+            warnings.append(f"{topics[s]}: header and record times differ by up to {stats['max']:.0f} ms")
+    return hr
+
+
+def _pass_two_spec(root: Path, sources: list[Path], frame_timestamps: str | Path | None, topics: dict[str, str | None],
+                   plan: FramePlan, sc: _Scan, enhancer: Enhancer, resume: bool) -> tuple[_Pass2, dict[str, list[int]]]:
+    """What the writers of pass two need: per sensor, message ordinal -> frame index, and the record times."""
+    index_of = {"thermal": plan.ordinal_to_index}
+    records = {"thermal": sc.thermal_record}
+    for sensor, idx_arr, recs in (("rgb", plan.rgb_idx, sc.rgb_record), ("lidar", plan.lidar_idx, sc.lidar_record)):
+        if topics[sensor] and (idx_arr >= 0).any():
+            index_of[sensor] = np.full(len(recs), -1, np.int64)
+            index_of[sensor][idx_arr[idx_arr >= 0]] = np.flatnonzero(idx_arr >= 0)
+            records[sensor] = recs
+    spec = _Pass2(str(root), [str(p) for p in sources], str(frame_timestamps) if frame_timestamps else None,
+                  {s: str(topics[s]) for s in index_of}, index_of, enhancer, resume)
+    return spec, records
+
+
+def _write_frames(spec: _Pass2, records: dict[str, list[int]], reader: RecordingReader, writer: SequenceWriter,
+                  jobs: int, progress: bool, n: int) -> tuple[int, int]:
+    """Pass two: decode and write every frame, in ``jobs`` worker processes (each opens the recording and
+    reads only its window: no frame crosses a pipe) or in-process. Returns frames written, skipped."""
+    bar = _bar(progress, "write", n)
+    written = skipped = 0
+    try:
+        windows = _windows(records, 4 * jobs) if jobs > 1 else []
+        if len(windows) > 1:
+            with ProcessPoolExecutor(min(jobs, len(windows))) as pool:
+                futures = [pool.submit(_write_window, spec, w) for w in windows]
+                try:
+                    for f in futures:
+                        h, w_, s_ = f.result()
+                        writer.hashes.update(h)
+                        written, skipped = written + w_, skipped + s_
+                        if bar is not None:
+                            bar.update(w_ + s_)
+                except BaseException:
+                    for f in futures:
+                        f.cancel()
+                    raise
+        else:
+            h, written, skipped = _write_window(spec, _Window(None, None, {s: 0 for s in spec.index_of}), reader,
+                                                tick=(lambda: bar.update(1)) if bar is not None else None)
+            writer.hashes.update(h)
+    finally:
+        if bar is not None:
+            bar.close()
+    return written, skipped
+
+
+def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib, plan: FramePlan, gt: GroundTruth,
+            info: dict[str, Any], cfg: IngestConfig, lidar_has_time: bool, jobs: int,
+            progress: bool) -> tuple[dict[str, int], dict[str, int], dict[str, Any]]:
+    """Frames, calibration, poses, the ingest record and (optionally) depth ground truth, then the manifest,
+    last: a killed run never leaves a sequence that looks complete. Returns flags, matched, GNSS figures."""
+    writer.frames(table)
+    writer.calib(calib)
+    valid = table["pose_valid"]
+    writer.poses(plan.stamps[valid], gt.poses[valid])
+    gnss_info = {"fixes_total": gt.fixes_total, "fixes_valid": gt.fixes_valid, "gated": gt.gated,
+                 "valid_poses": int(valid.sum()), "origin": gt.origin.to_dict()}
+    flags = {"frozen": int(plan.frozen.sum()), "duplicate": int(plan.duplicate.sum()),
+             "gap_before": int(plan.gap_before.sum()), "blank": int(plan.blank.sum()),
+             "pose_invalid": int((~valid).sum()), "reordered": plan.reordered}
+    matched = {"rgb": int((plan.rgb_idx >= 0).sum()), "lidar": int((plan.lidar_idx >= 0).sum())}
+    writer.config["ingest"] = {"topics": info["topics"], "flags": flags, "matched": matched, "gnss": gnss_info,
+                               "enhancement": info["enhancement"], "header_minus_record_ms": info["hr"],
+                               "lidar_per_point_time": lidar_has_time, "warnings": info["warnings"]}
+    if cfg.depth_gt and cfg.write_lidar and matched["lidar"]:
+        from thermalbench.groundtruth.depth import DepthConfig, depth_record, depth_sequence
+
+        depth = depth_sequence(root, progress=progress, has_time=lidar_has_time, update_manifest_after=False,
+                               jobs=jobs, hashes=writer.hashes)
+        writer.config["depth"] = depth_record(DepthConfig(), depth)
+        log.info("%s", depth.summary())
+    writer.finish()
+    return flags, matched, gnss_info
+
+
 def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | Path, sequence: str,
            config: IngestConfig | None = None, *, jobs: int = 1, resume: bool = False, progress: bool = False,
            frame_timestamps: str | Path | None = None) -> IngestResult:
-    """Convert one drive into ``out/sequence`` (dataset format v1) and register it in ``out/dataset.json``.
+    """Convert one drive into ``out/sequence`` (dataset format v1) and register it in ``out/dataset.json``:
+    topics, pass one (:func:`_scan`), the resume check, the frame table and association (:func:`plan_frames`),
+    GNSS ground truth, the enhancement fit, pass two (:func:`_write_frames`), then :func:`_finish`.
 
     Raises:
         RecordingError, CalibError, ConfigError, DatasetError: naming the file and the problem;
@@ -395,7 +583,6 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
     calib = Calib.load(calib_path)
     out = Path(out)
     root = out / sequence
-    plan_path = root / PLAN_FILE
     sources = [Path(p) for p in recordings]
     warnings: list[str] = []
     with open_recording(sources, frame_timestamps=frame_timestamps) as reader:
@@ -404,148 +591,44 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         hasher = ThreadPoolExecutor(1)
         hashes = [hasher.submit(_background_sha256, p) for p in reader.paths]
         hasher.shutdown(wait=False)
-        if root.exists() and any(root.iterdir()) and not resume:
+        resuming = root.exists() and any(root.iterdir())
+        if resuming and not resume:
             raise DatasetError(f"{root} already exists; pass --resume to continue it or remove it")
         sc = _scan(reader, topics, cfg, calib, progress)
         # a resumed run must see the same inputs: identified by path, size and mtime here (the sha256
         # is still being computed; it goes into the manifest)
         plan_key = {"sources": [_identity(p) for p in reader.paths], "config": cfg.to_dict(),
                     "calib_sha256": sha256_file(Path(calib_path)), "tool_version": __version__}
-        if root.exists() and any(root.iterdir()):  # resuming (checked above)
-            try:
-                old = json.loads(plan_path.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise DatasetError(f"{root}: cannot resume: no readable {PLAN_FILE} ({exc})") from exc
-            if old != plan_key:
-                raise DatasetError(f"{root}: cannot resume: the inputs, config, calibration or tool version changed")
-            # a killed writer can leave its temporary file (``.<name>.<pid>.partial``) beside the final
-            # names; it is never renamed now, so it goes (a clean run's tree has none)
-            stale = sorted(root.rglob("*.partial"))
-            for p in stale:
-                p.unlink(missing_ok=True)
-            if stale:
-                log.info("%s: removed %d temporary files left by the interrupted run", root, len(stale))
-        # -------------------------------------------------- frame table
+        if resuming:
+            _check_resume(root, plan_key)
         off = calib.time_offsets_ns
-        st = np.asarray(sc.thermal_stamp, np.int64) + off["thermal"]
-        order = np.argsort(st, kind="stable")
-        reordered = int(np.sum(order != np.arange(len(order))))
-        if reordered:
-            warnings.append(f"{topics['thermal']}: {reordered} frames out of stamp order in the recording; sorted by stamp")
-        st_sorted = st[order]
-        dup = np.concatenate([[False], np.diff(st_sorted) == 0])
-        keep = order[~dup]  # message ordinals kept, in stamp order
-        dup_of_kept = np.zeros(len(keep), bool)
-        kept_pos = np.cumsum(~dup) - 1
-        dup_of_kept[kept_pos[dup]] = True
-        stamps = st[keep]
-        n = len(stamps)
-        period = float(np.median(np.diff(stamps))) if n > 1 else 1e8
-        gap = np.concatenate([[False], np.diff(stamps) > cfg.time.gap_factor * period])
-        frozen = np.asarray(sc.thermal_frozen)[keep]
-        blank = np.asarray(sc.thermal_blank)[keep]
-        ordinal_to_index = np.full(len(st), -1, np.int64)
-        ordinal_to_index[keep] = np.arange(n)
-        # association
-        rgb_idx = np.full(n, -1, np.int64)
-        rgb_st = np.asarray(sc.rgb_stamp, np.int64) + off["rgb"]
-        if topics["rgb"] and len(rgb_st) and cfg.write_rgb:
-            tol = (cfg.time.rgb_tolerance_ms * 1e6 if cfg.time.rgb_tolerance_ms is not None
-                   else 0.5 * float(np.median(np.diff(np.sort(rgb_st)))) if len(rgb_st) > 1 else 5e7)
-            rgb_idx = nearest_stamps(stamps, rgb_st, tol)
-        lidar_idx = np.full(n, -1, np.int64)
-        lidar_st = np.asarray(sc.lidar_stamp, np.int64) + off["lidar"]
-        if topics["lidar"] and len(lidar_st) and cfg.write_lidar:
-            ref = lidar_st.copy()
-            if cfg.time.lidar_reference == "middle" and len(ref) > 1:
-                ref = ref + int(np.median(np.diff(np.sort(ref))) // 2)
-            lidar_idx = nearest_stamps(stamps, ref, cfg.time.lidar_tolerance_ms * 1e6)
-            if not sc.lidar_has_time:
-                warnings.append(f"{topics['lidar']}: sweeps carry no per-point time (deskew will be off)")
-        gt = ground_truth(sc.fixes, stamps, calib, cfg.gnss, off["gnss"], sc.attitudes or None)
-        table = FrameTable.from_records({
-            "index": i, "thermal_stamp_ns": int(stamps[i]),
-            "rgb_stamp_ns": int(rgb_st[rgb_idx[i]]) if rgb_idx[i] >= 0 else None,
-            "lidar_stamp_ns": int(lidar_st[lidar_idx[i]]) if lidar_idx[i] >= 0 else None,
-            "frozen": bool(frozen[i]), "duplicate": bool(dup_of_kept[i]), "gap_before": bool(gap[i]),
-            "pose_valid": bool(gt.valid[i]), "blank": bool(blank[i]),
-            "gnss_status": int(gt.status[i]) if gt.status[i] != MISSING_INT else None,
-            "pos_std_m": float(gt.std_m[i]) if np.isfinite(gt.std_m[i]) else None,
-            "orientation_derived": bool(gt.derived[i]),
-        } for i in range(n))
+        plan = plan_frames(np.asarray(sc.thermal_stamp, np.int64), np.asarray(sc.thermal_frozen, bool),
+                           np.asarray(sc.thermal_blank, bool), np.asarray(sc.rgb_stamp, np.int64),
+                           np.asarray(sc.lidar_stamp, np.int64), off, cfg,
+                           rgb=bool(topics["rgb"]) and cfg.write_rgb, lidar=bool(topics["lidar"]) and cfg.write_lidar)
+        if plan.reordered:
+            warnings.append(f"{topics['thermal']}: {plan.reordered} frames out of stamp order in the recording; "
+                            "sorted by stamp")
+        if topics["lidar"] and len(plan.lidar_stamps) and cfg.write_lidar and not sc.lidar_has_time:
+            warnings.append(f"{topics['lidar']}: sweeps carry no per-point time (deskew will be off)")
+        gt = ground_truth(sc.fixes, plan.stamps, calib, cfg.gnss, off["gnss"], sc.attitudes or None)
+        table = frame_table(plan, gt)
         enhancer = Enhancer.fit(cfg.enhance, sc.hist if sc.hist.counts.any() else None) \
             if cfg.enhance.method == "fixed" or sc.hist.counts.any() else Enhancer(cfg.enhance, 0, 65535)
-        hr = {s: _record_stats(h, r) for s, h, r in (("thermal", sc.thermal_stamp, sc.thermal_record),
-                                                     ("rgb", sc.rgb_stamp, sc.rgb_record),
-                                                     ("lidar", sc.lidar_stamp, sc.lidar_record),
-                                                     ("gnss", [f.stamp_ns for f in sc.fixes], sc.fix_record))}
-        for s, stats in hr.items():
-            if stats and max(abs(stats["min"]), abs(stats["max"])) > cfg.time.header_record_warn_ms:
-                warnings.append(f"{topics[s]}: header and record times differ by up to {stats['max']:.0f} ms")
-        # ------------------------------------------------- pass two
+        hr = _header_stats(sc, topics, cfg, warnings)
         root.mkdir(parents=True, exist_ok=True)
         writer = SequenceWriter(root, config=cfg.to_dict(), enu_origin=gt.origin.to_dict())
-        atomic_write_json(plan_path, plan_key)
-        index_of = {"thermal": ordinal_to_index}
-        records = {"thermal": sc.thermal_record}
-        for sensor, idx_arr, recs in (("rgb", rgb_idx, sc.rgb_record), ("lidar", lidar_idx, sc.lidar_record)):
-            if topics[sensor] and (idx_arr >= 0).any():
-                index_of[sensor] = np.full(len(recs), -1, np.int64)
-                index_of[sensor][idx_arr[idx_arr >= 0]] = np.flatnonzero(idx_arr >= 0)
-                records[sensor] = recs
-        spec = _Pass2(str(root), [str(p) for p in sources], str(frame_timestamps) if frame_timestamps else None,
-                      {s: str(topics[s]) for s in index_of}, index_of, enhancer, resume)
-        bar = _bar(progress, "write", n)
-        written = skipped = 0
-        try:
-            windows = _windows(records, 4 * jobs) if jobs > 1 else []
-            if len(windows) > 1:
-                # each worker opens the recording and reads only its window: no frame crosses a pipe
-                with ProcessPoolExecutor(min(jobs, len(windows))) as pool:
-                    futures = [pool.submit(_write_window, spec, w) for w in windows]
-                    try:
-                        for f in futures:
-                            h, w_, s_ = f.result()
-                            writer.hashes.update(h)
-                            written, skipped = written + w_, skipped + s_
-                            if bar is not None:
-                                bar.update(w_ + s_)
-                    except BaseException:
-                        for f in futures:
-                            f.cancel()
-                        raise
-            else:
-                h, written, skipped = _write_window(spec, _Window(None, None, {s: 0 for s in index_of}), reader,
-                                                    tick=(lambda: bar.update(1)) if bar is not None else None)
-                writer.hashes.update(h)
-        finally:
-            if bar is not None:
-                bar.close()
-    writer.frames(table)
-    writer.calib(calib)
-    valid = table["pose_valid"]
-    writer.poses(stamps[valid], gt.poses[valid])
-    gnss_info = {"fixes_total": gt.fixes_total, "fixes_valid": gt.fixes_valid, "gated": gt.gated,
-                 "valid_poses": int(valid.sum()), "origin": gt.origin.to_dict()}
-    flags = {"frozen": int(frozen.sum()), "duplicate": int(dup_of_kept.sum()), "gap_before": int(gap.sum()),
-             "blank": int(blank.sum()), "pose_invalid": int((~valid).sum()), "reordered": reordered}
-    matched = {"rgb": int((rgb_idx >= 0).sum()), "lidar": int((lidar_idx >= 0).sum())}
-    writer.config["ingest"] = {"topics": topics, "flags": flags, "matched": matched, "gnss": gnss_info,
-                               "enhancement": enhancer.to_dict(), "header_minus_record_ms": hr,
-                               "lidar_per_point_time": sc.lidar_has_time, "warnings": warnings}
+        atomic_write_json(root / PLAN_FILE, plan_key)
+        spec, records = _pass_two_spec(root, sources, frame_timestamps, topics, plan, sc, enhancer, resume)
+        written, skipped = _write_frames(spec, records, reader, writer, jobs, progress, len(plan))
     writer.source_records = [{"path": p.name, "sha256": h.result()} for p, h in zip(reader.paths, hashes)]
-    if cfg.depth_gt and cfg.write_lidar and matched["lidar"]:
-        from thermalbench.groundtruth.depth import DepthConfig, depth_record, depth_sequence
-
-        depth = depth_sequence(root, progress=progress, has_time=sc.lidar_has_time, update_manifest_after=False,
-                               jobs=jobs, hashes=writer.hashes)
-        writer.config["depth"] = depth_record(DepthConfig(), depth)
-        log.info("%s", depth.summary())
-    writer.finish()  # the manifest, last: a killed run never leaves a sequence that looks complete
+    info = {"topics": topics, "enhancement": enhancer.to_dict(), "hr": hr, "warnings": warnings}
+    flags, matched, gnss_info = _finish(writer, root, table, calib, plan, gt, info, cfg, sc.lidar_has_time, jobs,
+                                        progress)
     _register(out, sequence)
     for w in warnings:
         log.warning("%s", w)
-    return IngestResult(root, n, topics, flags, matched, gnss_info, hr, written, skipped,
+    return IngestResult(root, len(plan), topics, flags, matched, gnss_info, hr, written, skipped,
                         time.perf_counter() - t0, warnings)
 
 
