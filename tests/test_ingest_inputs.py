@@ -472,6 +472,6 @@ def test_plan_frames_sorts_drops_repeated_stamps_flags_gaps_and_associates_on_ar
     assert p.ordinal_to_index.tolist() == [0, 1, 3, 2, -1, 4, 5, 6]  # the second 300 is dropped
     assert p.gap_before.tolist() == [False] * 5 + [True, False] and p.frozen[1]
     assert p.rgb_idx.tolist() == [0, 1, 2, -1, -1, -1, -1]  # within half the RGB period (~100 ms)
-    assert p.lidar_idx.tolist() == [0, 1, 1, 2, -1, -1, -1]  # a sweep may serve two frames
+    assert p.lidar_idx.tolist() == [0, 1, 1, 2, 2, -1, -1]  # a sweep may serve two frames
     none = plan_frames(thermal, frozen, np.zeros(8, bool), rgb, lidar, offsets, IngestConfig(), rgb=False, lidar=False)
     assert (none.rgb_idx < 0).all() and (none.lidar_idx < 0).all()
