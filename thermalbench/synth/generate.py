@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from thermalbench import __version__
 from thermalbench.dataset import depth_to_png16, write_png
@@ -100,9 +101,253 @@ def _schedule(duration: float, phase: float, period: float) -> np.ndarray:
     return np.arange(phase, duration, period)
 
 
+@dataclass
+class _Sink:
+    """What every sensor stream shares: the settings, the recorder, the renderer, the clock noise and the cost
+    ledger (per-sensor seconds outside rendering: noise, truth files, message building)."""
+
+    cfg: SynthConfig
+    world: World
+    rec: Recorder
+    renderer: Renderer
+    clock_rng: np.random.Generator
+    cost: dict[str, float]
+
+    def clock(self, sensor: str, jitter_ms: float, latency_ms: float) -> _Clock:
+        return _Clock(self.cfg.start_ns, -self.world.rig.time_offsets_ns[sensor], jitter_ms, latency_ms, self.clock_rng)
+
+
+Message = tuple[int, int, str, Any]  # (record time, sensor rank for ties, topic, message)
+
+
+class _ThermalStream:
+    """The thermal camera: 10 Hz (with the clock's ppm error), flat-field corrections that freeze frames,
+    dropped and duplicated messages; depth truth of every ``truth_depth_every``-th frame."""
+
+    def __init__(self, sink: _Sink, events_rng: np.random.Generator, truth_tmp: Path) -> None:
+        cfg = sink.cfg
+        self.sink, self.truth_tmp = sink, truth_tmp
+        self.period = (1.0 / cfg.thermal_rate_hz) * (1.0 + cfg.thermal_period_ppm * 1e-6)
+        self.caps = _schedule(cfg.duration_s, 0.0131, self.period)
+        self.ffc: list[tuple[float, int]] = []
+        t_next = events_rng.uniform(0.2, 0.6) * min(cfg.ffc_interval_s[0], cfg.duration_s)  # short drives get one too
+        while t_next < cfg.duration_s:
+            self.ffc.append((float(t_next), int(events_rng.integers(cfg.ffc_freeze_frames[0], cfg.ffc_freeze_frames[1] + 1))))
+            t_next += events_rng.uniform(*cfg.ffc_interval_s)
+        self.frozen = np.zeros(len(self.caps), bool)
+        for tf, nf in self.ffc:
+            k0 = int(np.searchsorted(self.caps, tf))
+            self.frozen[k0:k0 + nf] = True
+        self.frozen[0] = False
+        self.drop = events_rng.random(len(self.caps)) < cfg.thermal_drop_prob
+        self.dup = (events_rng.random(len(self.caps)) < cfg.duplicate_prob) & ~self.drop
+        self.rows: list[dict[str, Any]] = []
+        self.clock = sink.clock("thermal", cfg.header_jitter_ms, THERMAL_LATENCY_MS)
+        self.true_poses = sink.world.route.body_poses(self.caps) @ sink.world.rig.T_body_thermal
+        self.need_depth = np.arange(len(self.caps)) % cfg.truth_depth_every == 0
+
+    def _frame(self, k: int, t: float, rendered: Iterator[Any], state: dict[str, Any]) -> tuple[NDArray[np.uint16], int, int]:
+        """Frame ``k``'s image (the last one while frozen) and its header and record stamps."""
+        capture, header, record = self.clock.stamps(t)
+        if any(tf <= t < tf + 0.001 + nf * self.period for tf, nf in self.ffc):
+            state["last_ffc"] = max(tf for tf, _ in self.ffc if tf <= t)
+        if not self.frozen[k] or self.need_depth[k]:
+            c_wait = time.perf_counter()
+            t_app, depth = next(rendered)
+            state["wait"] += time.perf_counter() - c_wait
+            if self.need_depth[k]:
+                write_png(self.truth_tmp / "depth" / f"{capture}.png", depth_to_png16(depth))
+            if not self.frozen[k]:
+                state["img"] = self.sink.world.thermal.counts(t_app, t, t - state["last_ffc"])
+        if state["img"] is None:  # the first frame is never frozen (freezes follow a flat-field correction)
+            raise SynthError(f"thermal frame {k}: frozen before any frame was rendered")
+        published = 0 if self.drop[k] else (2 if self.dup[k] else 1)
+        self.rows.append({"index": k, "capture_ns": capture, "header_ns": header if published else "",
+                          "published": published, "frozen": int(self.frozen[k]), "truth_depth": int(self.need_depth[k])})
+        return state["img"], header, record
+
+    def messages(self) -> Iterator[Message]:
+        rec = self.sink.rec
+        to_render = [k for k in range(len(self.caps)) if not self.frozen[k] or self.need_depth[k]]
+        rendered = self.sink.renderer.ordered(("thermal", k, float(self.caps[k]), self.period) for k in to_render)
+        state: dict[str, Any] = {"img": None, "last_ffc": 0.0, "wait": 0.0}
+        for k, t in enumerate(self.caps):
+            c0 = time.perf_counter()
+            state["wait"] = 0.0
+            img, header, record = self._frame(k, float(t), rendered, state)
+            self.sink.cost["thermal"] += time.perf_counter() - c0 - state["wait"]
+            for d in range(self.rows[-1]["published"]):
+                msg = rec.image(TOPIC_THERMAL, header, FRAME_IDS["thermal"], img, "mono16")
+                yield (record + d * 1_000_000, 0, TOPIC_THERMAL, msg)
+
+
+class _RgbStream:
+    """The RGB camera: 30 Hz with dropped frames, rendered at half resolution."""
+
+    def __init__(self, sink: _Sink, events_rng: np.random.Generator) -> None:
+        cfg = sink.cfg
+        self.sink = sink
+        self.period = 1.0 / cfg.rgb_rate_hz
+        self.caps = _schedule(cfg.duration_s, 0.0072, self.period)
+        self.drop = events_rng.random(len(self.caps)) < cfg.rgb_drop_prob
+        self.clock = sink.clock("rgb", cfg.header_jitter_ms * 3, RGB_LATENCY_MS)
+
+    def messages(self) -> Iterator[Message]:
+        kept = [k for k in range(len(self.caps)) if not self.drop[k]]
+        rendered = self.sink.renderer.ordered(("rgb", k, float(self.caps[k]), self.period) for k in kept)
+        for k in kept:
+            c0 = time.perf_counter()
+            _, header, record = self.clock.stamps(float(self.caps[k]))
+            c_wait = time.perf_counter()
+            img = next(rendered)
+            c0 += time.perf_counter() - c_wait
+            self.sink.cost["rgb"] += time.perf_counter() - c0
+            yield (record, 1, TOPIC_RGB, self.sink.rec.image(TOPIC_RGB, header, FRAME_IDS["rgb"], img, "rgb8"))
+
+
+class _LidarStream:
+    """The LiDAR: one sweep per period, published after the sweep, points stamped on its own clock."""
+
+    def __init__(self, sink: _Sink) -> None:
+        cfg = sink.cfg
+        self.sink = sink
+        self.period = 1.0 / cfg.lidar_rate_hz
+        self.starts = _schedule(cfg.duration_s - self.period, 0.0213, self.period)
+        self.clock = sink.clock("lidar", 0.0, LIDAR_LATENCY_MS)
+
+    def messages(self) -> Iterator[Message]:
+        rendered = self.sink.renderer.ordered(("lidar", k, float(t), self.period) for k, t in enumerate(self.starts))
+        for t in self.starts:
+            c0 = time.perf_counter()
+            capture, header, _ = self.clock.stamps(float(t))
+            record = header + int(round((self.period * 1e3 + LIDAR_LATENCY_MS) * 1e6))  # published after the sweep
+            c_wait = time.perf_counter()
+            cloud = next(rendered)
+            c0 += time.perf_counter() - c_wait
+            cloud["timestamp"] += header / 1e9  # absolute, on the LiDAR's clock
+            self.sink.cost["lidar"] += time.perf_counter() - c0
+            yield (record, 2, TOPIC_LIDAR, self.sink.rec.cloud(TOPIC_LIDAR, header, FRAME_IDS["lidar"], cloud))
+
+
+class _GnssStream:
+    """The GNSS receiver's fixes (degraded, outage), and with ``cfg.attitude`` its noisy attitude."""
+
+    def __init__(self, sink: _Sink, origin: EnuOrigin) -> None:
+        cfg = sink.cfg
+        self.sink = sink
+        self.epochs = sink.world.gnss.epochs(0.0)
+        self.lla = enu_to_geodetic(np.array([e.enu for e in self.epochs]), origin)
+        self.clock = sink.clock("gnss", 0.0, GNSS_LATENCY_MS)
+        self.att_rng = sink.world.rngs[8]
+        self.att_std = np.radians([cfg.attitude_noise_deg[0], cfg.attitude_noise_deg[0], cfg.attitude_noise_deg[1]])
+        self.att_R = (sink.world.route.body_poses(np.array([e.t for e in self.epochs]))[:, :3, :3] if self.epochs
+                      else np.zeros((0, 3, 3)))
+        self.att_clock = sink.clock("gnss", 0.0, GNSS_LATENCY_MS + 1.0)
+
+    def messages(self) -> Iterator[Message]:
+        rec = self.sink.rec
+        for e, lla in zip(self.epochs, self.lla):
+            capture, header, record = self.clock.stamps(e.t)
+            if not e.published:
+                continue
+            yield (record, 3, TOPIC_GNSS, rec.navsatfix(TOPIC_GNSS, header, FRAME_IDS["gnss"], e.status, lla, e.std))
+
+    def attitudes(self) -> Iterator[Message]:
+        if not self.sink.cfg.attitude:
+            return
+        for e, R in zip(self.epochs, self.att_R):
+            _, header, record = self.att_clock.stamps(e.t)
+            if e.status < 0:  # the receiver lost its fix: no attitude either
+                continue
+            n = self.att_rng.standard_normal(3) * self.att_std
+            Rn = R @ rot_z(n[2]) @ rot_y(n[1]) @ rot_x(n[0])
+            yield (record, 4, TOPIC_ATTITUDE, self.sink.rec.attitude(TOPIC_ATTITUDE, header, FRAME_IDS["attitude"],
+                                                                     rot_to_quat(Rn), self.att_std))
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """Check ``out`` is writable and holds no recording (unless ``overwrite``).
+
+    Raises:
+        SynthError: not writable, or a recording there already.
+    """
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise SynthError(f"cannot write to {out}: {exc.strerror or exc}") from exc
+    existing = [p for p in (recording_path(out, f) for f in ("ros1", "ros2", "mcap")) if p.exists()]
+    if existing and not overwrite:
+        raise SynthError(f"{out} already holds a recording ({existing[0].name}); pass --overwrite to replace it")
+
+
+def _write_messages(rec: Recorder, streams: list[Iterator[Message]], cost: dict[str, float], total: int,
+                    progress: bool) -> None:
+    """Every stream's messages, merged in record-time order, into the recording."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, unit="msg", desc="synth", leave=False, disable=None)  # off when not a tty
+    for record, _, topic, msg in heapq.merge(*streams, key=lambda item: (item[0], item[1])):
+        c0 = time.perf_counter()
+        rec.write(topic, record, msg)
+        cost["write"] += time.perf_counter() - c0
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+
+
+def _write_truth(truth_tmp: Path, out: Path, world: World, origin: EnuOrigin, thermal: _ThermalStream,
+                 gnss: _GnssStream) -> tuple[dict[str, Any], dict[str, int]]:
+    """``truth/`` (poses, thermal frames, GNSS epochs, revisits, settings) and ``calib.yaml``; the truth
+    folder replaces an earlier one. Returns the settings and the revisit counts."""
+    cfg, route, rig = world.cfg, world.route, world.rig
+    write_tum(truth_tmp / "poses.tum", cfg.start_ns + np.rint(thermal.caps * 1e9).astype(np.int64), thermal.true_poses)
+    _write_csv(truth_tmp / "thermal_frames.csv", thermal.rows)
+    _write_csv(truth_tmp / "gnss.csv", [
+        {"epoch_ns": cfg.start_ns + int(round(e.t * 1e9)), "published": int(e.published), "status": e.status,
+         "true_e": f"{e.true_enu[0]:.6f}", "true_n": f"{e.true_enu[1]:.6f}", "true_u": f"{e.true_enu[2]:.6f}"}
+        for e in gnss.epochs])
+    events = drive_revisits(cfg, route)
+    _write_csv(truth_tmp / "revisits.csv", [e.__dict__ for e in events], fields=[
+        "event_id", "direction", "query_start_ns", "query_end_ns", "match_start_ns", "match_end_ns",
+        "min_distance_m", "length_m"])
+    revisits = {"same": sum(e.direction == "same" for e in events),
+                "opposite": sum(e.direction == "opposite" for e in events)}
+    if not events:
+        log.warning("the drive of %.1f s contains no revisit (drives of 25 s or more do)", cfg.duration_s)
+    g = world.gnss
+    settings = {
+        "generator": "thermalbench.synth", "thermalbench_version": __version__, "config": cfg.to_dict(),
+        "start_ns": cfg.start_ns, "enu_origin": origin.to_dict(), "block_spacing_m": world.spacing,
+        "path_length_m": float(route.arc_length(np.array([cfg.duration_s]))[0]),
+        "time_offsets_ns": rig.time_offsets_ns,
+        "latency_ms": {"thermal": THERMAL_LATENCY_MS, "rgb": RGB_LATENCY_MS, "lidar": LIDAR_LATENCY_MS,
+                       "gnss": GNSS_LATENCY_MS},
+        "thermal_period_s": thermal.period, "ffc_events": [{"t_s": tf, "frozen_frames": nf} for tf, nf in thermal.ffc],
+        "gnss_degraded_s": list(g.degraded), "gnss_outage_s": list(g.outage),
+        "gnss_outage_silent_s": [g.outage[0], 0.5 * (g.outage[0] + g.outage[1])],
+        "T_body_thermal": rig.T_body_thermal.tolist(), "T_body_lidar": rig.T_body_lidar.tolist(),
+        "T_body_gnss": rig.T_body_gnss.tolist(), "T_body_rgb": rig.T_body_rgb.tolist(),
+        "rgb_render_scale": 0.5, "revisits": revisits,
+    }
+    atomic_write_json(truth_tmp / "settings.json", settings)
+    rig.calib().save(out / "calib.yaml")
+    truth_final = out / "truth"
+    if truth_final.exists():
+        shutil.rmtree(truth_final)
+    truth_tmp.replace(truth_final)
+    return settings, revisits
+
+
 def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, progress: bool = False,
                jobs: int = 1) -> SynthResult:
-    """Generate a drive and write ``out/recording.*``, ``out/calib.yaml`` and ``out/truth/``.
+    """Generate a drive and write ``out/recording.*``, ``out/calib.yaml`` and ``out/truth/``: one stream per
+    sensor (thermal, RGB, LiDAR, GNSS, attitude), merged in record-time order into the recording.
 
     Args:
         out: output folder (created).
@@ -118,208 +363,32 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
     if jobs < 1:
         raise SynthError(f"jobs must be >= 1, got {jobs}")
     out = Path(out)
-    rec_path = recording_path(out, cfg.format)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise SynthError(f"cannot write to {out}: {exc.strerror or exc}") from exc
-    existing = [p for p in (recording_path(out, f) for f in ("ros1", "ros2", "mcap")) if p.exists()]
-    if existing and not overwrite:
-        raise SynthError(f"{out} already holds a recording ({existing[0].name}); pass --overwrite to replace it")
-
+    _check_out(out, overwrite)
     world = World(cfg)
-    route, rig, thermal, gnss, spacing = world.route, world.rig, world.thermal, world.gnss, world.spacing
-    events_rng, clock_rng = world.rngs[6], world.rngs[7]
     origin = EnuOrigin(cfg.origin_lat_deg, cfg.origin_lon_deg, cfg.origin_height_m)
-
     truth_tmp = out / ".truth.partial"
     if truth_tmp.exists():
         shutil.rmtree(truth_tmp)
     (truth_tmp / "depth").mkdir(parents=True)
-    # per-sensor seconds outside rendering (noise, truth files, message building); rendering is added at the end
-    cost = {"thermal": 0.0, "rgb": 0.0, "lidar": 0.0, "gnss": 0.0, "write": 0.0}
+    cost = {"thermal": 0.0, "rgb": 0.0, "lidar": 0.0, "gnss": 0.0, "write": 0.0}  # rendering added at the end
     rec: Recorder | None = None
     renderer: Renderer | None = None
     try:
         renderer = Renderer(world, jobs)
-        rec = Recorder(cfg.format, rec_path)
+        rec = Recorder(cfg.format, recording_path(out, cfg.format))
         for topic, msgtype in ((TOPIC_THERMAL, MSGTYPE_IMAGE), (TOPIC_RGB, MSGTYPE_IMAGE),
                                (TOPIC_LIDAR, MSGTYPE_CLOUD), (TOPIC_GNSS, MSGTYPE_FIX)):
             rec.add_topic(topic, msgtype)
         if cfg.attitude:
             rec.add_topic(TOPIC_ATTITUDE, MSGTYPE_IMU)
-
-        # ---------------------------------------------------------- thermal
-        t_period = (1.0 / cfg.thermal_rate_hz) * (1.0 + cfg.thermal_period_ppm * 1e-6)
-        t_caps = _schedule(cfg.duration_s, 0.0131, t_period)
-        ffc = []
-        t_next = events_rng.uniform(0.2, 0.6) * min(cfg.ffc_interval_s[0], cfg.duration_s)  # short drives get one too
-        while t_next < cfg.duration_s:
-            ffc.append((float(t_next), int(events_rng.integers(cfg.ffc_freeze_frames[0], cfg.ffc_freeze_frames[1] + 1))))
-            t_next += events_rng.uniform(*cfg.ffc_interval_s)
-        frozen = np.zeros(len(t_caps), bool)
-        for tf, nf in ffc:
-            k0 = int(np.searchsorted(t_caps, tf))
-            frozen[k0:k0 + nf] = True
-        frozen[0] = False
-        t_drop = events_rng.random(len(t_caps)) < cfg.thermal_drop_prob
-        t_dup = (events_rng.random(len(t_caps)) < cfg.duplicate_prob) & ~t_drop
-        thermal_rows: list[dict[str, Any]] = []
-        thermal_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["thermal"], cfg.header_jitter_ms, THERMAL_LATENCY_MS, clock_rng)
-        true_poses = route.body_poses(t_caps) @ rig.T_body_thermal
-
-        need_depth = np.arange(len(t_caps)) % cfg.truth_depth_every == 0
-        to_render = [k for k in range(len(t_caps)) if not frozen[k] or need_depth[k]]
-
-        def thermal_stream() -> Iterator[tuple[int, int, str, Any]]:
-            last_img = None
-            last_ffc = 0.0
-            rendered = renderer.ordered(("thermal", k, float(t_caps[k]), t_period) for k in to_render)
-            for k, t in enumerate(t_caps):
-                c0 = time.perf_counter()
-                capture, header, record = thermal_clock.stamps(float(t))
-                if any(tf <= t < tf + 0.001 + nf * t_period for tf, nf in ffc):
-                    last_ffc = max(tf for tf, _ in ffc if tf <= t)
-                if not frozen[k] or need_depth[k]:
-                    c_wait = time.perf_counter()
-                    t_app, depth = next(rendered)
-                    c0 += time.perf_counter() - c_wait
-                    if need_depth[k]:
-                        write_png(truth_tmp / "depth" / f"{capture}.png", depth_to_png16(depth))
-                    if not frozen[k]:
-                        last_img = thermal.counts(t_app, float(t), float(t) - last_ffc)
-                img = last_img
-                if img is None:  # the first frame is never frozen (freezes follow a flat-field correction)
-                    raise SynthError(f"thermal frame {k}: frozen before any frame was rendered")
-                published = 0 if t_drop[k] else (2 if t_dup[k] else 1)
-                thermal_rows.append({"index": k, "capture_ns": capture, "header_ns": header if published else "",
-                                     "published": published, "frozen": int(frozen[k]),
-                                     "truth_depth": int(need_depth[k])})
-                cost["thermal"] += time.perf_counter() - c0
-                for d in range(published):
-                    msg = rec.image(TOPIC_THERMAL, header, FRAME_IDS["thermal"], img, "mono16")
-                    yield (record + d * 1_000_000, 0, TOPIC_THERMAL, msg)
-
-        # -------------------------------------------------------------- rgb
-        r_period = 1.0 / cfg.rgb_rate_hz
-        r_caps = _schedule(cfg.duration_s, 0.0072, r_period)
-        r_drop = events_rng.random(len(r_caps)) < cfg.rgb_drop_prob
-        rgb_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["rgb"], cfg.header_jitter_ms * 3, RGB_LATENCY_MS, clock_rng)
-
-        def rgb_stream() -> Iterator[tuple[int, int, str, Any]]:
-            kept = [k for k in range(len(r_caps)) if not r_drop[k]]
-            rendered = renderer.ordered(("rgb", k, float(r_caps[k]), r_period) for k in kept)
-            for k in kept:
-                c0 = time.perf_counter()
-                _, header, record = rgb_clock.stamps(float(r_caps[k]))
-                c_wait = time.perf_counter()
-                img = next(rendered)
-                c0 += time.perf_counter() - c_wait
-                cost["rgb"] += time.perf_counter() - c0
-                yield (record, 1, TOPIC_RGB, rec.image(TOPIC_RGB, header, FRAME_IDS["rgb"], img, "rgb8"))
-
-        # ------------------------------------------------------------ lidar
-        l_period = 1.0 / cfg.lidar_rate_hz
-        l_starts = _schedule(cfg.duration_s - l_period, 0.0213, l_period)
-        lidar_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["lidar"], 0.0, LIDAR_LATENCY_MS, clock_rng)
-
-        def lidar_stream() -> Iterator[tuple[int, int, str, Any]]:
-            rendered = renderer.ordered(("lidar", k, float(t), l_period) for k, t in enumerate(l_starts))
-            for t in l_starts:
-                c0 = time.perf_counter()
-                capture, header, _ = lidar_clock.stamps(float(t))
-                record = header + int(round((l_period * 1e3 + LIDAR_LATENCY_MS) * 1e6))  # published after the sweep
-                c_wait = time.perf_counter()
-                cloud = next(rendered)
-                c0 += time.perf_counter() - c_wait
-                cloud["timestamp"] += header / 1e9  # absolute, on the LiDAR's clock
-                cost["lidar"] += time.perf_counter() - c0
-                yield (record, 2, TOPIC_LIDAR, rec.cloud(TOPIC_LIDAR, header, FRAME_IDS["lidar"], cloud))
-
-        # ------------------------------------------------------------- gnss
-        epochs = gnss.epochs(0.0)
-        g_lla = enu_to_geodetic(np.array([e.enu for e in epochs]), origin)
-        gnss_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["gnss"], 0.0, GNSS_LATENCY_MS, clock_rng)
-
-        def gnss_stream() -> Iterator[tuple[int, int, str, Any]]:
-            for e, lla in zip(epochs, g_lla):
-                capture, header, record = gnss_clock.stamps(e.t)
-                if not e.published:
-                    continue
-                yield (record, 3, TOPIC_GNSS, rec.navsatfix(TOPIC_GNSS, header, FRAME_IDS["gnss"], e.status, lla, e.std))
-
-        # --------------------------------------------------------- attitude
-        att_rng = world.rngs[8]
-        att_std = np.radians([cfg.attitude_noise_deg[0], cfg.attitude_noise_deg[0], cfg.attitude_noise_deg[1]])
-        att_R = route.body_poses(np.array([e.t for e in epochs]))[:, :3, :3] if epochs else np.zeros((0, 3, 3))
-        att_clock = _Clock(cfg.start_ns, -rig.time_offsets_ns["gnss"], 0.0, GNSS_LATENCY_MS + 1.0, clock_rng)
-
-        def attitude_stream() -> Iterator[tuple[int, int, str, Any]]:
-            if not cfg.attitude:
-                return
-            for e, R in zip(epochs, att_R):
-                _, header, record = att_clock.stamps(e.t)
-                if e.status < 0:  # the receiver lost its fix: no attitude either
-                    continue
-                n = att_rng.standard_normal(3) * att_std
-                Rn = R @ rot_z(n[2]) @ rot_y(n[1]) @ rot_x(n[0])
-                yield (record, 4, TOPIC_ATTITUDE, rec.attitude(TOPIC_ATTITUDE, header, FRAME_IDS["attitude"],
-                                                               rot_to_quat(Rn), att_std))
-
-        total = int(t_caps.size * (1 - cfg.thermal_drop_prob) + r_caps.size + l_starts.size + len(epochs))
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total, unit="msg", desc="synth", leave=False, disable=None)  # off when not a tty
-        for record, _, topic, msg in heapq.merge(thermal_stream(), rgb_stream(), lidar_stream(), gnss_stream(),
-                                                 attitude_stream(), key=lambda item: (item[0], item[1])):
-            c0 = time.perf_counter()
-            rec.write(topic, record, msg)
-            cost["write"] += time.perf_counter() - c0
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
-
-        # ------------------------------------------------------------ truth
-        write_tum(truth_tmp / "poses.tum", cfg.start_ns + np.rint(t_caps * 1e9).astype(np.int64), true_poses)
-        _write_csv(truth_tmp / "thermal_frames.csv", thermal_rows)
-        _write_csv(truth_tmp / "gnss.csv", [
-            {"epoch_ns": cfg.start_ns + int(round(e.t * 1e9)), "published": int(e.published), "status": e.status,
-             "true_e": f"{e.true_enu[0]:.6f}", "true_n": f"{e.true_enu[1]:.6f}", "true_u": f"{e.true_enu[2]:.6f}"}
-            for e in epochs])
-        events = drive_revisits(cfg, route)
-        _write_csv(truth_tmp / "revisits.csv", [e.__dict__ for e in events], fields=[
-            "event_id", "direction", "query_start_ns", "query_end_ns", "match_start_ns", "match_end_ns",
-            "min_distance_m", "length_m"])
-        revisits = {"same": sum(e.direction == "same" for e in events),
-                    "opposite": sum(e.direction == "opposite" for e in events)}
-        if not events:
-            log.warning("the drive of %.1f s contains no revisit (drives of 25 s or more do)", cfg.duration_s)
-        settings = {
-            "generator": "thermalbench.synth", "thermalbench_version": __version__, "config": cfg.to_dict(),
-            "start_ns": cfg.start_ns, "enu_origin": origin.to_dict(), "block_spacing_m": spacing,
-            "path_length_m": float(route.arc_length(np.array([cfg.duration_s]))[0]),
-            "time_offsets_ns": rig.time_offsets_ns,
-            "latency_ms": {"thermal": THERMAL_LATENCY_MS, "rgb": RGB_LATENCY_MS, "lidar": LIDAR_LATENCY_MS,
-                           "gnss": GNSS_LATENCY_MS},
-            "thermal_period_s": t_period, "ffc_events": [{"t_s": tf, "frozen_frames": nf} for tf, nf in ffc],
-            "gnss_degraded_s": list(gnss.degraded), "gnss_outage_s": list(gnss.outage),
-            "gnss_outage_silent_s": [gnss.outage[0], 0.5 * (gnss.outage[0] + gnss.outage[1])],
-            "T_body_thermal": rig.T_body_thermal.tolist(), "T_body_lidar": rig.T_body_lidar.tolist(),
-            "T_body_gnss": rig.T_body_gnss.tolist(), "T_body_rgb": rig.T_body_rgb.tolist(),
-            "rgb_render_scale": 0.5, "revisits": revisits,
-        }
-        atomic_write_json(truth_tmp / "settings.json", settings)
-        rig.calib().save(out / "calib.yaml")
-        truth_final = out / "truth"
-        if truth_final.exists():
-            shutil.rmtree(truth_final)
-        truth_tmp.replace(truth_final)
+        sink = _Sink(cfg, world, rec, renderer, world.rngs[7], cost)
+        events_rng = world.rngs[6]  # the streams draw from it in this order: thermal, then RGB
+        thermal, rgb, lidar, gnss = (_ThermalStream(sink, events_rng, truth_tmp), _RgbStream(sink, events_rng),
+                                     _LidarStream(sink), _GnssStream(sink, origin))
+        total = int(thermal.caps.size * (1 - cfg.thermal_drop_prob) + rgb.caps.size + lidar.starts.size + len(gnss.epochs))
+        _write_messages(rec, [thermal.messages(), rgb.messages(), lidar.messages(), gnss.messages(), gnss.attitudes()],
+                        cost, total, progress)
+        settings, revisits = _write_truth(truth_tmp, out, world, origin, thermal, gnss)
         for sensor, seconds in renderer.seconds.items():
             cost[sensor] += seconds
         renderer.close()
@@ -339,7 +408,7 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
     topics = [TopicSummary(t, rec.connections[t].msgtype, rec.counts[t], _rate(rec.counts[t], cfg.duration_s))
               for t in (TOPIC_THERMAL, TOPIC_RGB, TOPIC_LIDAR, TOPIC_GNSS, TOPIC_ATTITUDE) if t in rec.connections]
     result = SynthResult(out, final, cfg.format, cfg.duration_s, topics, size, time.perf_counter() - t_begin,
-                         cost, revisits, int(sum(r["truth_depth"] for r in thermal_rows)), settings)
+                         cost, revisits, int(sum(r["truth_depth"] for r in thermal.rows)), settings)
     log.info("%s", result.summary())
     return result
 
