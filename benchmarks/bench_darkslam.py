@@ -35,8 +35,9 @@ def _worker(mode: str, device: str, frames: int, steps: int) -> dict[str, float]
     import numpy as np
     import torch
 
+    from baselines.darkslam.config import resolve_config
     from baselines.darkslam.models import DepthNet, LoopNet, PoseNet
-    from baselines.darkslam.train import resolve_config, step_loss
+    from baselines.darkslam.train import step_loss
     from baselines.nn.resnet import resnet18, resnet50
     from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig
 

@@ -20,8 +20,10 @@ pytestmark = pytest.mark.slow  # minutes of training on 2 cores (make test-fast 
 
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for training")
 
+from baselines.darkslam.config import resolve_config  # noqa: E402
+from baselines.darkslam.frames import Triplets  # noqa: E402
 from baselines.darkslam.models import DepthNet, PoseNet  # noqa: E402
-from baselines.darkslam.train import Triplets, resolve_config, step_loss, train_darkslam  # noqa: E402
+from baselines.darkslam.train import step_loss, train_darkslam  # noqa: E402
 from thermalbench.dataset import Dataset  # noqa: E402
 from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
 from thermalbench.synth import SynthConfig, synthesize  # noqa: E402

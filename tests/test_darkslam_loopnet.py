@@ -13,10 +13,10 @@ torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed
 
 from scipy.spatial import cKDTree  # noqa: E402
 
-from baselines.darkslam.config import LOOP_PRESETS  # noqa: E402
+from baselines.darkslam.config import LOOP_PRESETS, TrainConfig  # noqa: E402
+from baselines.darkslam.frames import Triplets  # noqa: E402
 from baselines.darkslam.models import LoopNet  # noqa: E402
 from baselines.darkslam.run import load_loopnet  # noqa: E402
-from baselines.darkslam.train import TrainConfig, Triplets  # noqa: E402
 from baselines.darkslam.train_loopnet import train_loopnet  # noqa: E402
 from thermalbench.dataset import Dataset  # noqa: E402
 from thermalbench.ingest import IngestConfig, ingest  # noqa: E402

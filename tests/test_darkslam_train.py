@@ -168,12 +168,13 @@ def test_mixed_precision_and_two_process_ddp_on_cpu(tiny, tmp_path):
     cfg.write_text(yaml.safe_dump(SMALL))
     res = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
                           "-m", "thermalbench", "-q", "train", "darkslam", "--dataset", str(tiny), "--out",
-                          str(tmp_path / "ddp"), "--max-steps", "2", "--config", str(cfg)],
+                          str(tmp_path / "ddp"), "--max-steps", "3", "--config", str(cfg)],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]
     assert json.loads((tmp_path / "ddp" / "config.json").read_text())["processes"] == 2
-    assert [int(r["step"]) for r in csv.DictReader(open(tmp_path / "ddp" / "log.csv"))] == [1, 2]
-    assert torch.load(tmp_path / "ddp" / "checkpoint.pt", weights_only=False)["step"] == 2
+    # 3 steps: DDP's static-graph mode failed only at the third
+    assert [int(r["step"]) for r in csv.DictReader(open(tmp_path / "ddp" / "log.csv"))] == [1, 2, 3]
+    assert torch.load(tmp_path / "ddp" / "checkpoint.pt", weights_only=False)["step"] == 3
 
 
 def test_run_rejects_other_architectures_short_sequences_and_logs_a_resize(tiny, tmp_path, capsys, caplog):
@@ -248,7 +249,8 @@ def _ray_values(rays):
 
 
 def test_frames_are_undistorted_to_the_networks_pinhole_camera_and_depth_goes_back_to_the_sensor(tiny):
-    from baselines.darkslam.train import Triplets, resolve_config
+    from baselines.darkslam.config import resolve_config
+    from baselines.darkslam.frames import Triplets
     from thermalbench.dataset import Dataset
 
     seq = Dataset(tiny).sequence("s")

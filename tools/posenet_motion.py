@@ -15,8 +15,8 @@ import argparse
 import numpy as np
 import torch
 
+from baselines.darkslam.frames import Triplets
 from baselines.darkslam.run import load_networks
-from baselines.darkslam.train import Triplets
 from thermalbench.dataset import Dataset
 from thermalbench.geometry import invert
 

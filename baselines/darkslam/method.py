@@ -152,7 +152,7 @@ class LoopNetMethod(Method):
         """Keyframe indices ``(K,)`` (every 15th frame) and their LoopNet embeddings ``(K, D)``."""
         import torch
 
-        from baselines.darkslam.train import Triplets
+        from baselines.darkslam.frames import Triplets
         from baselines.slam.loopsearch import LoopSearchConfig
 
         if self._net is None:

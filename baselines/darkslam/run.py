@@ -27,8 +27,8 @@ import numpy as np
 import torch
 
 from baselines.darkslam.config import SlamConfig, resolve_config
+from baselines.darkslam.frames import Triplets
 from baselines.darkslam.models import DepthNet, LoopNet, PoseNet
-from baselines.darkslam.train import Triplets
 from baselines.method import InputSpec, check_checkpoint
 from baselines.nn.warp import pose_vec_to_mat
 from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig

@@ -21,97 +21,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
-from baselines.darkslam.config import PRESETS, TrainConfig, input_spec, resolve_config
+from baselines.darkslam.config import TrainConfig, input_spec
+from baselines.darkslam.frames import Triplets, mirror, mirror_K
 from baselines.darkslam.models import DepthNet, PoseNet
+from baselines.method import check_checkpoint
 from baselines.nn.losses import pair_loss, smoothness
 from baselines.nn.resnet import load_checkpoint
 from baselines.nn.warp import inverse_warp, pose_vec_to_mat
 from thermalbench import __version__
-from thermalbench.dataset import Dataset, Sequence
+from thermalbench.dataset import Dataset
 from thermalbench.errors import ConfigError, DatasetError
 
 log = logging.getLogger(__name__)
-
-
-# ---------------------------------------------------------------- data
-class Triplets:
-    """Training samples of one sequence: a target frame and its source frames (``cfg.sources`` offsets),
-    all usable (not frozen, duplicate or blank; no gap between them).
-
-    :meth:`frame`: enhanced 8-bit thermal scaled to [0, 1], resized to ``height x width`` with the
-    intrinsics scaled alike (``K``) and, with ``cfg.undistort``, undistorted to that pinhole camera
-    (bilinear remap after the area resize); :meth:`image`: the same normalised by ``cfg.input_mean`` and
-    ``cfg.input_std``, what PoseNet and DepthNet take. :meth:`depth_to_sensor` brings a depth map of the
-    network's input back onto the sensor's pixels."""
-
-    def __init__(self, seq: Sequence, cfg: TrainConfig) -> None:
-        self.seq, self.cfg = seq, cfg
-        f = seq.frames
-        usable = ~(f["frozen"] | f["duplicate"] | f["blank"])
-        gap = f["gap_before"]
-        lo, hi = min(cfg.sources), max(cfg.sources)
-        self.targets = [i for i in range(max(0, -lo), len(seq) - max(0, hi))
-                        if all(usable[i + o] for o in (0, *cfg.sources)) and not gap[i + min(lo, 0) + 1: i + max(hi, 0) + 1].any()]
-        self.sensor = seq.calib.thermal
-        self.camera = self.sensor.scaled(cfg.width, cfg.height)  # the lens at the network's resolution
-        self.K = self.camera.K.astype(np.float32)
-        distorted = self.sensor.distortion_model != "none" and any(self.sensor.distortion)
-        self._undistort = self.camera.undistort_map() if cfg.undistort and distorted else None
-        self._to_sensor: tuple[np.ndarray, np.ndarray] | None = None
-
-    def __len__(self) -> int:
-        return len(self.targets)
-
-    def image(self, i: int) -> np.ndarray:
-        """Frame ``i`` as PoseNet and DepthNet take it, ``(1, height, width)`` float32, normalised."""
-        return self.normalise(self.frame(i))
-
-    def normalise(self, frame: np.ndarray) -> np.ndarray:
-        """A :meth:`frame` as the networks take it: ``(frame - input_mean) / input_std``, float32."""
-        return ((frame - self.cfg.input_mean) / self.cfg.input_std).astype(np.float32)
-
-    def frame(self, i: int) -> np.ndarray:
-        """Frame ``i`` in [0, 1], ``(1, height, width)`` float32 (LoopNet's input)."""
-        img = np.asarray(cv2.resize(self.seq.thermal_enhanced(i), (self.cfg.width, self.cfg.height),
-                                    interpolation=cv2.INTER_AREA))
-        if self._undistort is not None:
-            mx, my = self._undistort
-            img = np.asarray(cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
-        return img.astype(np.float32)[None] / 255.0
-
-    def depth_to_sensor(self, depth: np.ndarray) -> np.ndarray:
-        """A map ``(height, width)`` over the network's input (undistorted with ``cfg.undistort``) resampled
-        onto the sensor's pixels ``(H, W)`` (bilinear), as the dataset's depth ground truth is."""
-        if depth.shape != (self.cfg.height, self.cfg.width):
-            raise ConfigError(f"depth_to_sensor: expected a {self.cfg.height}x{self.cfg.width} map, got {depth.shape}")
-        if self._undistort is None:
-            return cv2.resize(depth, (self.sensor.width, self.sensor.height), interpolation=cv2.INTER_LINEAR)
-        if self._to_sensor is None:
-            self._to_sensor = self.sensor.to_pinhole_map(self.camera.pinhole)
-        mx, my = self._to_sensor
-        return np.asarray(cv2.remap(depth, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
-
-    def sample(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
-        i = self.targets[k]
-        return self.image(i), [self.image(i + o) for o in self.cfg.sources]
-
-
-def mirror(sample: tuple[np.ndarray, list[np.ndarray]], flip: bool) -> tuple[np.ndarray, list[np.ndarray]]:
-    """A training sample ``(target (1, H, W), [sources])`` mirrored left-right when ``flip``."""
-    if not flip:
-        return sample
-    return np.ascontiguousarray(sample[0][..., ::-1]), [np.ascontiguousarray(x[..., ::-1]) for x in sample[1]]
-
-
-def mirror_K(K: np.ndarray, width: int) -> np.ndarray:
-    """The intrinsics of the left-right mirrored image: ``cx -> width - 1 - cx`` (pixel-centre convention)."""
-    K = K.copy()
-    K[0, 2] = width - 1 - K[0, 2]
-    return K
 
 
 def _sequences(ds: Dataset, cfg: TrainConfig) -> list[str]:
@@ -232,42 +156,143 @@ def _board(path: Path, cfg: TrainConfig) -> Any:
     return SummaryWriter(str(path))
 
 
+@dataclass
+class _Distribution:
+    """The process group of a ``torchrun`` launch (one process per device), or a single process."""
+
+    world: int
+    rank: int
+    device: str
+
+    @property
+    def lead(self) -> bool:
+        return self.rank == 0  # only the first process writes the run folder
+
+    @classmethod
+    def start(cls, device: str) -> _Distribution:
+        world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
+        if world > 1:
+            import torch.distributed as dist
+
+            if not dist.is_initialized():
+                dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
+            if device.startswith("cuda"):
+                device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+        return cls(world, rank, device)
+
+    def wrap(self, net: torch.nn.Module) -> torch.nn.Module:
+        """``net`` in DistributedDataParallel across the processes (the same start everywhere, gradients
+        averaged in backward). A step runs DepthNet on the target and on each source and PoseNet once per
+        source before one backward, and the loss uses only DepthNet's full-resolution head:
+        ``find_unused_parameters`` lets DDP wait only for the gradients that come. (``static_graph=True``
+        fails at the third step, "Expected to have finished reduction in the prior iteration", measured
+        2026-12-16 with torch 2.13 on gloo; this mode gave weights bit-identical to the former hand-rolled
+        all-reduce after 4 steps of 2 processes.)"""
+        if self.world == 1:
+            return net
+        from torch.nn.parallel import DistributedDataParallel
+
+        ids = [torch.device(self.device).index] if self.device.startswith("cuda") else None
+        return DistributedDataParallel(net, device_ids=ids, find_unused_parameters=True)
+
+    def finish(self) -> None:
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()  # the checkpoint is written before any process returns
+            dist.destroy_process_group()
+
+
+def _checkpoint(path: Path, step: int, depth_net: DepthNet, pose_net: PoseNet, opt: torch.optim.Optimizer,
+                cfg: TrainConfig, frame_size: list[int]) -> None:
+    """The run's checkpoint, atomically: its method, the step, the weights and optimiser, the config, the
+    input spec (what the networks take) and the training frames' size."""
+    tmp = path.with_name(f".checkpoint.{os.getpid()}.partial")
+    torch.save({"method": "darkslam", "step": step, "depthnet": depth_net.state_dict(),
+                "posenet": pose_net.state_dict(), "optimizer": opt.state_dict(),
+                "config": dataclasses.asdict(cfg), "input_spec": input_spec(cfg).to_dict(), "frame_size": frame_size},
+               tmp)
+    os.replace(tmp, path)
+
+
+def _resume(path: Path, depth_net: DepthNet, pose_net: PoseNet, opt: torch.optim.Optimizer, device: str) -> int:
+    """Load a run's checkpoint into the networks and optimiser; its step.
+
+    Raises:
+        ConfigError: a checkpoint of another method.
+    """
+    state = torch.load(path, map_location=device, weights_only=False)
+    check_checkpoint(state, "darkslam", str(path))
+    depth_net.load_state_dict(state["depthnet"])
+    pose_net.load_state_dict(state["posenet"])
+    opt.load_state_dict(state["optimizer"])
+    return int(state["step"])
+
+
+class _Batches:
+    """Random training batches over the triplets of the training sequences, flipped at random with K."""
+
+    def __init__(self, data: list[Triplets], cfg: TrainConfig, device: str) -> None:
+        self.data, self.cfg, self.device = data, cfg, device
+        self.index = [(k, j) for k, d in enumerate(data) for j in range(len(d))]
+
+    def draw(self, rng: np.random.Generator) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
+        """``target (B, 1, H, W)``, the sources (one such tensor per offset), ``K (B, 3, 3)``."""
+        cfg, data = self.cfg, self.data
+        picks = [self.index[int(k)] for k in rng.integers(0, len(self.index), cfg.batch)]
+        samples = [data[k].sample(j) for k, j in picks]
+        Ks = [data[k].K for k, _ in picks]
+        if cfg.flip:
+            flips = rng.random(len(samples)) < 0.5
+            samples = [mirror(smp, f) for smp, f in zip(samples, flips)]
+            Ks = [mirror_K(k, cfg.width) if f else k for k, f in zip(Ks, flips)]
+        tgt = torch.from_numpy(np.stack([s[0] for s in samples])).to(self.device)
+        srcs = [torch.from_numpy(np.stack([s[1][m] for s in samples])).to(self.device) for m in range(len(cfg.sources))]
+        return tgt, srcs, torch.from_numpy(np.stack(Ks)).to(self.device)
+
+
+def _prepare_run(out: Path, resume: bool, device: str) -> Path:
+    """The checkpoint path of run folder ``out`` (created).
+
+    Raises:
+        ConfigError: a CUDA device torch does not see; DatasetError: a run there already without ``resume``.
+    """
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("device cuda requested, but torch sees no CUDA device")
+    ckpt_path = out / "checkpoint.pt"
+    if ckpt_path.exists() and not resume:
+        raise DatasetError(f"{out}: holds a run already; pass --resume to continue it or choose another folder")
+    out.mkdir(parents=True, exist_ok=True)
+    return ckpt_path
+
+
+LOG_FIELDS = ["step", "loss", "photo", "geometry", "smooth", "seconds", "val_abs_rel", "val_a1"]
+
+
 def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | Path, *, max_steps: int | None = None,
                    device: str = "cpu", resume: bool = False) -> TrainResult:
-    """Train PoseNet and DepthNet with ``cfg`` (:func:`resolve_config` makes one of a preset); see the module
-    docstring for what ``out`` receives.
+    """Train PoseNet and DepthNet with ``cfg`` (``baselines.darkslam.config.resolve_config`` makes one of a preset); see the module
+    docstring for what ``out`` receives. Under ``torchrun`` each process trains on its own batches and
+    DistributedDataParallel averages the gradients; the first process writes the run folder.
 
     Raises:
         ConfigError: a device torch does not see; DatasetError: no usable training frames, or an existing
             run folder without ``resume``.
     """
     t0 = time.perf_counter()
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError("device cuda requested, but torch sees no CUDA device")
     out = Path(out)
-    ckpt_path = out / "checkpoint.pt"
-    if ckpt_path.exists() and not resume:
-        raise DatasetError(f"{out}: holds a run already; pass --resume to continue it or choose another folder")
-    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = _prepare_run(out, resume, device)
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     names = _sequences(ds, cfg)
-    data = [Triplets(ds.sequence(n), cfg) for n in names]
-    index = [(k, j) for k, d in enumerate(data) for j in range(len(d))]
-    cam = data[0].seq.calib.thermal
+    batches = _Batches([Triplets(ds.sequence(n), cfg) for n in names], cfg, device)
+    cam = batches.data[0].seq.calib.thermal
     frame_size = [cam.width, cam.height]  # the run records it: a SLAM run on other frames logs the resize
-    spec = input_spec(cfg).to_dict()
-    if not index:
+    if not batches.index:
         raise DatasetError(f"{ds.root}: no usable training triplets in {', '.join(names)}")
-    world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
-    if world > 1:  # launched by torchrun: one process per device, gradients averaged by DDP
-        import torch.distributed as dist
-
-        if not dist.is_initialized():
-            dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
-        if device.startswith("cuda"):
-            device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+    dist = _Distribution.start(device)
+    batches.device = device = dist.device
     torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed + 1000 * rank)
+    rng = np.random.default_rng(cfg.seed + 1000 * dist.rank)
     depth_net = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
     pose_net = PoseNet(1, eca=cfg.eca, rot_scale=cfg.rot_scale).to(device)
     if cfg.dino_checkpoint:
@@ -278,87 +303,59 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
     scaler = torch.amp.GradScaler("cuda", enabled=cfg.amp and device.startswith("cuda"))
     step = 0
     if resume and ckpt_path.exists():
-        state = torch.load(ckpt_path, map_location=device, weights_only=False)
-        depth_net.load_state_dict(state["depthnet"])
-        pose_net.load_state_dict(state["posenet"])
-        opt.load_state_dict(state["optimizer"])
-        step = int(state["step"])
-        rng = np.random.default_rng(cfg.seed + step + 1000 * rank)
-    params = list(depth_net.parameters()) + list(pose_net.parameters())
-    if world > 1:  # data parallel by hand: the same start on every process, gradients averaged each step
-        # (DistributedDataParallel's hooks do not fit several forward passes per step with unused heads)
-        import torch.distributed as dist
-
-        for t in params:
-            dist.broadcast(t.data, 0)
-    lead = rank == 0  # only the first process writes the run folder
-    if lead:
-        (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": cfg.name, "config": dataclasses.asdict(cfg),
-                                                 "torch": torch.__version__, "thermalbench": __version__,
-                                                 "processes": world},
-                                                indent=2, sort_keys=True) + "\n")
-    board = _board(out / "tensorboard", cfg) if lead else None
+        step = _resume(ckpt_path, depth_net, pose_net, opt, device)
+        rng = np.random.default_rng(cfg.seed + step + 1000 * dist.rank)
+    depth_model, pose_model = dist.wrap(depth_net), dist.wrap(pose_net)  # DDP broadcasts rank 0's start
+    if dist.lead:
+        (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": cfg.name,
+                                                     "config": dataclasses.asdict(cfg), "torch": torch.__version__,
+                                                     "thermalbench": __version__, "processes": dist.world},
+                                                    indent=2, sort_keys=True) + "\n")
+    board = _board(out / "tensorboard", cfg) if dist.lead else None
     total = min(cfg.total_steps, max_steps) if max_steps is not None else cfg.total_steps
     new_log = not (out / "log.csv").exists()
     photos: list[float] = []
     validation: dict[str, float] = {}
-    with open(out / "log.csv" if lead else os.devnull, "a", newline="") as fh:
+    with open(out / "log.csv" if dist.lead else os.devnull, "a", newline="") as fh:
         w = csv.writer(fh)
         if new_log:
-            w.writerow(["step", "loss", "photo", "geometry", "smooth", "seconds", "val_abs_rel", "val_a1"])
+            w.writerow(LOG_FIELDS)
         while step < total:
-            picks = [index[int(k)] for k in rng.integers(0, len(index), cfg.batch)]
-            samples = [data[k].sample(j) for k, j in picks]
-            Ks = [data[k].K for k, _ in picks]
-            if cfg.flip:
-                flips = rng.random(len(samples)) < 0.5
-                samples = [mirror(smp, f) for smp, f in zip(samples, flips)]
-                Ks = [mirror_K(k, cfg.width) if f else k for k, f in zip(Ks, flips)]
-            tgt = torch.from_numpy(np.stack([s[0] for s in samples])).to(device)
-            srcs = [torch.from_numpy(np.stack([s[1][m] for s in samples])).to(device) for m in range(len(cfg.sources))]
-            K = torch.from_numpy(np.stack(Ks)).to(device)
-            losses = step_loss(depth_net, pose_net, tgt, srcs, K, cfg, auto_mask=step >= cfg.auto_mask_after)
+            tgt, srcs, K = batches.draw(rng)
+            losses = step_loss(depth_model, pose_model, tgt, srcs, K, cfg, auto_mask=step >= cfg.auto_mask_after)
             opt.zero_grad()
             scaler.scale(losses["loss"]).backward()
-            if world > 1:
-                for t in params:
-                    if t.grad is not None:
-                        dist.all_reduce(t.grad)
-                        t.grad /= world
             scaler.step(opt)
             scaler.update()
             step += 1
             photos.append(float(losses["photo"].detach()))
             row = [step, *(f"{float(losses[k].detach()):.6f}" for k in ("loss", "photo", "geometry", "smooth")),
                    f"{time.perf_counter() - t0:.1f}", "", ""]
-            if lead and (step % cfg.val_every == 0 or step == total):
+            if dist.lead and (step % cfg.val_every == 0 or step == total):
                 validation = _validate(depth_net, ds, names, cfg, device)
                 row[-2:] = [f"{validation.get('abs_rel', float('nan')):.4f}", f"{validation.get('a1', float('nan')):.4f}"]
             w.writerow(row)
             fh.flush()  # the log follows the run (tail -f)
-            if board is not None:
-                for k in ("loss", "photo", "geometry", "smooth"):
-                    board.add_scalar(f"train/{k}", float(losses[k].detach()), step)
-                for k, x in validation.items() if row[-2] else ():
-                    board.add_scalar(f"val/{k}", x, step)
-            if lead and (step % cfg.checkpoint_every == 0 or step == total):
-                tmp = ckpt_path.with_name(f".checkpoint.{os.getpid()}.partial")
-                torch.save({"method": "darkslam", "step": step, "depthnet": depth_net.state_dict(),
-                            "posenet": pose_net.state_dict(), "optimizer": opt.state_dict(),
-                            "config": dataclasses.asdict(cfg), "input_spec": spec, "frame_size": frame_size}, tmp)
-                os.replace(tmp, ckpt_path)
+            _to_board(board, losses, validation if row[-2] else {}, step)
+            if dist.lead and (step % cfg.checkpoint_every == 0 or step == total):
+                _checkpoint(ckpt_path, step, depth_net, pose_net, opt, cfg, frame_size)
     if board is not None:
         board.close()
-    if world > 1:
-        import torch.distributed as dist
-
-        dist.barrier()  # the checkpoint is written before any process returns
-        dist.destroy_process_group()
+    dist.finish()
     n_mean = max(1, min(20, len(photos) // 4))  # the first and last photometric losses: means of up to 20 steps
     return TrainResult(out, step, float(np.mean(photos[:n_mean])) if photos else float("nan"),
                        float(np.mean(photos[-n_mean:])) if photos else float("nan"), validation,
                        time.perf_counter() - t0)
 
 
-__all__ = ["PRESETS", "TrainConfig", "TrainResult", "Triplets", "resolve_config", "step_loss", "time_ordered_pose",
-           "train_darkslam"]
+def _to_board(board: Any, losses: dict[str, torch.Tensor], validation: dict[str, float], step: int) -> None:
+    """The step's losses (and validation, when it ran) as TensorBoard scalars."""
+    if board is None:
+        return
+    for k in ("loss", "photo", "geometry", "smooth"):
+        board.add_scalar(f"train/{k}", float(losses[k].detach()), step)
+    for k, x in validation.items():
+        board.add_scalar(f"val/{k}", x, step)
+
+
+__all__ = ["TrainResult", "step_loss", "time_ordered_pose", "train_darkslam"]

@@ -27,8 +27,8 @@ import torch
 from scipy.spatial import cKDTree
 
 from baselines.darkslam.config import LoopTrainConfig, TrainConfig
+from baselines.darkslam.frames import Triplets
 from baselines.darkslam.models import LoopNet
-from baselines.darkslam.train import Triplets
 from baselines.method import InputSpec
 from baselines.nn.losses import contrastive_loss
 from thermalbench.dataset import Dataset
