@@ -147,6 +147,14 @@ class Method(ABC):
     def hardware(self) -> str:
         return "cpu"
 
+    def input_resolution(self) -> str | None:
+        """``WIDTHxHEIGHT`` of what the method computes on (after :meth:`prepare`), for the efficiency row."""
+        return None
+
+    def precision(self) -> str | None:
+        """The arithmetic the method runs in (``float32``, ``bfloat16`` ...), for the efficiency row."""
+        return None
+
     def notes(self) -> list[str]:
         """What the run's summary adds after the sequences ran ("2 loop closures", say)."""
         return []

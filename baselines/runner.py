@@ -101,7 +101,9 @@ def run_method(method: Method, dataset: str | Path | Dataset, out: str | Path, *
             method=method.display_name, version=__version__, authors=("thermalbench",),
             inputs={k: k in method.inputs for k in INPUT_KINDS}, description=method.describe(),
             hardware=method.hardware() if measured else None, fps=round(fps, 3) if measured else None,
-            memory_mb=round(rss, 1) if measured else None, efficiency_measured=True if measured else None)
+            memory_mb=round(rss, 1) if measured else None, efficiency_measured=True if measured else None,
+            resolution=method.input_resolution() if measured else None,
+            precision=method.precision() if measured else None)
         weights = {str(p): sha256_file(p) for p in method.weight_files()}
         run = {"method": method.name, "preset": preset, "config": dataclasses.asdict(method.config),
                "weights_sha256": weights, "sequences": {n: {"frames": frames[n], "seconds": round(seconds[n], 3)}

@@ -126,11 +126,13 @@ def test_oracle_submission_golden_values(bench, tmp_path):
     assert lp["max_f1"] == pytest.approx(2 * (1 / 21) / (1 + 1 / 21))
     assert res["average"]["trajectory"]["ate_rmse_m"] < 1e-8 and res["average"]["loops"]["gt_events"] == 1
     assert res["benchmark_config"] == "ltd-v1" and res["metric_version"] and res["config"]["trajectory"]["align"] == "sim3"
-    assert res["efficiency"] == {"fps": None, "memory_mb": None, "hardware": None, "source": "declared"}
+    assert res["efficiency"] == {"fps": None, "memory_mb": None, "hardware": None, "resolution": None, "precision": None,
+                                 "mode": None, "source": "declared"}
+    assert res["format"] == "thermalbench-score" and res["format_version"] == 1
     assert len(res["trajectory"]["traj1"]["track"]["gt"]) == 400  # thinned for the plots
     assert json.loads((tmp_path / "r.json").read_text())["trajectory"]["traj1"]["scale"] == pytest.approx(2.0)
     rows = submissions(tmp_path / "r.sqlite")
-    assert len(rows) == 1 and rows[0]["method"] == "oracle"
+    assert len(rows) == 1 and rows[0].report.meta.method == "oracle" and rows[0].report.depth["traj1"].a1 == 1.0
     con = sqlite3.connect(tmp_path / "r.sqlite")
     assert con.execute("SELECT value FROM metrics WHERE task='depth' AND sequence='traj1' AND key='a1'").fetchone()[0] == 1.0
 
@@ -301,12 +303,18 @@ def test_unknown_config_is_an_error(bench, tmp_path):
 
 
 # ------------------------------------------------------------------- db
+def _report(k):
+    from thermalbench.harness.meta import SubmissionMeta
+    from thermalbench.harness.report import ScoreReport, TrajectoryScore
+
+    t = TrajectoryScore(*[float(k)] * 8, None, None, 1.0, 1.0, 10, "sim3")
+    return ScoreReport("ltd-v2", "x", "x", "d", "now", SubmissionMeta.from_mapping(dict(META, method=f"m{k}"), "meta"),
+                       "0" * 64, {}, ["trajectory"], [], {"s": t}, average={"trajectory": {"ate_rmse_m": float(k)}})
+
+
 def _record_one(args):
     db, k = args
-    res = {"submission": {"meta": dict(META, method=f"m{k}"), "sha256": "0" * 64}, "benchmark_config": "ltd-v1",
-           "metric_version": "x", "tool_version": "x", "dataset": "d", "scored_at": "now",
-           "trajectory": {"s": {"ate_rmse_m": float(k)}}, "average": {"trajectory": {"ate_rmse_m": float(k)}}}
-    return record(db, res)
+    return record(db, _report(k))
 
 
 def test_concurrent_scorers_lose_nothing(tmp_path):
@@ -315,9 +323,11 @@ def test_concurrent_scorers_lose_nothing(tmp_path):
         ids = list(pool.map(_record_one, [(db, k) for k in range(16)]))
     assert sorted(ids) == list(range(1, 17))
     rows = submissions(db)
-    assert sorted(r["method"] for r in rows) == sorted(f"m{k}" for k in range(16))
+    assert sorted(r.report.meta.method for r in rows) == sorted(f"m{k}" for k in range(16))
+    from thermalbench.harness.db import _flatten
+
     con = sqlite3.connect(db)
-    assert con.execute("SELECT COUNT(*) FROM metrics").fetchone()[0] == 32
+    assert con.execute("SELECT COUNT(*) FROM metrics").fetchone()[0] == 16 * len(_flatten(_report(0)))
 
 
 def test_a_database_locked_past_the_timeout_says_so(tmp_path):

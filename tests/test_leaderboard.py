@@ -31,20 +31,31 @@ def test_reported_rows_reproduce_the_papers_averages():
     assert avg[("DarkSLAM (reported)", "average")][2:5] == ["0.3579", "10.7766", "16.5227"]  # Table 2's averages
     lp = {r[0]: r for r in loops.rows}
     assert lp["DarkSLAM (reported)"][-2:] == ["10 / 11", "90.9 %"] and lp["Voedisch et al. (reported)"][-2] == "6 / 11"
-    assert eff.rows == [["DarkSLAM (reported)", "thermal", "12.0", "3162", "RTX 3090 24 GB, 640x480",
+    assert eff.rows == [["DarkSLAM (reported)", "thermal", "12.0", "3162", "640x480", "-", "RTX 3090 24 GB",
                          "pose estimation with loop closure detection", "reported"]]
+    # the titles say which benchmark config and dataset the figures are of
+    assert traj.title == ("Trajectory: ATE (m, sim3 aligned) and RPE (deg, 1-frame) (ltd-v2, dataset Largescale "
+                          "Thermal Dataset)")
 
 
-def _result(method, ate):
-    meta = {"method": method, "version": "1", "authors": ["x"], "inputs": {"thermal": True}, "fps": 20.0}
+PAPER = ("ltd-v2", "Largescale Thermal Dataset")
+
+
+def _result(method, ate, config="ltd-v2", dataset="Largescale Thermal Dataset", metric_version="1.1.0"):
+    """A score report of a method on the paper's Trajectory1, built from the report types."""
+    from thermalbench.harness.meta import SubmissionMeta
+    from thermalbench.harness.report import Efficiency, ScoreReport, TrajectoryScore
+    from thermalbench.metrics.loops import LoopMetrics
+
+    meta = SubmissionMeta(method, "1", ("x",), {"thermal": True}, fps=20.0)
     a = np.linspace(0, 2 * np.pi, 50)
     track = {"gt": np.stack([np.cos(a), np.sin(a), 0 * a], 1).tolist(), "est": np.stack([np.cos(a), 1.1 * np.sin(a), 0 * a], 1).tolist()}
-    return {"submission": {"meta": meta, "sha256": "0" * 64}, "benchmark_config": "ltd-v1", "metric_version": "1",
-            "tool_version": "1", "dataset": "d", "scored_at": "now",
-            "efficiency": {"fps": 20.0, "memory_mb": 900, "hardware": "cpu", "source": "declared"},
-            "trajectory": {"Trajectory1": {"ate_rmse_m": ate, "rpe_rot_deg_rmse": 0.1, "track": track}},
-            "loops": {"Trajectory1": {"gt_events": 2, "detected_events": 2, "auc": 0.5,
-                                      "pr_curve": {"threshold": [0.9, 0.5], "precision": [1.0, 0.5], "recall": [0.5, 0.5]}}}}
+    traj = TrajectoryScore(ate, ate, ate, ate, 0.1, 0.1, 0.1, 0.1, None, None, 1.0, 1.0, 50, "sim3", track=track)
+    loops = LoopMetrics(2, 2, 0, 2, 1.0, 1.0, 1.0, 0.5, 1.0, 2,
+                        {"threshold": [0.9, 0.5], "precision": [1.0, 0.5], "recall": [0.5, 0.5]})
+    return ScoreReport(config, metric_version, "1", dataset, "now", meta, "0" * 64, {}, ["trajectory", "loops"], [],
+                       {"Trajectory1": traj}, {}, {"Trajectory1": loops}, {},
+                       Efficiency(20.0, 900, "cpu", "96x64", "float32", "declared"))
 
 
 @pytest.mark.parametrize("fmt", ["md", "latex", "csv", "html"])
@@ -71,7 +82,7 @@ def test_every_format_shows_scored_rows_beside_reported_ones(tmp_path, fmt):
 
         p = Rows()
         p.feed(text)
-        assert p.tables == 4 and p.rows > 20 and "<script>" in text  # sortable tables
+        assert p.tables == 4 and p.rows > 20 and "<script>" in text  # sortable tables (one config, one dataset)
 
 
 def test_leaderboard_errors(tmp_path):
@@ -134,3 +145,48 @@ def test_averages_are_bolded_only_among_rows_over_the_same_sequences(tmp_path):
     assert traj.bold[mine][-2] and not traj.bold[orb][-2]
     # the best average of the five-trajectory rows stays bold (it lost to 0.500 when all averages compared)
     assert traj.bold[paper][-2] and traj.rows[paper][-2] == "44.930"
+
+
+def test_tables_are_keyed_by_benchmark_config_and_dataset_and_mixed_metric_versions_are_marked(tmp_path, capsys):
+    db = tmp_path / "r.sqlite"
+    record(db, _result("Synthetic", 3.0, dataset="synthetic"))  # another dataset: tables of its own
+    record(db, _result("Old", 50.0, metric_version="1.0.0"))  # the paper's dataset, an older metric version
+    record(db, _result("New", 40.0))
+    tables = build_tables(load_reported(REPORTED) + rows_from_db(db))
+    titles = [t.title for t in tables]
+    assert sum("dataset synthetic" in t for t in titles) == 3 and sum("Largescale" in t for t in titles) == 4
+    paper = next(t for t in tables if t.title.startswith("Trajectory") and "Largescale" in t.title)
+    labels = [r[0] for r in paper.rows]
+    assert "Synthetic 1" not in labels and "Old 1 [metrics 1.0.0]" in labels and "New 1" in labels
+    assert paper.notes and "scored with metric version X, the others with 1.1.0" in paper.notes[0]
+    out = tmp_path / "b.md"
+    assert main(["leaderboard", "--db", str(db), "--reported", str(REPORTED), "--out", str(out)]) == 0
+    assert "Rows marked [metrics X]" in out.read_text()
+    # asked for one benchmark config, rows of another are an error, not a silent mix
+    record(db, _result("V1", 1.0, config="ltd-v1"))
+    capsys.readouterr()
+    assert main(["leaderboard", "--db", str(db), "--reported", str(REPORTED), "--config", "ltd-v2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--config ltd-v2: cannot combine results of other benchmark configs: V1 1 (ltd-v1)" in err and err.count("\n") == 1
+
+
+def test_reported_files_declare_their_config_and_dataset(tmp_path):
+    (tmp_path / "r.yaml").write_text("citation: x\nrows: []\n")
+    with pytest.raises(ConfigError, match="r.yaml: a reported-results file declares the 'benchmark_config'"):
+        load_reported(tmp_path)
+
+
+def test_score_reports_round_trip_and_other_format_versions_are_refused(tmp_path):
+    from thermalbench.harness.report import ScoreReport
+
+    rep = _result("M", 1.0)
+    again = ScoreReport.from_json(rep.to_json(), "r.json")
+    assert again == rep and again.to_json() == rep.to_json()
+    with pytest.raises(ConfigError, match="r.json: score format version 9; this thermalbench reads 1"):
+        ScoreReport.from_json(rep.to_json() | {"format_version": 9}, "r.json")
+    with pytest.raises(ConfigError, match="r.json: not a thermalbench-score JSON"):
+        ScoreReport.from_json({"submission": {}}, "r.json")
+    broken = rep.to_json()
+    del broken["trajectory"]["Trajectory1"]["ate_rmse_m"]
+    with pytest.raises(ConfigError, match="r.json: trajectory.Trajectory1: .*ate_rmse_m"):
+        ScoreReport.from_json(broken, "r.json")

@@ -91,6 +91,12 @@ class DarkSLAM(Method):
     def hardware(self) -> str:
         return _hardware(self.config.device)
 
+    def input_resolution(self) -> str | None:
+        return f"{self._runner.train_cfg.width}x{self._runner.train_cfg.height}" if self._runner is not None else None
+
+    def precision(self) -> str:
+        return "float32"  # the SLAM run does not use mixed precision
+
     def describe(self) -> str:
         preset = self._runner.train_cfg.name if self._runner is not None else "?"
         return f"loop closure {'on' if self.config.loop_closure else 'off'}; preset {preset}"
@@ -173,6 +179,12 @@ class LoopNetMethod(Method):
 
     def weight_files(self) -> list[Path]:
         return [self._file] if self._file is not None else []
+
+    def input_resolution(self) -> str:
+        return f"{self._size[0]}x{self._size[1]}"
+
+    def precision(self) -> str:
+        return "float32"
 
     def hardware(self) -> str:
         return _hardware(self.config.device)

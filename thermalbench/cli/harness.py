@@ -42,6 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     b.add_argument("--reported", default="leaderboard/reported" if Path("leaderboard/reported").is_dir() else None,
                    help="folder of reported-results YAML files (default: leaderboard/reported when present)")
     b.add_argument("--format", dest="fmt", default="md", help="md, latex, csv or html")
+    b.add_argument("--config", help="only results of this benchmark config (an error when others are there)")
     b.add_argument("--out", required=True)
     b.set_defaults(run=run_leaderboard)
 
@@ -98,7 +99,7 @@ def run_plot(args: argparse.Namespace) -> int:
 
 def run_leaderboard(args: argparse.Namespace) -> int:
     from thermalbench.harness.leaderboard import write_leaderboard
-
+    res = write_leaderboard(args.out, args.fmt, db=args.db, reported=args.reported, config=args.config)
     res = write_leaderboard(args.out, args.fmt, db=args.db, reported=args.reported)
     if not args.quiet:
         print(res.summary())

@@ -18,10 +18,11 @@ import sqlite3
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from thermalbench.errors import ThermalBenchError
+from thermalbench.errors import ConfigError, ThermalBenchError
+from thermalbench.harness.report import TASKS, ScoreReport
 
 SCHEMA_VERSION = 1
 _SCHEMA = """
@@ -102,23 +103,33 @@ def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Conne
         con.close()
 
 
-def _flatten(result: dict[str, Any]) -> list[tuple[str, str, str, float | None]]:
+def _flatten(report: ScoreReport) -> list[tuple[str, str, str, float | None]]:
     rows = []
-    for task in ("trajectory", "depth", "loops"):
-        for seq, vals in result.get(task, {}).items():
+    for task in TASKS:
+        for seq, vals in report.per_sequence(task).items():
             for k, v in vals.items():
                 if isinstance(v, (int, float)) and not isinstance(v, bool) or v is None:
                     rows.append((task, seq, k, None if v is None else float(v)))
-        for k, v in result.get("average", {}).get(task, {}).items():
+        for k, v in report.average.get(task, {}).items():
             rows.append((task, "_average", k, None if v is None else float(v)))
     return rows
 
 
-def record(path: str | Path, result: dict[str, Any], *, reported: bool = False, citation: str | None = None,
+@dataclass
+class Stored:
+    """A row of ``submissions``: its id, whether it is a reported (not scored) result, and the report."""
+
+    id: int
+    reported: bool
+    citation: str | None
+    report: ScoreReport
+
+
+def record(path: str | Path, report: ScoreReport, *, reported: bool = False, citation: str | None = None,
            timeout_s: float = 60.0) -> int:
     """Insert one scored submission and all its metrics in one transaction; returns its id."""
-    sub = result["submission"]
-    meta = sub["meta"]
+    result = report.to_json()
+    meta = result["submission"]["meta"]
     with connect(path, timeout_s) as con:
         try:
             con.execute("BEGIN IMMEDIATE")
@@ -126,11 +137,11 @@ def record(path: str | Path, result: dict[str, Any], *, reported: bool = False, 
                 "INSERT INTO submissions (method, version, authors, inputs, meta, sha256, benchmark_config, metric_version,"
                 " tool_version, dataset, scored_at, result, reported, citation) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
                 (meta["method"], meta["version"], json.dumps(meta["authors"]), json.dumps(meta["inputs"], sort_keys=True),
-                 json.dumps(meta, sort_keys=True), sub["sha256"], result["benchmark_config"], result["metric_version"],
+                 json.dumps(meta, sort_keys=True), report.sha256, report.benchmark_config, report.metric_version,
                  result["tool_version"], result["dataset"], result["scored_at"], json.dumps(result, sort_keys=True),
                  int(reported), citation))
             sid = int(cur.lastrowid or 0)
-            con.executemany("INSERT INTO metrics VALUES (?,?,?,?,?)", [(sid, *r) for r in _flatten(result)])
+            con.executemany("INSERT INTO metrics VALUES (?,?,?,?,?)", [(sid, *r) for r in _flatten(report)])
             con.execute("COMMIT")
         except BaseException:
             con.execute("ROLLBACK")
@@ -138,14 +149,23 @@ def record(path: str | Path, result: dict[str, Any], *, reported: bool = False, 
     return sid
 
 
-def submissions(path: str | Path) -> list[dict[str, Any]]:
-    """Every row of ``submissions`` with its parsed result, oldest first."""
+def submissions(path: str | Path) -> list[Stored]:
+    """Every row of ``submissions`` with its report, oldest first.
+
+    Raises:
+        ResultsDbError: no such database, or a row whose report this thermalbench cannot read.
+    """
     if not Path(path).is_file():
         raise ResultsDbError(f"{path}: no such results database")
     with connect(path) as con:
-        rows = con.execute("SELECT id, method, version, reported, citation, result FROM submissions ORDER BY id").fetchall()
-    return [{"id": r[0], "method": r[1], "version": r[2], "reported": bool(r[3]), "citation": r[4],
-             "result": json.loads(r[5])} for r in rows]
+        rows = con.execute("SELECT id, reported, citation, result FROM submissions ORDER BY id").fetchall()
+    out = []
+    for sid, rep, cite, text in rows:
+        try:
+            out.append(Stored(int(sid), bool(rep), cite, ScoreReport.from_json(json.loads(text), f"{path}: submission {sid}")))
+        except ConfigError as exc:
+            raise ResultsDbError(str(exc)) from exc
+    return out
 
 
-__all__ = ["ResultsDbError", "SCHEMA_VERSION", "connect", "record", "submissions"]
+__all__ = ["ResultsDbError", "SCHEMA_VERSION", "Stored", "connect", "record", "submissions"]

@@ -1,6 +1,8 @@
 """``thermalbench leaderboard``: the paper's tables from the results database and the reported rows.
 
-Three tables, as in the DarkSLAM paper: trajectories (ATE m / RPE deg per sequence and the average,
+Tables are keyed by (benchmark config, dataset): rows scored under another config or on another dataset
+never meet in one table, and each title says which config and dataset it shows. Within a table, rows of
+different metric versions are marked and footnoted. Per key, as in the DarkSLAM paper: trajectories (ATE m / RPE deg per sequence and the average,
 best in bold; an average is compared, and bolded, only among rows averaged over the same sequences),
 depth (AbsRel, SqRel, RMSE, a1..a3 per sequence and the average) and loops (ground-truth loop events, detected per sequence, success rate). Reported rows (``leaderboard/reported/*.yaml``: figures
 copied from papers, with their citation) are marked as such beside the scored submissions. Output:
@@ -10,6 +12,7 @@ Markdown, LaTeX, CSV or a self-contained HTML page with sortable tables.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import html
 import io
 from dataclasses import dataclass, field
@@ -32,6 +35,9 @@ class Row:
     method: str
     reported: bool
     citation: str | None
+    benchmark_config: str
+    dataset: str
+    metric_version: str
     trajectory: dict[str, dict[str, Any]] = field(default_factory=dict)
     depth: dict[str, dict[str, Any]] = field(default_factory=dict)
     loops: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -71,6 +77,9 @@ def load_reported(folder: str | Path) -> list[Row]:
         data = read_yaml(f, ConfigError)
         if not isinstance(data, dict) or not data.get("citation") or not isinstance(data.get("rows"), list):
             raise ConfigError(f"{f}: a reported-results file needs 'citation' and a list of 'rows'")
+        for key in ("benchmark_config", "dataset"):
+            if not isinstance(data.get(key), str):
+                raise ConfigError(f"{f}: a reported-results file declares the '{key}' its figures correspond to")
         for k, r in enumerate(data["rows"]):
             if not isinstance(r, dict) or "method" not in r or set(r) - {"method", "trajectory", "depth", "loops",
                                                                            "efficiency", "inputs"}:
@@ -78,8 +87,9 @@ def load_reported(folder: str | Path) -> list[Row]:
                                   "efficiency / inputs")
             eff = dict(r.get("efficiency") or {})
             eff.setdefault("source", "reported")
-            rows.append(Row(str(r["method"]), True, str(data["citation"]), r.get("trajectory") or {},
-                            r.get("depth") or {}, r.get("loops") or {}, eff, r.get("inputs") or {}))
+            rows.append(Row(str(r["method"]), True, str(data["citation"]), data["benchmark_config"], data["dataset"],
+                            "reported", r.get("trajectory") or {}, r.get("depth") or {}, r.get("loops") or {}, eff,
+                            r.get("inputs") or {}))
     return rows
 
 
@@ -88,10 +98,10 @@ def rows_from_db(db: str | Path) -> list[Row]:
 
     out = []
     for s in submissions(db):
-        res = s["result"]
-        out.append(Row(f"{s['method']} {s['version']}", s["reported"], s["citation"], res.get("trajectory", {}),
-                       res.get("depth", {}), res.get("loops", {}), res.get("efficiency") or {},
-                       res.get("submission", {}).get("meta", {}).get("inputs", {})))
+        r = s.report
+        out.append(Row(f"{r.meta.method} {r.meta.version}", s.reported, s.citation, r.benchmark_config, r.dataset,
+                       r.metric_version, r.per_sequence("trajectory"), r.per_sequence("depth"), r.per_sequence("loops"),
+                       {k: v for k, v in dataclasses.asdict(r.efficiency).items() if v is not None}, dict(r.meta.inputs)))
     return out
 
 
@@ -120,6 +130,7 @@ class Table:
     header: list[str]
     rows: list[list[str]]
     bold: list[list[bool]]
+    notes: list[str] = field(default_factory=list)
 
 
 def _fmt(v: Any, digits: int) -> str:
@@ -207,7 +218,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
     return Table(title, header, out_rows, out_bold)
 
 
-def _loop_table(rows: list[Row]) -> Table:
+def _loop_table(rows: list[Row], title: str) -> Table:
     rows = [r for r in rows if r.loops]
     seqs = _seqs(rows, "loops")
     header = ["method"] + [f"{s} detected / loops" for s in seqs] + ["total", "success rate"]
@@ -229,32 +240,71 @@ def _loop_table(rows: list[Row]) -> Table:
     best = max((x for x in rates if x is not None), default=None)
     for k, cells in enumerate(out):
         bold.append([False] * (len(cells) - 1) + [rates[k] is not None and len(rows) > 1 and rates[k] == best])
-    return Table("Loop closure detection (keyframes every 15 frames)", header, out, bold)
+    return Table(title, header, out, bold)
 
 
-def _efficiency_table(rows: list[Row]) -> Table:
+def _efficiency_table(rows: list[Row], title: str) -> Table:
     rows = [r for r in rows if r.efficiency.get("fps") or r.efficiency.get("memory_mb")]
-    header = ["method", "inputs", "FPS", "memory (MB)", "hardware", "mode", "source"]
+    header = ["method", "inputs", "FPS", "memory (MB)", "resolution", "precision", "hardware", "mode", "source"]
     out = []
     for r in rows:
         e = r.efficiency
         used = ", ".join(k for k, v in r.inputs.items() if v) or "-"
-        out.append([r.label, used, _fmt(e.get("fps"), 1), _fmt(e.get("memory_mb"), 0), str(e.get("hardware") or "-"),
-                    str(e.get("mode") or "-"), str(e.get("source") or "declared")])
-    return Table("Efficiency (declared, measured or reported, as the source column says)", header, out,
-                 [[False] * len(header) for _ in out])
+        out.append([r.label, used, _fmt(e.get("fps"), 1), _fmt(e.get("memory_mb"), 0), str(e.get("resolution") or "-"),
+                    str(e.get("precision") or "-"), str(e.get("hardware") or "-"), str(e.get("mode") or "-"),
+                    str(e.get("source") or "declared")])
+    return Table(title, header, out, [[False] * len(header) for _ in out])
+
+
+def _titles(config: str, dataset: str) -> dict[str, str]:
+    """Table titles from the benchmark config (its alignment and loop protocol) and the dataset."""
+    from thermalbench.harness.config import available_configs, load_benchmark_config
+
+    key = f"{config}, dataset {dataset}"
+    if config not in available_configs():
+        return {"trajectory": f"Trajectory: ATE (m) and RPE (deg) ({key})", "depth": f"Depth ({key})",
+                "loops": f"Loop closure detection ({key})", "efficiency": f"Efficiency ({key})"}
+    c = load_benchmark_config(config)
+    return {"trajectory": f"Trajectory: ATE (m, {c.trajectory.align} aligned) and RPE (deg, {c.trajectory.rpe_delta}-frame) "
+                          f"({key})",
+            "depth": f"Depth ({c.depth.scaling} scaling, {c.depth.min_depth_m:g}-{c.depth.max_depth_m:g} m) ({key})",
+            "loops": f"Loop closure detection (keyframes every {c.loops.keyframe_every} frames, {c.loops.radius_m:g} m, "
+                     f"{c.loops.min_separation_frames} frames apart) ({key})",
+            "efficiency": f"Efficiency (declared, measured or reported, as the source column says) ({key})"}
+
+
+def _versions_note(rows: list[Row]) -> tuple[list[Row], list[str]]:
+    """Rows scored with an older metric version than the newest in the table are marked; the note says so."""
+    scored = sorted({r.metric_version for r in rows if not r.reported}, key=lambda v: [int(x) for x in v.split(".")
+                                                                                       if x.isdigit()])
+    if len(scored) < 2:
+        return rows, []
+    newest = scored[-1]
+    marked = [dataclasses.replace(r, method=f"{r.method} [metrics {r.metric_version}]")
+              if not r.reported and r.metric_version != newest else r for r in rows]
+    return marked, [f"Rows marked [metrics X] were scored with metric version X, the others with {newest}: "
+                    "their figures do not compare exactly (docs/metrics.md says what changed)."]
 
 
 def build_tables(rows: list[Row]) -> list[Table]:
+    """The tables of every (benchmark config, dataset) the rows belong to, in order of first appearance."""
+    keys = list(dict.fromkeys((r.benchmark_config, r.dataset) for r in rows))
     tables = []
-    if any(r.trajectory for r in rows):
-        tables.append(_metric_table(rows, "trajectory", TRAJ_COLS, "Trajectory: ATE (m) and RPE (deg)", 3, False))
-    if any(r.depth for r in rows):
-        tables.append(_metric_table(rows, "depth", DEPTH_COLS, "Depth", 4, True))
-    if any(r.loops for r in rows):
-        tables.append(_loop_table(rows))
-    if any(r.efficiency.get("fps") or r.efficiency.get("memory_mb") for r in rows):
-        tables.append(_efficiency_table(rows))
+    for config, dataset in keys:
+        group, notes = _versions_note([r for r in rows if (r.benchmark_config, r.dataset) == (config, dataset)])
+        titles = _titles(config, dataset)
+        part = []
+        if any(r.trajectory for r in group):
+            part.append(_metric_table(group, "trajectory", TRAJ_COLS, titles["trajectory"], 3, False))
+        if any(r.depth for r in group):
+            part.append(_metric_table(group, "depth", DEPTH_COLS, titles["depth"], 4, True))
+        if any(r.loops for r in group):
+            part.append(_loop_table(group, titles["loops"]))
+        if any(r.efficiency.get("fps") or r.efficiency.get("memory_mb") for r in group):
+            part.append(_efficiency_table(group, titles["efficiency"]))
+        for t in part:
+            t.notes = notes
+        tables += part
     return tables
 
 
@@ -266,6 +316,7 @@ def _md(tables: list[Table], cites: list[str]) -> str:
         out.append("|" + "---|" * len(t.header))
         for r, b in zip(t.rows, t.bold):
             out.append("| " + " | ".join(f"**{c}**" if bb else c for c, bb in zip(r, b)) + " |")
+        out += [f"\n{n}" for n in t.notes]
         out.append("")
     out += [f"Reported: {c}" for c in cites]
     return "\n".join(out) + "\n"
@@ -283,7 +334,7 @@ def _latex(tables: list[Table], cites: list[str]) -> str:
                 " & ".join(_latex_escape(h) for h in t.header) + r" \\", r"\hline"]
         for r, b in zip(t.rows, t.bold):
             out.append(" & ".join(f"\\textbf{{{_latex_escape(c)}}}" if bb else _latex_escape(c) for c, bb in zip(r, b)) + r" \\")
-        out += [r"\hline", r"\end{tabular}", r"\end{table}", ""]
+        out += [r"\hline", r"\end{tabular}"] + [f"\\par {_latex_escape(n)}" for n in t.notes] + [r"\end{table}", ""]
     out += [f"% reported: {c}" for c in cites]
     return "\n".join(out) + "\n"
 
@@ -332,6 +383,7 @@ def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) 
             parts.append(f"<tr{cls}>" + "".join(f"<td>{'<b>' if bb else ''}{html.escape(c)}{'</b>' if bb else ''}</td>"
                                                 for c, bb in zip(r, b)) + "</tr>")
         parts.append("</tbody></table>")
+        parts += [f"<p class='note'>{html.escape(n)}</p>" for n in t.notes]
     parts += [f"<p class='reported'>Reported: {html.escape(c)}</p>" for c in cites]
     plotted = [r for r in rows or [] if r.plots]
     if plotted:
@@ -355,18 +407,24 @@ class LeaderboardResult:
         return f"wrote {self.path} ({self.tables} tables, {self.rows} methods)"
 
 
-def write_leaderboard(out: str | Path, fmt: str, db: str | Path | None = None, reported: str | Path | None = None
-                      ) -> LeaderboardResult:
-    """Write the board from the database's submissions and the reported rows.
+def write_leaderboard(out: str | Path, fmt: str, db: str | Path | None = None, reported: str | Path | None = None,
+                      config: str | None = None) -> LeaderboardResult:
+    """Write the board from the database's submissions and the reported rows: one set of tables per
+    (benchmark config, dataset); with ``config``, the rows must all be of that benchmark config.
 
     Raises:
-        ConfigError: unknown format, or nothing to show; ResultsDbError: an unreadable database.
+        ConfigError: unknown format, nothing to show, or rows of another benchmark config than ``config``;
+            ResultsDbError: an unreadable database.
     """
     if fmt not in FORMATS:
         raise ConfigError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     rows = (load_reported(reported) if reported else []) + (rows_from_db(db) if db else [])
     if not rows:
         raise ConfigError("nothing to show: no reported rows and no scored submissions")
+    other = sorted({f"{r.label} ({r.benchmark_config})" for r in rows if config is not None and r.benchmark_config != config})
+    if other:
+        raise ConfigError(f"--config {config}: cannot combine results of other benchmark configs: {', '.join(other[:3])}"
+                          f"{' ...' if len(other) > 3 else ''} (leave --config out for one table per config)")
     tables = build_tables(rows)
     cites = sorted({r.citation for r in rows if r.reported and r.citation})
     text = {"md": lambda: _md(tables, cites), "latex": lambda: _latex(tables, cites), "csv": lambda: _csv(tables),

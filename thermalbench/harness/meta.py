@@ -3,7 +3,8 @@
 
 Required keys: ``method``, ``version``, ``authors`` (a name or a list), ``inputs`` (some of
 :data:`INPUT_KINDS` mapped to true/false). Optional: ``hardware``, ``fps``, ``memory_mb``,
-``efficiency_measured``, ``depth_is_metric``, ``description``, ``url``.
+``efficiency_measured``, ``resolution`` (the method's input, ``WIDTHxHEIGHT``), ``precision`` (``float32``...),
+``depth_is_metric``, ``description``, ``url``.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from thermalbench.errors import SubmissionError
 INPUT_KINDS = ("thermal", "rgb", "lidar", "gnss", "external_data")
 TASKS = ("trajectory", "depth", "loops")
 META_REQUIRED = ("method", "version", "authors", "inputs")
-META_OPTIONAL = ("hardware", "fps", "memory_mb", "efficiency_measured", "depth_is_metric", "description", "url")
+META_OPTIONAL = ("hardware", "fps", "memory_mb", "efficiency_measured", "resolution", "precision", "depth_is_metric",
+                 "description", "url")
 
 
 @dataclass(frozen=True)
@@ -33,9 +35,16 @@ class SubmissionMeta:
     fps: float | None = None
     memory_mb: float | None = None
     efficiency_measured: bool | None = None
+    resolution: str | None = None
+    precision: str | None = None
     depth_is_metric: bool | None = None
     description: str | None = None
     url: str | None = None
+
+    def __post_init__(self) -> None:
+        # every input kind, absent ones false (as a parsed file has them)
+        object.__setattr__(self, "inputs", {k: bool(self.inputs.get(k, False)) for k in INPUT_KINDS})
+        object.__setattr__(self, "authors", tuple(self.authors))
 
     def to_dict(self) -> dict[str, Any]:
         """The mapping written to ``meta.yaml`` (and recorded in the score JSON)."""
@@ -89,6 +98,12 @@ class SubmissionMeta:
         for k in ("depth_is_metric", "efficiency_measured"):
             if k in meta and not isinstance(meta[k], bool):
                 raise SubmissionError(f"{where}: {k} must be true or false")
+        res = meta.get("resolution")
+        if res is not None and not (isinstance(res, str) and len(p := res.split("x")) == 2 and all(x.isdigit() for x in p)):
+            raise SubmissionError(f"{where}: resolution must be WIDTHxHEIGHT (e.g. 640x480), got {res!r}")
+        for k in ("hardware", "precision", "description", "url"):
+            if meta.get(k) is not None and not isinstance(meta[k], str):
+                raise SubmissionError(f"{where}: {k} must be text")
         for k in META_OPTIONAL:
             if k in meta:
                 values[k] = meta[k]

@@ -15,6 +15,7 @@ import numpy as np
 from thermalbench.errors import ConfigError
 from thermalbench.fileio import atomic_write_with
 from thermalbench.geometry import Trajectory, read_kitti, read_tum
+from thermalbench.harness.report import ScoreReport
 from thermalbench.metrics.trajectory import align_poses, associate
 
 
@@ -69,14 +70,12 @@ def plot_trajectory(gt_path: str | Path, est_paths: list[str | Path], out: str |
     return PlotResult(Path(out), f"{len(est_paths)} trajectories against the ground truth")
 
 
-def _load_result(path: str | Path) -> dict[str, Any]:
+def _load_result(path: str | Path) -> ScoreReport:
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ConfigError(f"{path}: not a readable score JSON: {exc}") from exc
-    if not isinstance(data, dict) or "submission" not in data:
-        raise ConfigError(f"{path}: not a thermalbench score JSON (no 'submission')")
-    return data
+    return ScoreReport.from_json(data, str(path))
 
 
 def plot_pr(result_paths: list[str | Path], out: str | Path) -> PlotResult:
@@ -86,12 +85,11 @@ def plot_pr(result_paths: list[str | Path], out: str | Path) -> PlotResult:
     n = 0
     for rp in result_paths:
         res = _load_result(rp)
-        method = res["submission"]["meta"]["method"]
-        for seq, m in res.get("loops", {}).items():
-            curve = m.get("pr_curve")
+        for seq, lm in res.loops.items():
+            curve = lm.pr_curve
             if not curve or not curve["recall"]:
                 continue
-            ax.step(curve["recall"], curve["precision"], where="post", label=f"{method} {seq} (AP {m['auc']:.2f})")
+            ax.step(curve["recall"], curve["precision"], where="post", label=f"{res.meta.method} {seq} (AP {lm.auc:.2f})")
             n += 1
     if n == 0:
         raise ConfigError("no loop PR curve in the given results (score a submission with loops/ first)")
@@ -112,9 +110,8 @@ def plot_depth_by_range(result_paths: list[str | Path], out: str | Path, metric:
     series: list[tuple[str, dict[str, float]]] = []
     for rp in result_paths:
         res = _load_result(rp)
-        method = res["submission"]["meta"]["method"]
-        for seq, m in res.get("depth", {}).items():
-            series.append((f"{method} {seq}", {b: v[metric] for b, v in m.get("by_range", {}).items()}))
+        for seq, d in res.depth.items():
+            series.append((f"{res.meta.method} {seq}", {b: v[metric] for b, v in d.by_range.items()}))
     if not series:
         raise ConfigError("no depth results in the given results (score a submission with depth/ first)")
     bins = sorted({b for _, s in series for b in s}, key=lambda b: float(b.split("-")[0]))

@@ -14,6 +14,7 @@ The score JSON (keys stable, documented in docs/submission-format.md)::
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import logging
 from collections.abc import Iterator
@@ -30,6 +31,7 @@ from thermalbench.errors import ConfigError, DatasetError, SubmissionError
 from thermalbench.fileio import atomic_write_json, sha256_tree
 from thermalbench.geometry import Trajectory, read_kitti, read_tum
 from thermalbench.harness.config import DEFAULT_CONFIG, BenchmarkConfig, load_benchmark_config
+from thermalbench.harness.report import DepthScore, Efficiency, ScoreReport, TrajectoryScore
 from thermalbench.harness.submission import Submission, open_submission, read_depth, validate_submission
 from thermalbench.layout import SequenceLayout
 from thermalbench.metrics import METRIC_VERSION, evaluate_depth, evaluate_loops, evaluate_trajectory
@@ -39,30 +41,32 @@ from thermalbench.metrics.trajectory import MetricError, TrajectoryConfig, align
 
 log = logging.getLogger(__name__)
 SUM_KEYS = {"gt_events", "detected_events", "false_detections", "detections", "gt_queries", "images", "pairs",
-            "rpe_pairs", "rpe_gap_pairs"}
-TRAJ_KEYS = ("ate_rmse_m", "ate_mean_m", "ate_median_m", "ate_max_m", "rpe_trans_m_rmse", "rpe_rot_deg_rmse",
-             "rpe_trans_m_mean", "rpe_rot_deg_mean", "t_rel_pct", "r_rel_deg_per_100m", "scale", "completeness", "pairs",
-             "rpe_pairs", "rpe_gap_pairs")
+            "rpe_pairs", "rpe_gap_pairs", "kitti_segments", "repeated_rows"}
 
 
 @dataclass
 class ScoreResult:
-    result: dict[str, Any]
+    report: ScoreReport
     submission_id: int | None
 
+    @property
+    def result(self) -> dict[str, Any]:
+        """The score JSON (:meth:`ScoreReport.to_json`)."""
+        return self.report.to_json()
+
     def summary(self) -> str:
-        r = self.result
-        lines = [f"{r['submission']['meta']['method']} {r['submission']['meta']['version']} on {r['dataset']} "
-                 f"({r['benchmark_config']}, metrics {r['metric_version']})"]
-        for seq, m in r.get("trajectory", {}).items():
-            lines.append(f"  trajectory {seq}: ATE {m['ate_rmse_m']:.3f} m, RPE {m['rpe_trans_m_rmse']:.3f} m / "
-                         f"{m['rpe_rot_deg_rmse']:.3f} deg, scale {m['scale']:.3f}, completeness {m['completeness']:.3f}")
-        for seq, m in r.get("depth", {}).items():
-            lines.append(f"  depth {seq}: AbsRel {m['abs_rel']:.4f}, SqRel {m['sq_rel']:.4f}, RMSE {m['rmse']:.3f}, "
-                         f"a1 {m['a1']:.4f} ({m['images']} images)")
-        for seq, m in r.get("loops", {}).items():
-            lines.append(f"  loops {seq}: {m['detected_events']}/{m['gt_events']} events, {m['false_detections']} false, "
-                         f"precision {m['precision']:.3f}, recall {m['recall']:.3f}")
+        r = self.report
+        lines = [f"{r.meta.method} {r.meta.version} on {r.dataset} ({r.benchmark_config}, metrics {r.metric_version})"]
+        for seq, t in r.trajectory.items():
+            gaps = f", {t.rpe_gap_pairs} RPE pairs across gaps left out" if t.rpe_gap_pairs else ""
+            lines.append(f"  trajectory {seq}: ATE {t.ate_rmse_m:.3f} m, RPE {t.rpe_trans_m_rmse:.3f} m / "
+                         f"{t.rpe_rot_deg_rmse:.3f} deg, scale {t.scale:.3f}, completeness {t.completeness:.3f}{gaps}")
+        for seq, d in r.depth.items():
+            lines.append(f"  depth {seq}: AbsRel {d.abs_rel:.4f}, SqRel {d.sq_rel:.4f}, RMSE {d.rmse:.3f}, "
+                         f"a1 {d.a1:.4f} ({d.images} images)")
+        for seq, lm in r.loops.items():
+            lines.append(f"  loops {seq}: {lm.detected_events}/{lm.gt_events} events, {lm.false_detections} false, "
+                         f"precision {lm.precision:.3f}, recall {lm.recall:.3f}")
         if self.submission_id is not None:
             lines.append(f"  recorded as submission {self.submission_id}")
         return "\n".join(lines)
@@ -106,7 +110,9 @@ def _average(per_seq: dict[str, dict[str, Any]]) -> dict[str, float | None]:
 
 
 def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dict[str, Any]:
-    """Metrics of a validated submission (no I/O besides reading its depth maps and the ground truth)."""
+    """Metrics of a validated submission per task and sequence (``trajectory``: :class:`TrajectoryScore`,
+    ``depth``: :class:`DepthScore`, ``loops``: :class:`LoopMetrics`) and their ``average``; no I/O besides
+    reading its depth maps and the ground truth."""
     out: dict[str, Any] = {"trajectory": {}, "depth": {}, "loops": {}}
     for name, traj in sorted(sub.trajectories.items()):
         gt = _gt_trajectory(dataset, name)
@@ -114,8 +120,7 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
             m = evaluate_trajectory(gt, traj, cfg.trajectory)
         except MetricError as exc:
             raise SubmissionError(f"trajectories/{name}: {exc}") from exc
-        out["trajectory"][name] = {k: v for k, v in m.to_dict().items() if k in TRAJ_KEYS} | {
-            "rpe_by_distance": m.rpe_by_distance, "track": aligned_track(gt, traj, cfg.trajectory)}
+        out["trajectory"][name] = TrajectoryScore(**m.to_dict(), track=aligned_track(gt, traj, cfg.trajectory))
     metric = bool(sub.meta.get("depth_is_metric", False))
     dcfg = DepthConfig(cfg.depth.min_depth_m, cfg.depth.max_depth_m, "none" if metric else cfg.depth.scaling,
                        cfg.depth.range_bins_m)
@@ -138,15 +143,16 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
             d = evaluate_depth(pairs(), dcfg)
         except MetricError as exc:
             raise SubmissionError(f"depth/{name}: {exc}") from exc
-        out["depth"][name] = d.to_dict() | {"completeness": len(scored) / len(gt_frames)}
+        out["depth"][name] = DepthScore(**d.to_dict(), completeness=len(scored) / len(gt_frames))
     for name, (q, mt, s) in sorted(sub.loops.items()):
         seq = dataset.sequence(name)
         gt = seq.poses()
         positions = np.full((len(seq), 3), np.nan)
         positions[np.flatnonzero(seq.frames["pose_valid"])] = gt.positions
         lm = evaluate_loops(q, mt, s, positions, loop_labels(seq, cfg.loops, cfg.name), cfg.loops)
-        out["loops"][name] = lm.to_dict(curve=True)
-    out["average"] = {task: _average(out[task]) for task in ("trajectory", "depth", "loops") if out[task]}
+        out["loops"][name] = lm
+    out["average"] = {task: _average({k: dataclasses.asdict(v) for k, v in out[task].items()})
+                      for task in ("trajectory", "depth", "loops") if out[task]}
     return out
 
 
@@ -164,23 +170,19 @@ def score_submission(submission: str | Path, dataset_root: str | Path, config: s
     with open_submission(submission, cfg.submission) as root:
         sub = validate_submission(root, dataset, cfg.submission)
         metrics = score_parsed(sub, dataset, cfg)
-    result = {"benchmark_config": cfg.name, "metric_version": METRIC_VERSION, "tool_version": __version__,
-              "dataset": dataset.root.name, "scored_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-              "submission": {"meta": sub.meta.to_dict(), "sha256": sha256_tree(Path(submission)), "tasks": sub.tasks,
-                             "warnings": sub.warnings},
-              "config": cfg.to_dict(),
-              "efficiency": {"fps": sub.meta.get("fps"), "memory_mb": sub.meta.get("memory_mb"),
-                             "hardware": sub.meta.get("hardware"),
-                             "source": "measured" if sub.meta.get("efficiency_measured") else "declared"},
-              **metrics}
+    report = ScoreReport(
+        cfg.name, METRIC_VERSION, __version__, dataset.root.name,
+        _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), sub.meta, sha256_tree(Path(submission)),
+        cfg.to_dict(), sub.tasks, sub.warnings, metrics["trajectory"], metrics["depth"], metrics["loops"],
+        metrics["average"], Efficiency.of(sub.meta))
     sid = None
     if db is not None:
         from thermalbench.harness.db import record
 
-        sid = record(db, result)
+        sid = record(db, report)
     if json_out is not None:
-        atomic_write_json(Path(json_out), result)
-    return ScoreResult(result, sid)
+        atomic_write_json(Path(json_out), report.to_json())
+    return ScoreResult(report, sid)
 
 
 @dataclass
