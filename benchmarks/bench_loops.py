@@ -13,7 +13,8 @@ import time
 
 import numpy as np
 
-from thermalbench.groundtruth.loops import LoopProtocol, headings_of, label_loops
+from thermalbench.groundtruth.loops import headings_of, label_loops
+from thermalbench.metrics.loops import LoopProtocol
 from thermalbench.synth import SynthConfig
 from thermalbench.synth.render import World
 from thermalbench.synth.rig import Rig

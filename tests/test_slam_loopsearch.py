@@ -70,3 +70,25 @@ def test_loop_search_errors():
         det.add(30, np.zeros(4))
     with pytest.raises(ConfigError, match=r"threshold is a cosine similarity in \[-1, 1\]"):
         LoopSearchConfig(threshold=2.0)
+
+
+def test_the_calibrated_threshold_detects_no_false_loop_whatever_the_embeddings_dtype():
+    """The detector at the returned threshold finds no false loop, for float32 embeddings too (their
+    candidates were once computed in float32 and the detector's own float64 similarity missed them)."""
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        frames = np.arange(0, 1500, 15)
+        emb = rng.standard_normal((len(frames), 8)).astype(np.float32)
+        emb[60:] = emb[:40] + 0.3 * rng.standard_normal((40, 8)).astype(np.float32)  # revisits of the first 40
+        pos = rng.uniform(0, 500, (1500, 3))
+        for k in range(40):  # the true revisits lie at their places; the rest are far apart
+            pos[frames[60 + k]] = pos[frames[k]]
+        for e in (emb, emb.astype(np.float64)):
+            t, _ = calibrate_threshold([(frames, e, pos)], LoopSearchConfig())
+            dets = detect(frames, e, LoopSearchConfig(threshold=t))
+            if dets:
+                ok = detection_truth(np.array([d.query for d in dets]), np.array([d.match for d in dets]), pos,
+                                     LoopProtocol())
+                assert ok.all(), (seed, t)
+        assert calibrate_threshold([(frames, emb, pos)], LoopSearchConfig()) == \
+            calibrate_threshold([(frames, emb.astype(np.float64), pos)], LoopSearchConfig())

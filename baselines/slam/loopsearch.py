@@ -118,6 +118,11 @@ def calibrate_threshold(sequences: list[tuple[NDArray[np.int64], NDArray[np.floa
             with ``positions`` the ground truth of every frame (NaN where none).
     """
     truth = truth or LoopProtocol(keyframe_every=cfg.keyframe_every, min_separation_frames=cfg.exclusion_frames)
+    # in float64, as LoopDetector.add computes: a candidate normalised in float32 differs from the similarity
+    # the detector computes in its last digits, and a detection exactly at its own candidate threshold then
+    # went unseen (measured 2026-12-16 on the acceptance tool's calibration drive: 0.9850 was accepted although
+    # the detector finds the unconfirmable 180 -> 15 at it; calibrated in float64: 0.9871)
+    sequences = [(f, np.asarray(e, np.float64), p) for f, e, p in sequences]
     cands: set[float] = set()
     for frames, emb, _ in sequences:
         d = LoopDetector(LoopSearchConfig(cfg.keyframe_every, cfg.exclusion_frames, 0, -1.0))
