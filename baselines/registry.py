@@ -14,6 +14,9 @@ from thermalbench.errors import ConfigError
 
 METHODS: dict[str, str] = {
     "darkslam": "baselines.darkslam.method:DarkSLAM",  # PoseNet + DepthNet odometry, LoopNet loop closure, depth
+    "darkslam-no-eca": "baselines.darkslam.method:DarkSLAMNoECA",  # the paper's ablation rows: presets
+    "darkslam-no-ska": "baselines.darkslam.method:DarkSLAMNoSKA",
+    "sc-sfmlearner": "baselines.darkslam.method:SCSfMLearner",  # a preset of DarkSLAM's trainer
     "loopnet": "baselines.darkslam.method:LoopNetMethod",  # DarkSLAM's loop detector on its own
     "constant-velocity": "baselines.floors:ConstantVelocity",  # the floor: no sensor data
 }

@@ -178,3 +178,25 @@ def test_shape_errors():
         pose_vec_to_mat(torch.zeros(2, 7))
     with pytest.raises(ValueError, match="shapes: src"):
         inverse_warp(torch.rand(1, 1, 8, 8), torch.rand(1, 1, 8, 9), torch.eye(4)[None], K[None])
+
+
+def test_pair_poses_asks_posenet_once_in_time_order_or_once_per_order():
+    from baselines.darkslam.train import pair_poses
+
+    calls = []
+
+    def pose(a, b):
+        calls.append((float(a[0, 0]), float(b[0, 0])))
+        T = torch.eye(4).repeat(1, 1, 1)
+        T[0, 2, 3] = float(b[0, 0]) - float(a[0, 0])  # a "motion" that tells the order
+        return T
+
+    tgt, src = torch.full((1, 1), 1.0), torch.full((1, 1), 2.0)
+    fwd, back = pair_poses(pose, tgt, src, 1, "time")
+    assert calls == [(1.0, 2.0)] and torch.allclose(back, torch.linalg.inv(fwd))  # once; the other its inverse
+    calls.clear()
+    fwd, back = pair_poses(pose, tgt, src, -1, "time")  # a source before the target: asked as (src, tgt)
+    assert calls == [(2.0, 1.0)]
+    calls.clear()
+    fwd, back = pair_poses(pose, tgt, src, 1, "both")  # SC-SfMLearner: each direction its own output
+    assert calls == [(1.0, 2.0), (2.0, 1.0)] and fwd[0, 2, 3] == 1.0 and back[0, 2, 3] == -1.0

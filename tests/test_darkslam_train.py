@@ -67,7 +67,7 @@ def test_train_errors(tiny, tmp_path, capsys):
     capsys.readouterr()
     cases = [
         (["--out", str(run), "--config", str(cfg)], "holds a run already; pass --resume"),
-        (["--out", str(tmp_path / "b"), "--preset", "huge"], "unknown preset 'huge'; presets: cpu-small, paper, paper-no-eca"),
+        (["--out", str(tmp_path / "b"), "--preset", "huge"], "unknown preset 'huge'; presets: cpu-small, paper"),
     ]
     bad = tmp_path / "bad.yaml"
     bad.write_text("heigth: 64\n")
@@ -82,9 +82,9 @@ def test_train_errors(tiny, tmp_path, capsys):
         assert main(["train", "darkslam", "--dataset", str(tiny), "--max-steps", "1", *extra]) == 2
         assert msg in capsys.readouterr().err
     assert main(["train", "orbslam", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
-    assert "unknown method 'orbslam'; methods: darkslam, loopnet, constant-velocity" in capsys.readouterr().err
+    assert "unknown method 'orbslam'; methods: darkslam, darkslam-no-eca" in capsys.readouterr().err
     assert main(["train", "constant-velocity", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
-    assert "constant-velocity is not trainable; trainable: darkslam, loopnet" in capsys.readouterr().err
+    assert "constant-velocity is not trainable; trainable: darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, loopnet" in capsys.readouterr().err
     assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(tmp_path / "e"), "--resume"]) == 2
     assert "loopnet does not resume an interrupted training (--resume)" in capsys.readouterr().err
 
@@ -323,3 +323,24 @@ def test_calibrate_loops_writes_a_threshold_that_run_takes_and_refuses_test_sequ
     assert main(["run", "loopnet", "--dataset", str(ds), "--split", "test", "--weights", str(loop),
                  "--out", str(tmp_path / "split")]) == 0
     assert (tmp_path / "split" / "loops" / "s.csv").is_file()
+
+
+def test_sc_sfmlearner_trains_runs_and_its_checkpoint_is_its_own(tiny, tmp_path, capsys):
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(SMALL))
+    run = tmp_path / "sc"
+    assert main(["train", "sc-sfmlearner", "--dataset", str(tiny), "--out", str(run), "--max-steps", "2",
+                 "--config", str(cfg)]) == 0
+    conf = json.loads((run / "config.json").read_text())
+    assert conf["method"] == "sc-sfmlearner" and conf["config"]["pose_order"] == "both"
+    assert not conf["config"]["eca"] and not conf["config"]["ska"]
+    sub = tmp_path / "sub"
+    assert main(["run", "sc-sfmlearner", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
+                 "--out", str(sub)]) == 0
+    meta = yaml.safe_load((sub / "meta.yaml").read_text())
+    assert meta["method"] == "SC-SfM-Learner" and meta["resolution"] == "96x64" and meta["precision"] == "float32"
+    assert main(["score", str(sub), "--dataset", str(tiny)]) == 0
+    capsys.readouterr()
+    assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
+                 "--preset", "odometry", "--out", str(tmp_path / "x")]) == 2
+    assert "checkpoint.pt: a checkpoint of sc-sfmlearner, not of darkslam" in capsys.readouterr().err

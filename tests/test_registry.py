@@ -44,22 +44,27 @@ def test_methods_lists_every_method_with_its_presets_and_paper_rows(capsys):
     assert list(rows) == registry.names()
     dark = rows["darkslam"]
     assert dark["trainable"] and dark["resumable"] and dark["inputs"] == ["thermal"]
-    rows_of = {p["name"]: p["paper_row"] for p in dark["train_presets"]}
-    # SC-SfM-Learner and the paper's two ablations are presets of DarkSLAM's config, not code of their own
-    assert rows_of["sc-sfmlearner"] == "SC-SfM-Learner" and rows_of["paper-no-eca"] == "DarkSLAM without ECA"
-    assert rows_of["paper-no-ska"] == "DarkSLAM without SKA"
+    # SC-SfM-Learner and the paper's two ablations: registered, each a preset of DarkSLAM's one TrainConfig
+    for name, row in (("sc-sfmlearner", "SC-SfM-Learner"), ("darkslam-no-eca", "DarkSLAM without ECA"),
+                      ("darkslam-no-ska", "DarkSLAM without SKA")):
+        assert {p["name"]: p["paper_row"] for p in rows[name]["train_presets"]}["paper"] == row
+        assert rows[name]["train_keys"] == dark["train_keys"]
+    assert rows["sc-sfmlearner"]["tasks"] == ["depth", "trajectory"]  # no loop closure
     assert rows["constant-velocity"]["tasks"] == ["trajectory"] and not rows["constant-velocity"]["trainable"]
     assert main(["methods"]) == 0
-    assert "train preset sc-sfmlearner" in capsys.readouterr().out
+    assert "sc-sfmlearner: SC-SfM-Learner" in capsys.readouterr().out
 
 
-def test_the_ablation_presets_differ_from_the_paper_preset_only_where_they_say():
-    cls = registry.get("darkslam")
-    paper = dataclasses.asdict(cls.train_presets["paper"].config)
-    for preset, changed in (("paper-no-eca", {"name", "eca"}), ("paper-no-ska", {"name", "ska"}),
-                            ("sc-sfmlearner", {"name", "eca", "ska", "lr", "epochs"})):
-        other = dataclasses.asdict(cls.train_presets[preset].config)
-        assert {k for k in paper if paper[k] != other[k]} == changed, preset
+def test_the_ablation_presets_differ_from_darkslams_only_where_they_say():
+    dark = registry.get("darkslam").train_presets
+    for method, scale, changed in (
+            ("darkslam-no-eca", "paper", {"name", "eca"}), ("darkslam-no-ska", "paper", {"name", "ska"}),
+            ("darkslam-no-eca", "cpu-small", {"name", "eca"}), ("darkslam-no-ska", "cpu-small", {"name", "ska"}),
+            ("sc-sfmlearner", "paper", {"name", "eca", "ska", "lr", "epochs", "pose_order"}),
+            ("sc-sfmlearner", "cpu-small", {"name", "eca", "ska", "pose_order"})):
+        base = dataclasses.asdict(dark[scale].config)
+        other = dataclasses.asdict(registry.get(method).train_presets[scale].config)
+        assert {k for k in base if base[k] != other[k]} == changed, (method, scale)
 
 
 @dataclass(frozen=True)
@@ -116,7 +121,8 @@ def test_a_toy_method_runs_through_the_cli_into_a_submission_the_harness_scores(
 def test_bad_method_names_and_options_are_one_line_errors(toy, capsys):
     cases = [
         (["run", "orbslam3", "--dataset", "d", "--sequence", "s", "--out", "o"],
-         "unknown method 'orbslam3'; methods: darkslam, loopnet, constant-velocity, toy"),
+         "unknown method 'orbslam3'; methods: darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, loopnet, "
+         "constant-velocity, toy"),
         (["run", "constant-velocity", "--dataset", "d", "--sequence", "s", "--out", "o", "--weights", "w"],
          "constant-velocity takes no --weights; its options: --preset default, --config/--set keys step_m"),
         (["run", "toy", "--dataset", "d", "--sequence", "s", "--out", "o", "--device", "cuda"],
@@ -126,7 +132,7 @@ def test_bad_method_names_and_options_are_one_line_errors(toy, capsys):
         (["run", "toy", "--dataset", "d", "--sequence", "s", "--out", "o", "--set", "speed"], "expected KEY=VALUE"),
         (["run", "toy", "--dataset", "d", "--sequence", "s", "--out", "o", "--preset", "fast"],
          "toy: unknown preset 'fast'; presets: default, slow"),
-        (["train", "toy", "--dataset", "d", "--out", "o"], "toy is not trainable; trainable: darkslam, loopnet"),
+        (["train", "toy", "--dataset", "d", "--out", "o"], "toy is not trainable; trainable: darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, loopnet"),
         (["calibrate-loops", "toy", "--dataset", "d", "--sequence", "s"], "toy takes no --device"),
     ]
     cases[-1] = (["calibrate-loops", "constant-velocity", "--dataset", "d", "--sequence", "s", "--weights", "w"],

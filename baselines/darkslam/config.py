@@ -56,6 +56,9 @@ class TrainConfig:
     input_mean: float = 0.45
     input_std: float = 0.225
     tensorboard: bool = True  # event files in RUN_DIR/tensorboard beside log.csv (needs the tensorboard package)
+    # how PoseNet is asked for a pair's two directions: "time" (once, in time order; the other direction its
+    # inverse: DarkSLAM here, see train.time_ordered_pose) or "both" (once per order, as SC-SfMLearner does)
+    pose_order: str = "time"
 
     def __post_init__(self) -> None:
         if self.height % 32 or self.width % 32:
@@ -64,6 +67,8 @@ class TrainConfig:
             raise ConfigError("train: batch >= 1, lr > 0 and non-zero source offsets are required")
         if not self.input_std > 0:
             raise ConfigError(f"train: input_std must be positive, got {self.input_std}")
+        if self.pose_order not in ("time", "both"):
+            raise ConfigError(f"train: pose_order must be time or both, got {self.pose_order!r}")
         if self.depth_encoder not in ("resnet50", "resnet18"):
             raise ConfigError(f"train: depth_encoder must be resnet50 or resnet18, got {self.depth_encoder!r}")
 
@@ -80,13 +85,19 @@ PRESETS = {  # the first is the default
                          sources=(-1, 1), depth_encoder="resnet50", rot_scale=0.01, val_every=1000, val_frames=50,
                          checkpoint_every=1000),
 }
-# the paper's ablation rows: its settings with one attention module left out
-PRESETS["paper-no-eca"] = dataclasses.replace(PRESETS["paper"], name="paper-no-eca", eca=False)
-PRESETS["paper-no-ska"] = dataclasses.replace(PRESETS["paper"], name="paper-no-ska", ska=False)
-# SC-SfM-Learner (SC-Depth V1) as the paper compares it: PoseResNet18 without ECA, DispResNet50 without SKA,
-# its own schedule (Adam 1e-4, batch 4, 200 epochs x 1000 iterations), on the same 640x480 thermal frames
+# the paper's ablation rows: its settings with one attention module left out, at the paper's and the CPU scale
+for _scale in ("paper", "cpu-small"):
+    PRESETS[f"{_scale}-no-eca"] = dataclasses.replace(PRESETS[_scale], name=f"{_scale}-no-eca", eca=False)
+    PRESETS[f"{_scale}-no-ska"] = dataclasses.replace(PRESETS[_scale], name=f"{_scale}-no-ska", ska=False)
+# SC-SfM-Learner (SC-Depth V1) as its public code does it: PoseResNet18 without ECA, DispResNet without SKA,
+# PoseNet asked in both orders, its loss weights (photo 1, smooth 0.1, geometry 0.5) and normalisation
+# ((x - 0.45) / 0.225), as this trainer's; at the paper's scale its own schedule (Adam 1e-4, batch 4, 200 epochs
+# x 1000 iterations) with ResNet50 depth on the 640x480 thermal frames; at the CPU scale cpu-small's schedule,
+# ResNet18 depth and rotation scale (deviations from the original: docs/methods.md)
 PRESETS["sc-sfmlearner"] = dataclasses.replace(PRESETS["paper"], name="sc-sfmlearner", eca=False, ska=False, lr=1e-4,
-                                               epochs=200)
+                                               epochs=200, pose_order="both")
+PRESETS["sc-sfmlearner-cpu-small"] = dataclasses.replace(PRESETS["cpu-small"], name="sc-sfmlearner-cpu-small",
+                                                         eca=False, ska=False, pose_order="both")
 # the rows of the paper's tables that a preset stands for (docs/methods.md)
 PAPER_ROWS = {"paper": "DarkSLAM", "paper-no-eca": "DarkSLAM without ECA", "paper-no-ska": "DarkSLAM without SKA",
               "sc-sfmlearner": "SC-SfM-Learner"}

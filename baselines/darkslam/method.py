@@ -54,6 +54,11 @@ def _hardware(device: str) -> str:
     return f"{device} (torch {torch.__version__})"
 
 
+def _train_preset(key: str, c: TrainConfig, paper_row: str | None) -> Preset:
+    return Preset(c, paper_row, f"{key}: {c.width}x{c.height}, {c.total_steps} steps, depth {c.depth_encoder}, ECA "
+                                f"{'on' if c.eca else 'off'}, SKA {'on' if c.ska else 'off'}, PoseNet order {c.pose_order}")
+
+
 class DarkSLAM(Method):
     name = "darkslam"
     display_name = "DarkSLAM"
@@ -65,9 +70,7 @@ class DarkSLAM(Method):
                "odometry": Preset(SLAM_PRESETS["odometry"], None,
                                   "PoseNet odometry and depth only: the PoseNet rows of the paper's Table 1")}
     TrainConfig = TrainConfig
-    train_presets = {k: Preset(c, PAPER_ROWS.get(k), f"{c.width}x{c.height}, {c.total_steps} steps, depth "
-                               f"{c.depth_encoder}, ECA {'on' if c.eca else 'off'}, SKA {'on' if c.ska else 'off'}")
-                     for k, c in PRESETS.items()}
+    train_presets = {k: _train_preset(k, PRESETS[k], PAPER_ROWS.get(k)) for k in ("cpu-small", "paper")}
     resumable = True
 
     def __init__(self, config: SlamConfig) -> None:
@@ -78,7 +81,7 @@ class DarkSLAM(Method):
         from baselines.darkslam.run import SlamRunner
 
         _torch_device(self.config.device)
-        self._runner = SlamRunner(self.config)
+        self._runner = SlamRunner(self.config, self.name)
 
     def run(self, sequence: Sequence, writer: SubmissionSequence) -> None:
         if self._runner is None:
@@ -105,14 +108,52 @@ class DarkSLAM(Method):
         if self._runner is None:
             return []
         maps = [f"map {k}: {n} points" for k, n in self._runner.map_points.items()]
-        return [f"{self._runner.loops_found} loop closures", *maps]
+        loops = [f"{self._runner.loops_found} loop closures"] if self._runner.loop_net is not None else []
+        return [*loops, *maps]
 
     @classmethod
     def train(cls, dataset: Dataset, run_dir: Path, config: Any, options: TrainOptions) -> TrainReport:
         from baselines.darkslam.train import train_darkslam
 
         return train_darkslam(dataset, config, run_dir, max_steps=options.max_steps,
-                              device=_torch_device(options.device), resume=options.resume)
+                              device=_torch_device(options.device), resume=options.resume, method=cls.name)
+
+
+class DarkSLAMNoECA(DarkSLAM):
+    """The paper's "Ours without ECA" row: DarkSLAM's trainer with ECA left out of PoseNet (a preset, no code)."""
+
+    name = "darkslam-no-eca"
+    display_name = "DarkSLAM without ECA"
+    summary = "DarkSLAM with PoseNet's ECA attention left out (the paper's Table 1 ablation)"
+    presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "DarkSLAM without ECA", "PoseNet odometry and depth"),
+               "slam": Preset(SLAM_PRESETS["slam"], None, "with LoopNet loop closure (needs loop_weights)")}
+    train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["cpu-small-no-eca"], None),
+                     "paper": _train_preset("paper", PRESETS["paper-no-eca"], "DarkSLAM without ECA")}
+
+
+class DarkSLAMNoSKA(DarkSLAM):
+    """The paper's "Ours without SKA" row: DarkSLAM's trainer with SKA left out of DepthNet (a preset, no code)."""
+
+    name = "darkslam-no-ska"
+    display_name = "DarkSLAM without SKA"
+    summary = "DarkSLAM with DepthNet's Selective Kernel attention left out (the paper's Table 2 ablation)"
+    presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "DarkSLAM without SKA", "PoseNet odometry and depth"),
+               "slam": Preset(SLAM_PRESETS["slam"], None, "with LoopNet loop closure (needs loop_weights)")}
+    train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["cpu-small-no-ska"], None),
+                     "paper": _train_preset("paper", PRESETS["paper-no-ska"], "DarkSLAM without SKA")}
+
+
+class SCSfMLearner(DarkSLAM):
+    """SC-SfM-Learner (SC-Depth V1): DarkSLAM's trainer without ECA and SKA, PoseNet asked in both orders, its
+    schedule at the paper's scale (presets of one config); odometry and depth, no loop closure."""
+
+    name = "sc-sfmlearner"
+    display_name = "SC-SfM-Learner"
+    summary = "SC-SfM-Learner (SC-Depth V1): ResNet18 PoseNet, DispResNet, both-direction pose, no loop closure"
+    tasks = frozenset({"trajectory", "depth"})
+    presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "SC-SfM-Learner", "PoseNet odometry and depth")}
+    train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["sc-sfmlearner-cpu-small"], None),
+                     "paper": _train_preset("paper", PRESETS["sc-sfmlearner"], "SC-SfM-Learner")}
 
 
 @dataclass(frozen=True)
@@ -197,4 +238,4 @@ class LoopNetMethod(Method):
                              device=_torch_device(options.device))
 
 
-__all__ = ["DarkSLAM", "LoopNetConfig", "LoopNetMethod"]
+__all__ = ["DarkSLAM", "DarkSLAMNoECA", "DarkSLAMNoSKA", "LoopNetConfig", "LoopNetMethod", "SCSfMLearner"]

@@ -42,7 +42,8 @@ log = logging.getLogger(__name__)
 _LOAD_ERRORS = (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError)
 
 
-def load_networks(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, Any, tuple[int, int] | None]:
+def load_networks(weights: str | Path, device: str, method: str = "darkslam"
+                  ) -> tuple[PoseNet, DepthNet, Any, tuple[int, int] | None]:
     """PoseNet and DepthNet of a training checkpoint (eval mode), its training config and the frame size
     (width, height) of the training sequences (None for checkpoints that predate it).
 
@@ -53,7 +54,7 @@ def load_networks(weights: str | Path, device: str) -> tuple[PoseNet, DepthNet, 
         state = torch.load(weights, map_location=device, weights_only=False)
     except _LOAD_ERRORS as exc:
         raise ConfigError(f"{weights}: not a readable DarkSLAM checkpoint: {exc}") from exc
-    check_checkpoint(state, "darkslam", str(weights))
+    check_checkpoint(state, method, str(weights))
     if not isinstance(state, dict) or "posenet" not in state or "depthnet" not in state:
         raise ConfigError(f"{weights}: not a DarkSLAM checkpoint (no posenet / depthnet weights)")
     # checkpoints from before these keys were trained on distorted frames in [0, 1]
@@ -140,14 +141,14 @@ class SlamRunner:
             another input than DarkSLAM's networks take.
     """
 
-    def __init__(self, cfg: SlamConfig) -> None:
+    def __init__(self, cfg: SlamConfig, method: str = "darkslam") -> None:
         if cfg.weights is None:
-            raise ConfigError("darkslam needs weights (--weights: a `thermalbench train darkslam` run folder)")
+            raise ConfigError(f"{method} needs weights (--weights: a `thermalbench train {method}` run folder)")
         if cfg.loop_closure and cfg.loop_weights is None:
             raise ConfigError("loop closure needs LoopNet weights (loop_weights); or set loop_closure: false")
         self.cfg, dev = cfg, cfg.device
         self.files = [checkpoint_file(cfg.weights, "checkpoint.pt")]
-        self.pose_net, self.depth_net, self.train_cfg, self.trained = load_networks(self.files[0], dev)
+        self.pose_net, self.depth_net, self.train_cfg, self.trained = load_networks(self.files[0], dev, method)
         self.loop_net: LoopNet | None = None
         if cfg.loop_closure and cfg.loop_weights is not None:
             self.files.append(checkpoint_file(cfg.loop_weights, "loopnet.pt"))

@@ -62,6 +62,20 @@ class TrainResult:
                 f"{self.first_photo:.4f} -> {self.last_photo:.4f}{'; validation ' + v if v else ''})")
 
 
+def pair_poses(pose: Any, tgt: torch.Tensor, src: torch.Tensor, offset: int, order: str
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(T_src_tgt, T_tgt_src)`` ``(B, 4, 4)`` of one (target, source) pair.
+
+    ``order="time"`` (DarkSLAM): PoseNet queried once, in time order (:func:`time_ordered_pose`), the other
+    direction its inverse. ``order="both"`` (SC-SfMLearner's ``compute_pose_with_inv``): queried in both
+    orders, ``pose(tgt, src) = T_src_tgt`` and ``pose(src, tgt) = T_tgt_src``, each direction its own output.
+    """
+    if order == "both":
+        return pose(tgt, src), pose(src, tgt)
+    T_src_tgt = time_ordered_pose(pose, tgt, src, offset)
+    return T_src_tgt, torch.linalg.inv(T_src_tgt)
+
+
 def time_ordered_pose(pose: Any, tgt: torch.Tensor, src: torch.Tensor, offset: int) -> torch.Tensor:
     """``T_src_tgt`` ``(B, 4, 4)`` from PoseNet queried in time order only.
 
@@ -93,8 +107,8 @@ def step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch
     n = 0
     for offset, src in zip(cfg.sources, srcs):
         d_s = depth(src)
-        T_src_tgt = time_ordered_pose(pose, tgt, src, offset)
-        for a, b, da, db, T in ((tgt, src, d_t, d_s, T_src_tgt), (src, tgt, d_s, d_t, torch.linalg.inv(T_src_tgt))):
+        T_src_tgt, T_tgt_src = pair_poses(pose, tgt, src, offset, cfg.pose_order)
+        for a, b, da, db, T in ((tgt, src, d_t, d_s, T_src_tgt), (src, tgt, d_s, d_t, T_tgt_src)):
             warped, valid, computed, sampled = inverse_warp(b, da, T, K, src_depth=db)
             if sampled is None:  # inverse_warp gives it whenever src_depth is passed
                 raise ConfigError("inverse_warp returned no sampled source depth")
@@ -204,25 +218,26 @@ class _Distribution:
 
 
 def _checkpoint(path: Path, step: int, depth_net: DepthNet, pose_net: PoseNet, opt: torch.optim.Optimizer,
-                cfg: TrainConfig, frame_size: list[int]) -> None:
+                cfg: TrainConfig, frame_size: list[int], method: str) -> None:
     """The run's checkpoint, atomically: its method, the step, the weights and optimiser, the config, the
     input spec (what the networks take) and the training frames' size."""
     tmp = path.with_name(f".checkpoint.{os.getpid()}.partial")
-    torch.save({"method": "darkslam", "step": step, "depthnet": depth_net.state_dict(),
+    torch.save({"method": method, "step": step, "depthnet": depth_net.state_dict(),
                 "posenet": pose_net.state_dict(), "optimizer": opt.state_dict(),
                 "config": dataclasses.asdict(cfg), "input_spec": input_spec(cfg).to_dict(), "frame_size": frame_size},
                tmp)
     os.replace(tmp, path)
 
 
-def _resume(path: Path, depth_net: DepthNet, pose_net: PoseNet, opt: torch.optim.Optimizer, device: str) -> int:
+def _resume(path: Path, depth_net: DepthNet, pose_net: PoseNet, opt: torch.optim.Optimizer, device: str,
+            method: str) -> int:
     """Load a run's checkpoint into the networks and optimiser; its step.
 
     Raises:
         ConfigError: a checkpoint of another method.
     """
     state = torch.load(path, map_location=device, weights_only=False)
-    check_checkpoint(state, "darkslam", str(path))
+    check_checkpoint(state, method, str(path))
     depth_net.load_state_dict(state["depthnet"])
     pose_net.load_state_dict(state["posenet"])
     opt.load_state_dict(state["optimizer"])
@@ -270,9 +285,10 @@ LOG_FIELDS = ["step", "loss", "photo", "geometry", "smooth", "seconds", "val_abs
 
 
 def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | Path, *, max_steps: int | None = None,
-                   device: str = "cpu", resume: bool = False) -> TrainResult:
+                   device: str = "cpu", resume: bool = False, method: str = "darkslam") -> TrainResult:
     """Train PoseNet and DepthNet with ``cfg`` (``baselines.darkslam.config.resolve_config`` makes one of a preset); see the module
-    docstring for what ``out`` receives. Under ``torchrun`` each process trains on its own batches and
+    docstring for what ``out`` receives; ``method`` (the registered name: darkslam, its ablations,
+    sc-sfmlearner) is recorded in the checkpoint and config.json. Under ``torchrun`` each process trains on its own batches and
     DistributedDataParallel averages the gradients; the first process writes the run folder.
 
     Raises:
@@ -303,11 +319,11 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
     scaler = torch.amp.GradScaler("cuda", enabled=cfg.amp and device.startswith("cuda"))
     step = 0
     if resume and ckpt_path.exists():
-        step = _resume(ckpt_path, depth_net, pose_net, opt, device)
+        step = _resume(ckpt_path, depth_net, pose_net, opt, device, method)
         rng = np.random.default_rng(cfg.seed + step + 1000 * dist.rank)
     depth_model, pose_model = dist.wrap(depth_net), dist.wrap(pose_net)  # DDP broadcasts rank 0's start
     if dist.lead:
-        (out / "config.json").write_text(json.dumps({"method": "darkslam", "preset": cfg.name,
+        (out / "config.json").write_text(json.dumps({"method": method, "preset": cfg.name,
                                                      "config": dataclasses.asdict(cfg), "torch": torch.__version__,
                                                      "thermalbench": __version__, "processes": dist.world},
                                                     indent=2, sort_keys=True) + "\n")
@@ -338,7 +354,7 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
             fh.flush()  # the log follows the run (tail -f)
             _to_board(board, losses, validation if row[-2] else {}, step)
             if dist.lead and (step % cfg.checkpoint_every == 0 or step == total):
-                _checkpoint(ckpt_path, step, depth_net, pose_net, opt, cfg, frame_size)
+                _checkpoint(ckpt_path, step, depth_net, pose_net, opt, cfg, frame_size, method)
     if board is not None:
         board.close()
     dist.finish()
@@ -358,4 +374,4 @@ def _to_board(board: Any, losses: dict[str, torch.Tensor], validation: dict[str,
         board.add_scalar(f"val/{k}", x, step)
 
 
-__all__ = ["TrainResult", "step_loss", "time_ordered_pose", "train_darkslam"]
+__all__ = ["TrainResult", "pair_poses", "step_loss", "time_ordered_pose", "train_darkslam"]
