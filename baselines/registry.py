@@ -18,6 +18,7 @@ METHODS: dict[str, str] = {
     "darkslam-no-ska": "baselines.darkslam.method:DarkSLAMNoSKA",
     "sc-sfmlearner": "baselines.darkslam.method:SCSfMLearner",  # a preset of DarkSLAM's trainer
     "loopnet": "baselines.darkslam.method:LoopNetMethod",  # DarkSLAM's loop detector on its own
+    "classical-vo": "baselines.classical_vo:ClassicalVO",  # OpenCV monocular VO: no learning
     "constant-velocity": "baselines.floors:ConstantVelocity",  # the floor: no sensor data
 }
 _ADDED: dict[str, type[Method]] = {}
