@@ -121,8 +121,7 @@ def test_a_toy_method_runs_through_the_cli_into_a_submission_the_harness_scores(
 def test_bad_method_names_and_options_are_one_line_errors(toy, capsys):
     cases = [
         (["run", "orbslam3", "--dataset", "d", "--sequence", "s", "--out", "o"],
-         "unknown method 'orbslam3'; methods: darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, loopnet, "
-         "constant-velocity, toy"),
+         f"unknown method 'orbslam3'; methods: {', '.join(registry.names())}"),
         (["run", "constant-velocity", "--dataset", "d", "--sequence", "s", "--out", "o", "--weights", "w"],
          "constant-velocity takes no --weights; its options: --preset default, --config/--set keys step_m"),
         (["run", "toy", "--dataset", "d", "--sequence", "s", "--out", "o", "--device", "cuda"],
@@ -132,11 +131,11 @@ def test_bad_method_names_and_options_are_one_line_errors(toy, capsys):
         (["run", "toy", "--dataset", "d", "--sequence", "s", "--out", "o", "--set", "speed"], "expected KEY=VALUE"),
         (["run", "toy", "--dataset", "d", "--sequence", "s", "--out", "o", "--preset", "fast"],
          "toy: unknown preset 'fast'; presets: default, slow"),
-        (["train", "toy", "--dataset", "d", "--out", "o"], "toy is not trainable; trainable: darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, loopnet"),
-        (["calibrate-loops", "toy", "--dataset", "d", "--sequence", "s"], "toy takes no --device"),
+        (["train", "toy", "--dataset", "d", "--out", "o"],
+         "toy is not trainable; trainable: darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, loopnet"),
+        (["calibrate-loops", "constant-velocity", "--dataset", "d", "--sequence", "s", "--weights", "w"],
+         "constant-velocity takes no --weights"),
     ]
-    cases[-1] = (["calibrate-loops", "constant-velocity", "--dataset", "d", "--sequence", "s", "--weights", "w"],
-                 "constant-velocity takes no --weights")
     for argv, msg in cases:
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
