@@ -119,16 +119,21 @@ class DarkSLAM(Method):
                               device=_torch_device(options.device), resume=options.resume, method=cls.name)
 
 
+def _ablation_presets(suffix: str, row: str) -> tuple[dict[str, Preset], dict[str, Preset]]:
+    """Run and train presets of the paper's ablation ``row``: DarkSLAM's, with the ``-<suffix>`` configs."""
+    run = {"odometry": Preset(SLAM_PRESETS["odometry"], row, "PoseNet odometry and depth"),
+           "slam": Preset(SLAM_PRESETS["slam"], None, "with LoopNet loop closure (needs loop_weights)")}
+    train = {k: _train_preset(k, PRESETS[f"{k}-{suffix}"], row if k == "paper" else None) for k in ("cpu-small", "paper")}
+    return run, train
+
+
 class DarkSLAMNoECA(DarkSLAM):
     """The paper's "Ours without ECA" row: DarkSLAM's trainer with ECA left out of PoseNet (a preset, no code)."""
 
     name = "darkslam-no-eca"
     display_name = "DarkSLAM without ECA"
     summary = "DarkSLAM with PoseNet's ECA attention left out (the paper's Table 1 ablation)"
-    presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "DarkSLAM without ECA", "PoseNet odometry and depth"),
-               "slam": Preset(SLAM_PRESETS["slam"], None, "with LoopNet loop closure (needs loop_weights)")}
-    train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["cpu-small-no-eca"], None),
-                     "paper": _train_preset("paper", PRESETS["paper-no-eca"], "DarkSLAM without ECA")}
+    presets, train_presets = _ablation_presets("no-eca", display_name)
 
 
 class DarkSLAMNoSKA(DarkSLAM):
@@ -137,10 +142,7 @@ class DarkSLAMNoSKA(DarkSLAM):
     name = "darkslam-no-ska"
     display_name = "DarkSLAM without SKA"
     summary = "DarkSLAM with DepthNet's Selective Kernel attention left out (the paper's Table 2 ablation)"
-    presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "DarkSLAM without SKA", "PoseNet odometry and depth"),
-               "slam": Preset(SLAM_PRESETS["slam"], None, "with LoopNet loop closure (needs loop_weights)")}
-    train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["cpu-small-no-ska"], None),
-                     "paper": _train_preset("paper", PRESETS["paper-no-ska"], "DarkSLAM without SKA")}
+    presets, train_presets = _ablation_presets("no-ska", display_name)
 
 
 class SCSfMLearner(DarkSLAM):
