@@ -155,6 +155,14 @@ class Method(ABC):
         """The arithmetic the method runs in (``float32``, ``bfloat16`` ...), for the efficiency row."""
         return None
 
+    def run_inputs(self) -> frozenset[str]:
+        """The inputs this run reads (``meta.yaml``'s): :attr:`inputs` unless the config picks some of them."""
+        return self.inputs
+
+    def sequence_record(self, name: str) -> dict[str, Any]:
+        """What ``run.json`` records of sequence ``name`` after it ran, beyond its frames and seconds."""
+        return {}
+
     def notes(self) -> list[str]:
         """What the run's summary adds after the sequences ran ("2 loop closures", say)."""
         return []

@@ -21,8 +21,8 @@ from typing import Any
 
 from baselines.method import Method, TrainOptions, TrainReport
 from thermalbench import __version__
-from thermalbench.dataset import Dataset
-from thermalbench.errors import ConfigError, DatasetError
+from thermalbench.dataset import Dataset, select_sequences
+from thermalbench.errors import ConfigError
 from thermalbench.fileio import sha256_file
 from thermalbench.harness.meta import INPUT_KINDS, SubmissionMeta
 from thermalbench.harness.writer import SubmissionWriter
@@ -48,24 +48,6 @@ class RunReport:
         seqs = ", ".join(f"{k} ({self.frames[k]} frames: {', '.join(self.written[k]) or 'nothing'})" for k in self.frames)
         speed = f"; {self.fps:.1f} frames/s, peak RSS {self.peak_rss_mb:.0f} MiB" if self.measured else ""
         return f"wrote {self.submission}: {self.method} on {seqs}{speed}" + "".join(f"; {n}" for n in self.notes)
-
-
-def select_sequences(ds: Dataset, sequences: Seq[str] = (), split: str | None = None) -> list[str]:
-    """The named sequences, or every sequence of ``split``.
-
-    Raises:
-        DatasetError: an unknown sequence or split (the known ones are named), neither or both given.
-    """
-    if bool(sequences) == (split is not None):
-        raise DatasetError("name the sequences (--sequence) or a split (--split), not both or neither")
-    if split is not None:
-        if split not in ds.split:
-            raise DatasetError(f"{ds.root}: no split {split!r}; it has {', '.join(ds.split) or 'none'}")
-        return list(ds.split[split])
-    unknown = [s for s in sequences if s not in ds.sequences]
-    if unknown:
-        raise DatasetError(f"{ds.root}: no sequence {unknown[0]!r}; it has {', '.join(ds.sequences)}")
-    return list(dict.fromkeys(sequences))
 
 
 def _peak_rss_mb() -> float:
@@ -99,7 +81,7 @@ def run_method(method: Method, dataset: str | Path | Dataset, out: str | Path, *
         measured = method.measures_efficiency and fps > 0
         meta = SubmissionMeta(
             method=method.display_name, version=__version__, authors=("thermalbench",),
-            inputs={k: k in method.inputs for k in INPUT_KINDS}, description=method.describe(),
+            inputs={k: k in method.run_inputs() for k in INPUT_KINDS}, description=method.describe(),
             hardware=method.hardware() if measured else None, fps=round(fps, 3) if measured else None,
             memory_mb=round(rss, 1) if measured else None, efficiency_measured=True if measured else None,
             resolution=method.input_resolution() if measured else None,
@@ -107,7 +89,7 @@ def run_method(method: Method, dataset: str | Path | Dataset, out: str | Path, *
         weights = {str(p): sha256_file(p) for p in method.weight_files()}
         run = {"method": method.name, "preset": preset, "config": dataclasses.asdict(method.config),
                "weights_sha256": weights, "sequences": {n: {"frames": frames[n], "seconds": round(seconds[n], 3)}
-                                                        for n in names},
+                                                        | method.sequence_record(n) for n in names},
                "fps": round(fps, 3), "peak_rss_mb": round(rss, 1), "hardware": method.hardware(),
                "thermalbench": __version__, "python": platform.python_version(), "dataset": str(ds.root)}
         written = {n: sorted(writer.sequences[n].written) for n in names}
@@ -131,4 +113,4 @@ def train_method(cls: type[Method], dataset: str | Path | Dataset, run_dir: str 
     return cls.train(ds, Path(run_dir), config, options)
 
 
-__all__ = ["RunReport", "run_method", "select_sequences", "train_method"]
+__all__ = ["RunReport", "run_method", "train_method"]

@@ -120,8 +120,8 @@ def test_a_toy_method_runs_through_the_cli_into_a_submission_the_harness_scores(
 
 def test_bad_method_names_and_options_are_one_line_errors(toy, capsys):
     cases = [
-        (["run", "orbslam3", "--dataset", "d", "--sequence", "s", "--out", "o"],
-         f"unknown method 'orbslam3'; methods: {', '.join(registry.names())}"),
+        (["run", "orb-slam-9", "--dataset", "d", "--sequence", "s", "--out", "o"],
+         f"unknown method 'orb-slam-9'; methods: {', '.join(registry.names())}"),
         (["run", "constant-velocity", "--dataset", "d", "--sequence", "s", "--out", "o", "--weights", "w"],
          "constant-velocity takes no --weights; its options: --preset default, --config/--set keys step_m"),
         (["run", "toy", "--dataset", "d", "--sequence", "s", "--out", "o", "--device", "cuda"],

@@ -15,6 +15,7 @@ import io
 import json
 import os
 from collections.abc import Iterable, Mapping
+from collections.abc import Sequence as Sequence_
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -314,6 +315,24 @@ class Dataset:
         return Sequence(self.root / name)
 
 
+def select_sequences(ds: Dataset, sequences: Sequence_[str] = (), split: str | None = None) -> list[str]:
+    """The named sequences, or every sequence of ``split``.
+
+    Raises:
+        DatasetError: an unknown sequence or split (the known ones are named), neither or both given.
+    """
+    if bool(sequences) == (split is not None):
+        raise DatasetError("name the sequences (--sequence) or a split (--split), not both or neither")
+    if split is not None:
+        if split not in ds.split:
+            raise DatasetError(f"{ds.root}: no split {split!r}; it has {', '.join(ds.split) or 'none'}")
+        return list(ds.split[split])
+    unknown = [s for s in sequences if s not in ds.sequences]
+    if unknown:
+        raise DatasetError(f"{ds.root}: no sequence {unknown[0]!r}; it has {', '.join(ds.sequences)}")
+    return list(dict.fromkeys(sequences))
+
+
 def update_manifest(root: Path, changed: list[str], key: str, value: Any,
                     hashes: Mapping[str, str] | None = None) -> Manifest:
     """Re-checksum ``changed`` files of a complete sequence (from ``hashes`` where known) and record
@@ -520,4 +539,5 @@ class SequenceWriter:
         return Manifest(data)
 
 
-__all__ = ["Dataset", "DatasetInfo", "FrameTable", "Manifest", "Sequence", "SequenceWriter", "atomic_path", "read_dataset_json", "write_dataset_json"]
+__all__ = ["Dataset", "DatasetInfo", "FrameTable", "Manifest", "Sequence", "SequenceWriter", "atomic_path", "read_dataset_json", "select_sequences",
+           "write_dataset_json"]

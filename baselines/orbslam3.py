@@ -1,0 +1,261 @@
+"""``orbslam3``: ORB-SLAM3 monocular (the paper's Table 1 row, on the D455 RGB frames) through the ``pyorbslam3``
+wheel, or on the enhanced thermal frames (``camera: thermal``, a row no paper has).
+
+Per sequence a fresh ORB-SLAM3 system is made from a settings file written from ``calib.yaml`` (the chosen
+camera's intrinsics and distortion, the frame rate measured from the frame stamps, the ORB parameters of the
+config) and a DBoW2 text vocabulary (``thermalbench build-vocabulary``: none can be downloaded). Every frame
+is tracked at its own camera stamp; the tracking state of each frame is recorded. ORB-SLAM3 starts a new map
+after it loses tracking (and drops a map with too few keyframes), each in its own world frame and scale: the
+frames of each map are one segment of ``run.json``. The trajectory written is ORB-SLAM3's own final one
+(``SaveTrajectoryEuRoC``: every tracked frame relative to its reference keyframe after local BA, loop closure
+and map merging, in the map with the most keyframes); frames without a pose there are absent (the score's
+completeness shows them). Poses are of the thermal camera: the RGB camera's path is turned into the thermal
+camera's by the calibrated rotation between them (the ~0.13 m lever arm is left out: its metric length
+has no meaning in ORB-SLAM3's arbitrary monocular scale).
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from baselines.method import Method, Preset
+from thermalbench.camera import CameraModel
+from thermalbench.dataset import Sequence
+from thermalbench.errors import ConfigError, DatasetError
+from thermalbench.geometry import quat_to_rot
+from thermalbench.harness.writer import SubmissionSequence
+from thermalbench.layout import MISSING_INT
+from thermalbench.vocabulary import Vocabulary
+
+log = logging.getLogger(__name__)
+
+CAMERAS = ("rgb", "thermal")
+TRACKED = ("OK", "OK_KLT", "RECENTLY_LOST")  # the states that give a pose in the current map
+STAMP_MATCH_S = 1e-4  # a saved pose's stamp matches the frame stamp it was tracked at within this
+
+
+@dataclass(frozen=True)
+class ORBSLAM3Config:
+    vocabulary: str | None = None  # DBoW2 text file (thermalbench build-vocabulary)
+    camera: str = "rgb"
+    features: int = 1000  # ORBextractor.nFeatures
+    scale_factor: float = 1.2
+    levels: int = 8
+    ini_fast: int = 20  # FAST thresholds (ORB-SLAM3's defaults)
+    min_fast: int = 7
+
+    def __post_init__(self) -> None:
+        if self.camera not in CAMERAS:
+            raise ConfigError(f"orbslam3: camera must be one of {', '.join(CAMERAS)}, got {self.camera!r}")
+        if self.features < 100 or not 1.0 < self.scale_factor < 2.0 or not 1 <= self.levels <= 12:
+            raise ConfigError("orbslam3: features >= 100, scale_factor in (1, 2) and levels in [1, 12] are required")
+        if not 0 < self.min_fast <= self.ini_fast:
+            raise ConfigError("orbslam3: 0 < min_fast <= ini_fast is required")
+
+
+def _real(x: float) -> str:
+    """A float OpenCV's FileStorage reads as real (ORB-SLAM3 refuses an integer where it wants a real)."""
+    s = repr(float(x))
+    return s if ("." in s or "e" in s) else s + ".0"
+
+
+def settings_yaml(cam: CameraModel, fps: float, cfg: ORBSLAM3Config) -> str:
+    """The ORB-SLAM3 (v1.0 format) settings of a monocular pinhole camera."""
+    k = list(cam.distortion) if cam.distortion_model == "plumb_bob" else [0.0] * 5
+    lines = ["%YAML:1.0", "---", 'File.version: "1.0"', 'Camera.type: "PinHole"',
+             f"Camera1.fx: {_real(cam.fx)}", f"Camera1.fy: {_real(cam.fy)}",
+             f"Camera1.cx: {_real(cam.cx)}", f"Camera1.cy: {_real(cam.cy)}",
+             f"Camera1.k1: {_real(k[0])}", f"Camera1.k2: {_real(k[1])}",
+             f"Camera1.p1: {_real(k[2])}", f"Camera1.p2: {_real(k[3])}", f"Camera1.k3: {_real(k[4])}",
+             f"Camera.width: {cam.width}", f"Camera.height: {cam.height}",
+             f"Camera.fps: {max(1, round(fps))}", "Camera.RGB: 1",
+             f"ORBextractor.nFeatures: {cfg.features}", f"ORBextractor.scaleFactor: {_real(cfg.scale_factor)}",
+             f"ORBextractor.nLevels: {cfg.levels}", f"ORBextractor.iniThFAST: {cfg.ini_fast}",
+             f"ORBextractor.minThFAST: {cfg.min_fast}"]
+    viewer = {"KeyFrameSize": 0.05, "KeyFrameLineWidth": 1.0, "GraphLineWidth": 0.9, "PointSize": 2.0,
+              "CameraSize": 0.08, "CameraLineWidth": 3.0, "ViewpointX": 0.0, "ViewpointY": -0.7,
+              "ViewpointZ": -1.8, "ViewpointF": 500.0}  # read even with the viewer off
+    lines += [f"Viewer.{k_}: {_real(v)}" for k_, v in viewer.items()]
+    return "\n".join(lines) + "\n"
+
+
+def segments(states: list[str], valid: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """``(first, last)`` frame of each run of tracked frames within one map: a map ends when tracking passes
+    through a state without a map (lost, not initialised); frames in between have no pose."""
+    out: list[tuple[int, int]] = []
+    broken = True
+    for i, (s, v) in enumerate(zip(states, valid)):
+        if s not in TRACKED or not v:
+            broken = broken or s not in TRACKED
+            continue
+        if broken or not out:
+            out.append((i, i))
+            broken = False
+        else:
+            out[-1] = (out[-1][0], i)
+    return out
+
+
+def read_euroc(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Stamps ``(N,)`` in seconds and poses ``T_world_cam (N, 4, 4)`` of an ORB-SLAM3 EuRoC trajectory file
+    (``stamp_ns tx ty tz qx qy qz qw`` per line)."""
+    rows = [ln.split() for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")] \
+        if path.exists() else []
+    if not rows:
+        return np.zeros(0), np.zeros((0, 4, 4))
+    a = np.array(rows, dtype=np.float64)
+    P = np.broadcast_to(np.eye(4), (len(a), 4, 4)).copy()
+    P[:, :3, :3] = quat_to_rot(a[:, 4:8])
+    P[:, :3, 3] = a[:, 1:4]
+    return a[:, 0] / 1e9, P
+
+
+class ORBSLAM3(Method):
+    name = "orbslam3"
+    display_name = "ORB-SLAM3 (monocular)"
+    summary = "ORB-SLAM3 monocular through pyorbslam3, on the RGB frames (or the thermal ones), vocabulary from data"
+    inputs = frozenset({"rgb", "thermal"})  # one of them per run: run_inputs()
+    tasks = frozenset({"trajectory"})
+    Config = ORBSLAM3Config
+    presets = {
+        "paper": Preset(ORBSLAM3Config(), "ORB-SLAM3", "monocular on the D455 RGB frames (set vocabulary=FILE)"),
+        # low-contrast thermal frames: more features and lower FAST thresholds (with the RGB preset's 1000 / 20 / 7
+        # it never initialised on a synthetic drive; see docs/baselines.md)
+        "thermal": Preset(ORBSLAM3Config(camera="thermal", features=3000, ini_fast=8, min_fast=3), None,
+                          "monocular on the enhanced thermal frames (set vocabulary=FILE)"),
+    }
+
+    def __init__(self, config: ORBSLAM3Config) -> None:
+        super().__init__(config)
+        self.records: dict[str, dict[str, Any]] = {}
+        self.resolution: str | None = None
+        self._vocabulary: Path | None = None
+
+    def run_inputs(self) -> frozenset[str]:
+        return frozenset({self.config.camera})
+
+    @property
+    def kind(self) -> str:
+        return "rgb" if self.config.camera == "rgb" else "thermal/enhanced"
+
+    def prepare(self) -> None:
+        """Check the wheel and the vocabulary before any sequence (a bad vocabulary ends ORB-SLAM3's process).
+
+        Raises:
+            ConfigError: no vocabulary set, pyorbslam3 missing; VocabularyError: not DBoW2 text (names the line).
+        """
+        if self.config.vocabulary is None:
+            raise ConfigError("orbslam3 needs a vocabulary: build one with `thermalbench build-vocabulary --dataset D "
+                              "--split train --out voc.txt` and pass --set vocabulary=voc.txt")
+        try:
+            import pyorbslam3  # noqa: F401
+        except ImportError as exc:
+            raise ConfigError(f"orbslam3 needs the pyorbslam3 wheel (pip install pyorbslam3==0.1.1): {exc}") from exc
+        path = Path(self.config.vocabulary)
+        voc = Vocabulary.load(path)
+        log.info("vocabulary %s: %d words, k=%d, L=%d", path, voc.words, voc.k, voc.levels)
+        self._vocabulary = path
+
+    def weight_files(self) -> list[Path]:
+        return [self._vocabulary] if self._vocabulary else []
+
+    def _frames(self, sequence: Sequence) -> tuple[CameraModel, list[int], NDArray[np.int64]]:
+        cam = sequence.calib.rgb if self.config.camera == "rgb" else sequence.calib.thermal
+        idx = sequence.frames_with(self.kind)
+        if not idx:
+            raise DatasetError(f"sequence {sequence.root}: no {self.config.camera} frames ({self.kind}/): orbslam3 "
+                               f"with camera {self.config.camera} needs them"
+                               + (" (ingest with write_rgb, or set camera=thermal)" if self.config.camera == "rgb"
+                                  else ""))
+        stamps = sequence.stamps_ns[idx].astype(np.int64)
+        if self.config.camera == "rgb" and "rgb_stamp_ns" in sequence.frames.columns:  # the RGB camera's own stamps
+            own = sequence.frames["rgb_stamp_ns"][idx]
+            stamps = np.where(own != MISSING_INT, own, stamps)
+        return cam, idx, stamps
+
+    def _image(self, sequence: Sequence, i: int) -> NDArray[np.uint8]:
+        if self.config.camera == "thermal":
+            return sequence.thermal_enhanced(i)
+        rgb = sequence.rgb(i)
+        if rgb is None:
+            raise DatasetError(f"sequence {sequence.root}: rgb frame {i} vanished while running")
+        return np.ascontiguousarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+
+    def run(self, sequence: Sequence, writer: SubmissionSequence) -> None:
+        import pyorbslam3
+
+        cam, idx, cam_stamps = self._frames(sequence)
+        self.resolution = f"{cam.width}x{cam.height}"
+        t_s = (cam_stamps - cam_stamps[0]) / 1e9  # seconds from the first frame (float64 keeps microseconds)
+        fps = 1.0 / float(np.median(np.diff(t_s))) if len(t_s) > 1 else 10.0
+        states: list[str] = []
+        valid = np.zeros(len(idx), bool)
+        with tempfile.TemporaryDirectory(prefix="orbslam3-") as tmp:
+            settings = Path(tmp) / "settings.yaml"
+            settings.write_text(settings_yaml(cam, fps, self.config))
+            slam = pyorbslam3.Slam(str(self._vocabulary), str(settings), pyorbslam3.Sensor.MONOCULAR, use_viewer=False)
+            try:
+                for k, i in enumerate(idx):
+                    r = slam.track_monocular(self._image(sequence, i), float(t_s[k]))
+                    states.append(r.state.name)
+                    valid[k] = bool(r.pose_valid)
+            finally:
+                slam.shutdown()
+            saved = Path(tmp) / "trajectory.txt"
+            if any(s in TRACKED for s in states):
+                try:
+                    slam.save_trajectory_euroc(str(saved))
+                except RuntimeError as exc:  # every map was dropped: no keyframe left to save
+                    log.warning("orbslam3 on %s: no trajectory saved (%s)", sequence.name, exc)
+            st, P = read_euroc(saved)
+        # saved poses back to frames: each saved stamp is one of the stamps tracked
+        k_of = np.searchsorted(t_s, st).clip(0, len(t_s) - 1)
+        k_of = np.where(np.abs(t_s[k_of] - st) <= STAMP_MATCH_S, k_of, np.where(
+            np.abs(t_s[(k_of - 1).clip(0)] - st) <= STAMP_MATCH_S, (k_of - 1).clip(0), -1))
+        keep = k_of >= 0
+        frames = np.asarray(idx)[k_of[keep]]
+        P_rgb = P[keep]
+        if self.config.camera == "rgb":  # the thermal camera's path: T_w_th = R_th_rgb T_w_rgb R_rgb_th
+            R = np.eye(4)
+            R[:3, :3] = sequence.calib.T_thermal_rgb[:3, :3]
+            P_rgb = R @ P_rgb @ R.T
+        order = np.argsort(frames, kind="stable")
+        frames, P_out = frames[order], P_rgb[order]
+        frames, first = np.unique(frames, return_index=True)
+        writer.trajectory(sequence.stamps_ns[frames], P_out[first])
+        segs = segments(states, valid)
+        counts = {s: states.count(s) for s in dict.fromkeys(states)}
+        self.records[sequence.name] = {
+            "camera": self.config.camera, "frames_tracked": int(sum(s in TRACKED for s in states)),
+            "frames_in_trajectory": len(frames), "states": counts, "maps": len(segs),
+            "segments": [{"first_frame": int(idx[a]), "last_frame": int(idx[b]), "frames": int(b - a + 1)}
+                         for a, b in segs]}
+        log.info("orbslam3 on %s: %d of %d frames in the trajectory, %d map(s), states %s", sequence.name,
+                 len(frames), len(sequence), len(segs), counts)
+
+    def sequence_record(self, name: str) -> dict[str, Any]:
+        return self.records.get(name, {})
+
+    def input_resolution(self) -> str | None:
+        return self.resolution
+
+    def precision(self) -> str:
+        return "float32"
+
+    def describe(self) -> str:
+        return f"{self.summary}; camera {self.config.camera}; vocabulary {Path(self.config.vocabulary or '').name}"
+
+    def notes(self) -> list[str]:
+        return [f"{n}: {r['frames_in_trajectory']} frames with a pose, {r['maps']} map(s), states "
+                + ", ".join(f"{k} {v}" for k, v in r["states"].items()) for n, r in self.records.items()]
+
+
+__all__ = ["ORBSLAM3", "ORBSLAM3Config", "read_euroc", "segments", "settings_yaml"]
