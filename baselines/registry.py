@@ -19,6 +19,7 @@ METHODS: dict[str, str] = {
     "sc-sfmlearner": "baselines.darkslam.method:SCSfMLearner",  # a preset of DarkSLAM's trainer
     "loopnet": "baselines.darkslam.method:LoopNetMethod",  # DarkSLAM's loop detector on its own
     "classical-vo": "baselines.classical_vo:ClassicalVO",  # OpenCV monocular VO: no learning
+    "voedisch": "baselines.voedisch:Voedisch",  # CL-SLAM's loop closure on the sc-sfmlearner odometry
     "orbslam3": "baselines.orbslam3:ORBSLAM3",  # ORB-SLAM3 monocular (pyorbslam3), RGB or thermal
     "constant-velocity": "baselines.floors:ConstantVelocity",  # the floor: no sensor data
 }

@@ -344,3 +344,17 @@ def test_sc_sfmlearner_trains_runs_and_its_checkpoint_is_its_own(tiny, tmp_path,
     assert main(["run", "darkslam", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
                  "--preset", "odometry", "--out", str(tmp_path / "x")]) == 2
     assert "checkpoint.pt: a checkpoint of sc-sfmlearner, not of darkslam" in capsys.readouterr().err
+    # voedisch on this odometry: CL-SLAM's search with a window, threshold and suspension this short drive can meet
+    vd = tmp_path / "vd"
+    assert main(["run", "voedisch", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run), "--out", str(vd),
+                 "--set", "exclusion_frames=20", "--set", "suspension_frames=10", "--set", "threshold=0.5"]) == 0
+    assert "loop closures" in capsys.readouterr().out
+    meta = yaml.safe_load((vd / "meta.yaml").read_text())
+    assert "descriptor randomly initialised (seed 0" in meta["description"] and meta["resolution"] == "96x64"
+    assert json.loads((vd / "run.json").read_text())["sequences"]["s"]["descriptor"] == "random-init seed 0"
+    loops = (vd / "loops" / "s.csv").read_text().splitlines()
+    assert len(loops) > 1 and all(int(r.split(",")[0]) % 5 == 0 for r in loops[1:])  # a query every 5th frame
+    assert main(["score", str(vd), "--dataset", str(tiny)]) == 0
+    assert main(["run", "voedisch", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
+                 "--set", "odometry=darkslam", "--out", str(tmp_path / "y")]) == 2
+    assert "checkpoint.pt: a checkpoint of sc-sfmlearner, not of darkslam" in capsys.readouterr().err

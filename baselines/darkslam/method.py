@@ -108,7 +108,7 @@ class DarkSLAM(Method):
         if self._runner is None:
             return []
         maps = [f"map {k}: {n} points" for k, n in self._runner.map_points.items()]
-        loops = [f"{self._runner.loops_found} loop closures"] if self._runner.loop_net is not None else []
+        loops = [f"{self._runner.loops_found} loop closures"] if self._runner.loops is not None else []
         return [*loops, *maps]
 
     @classmethod

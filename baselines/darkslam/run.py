@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import pickle
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -124,6 +125,17 @@ def load_loopnet(weights: str | Path, device: str) -> tuple[LoopNet, InputSpec |
 
 
 @dataclass
+class LoopClosure:
+    """What closes loops in a SLAM run: a keyframe embedding of the raw network-input frame ``(1, H, W)`` in
+    [0, 1], the search over the embeddings, the pose graph the loop edges go into, and the weight files read."""
+
+    embed: Callable[[np.ndarray], np.ndarray]
+    search: LoopSearchConfig
+    graph: PoseGraphConfig
+    files: list[Path] = field(default_factory=list)
+
+
+@dataclass
 class SlamState:
     """What one sequence's SLAM run accumulates: poses, loop edges and detections, keyframe depth."""
 
@@ -141,25 +153,37 @@ class SlamRunner:
             another input than DarkSLAM's networks take.
     """
 
-    def __init__(self, cfg: SlamConfig, method: str = "darkslam") -> None:
+    def __init__(self, cfg: SlamConfig, method: str = "darkslam", loops: LoopClosure | None = None) -> None:
+        """``loops``: another loop closure than LoopNet's (``cfg.loop_closure`` then has no say)."""
         if cfg.weights is None:
             raise ConfigError(f"{method} needs weights (--weights: a `thermalbench train {method}` run folder)")
-        if cfg.loop_closure and cfg.loop_weights is None:
+        if loops is None and cfg.loop_closure and cfg.loop_weights is None:
             raise ConfigError("loop closure needs LoopNet weights (loop_weights); or set loop_closure: false")
         self.cfg, dev = cfg, cfg.device
         self.files = [checkpoint_file(cfg.weights, "checkpoint.pt")]
         self.pose_net, self.depth_net, self.train_cfg, self.trained = load_networks(self.files[0], dev, method)
-        self.loop_net: LoopNet | None = None
-        if cfg.loop_closure and cfg.loop_weights is not None:
-            self.files.append(checkpoint_file(cfg.loop_weights, "loopnet.pt"))
-            self.loop_net, spec = load_loopnet(self.files[1], dev)
-            own = (self.train_cfg.width, self.train_cfg.height)
-            if spec is not None and ((spec.width, spec.height) != own or (spec.mean, spec.std) != (0.0, 1.0)):
-                raise ConfigError(f"{self.files[1]}: LoopNet was trained on {spec.describe()} frames; DarkSLAM's "
-                                  f"frames are {own[0]}x{own[1]}x1 [0, 1]")
-        self.search = LoopSearchConfig.for_benchmark(cfg.threshold)
+        self.loops = loops
+        if loops is None and cfg.loop_closure and cfg.loop_weights is not None:
+            self.loops = self._loopnet(cfg.loop_weights, cfg)
+        if self.loops is not None:
+            self.files += self.loops.files
+        self.search = self.loops.search if self.loops is not None else LoopSearchConfig.for_benchmark(cfg.threshold)
         self.loops_found = 0
         self.map_points: dict[str, int] = {}
+
+    def _loopnet(self, weights: str, cfg: SlamConfig) -> LoopClosure:
+        """DarkSLAM's: LoopNet embeddings, the benchmark protocol's search at ``cfg.threshold``, the Sim(3) graph."""
+        path = checkpoint_file(weights, "loopnet.pt")
+        net, spec = load_loopnet(path, cfg.device)
+        own = (self.train_cfg.width, self.train_cfg.height)
+        if spec is not None and ((spec.width, spec.height) != own or (spec.mean, spec.std) != (0.0, 1.0)):
+            raise ConfigError(f"{path}: LoopNet was trained on {spec.describe()} frames; DarkSLAM's "
+                              f"frames are {own[0]}x{own[1]}x1 [0, 1]")
+
+        def embed(raw: np.ndarray) -> np.ndarray:
+            return net(torch.from_numpy(raw)[None].to(cfg.device))[0].cpu().numpy()
+
+        return LoopClosure(embed, LoopSearchConfig.for_benchmark(cfg.threshold), PoseGraphConfig(mode="sim3"), [path])
 
     def _relative(self, earlier: torch.Tensor, later: torch.Tensor) -> np.ndarray:
         """``T_earlier_later`` (4, 4): PoseNet is queried in time order, as in training."""
@@ -192,8 +216,8 @@ class SlamRunner:
                 writer.depth(i, frames.depth_to_sensor(d))  # the sensor's pixels
             if want_map:
                 st.keyframe_depth.append((i, d))
-        if self.loop_net is not None and i % k == 0:
-            det = detector.add(i, self.loop_net(torch.from_numpy(raw)[None].to(dev))[0].cpu().numpy())
+        if self.loops is not None and i % k == 0:
+            det = detector.add(i, self.loops.embed(raw))
             if det is not None:
                 match = torch.from_numpy(frames.image(det.match))[None].to(dev)
                 st.loops.append((det.match, det.query, self._relative(match, cur)))  # T_match_query
@@ -209,10 +233,10 @@ class SlamRunner:
             prev = None
             for i in range(len(seq)):
                 prev = self._step(i, frames, prev, st, detector, writer)
-        if st.loops:
-            st.poses = optimize(st.poses, st.loops, PoseGraphConfig(mode="sim3"))
+        if st.loops and self.loops is not None:
+            st.poses = optimize(st.poses, st.loops, self.loops.graph)
         writer.trajectory(seq.stamps_ns, st.poses)
-        if self.loop_net is not None:
+        if self.loops is not None:
             writer.loops(st.detections)
         self.loops_found += len(st.loops)
         if self.cfg.map is not None:
@@ -224,4 +248,4 @@ class SlamRunner:
             self.map_points[writer.name] = len(m.points)
 
 
-__all__ = ["SlamRunner", "checkpoint_file", "load_loopnet", "load_networks", "load_weights"]
+__all__ = ["LoopClosure", "SlamRunner", "checkpoint_file", "load_loopnet", "load_networks", "load_weights"]

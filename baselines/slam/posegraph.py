@@ -24,8 +24,24 @@ class PoseGraphConfig:
     loop_kernel: str = "cauchy"  # robust kernel of loop edges (huber | cauchy | geman_mcclure | none)
     loop_kernel_width: float = 1.0  # in sigmas
     max_iterations: int = 100
+    # per-axis sigmas in gtsam's Pose3 tangent order (rx ry rz tx ty tz), replacing the scalar ones when given
+    odom_sigmas: tuple[float, ...] = ()
+    loop_sigmas: tuple[float, ...] = ()
+
+    @classmethod
+    def from_information(cls, odom_information: tuple[float, ...], loop_factor: float, mode: str = "se3",
+                         loop_kernel: str = "none") -> PoseGraphConfig:
+        """Sigmas from a diagonal odometry information matrix (rx ry rz tx ty tz) and loops ``loop_factor``
+        times as informative (CL-SLAM: odometry ``inv(diag(1, 1, 0.1, 1, 1, 0.1))``, loops half of it)."""
+        odom = tuple(float(1.0 / np.sqrt(v)) for v in odom_information)
+        return cls(mode=mode, loop_kernel=loop_kernel, odom_sigmas=odom,
+                   loop_sigmas=tuple(float(x / np.sqrt(loop_factor)) for x in odom))
 
     def __post_init__(self) -> None:
+        for name in ("odom_sigmas", "loop_sigmas"):
+            v = getattr(self, name)
+            if v and (len(v) != 6 or not all(x > 0 for x in v)):
+                raise ConfigError(f"pose graph {name}: six positive sigmas (rx ry rz tx ty tz), got {v}")
         if self.mode not in ("se3", "sim3"):
             raise ConfigError(f"pose graph mode must be se3 or sim3, got {self.mode!r}")
         if self.loop_kernel not in ("huber", "cauchy", "geman_mcclure", "none"):
@@ -56,17 +72,15 @@ def optimize(poses: NDArray[np.float64], loops: list[tuple[int, int, NDArray[np.
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     sim = cfg.mode == "sim3"
-    rot = [cfg.odom_sigma_rot] * 3
-    tr = [cfg.odom_sigma_trans] * 3
-    lrot = [cfg.loop_sigma_rot] * 3
-    ltr = [cfg.loop_sigma_trans] * 3
+    odom = list(cfg.odom_sigmas) or [cfg.odom_sigma_rot] * 3 + [cfg.odom_sigma_trans] * 3
+    loop = list(cfg.loop_sigmas) or [cfg.loop_sigma_rot] * 3 + [cfg.loop_sigma_trans] * 3
     if sim:  # Similarity3 tangent: [rotation, translation, log scale]
-        odom_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(rot + tr + [0.01]))
-        loop_base = gtsam.noiseModel.Diagonal.Sigmas(np.array(lrot + ltr + [0.05]))
+        odom_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(odom + [0.01]))
+        loop_base = gtsam.noiseModel.Diagonal.Sigmas(np.array(loop + [0.05]))
         prior_noise = gtsam.noiseModel.Diagonal.Sigmas(np.full(7, 1e-6))
     else:  # Pose3 tangent: [rotation, translation]
-        odom_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(rot + tr))
-        loop_base = gtsam.noiseModel.Diagonal.Sigmas(np.array(lrot + ltr))
+        odom_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array(odom))
+        loop_base = gtsam.noiseModel.Diagonal.Sigmas(np.array(loop))
         prior_noise = gtsam.noiseModel.Diagonal.Sigmas(np.full(6, 1e-6))
     kernels = {"huber": gtsam.noiseModel.mEstimator.Huber, "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
                "geman_mcclure": gtsam.noiseModel.mEstimator.GemanMcClure}
