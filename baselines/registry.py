@@ -17,6 +17,7 @@ METHODS: dict[str, str] = {
     "darkslam-no-eca": "baselines.darkslam.method:DarkSLAMNoECA",  # the paper's ablation rows: presets
     "darkslam-no-ska": "baselines.darkslam.method:DarkSLAMNoSKA",
     "sc-sfmlearner": "baselines.darkslam.method:SCSfMLearner",  # a preset of DarkSLAM's trainer
+    "shin2022": "baselines.darkslam.method:Shin2022",  # Shin et al. 2022: a preset of the trainer + its loss image
     "loopnet": "baselines.darkslam.method:LoopNetMethod",  # DarkSLAM's loop detector on its own
     "classical-vo": "baselines.classical_vo:ClassicalVO",  # OpenCV monocular VO: no learning
     "voedisch": "baselines.voedisch:Voedisch",  # CL-SLAM's loop closure on the sc-sfmlearner odometry

@@ -43,8 +43,8 @@ def test_cpu_small_lowers_the_photometric_loss_and_learns_forward_motion(tmp_pat
     # the photometric loss on 16 fixed samples, the untrained networks (the same seed as training) against
     # the trained ones: per-step values of batch 2 are too noisy to compare
     picks = [frames.sample(k) for k in range(0, len(frames), max(1, len(frames) // 16))][:16]
-    tgt = torch.from_numpy(np.stack([p[0] for p in picks]))
-    src = [torch.from_numpy(np.stack([p[1][0] for p in picks]))]
+    tgt = torch.from_numpy(np.stack([p.target for p in picks]))
+    src = [torch.from_numpy(np.stack([p.sources[0] for p in picks]))]
     K = torch.from_numpy(np.stack([frames.K] * len(picks)))
     torch.manual_seed(cfg.seed)
     nets = {"untrained": (DepthNet(1, encoder=cfg.depth_encoder), PoseNet(1, rot_scale=cfg.rot_scale))}

@@ -84,7 +84,11 @@ def test_train_errors(tiny, tmp_path, capsys):
     assert main(["train", "orbslam", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
     assert "unknown method 'orbslam'; methods: darkslam, darkslam-no-eca" in capsys.readouterr().err
     assert main(["train", "constant-velocity", "--dataset", str(tiny), "--out", str(tmp_path / "e")]) == 2
-    assert "constant-velocity is not trainable; trainable: darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, loopnet" in capsys.readouterr().err
+    from baselines import registry
+
+    trainable = ", ".join(n for n in registry.names() if registry.get(n).trainable())
+    assert trainable.startswith("darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, shin2022, loopnet")
+    assert f"constant-velocity is not trainable; trainable: {trainable}" in capsys.readouterr().err
     assert main(["train", "loopnet", "--dataset", str(tiny), "--out", str(tmp_path / "e"), "--resume"]) == 2
     assert "loopnet does not resume an interrupted training (--resume)" in capsys.readouterr().err
 
@@ -358,3 +362,28 @@ def test_sc_sfmlearner_trains_runs_and_its_checkpoint_is_its_own(tiny, tmp_path,
     assert main(["run", "voedisch", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
                  "--set", "odometry=darkslam", "--out", str(tmp_path / "y")]) == 2
     assert "checkpoint.pt: a checkpoint of sc-sfmlearner, not of darkslam" in capsys.readouterr().err
+
+
+def test_shin2022_trains_on_raw_frames_and_runs(tiny, tmp_path, capsys):
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text(yaml.safe_dump(SMALL | {"sources": [-5, 5]}))
+    run = tmp_path / "shin"
+    assert main(["train", "shin2022", "--dataset", str(tiny), "--out", str(run), "--max-steps", "2",
+                 "--config", str(cfg), "--set", "tensorboard=false"]) == 0
+    conf = json.loads((run / "config.json").read_text())
+    assert conf["method"] == "shin2022"
+    c = conf["config"]
+    assert (c["input"], c["loss_image"], c["pose_encoder"], c["w_smooth"]) == ("raw", "shin", "shared", 0.01)
+    state = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert state["input_spec"]["architecture"]["input"] == "raw / 16384"
+    assert "encoder.conv1.weight" in state["posenet"]  # PoseNet's encoder is DepthNet's
+    torch.testing.assert_close(state["posenet"]["encoder.conv1.weight"], state["depthnet"]["encoder.conv1.weight"])
+    sub = tmp_path / "sub"
+    assert main(["run", "shin2022", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
+                 "--set", "depth_every=10", "--out", str(sub)]) == 0
+    assert yaml.safe_load((sub / "meta.yaml").read_text())["method"] == "Shin et al."
+    assert main(["score", str(sub), "--dataset", str(tiny)]) == 0
+    capsys.readouterr()
+    assert main(["run", "sc-sfmlearner", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
+                 "--out", str(tmp_path / "x")]) == 2
+    assert "a checkpoint of shin2022, not of sc-sfmlearner" in capsys.readouterr().err

@@ -132,7 +132,7 @@ def test_bad_method_names_and_options_are_one_line_errors(toy, capsys):
         (["run", "toy", "--dataset", "d", "--sequence", "s", "--out", "o", "--preset", "fast"],
          "toy: unknown preset 'fast'; presets: default, slow"),
         (["train", "toy", "--dataset", "d", "--out", "o"],
-         "toy is not trainable; trainable: darkslam, darkslam-no-eca, darkslam-no-ska, sc-sfmlearner, loopnet"),
+         "toy is not trainable; trainable: " + ", ".join(n for n in registry.names() if registry.get(n).trainable())),
         (["calibrate-loops", "constant-velocity", "--dataset", "d", "--sequence", "s", "--weights", "w"],
          "constant-velocity takes no --weights"),
     ]

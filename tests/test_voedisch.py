@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
-from baselines.nn.mobilenet import DESCRIPTOR_DIM, MobileNetV3Small, global_descriptor, load_torchvision_checkpoint
-from baselines.slam.loopsearch import detect
-from baselines.slam.posegraph import PoseGraphConfig
-from baselines.voedisch import LOOP_INFORMATION_FACTOR, ODOMETRY_INFORMATION, Voedisch, VoedischConfig, search_config
-from thermalbench.errors import ConfigError
+torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for the methods")
+
+from baselines.nn.mobilenet import DESCRIPTOR_DIM, MobileNetV3Small, global_descriptor, load_torchvision_checkpoint  # noqa: E402
+from baselines.slam.loopsearch import detect  # noqa: E402
+from baselines.slam.posegraph import PoseGraphConfig  # noqa: E402
+from baselines.voedisch import LOOP_INFORMATION_FACTOR, ODOMETRY_INFORMATION, Voedisch, VoedischConfig, search_config  # noqa: E402
+from thermalbench.errors import ConfigError  # noqa: E402
 
 
 def _unit(v):

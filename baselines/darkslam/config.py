@@ -59,8 +59,25 @@ class TrainConfig:
     # how PoseNet is asked for a pair's two directions: "time" (once, in time order; the other direction its
     # inverse: DarkSLAM here, see train.time_ordered_pose) or "both" (once per order, as SC-SfMLearner does)
     pose_order: str = "time"
+    # what the networks take: the enhanced 8-bit frames, or the raw radiometric counts / raw_scale (Shin et al.)
+    input: str = "enhanced"
+    raw_scale: float = 16384.0  # 2^14: the raw counts' range
+    # what the photometric loss compares: the network's input, or Shin et al.'s per-snippet loss image
+    # (baselines.nn.thermal_image: min-max over the snippet, rearrangement in rearrange_bins, CLAHE)
+    loss_image: str = "input"
+    rearrange_bins: int = 30
+    clahe_clip: float = 2.0
+    clahe_tiles: int = 8
+    # PoseNet's encoder: its own ResNet18 on the stacked pair, or DepthNet's encoder on each frame (Shin et al.)
+    pose_encoder: str = "own"
 
     def __post_init__(self) -> None:
+        for key, allowed in (("input", ("enhanced", "raw")), ("loss_image", ("input", "shin")),
+                             ("pose_encoder", ("own", "shared"))):
+            if getattr(self, key) not in allowed:
+                raise ConfigError(f"train: {key} must be {' or '.join(allowed)}, got {getattr(self, key)!r}")
+        if self.raw_scale <= 0 or self.rearrange_bins < 2 or self.clahe_clip <= 0 or self.clahe_tiles < 1:
+            raise ConfigError("train: raw_scale > 0, rearrange_bins >= 2, clahe_clip > 0 and clahe_tiles >= 1 are required")
         if self.height % 32 or self.width % 32:
             raise ConfigError(f"train: height and width must be multiples of 32, got {self.height}x{self.width}")
         if self.batch < 1 or self.lr <= 0 or not self.sources or 0 in self.sources:
@@ -98,9 +115,17 @@ PRESETS["sc-sfmlearner"] = dataclasses.replace(PRESETS["paper"], name="sc-sfmlea
                                                epochs=200, pose_order="both")
 PRESETS["sc-sfmlearner-cpu-small"] = dataclasses.replace(PRESETS["cpu-small"], name="sc-sfmlearner-cpu-small",
                                                          eca=False, ska=False, pose_order="both")
+# Shin et al. (RA-L 2022) on SC-SfMLearner's trainer: raw frames / 2^14 in, the loss on the per-snippet rearranged
+# + CLAHE image, PoseNet on DepthNet's (ResNet18) encoder, references at -5 and +5 frames, smoothness 0.01,
+# geometry 0.5, SSIM 0.85 (docs/baselines.md lists what is taken from the paper and what is assumed)
+_SHIN = {"eca": False, "ska": False, "pose_order": "both", "input": "raw", "loss_image": "shin",
+         "pose_encoder": "shared", "sources": (-5, 5), "w_smooth": 0.01, "w_geo": 0.5, "depth_encoder": "resnet18"}
+PRESETS["shin2022"] = dataclasses.replace(PRESETS["sc-sfmlearner"], name="shin2022", **_SHIN)  # type: ignore[arg-type]
+PRESETS["shin2022-cpu-small"] = dataclasses.replace(PRESETS["sc-sfmlearner-cpu-small"], name="shin2022-cpu-small",
+                                                    **_SHIN)  # type: ignore[arg-type]
 # the rows of the paper's tables that a preset stands for (docs/methods.md)
 PAPER_ROWS = {"paper": "DarkSLAM", "paper-no-eca": "DarkSLAM without ECA", "paper-no-ska": "DarkSLAM without SKA",
-              "sc-sfmlearner": "SC-SfM-Learner"}
+              "sc-sfmlearner": "SC-SfM-Learner", "shin2022": "Shin et al."}
 
 
 def resolve_config(preset: str, overrides: dict[str, Any] | None = None) -> TrainConfig:
@@ -120,8 +145,9 @@ def resolve_config(preset: str, overrides: dict[str, Any] | None = None) -> Trai
 def input_spec(cfg: TrainConfig) -> InputSpec:
     """What PoseNet and DepthNet trained with ``cfg`` take (recorded in the checkpoint)."""
     return InputSpec(cfg.width, cfg.height, 1, cfg.input_mean, cfg.input_std, cfg.undistort,
-                     {"posenet": "resnet18", "eca": cfg.eca, "rot_scale": cfg.rot_scale,
-                      "depthnet": cfg.depth_encoder, "ska": cfg.ska})
+                     {"posenet": "resnet18" if cfg.pose_encoder == "own" else f"shared {cfg.depth_encoder}",
+                      "eca": cfg.eca, "rot_scale": cfg.rot_scale, "depthnet": cfg.depth_encoder, "ska": cfg.ska,
+                      "input": cfg.input if cfg.input == "enhanced" else f"raw / {cfg.raw_scale:g}"})
 
 
 @dataclass(frozen=True)

@@ -3,23 +3,31 @@ SLAM run alike (:class:`Triplets`), and the left-right mirroring of training sam
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
 from baselines.darkslam.config import TrainConfig
 from thermalbench.dataset import Sequence
-from thermalbench.errors import ConfigError
+from thermalbench.errors import ConfigError, DatasetError
 
 
 class Triplets:
     """Training samples of one sequence: a target frame and its source frames (``cfg.sources`` offsets),
     all usable (not frozen, duplicate or blank; no gap between them).
 
-    :meth:`frame`: enhanced 8-bit thermal scaled to [0, 1], resized to ``height x width`` with the
+    :meth:`frame`: enhanced 8-bit thermal scaled to [0, 1] (``cfg.input: raw``: the raw counts divided by
+    ``cfg.raw_scale``), resized to ``height x width`` with the
     intrinsics scaled alike (``K``) and, with ``cfg.undistort``, undistorted to that pinhole camera
     (bilinear remap after the area resize); :meth:`image`: the same normalised by ``cfg.input_mean`` and
     ``cfg.input_std``, what PoseNet and DepthNet take. :meth:`depth_to_sensor` brings a depth map of the
-    network's input back onto the sensor's pixels."""
+    network's input back onto the sensor's pixels. With ``cfg.loss_image: shin`` a sample also carries the
+    loss images of its snippet (:func:`baselines.nn.thermal_image.loss_images` of the resampled raw frames).
+
+    Raises:
+        DatasetError: raw frames needed (``input: raw`` or ``loss_image: shin``) and the sequence has none.
+    """
 
     def __init__(self, seq: Sequence, cfg: TrainConfig) -> None:
         self.seq, self.cfg = seq, cfg
@@ -35,6 +43,10 @@ class Triplets:
         distorted = self.sensor.distortion_model != "none" and any(self.sensor.distortion)
         self._undistort = self.camera.undistort_map() if cfg.undistort and distorted else None
         self._to_sensor: tuple[np.ndarray, np.ndarray] | None = None
+        self.needs_raw = cfg.input == "raw" or cfg.loss_image == "shin"
+        if self.needs_raw and len(seq) and not seq.has("thermal/raw", self.targets[0] if self.targets else 0):
+            raise DatasetError(f"sequence {seq.root}: no raw thermal frames (thermal/raw/); training or running "
+                               f"with input {cfg.input} and loss image {cfg.loss_image} reads them")
 
     def __len__(self) -> int:
         return len(self.targets)
@@ -47,14 +59,28 @@ class Triplets:
         """A :meth:`frame` as the networks take it: ``(frame - input_mean) / input_std``, float32."""
         return ((frame - self.cfg.input_mean) / self.cfg.input_std).astype(np.float32)
 
-    def frame(self, i: int) -> np.ndarray:
-        """Frame ``i`` in [0, 1], ``(1, height, width)`` float32 (LoopNet's input)."""
-        img = np.asarray(cv2.resize(self.seq.thermal_enhanced(i), (self.cfg.width, self.cfg.height),
-                                    interpolation=cv2.INTER_AREA))
+    def _resampled(self, img: np.ndarray) -> np.ndarray:
+        """A sensor image resized to the network's input (and undistorted with ``cfg.undistort``), its dtype kept."""
+        out = np.asarray(cv2.resize(img, (self.cfg.width, self.cfg.height), interpolation=cv2.INTER_AREA))
         if self._undistort is not None:
             mx, my = self._undistort
-            img = np.asarray(cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
-        return img.astype(np.float32)[None] / 255.0
+            out = np.asarray(cv2.remap(out, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+        return out
+
+    def frame(self, i: int) -> np.ndarray:
+        """Frame ``i`` in [0, 1], ``(1, height, width)`` float32 (LoopNet's input)."""
+        if self.cfg.input == "raw":
+            raw = self._resampled(self.seq.thermal_raw(i)).astype(np.float32)
+            return np.clip(raw / np.float32(self.cfg.raw_scale), 0.0, 1.0)[None]
+        return self._resampled(self.seq.thermal_enhanced(i)).astype(np.float32)[None] / 255.0
+
+    def loss_snippet(self, indices: list[int]) -> list[np.ndarray]:
+        """Shin et al.'s loss images ``(1, height, width)`` of the frames ``indices`` taken as one snippet."""
+        from baselines.nn.thermal_image import loss_images
+
+        c = self.cfg
+        raws = [self._resampled(self.seq.thermal_raw(i)).astype(np.float64) for i in indices]
+        return [x[None] for x in loss_images(raws, c.rearrange_bins, c.clahe_clip, c.clahe_tiles)]
 
     def depth_to_sensor(self, depth: np.ndarray) -> np.ndarray:
         """A map ``(height, width)`` over the network's input (undistorted with ``cfg.undistort``) resampled
@@ -68,16 +94,35 @@ class Triplets:
         mx, my = self._to_sensor
         return np.asarray(cv2.remap(depth, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
 
-    def sample(self, k: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    def sample(self, k: int) -> Sample:
+        """Training sample ``k``: the target and source network inputs, and their loss images when the loss
+        compares other images than the inputs."""
         i = self.targets[k]
-        return self.image(i), [self.image(i + o) for o in self.cfg.sources]
+        idx = [i, *(i + o for o in self.cfg.sources)]
+        imgs = [self.image(j) for j in idx]
+        loss = self.loss_snippet(idx) if self.cfg.loss_image == "shin" else None
+        return Sample(imgs[0], imgs[1:], None if loss is None else (loss[0], loss[1:]))
 
 
-def mirror(sample: tuple[np.ndarray, list[np.ndarray]], flip: bool) -> tuple[np.ndarray, list[np.ndarray]]:
-    """A training sample ``(target (1, H, W), [sources])`` mirrored left-right when ``flip``."""
+@dataclass(frozen=True)
+class Sample:
+    """A target ``(1, H, W)``, its sources, and (target, sources) loss images when they differ from the inputs."""
+
+    target: np.ndarray
+    sources: list[np.ndarray]
+    loss: tuple[np.ndarray, list[np.ndarray]] | None = None
+
+
+def mirror(sample: Sample, flip: bool) -> Sample:
+    """A training sample mirrored left-right when ``flip`` (its loss images too)."""
     if not flip:
         return sample
-    return np.ascontiguousarray(sample[0][..., ::-1]), [np.ascontiguousarray(x[..., ::-1]) for x in sample[1]]
+
+    def m(x: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(x[..., ::-1])
+
+    loss = None if sample.loss is None else (m(sample.loss[0]), [m(x) for x in sample.loss[1]])
+    return Sample(m(sample.target), [m(x) for x in sample.sources], loss)
 
 
 def mirror_K(K: np.ndarray, width: int) -> np.ndarray:
@@ -87,4 +132,4 @@ def mirror_K(K: np.ndarray, width: int) -> np.ndarray:
     return K
 
 
-__all__ = ["Triplets", "mirror", "mirror_K"]
+__all__ = ["Sample", "Triplets", "mirror", "mirror_K"]

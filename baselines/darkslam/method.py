@@ -56,7 +56,9 @@ def _hardware(device: str) -> str:
 
 def _train_preset(key: str, c: TrainConfig, paper_row: str | None) -> Preset:
     return Preset(c, paper_row, f"{key}: {c.width}x{c.height}, {c.total_steps} steps, depth {c.depth_encoder}, ECA "
-                                f"{'on' if c.eca else 'off'}, SKA {'on' if c.ska else 'off'}, PoseNet order {c.pose_order}")
+                                f"{'on' if c.eca else 'off'}, SKA {'on' if c.ska else 'off'}, PoseNet order {c.pose_order}"
+                                + (f", input {c.input}, loss image {c.loss_image}, PoseNet encoder {c.pose_encoder}"
+                                   if (c.input, c.loss_image, c.pose_encoder) != ("enhanced", "input", "own") else ""))
 
 
 class DarkSLAM(Method):
@@ -156,6 +158,20 @@ class SCSfMLearner(DarkSLAM):
     presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "SC-SfM-Learner", "PoseNet odometry and depth")}
     train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["sc-sfmlearner-cpu-small"], None),
                      "paper": _train_preset("paper", PRESETS["sc-sfmlearner"], "SC-SfM-Learner")}
+
+
+class Shin2022(DarkSLAM):
+    """Shin et al., "Maximizing self-supervision from thermal image" (RA-L 2022), on SC-SfMLearner's trainer:
+    raw 16-bit frames in, the photometric loss on per-snippet rearranged + CLAHE images, PoseNet on DepthNet's
+    encoder, references at -5 and +5 frames (presets of one config); odometry and depth, no loop closure."""
+
+    name = "shin2022"
+    display_name = "Shin et al."
+    summary = "Shin et al. 2022: raw thermal in, loss on the rearranged + CLAHE snippet, PoseNet on the depth encoder"
+    tasks = frozenset({"trajectory", "depth"})
+    presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "Shin et al.", "PoseNet odometry and depth")}
+    train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["shin2022-cpu-small"], None),
+                     "paper": _train_preset("paper", PRESETS["shin2022"], "Shin et al.")}
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,45 @@ class PoseNet(nn.Module):
         return torch.cat([0.01 * v[:, :3], self.rot_scale * v[:, 3:]], 1)
 
 
+class SharedEncoderPoseNet(nn.Module):
+    """Shin et al.'s PoseNet: DepthNet's encoder on each frame, the last levels' features of the two frames
+    concatenated, then PoseNet's decoder (without ECA). The encoder is DepthNet's own module (shared weights)."""
+
+    def __init__(self, encoder: nn.Module, channels: int, rot_scale: float = 0.01) -> None:
+        super().__init__()
+        self.rot_scale = rot_scale
+        self.encoder = encoder
+        self.squeeze = nn.Conv2d(2 * channels, 256, 1)
+        self.conv1 = nn.Conv2d(256, 256, 3, padding=1)
+        self.conv2 = nn.Conv2d(256, 256, 3, padding=1)
+        self.out = nn.Conv2d(256, 6, 1)
+
+    def forward(self, tgt: Tensor, src: Tensor) -> Tensor:
+        """``(B, C, H, W)`` twice -> ``(B, 6)``."""
+        f = torch.cat([self.encoder(tgt)[-1], self.encoder(src)[-1]], 1)
+        x = F.relu(self.conv2(F.relu(self.conv1(F.relu(self.squeeze(f))))))
+        v = self.out(x).mean((2, 3))
+        return torch.cat([0.01 * v[:, :3], self.rot_scale * v[:, 3:]], 1)
+
+
+def make_networks(eca: bool, ska: bool, rot_scale: float, depth_encoder: str, pose_encoder: str = "own"
+                  ) -> tuple[nn.Module, DepthNet]:
+    """PoseNet and DepthNet of a training config (``pose_encoder: shared``: PoseNet on DepthNet's encoder)."""
+    depth = DepthNet(1, ska=ska, encoder=depth_encoder)
+    if pose_encoder == "shared":
+        return SharedEncoderPoseNet(depth.encoder, depth.encoder.channels[-1], rot_scale), depth
+    return PoseNet(1, eca=eca, rot_scale=rot_scale), depth
+
+
+def parameters(*nets: nn.Module) -> list[nn.Parameter]:
+    """The parameters of ``nets``, each once (a shared encoder belongs to two networks)."""
+    seen: dict[int, nn.Parameter] = {}
+    for net in nets:
+        for p in net.parameters():
+            seen.setdefault(id(p), p)
+    return list(seen.values())
+
+
 class _ConvELU(nn.Module):
     def __init__(self, cin: int, cout: int) -> None:
         super().__init__()

@@ -29,7 +29,7 @@ import torch
 
 from baselines.darkslam.config import SlamConfig, resolve_config
 from baselines.darkslam.frames import Triplets
-from baselines.darkslam.models import DepthNet, LoopNet, PoseNet
+from baselines.darkslam.models import DepthNet, LoopNet, make_networks
 from baselines.method import InputSpec, check_checkpoint
 from baselines.nn.warp import pose_vec_to_mat
 from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig
@@ -44,7 +44,7 @@ _LOAD_ERRORS = (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingEr
 
 
 def load_networks(weights: str | Path, device: str, method: str = "darkslam"
-                  ) -> tuple[PoseNet, DepthNet, Any, tuple[int, int] | None]:
+                  ) -> tuple[torch.nn.Module, DepthNet, Any, tuple[int, int] | None]:
     """PoseNet and DepthNet of a training checkpoint (eval mode), its training config and the frame size
     (width, height) of the training sequences (None for checkpoints that predate it).
 
@@ -60,10 +60,10 @@ def load_networks(weights: str | Path, device: str, method: str = "darkslam"
         raise ConfigError(f"{weights}: not a DarkSLAM checkpoint (no posenet / depthnet weights)")
     # checkpoints from before these keys were trained on distorted frames in [0, 1]
     cfg = resolve_config("cpu-small", {"undistort": False, "input_mean": 0.0, "input_std": 1.0, **state["config"]})
-    pose = PoseNet(1, eca=cfg.eca, rot_scale=cfg.rot_scale).to(device)
-    depth = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
-    load_weights(pose, state["posenet"], f"{weights} (posenet)")
+    pose, depth = make_networks(cfg.eca, cfg.ska, cfg.rot_scale, cfg.depth_encoder, cfg.pose_encoder)
+    pose, depth = pose.to(device), depth.to(device)
     load_weights(depth, state["depthnet"], f"{weights} (depthnet)")
+    load_weights(pose, state["posenet"], f"{weights} (posenet)")  # a shared encoder: the same weights again
     size = state.get("frame_size")
     return pose.eval(), depth.eval(), cfg, (int(size[0]), int(size[1])) if size else None
 

@@ -26,7 +26,7 @@ import torch
 
 from baselines.darkslam.config import TrainConfig, input_spec
 from baselines.darkslam.frames import Triplets, mirror, mirror_K
-from baselines.darkslam.models import DepthNet, PoseNet
+from baselines.darkslam.models import DepthNet, make_networks, parameters
 from baselines.method import check_checkpoint
 from baselines.nn.losses import pair_loss, smoothness
 from baselines.nn.resnet import load_checkpoint
@@ -88,7 +88,10 @@ def time_ordered_pose(pose: Any, tgt: torch.Tensor, src: torch.Tensor, offset: i
 
 
 def step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch.Tensor], K: torch.Tensor,
-               cfg: TrainConfig, auto_mask: bool = True) -> dict[str, torch.Tensor]:
+               cfg: TrainConfig, auto_mask: bool = True,
+               loss_images: tuple[torch.Tensor, list[torch.Tensor]] | None = None) -> dict[str, torch.Tensor]:
+    """The step's losses. The networks take ``tgt (B, 1, H, W)`` and ``srcs``; the photometric and smoothness
+    terms compare ``loss_images`` (target, sources) of the same shapes when given (Shin et al.), else the inputs."""
     dev = tgt.device.type
     amp = torch.autocast(dev, dtype=torch.bfloat16 if dev == "cpu" else torch.float16, enabled=cfg.amp)
 
@@ -102,13 +105,14 @@ def step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch
             v = pose_net(a, b)
         return pose_vec_to_mat(v.float())
 
+    l_t, l_srcs = loss_images if loss_images is not None else (tgt, srcs)
     d_t = depth(tgt)
     photo = geo = torch.zeros((), device=tgt.device)
     n = 0
-    for offset, src in zip(cfg.sources, srcs):
+    for offset, src, l_s in zip(cfg.sources, srcs, l_srcs):
         d_s = depth(src)
         T_src_tgt, T_tgt_src = pair_poses(pose, tgt, src, offset, cfg.pose_order)
-        for a, b, da, db, T in ((tgt, src, d_t, d_s, T_src_tgt), (src, tgt, d_s, d_t, T_tgt_src)):
+        for a, b, da, db, T in ((l_t, l_s, d_t, d_s, T_src_tgt), (l_s, l_t, d_s, d_t, T_tgt_src)):
             warped, valid, computed, sampled = inverse_warp(b, da, T, K, src_depth=db)
             if sampled is None:  # inverse_warp gives it whenever src_depth is passed
                 raise ConfigError("inverse_warp returned no sampled source depth")
@@ -117,7 +121,7 @@ def step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch
             geo = geo + out["geometry"]
             n += 1
     photo, geo = photo / n, geo / n
-    smooth = smoothness(d_t, tgt)
+    smooth = smoothness(d_t, l_t)
     return {"loss": photo + cfg.w_geo * geo + cfg.w_smooth * smooth, "photo": photo, "geometry": geo, "smooth": smooth}
 
 
@@ -217,7 +221,7 @@ class _Distribution:
             dist.destroy_process_group()
 
 
-def _checkpoint(path: Path, step: int, depth_net: DepthNet, pose_net: PoseNet, opt: torch.optim.Optimizer,
+def _checkpoint(path: Path, step: int, depth_net: DepthNet, pose_net: torch.nn.Module, opt: torch.optim.Optimizer,
                 cfg: TrainConfig, frame_size: list[int], method: str) -> None:
     """The run's checkpoint, atomically: its method, the step, the weights and optimiser, the config, the
     input spec (what the networks take) and the training frames' size."""
@@ -229,7 +233,7 @@ def _checkpoint(path: Path, step: int, depth_net: DepthNet, pose_net: PoseNet, o
     os.replace(tmp, path)
 
 
-def _resume(path: Path, depth_net: DepthNet, pose_net: PoseNet, opt: torch.optim.Optimizer, device: str,
+def _resume(path: Path, depth_net: DepthNet, pose_net: torch.nn.Module, opt: torch.optim.Optimizer, device: str,
             method: str) -> int:
     """Load a run's checkpoint into the networks and optimiser; its step.
 
@@ -251,8 +255,10 @@ class _Batches:
         self.data, self.cfg, self.device = data, cfg, device
         self.index = [(k, j) for k, d in enumerate(data) for j in range(len(d))]
 
-    def draw(self, rng: np.random.Generator) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
-        """``target (B, 1, H, W)``, the sources (one such tensor per offset), ``K (B, 3, 3)``."""
+    def draw(self, rng: np.random.Generator) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor,
+                                                      tuple[torch.Tensor, list[torch.Tensor]] | None]:
+        """``target (B, 1, H, W)``, the sources (one such tensor per offset), ``K (B, 3, 3)``, and the loss
+        images (target, sources) when the config's loss compares other images than the inputs."""
         cfg, data = self.cfg, self.data
         picks = [self.index[int(k)] for k in rng.integers(0, len(self.index), cfg.batch)]
         samples = [data[k].sample(j) for k, j in picks]
@@ -261,9 +267,16 @@ class _Batches:
             flips = rng.random(len(samples)) < 0.5
             samples = [mirror(smp, f) for smp, f in zip(samples, flips)]
             Ks = [mirror_K(k, cfg.width) if f else k for k, f in zip(Ks, flips)]
-        tgt = torch.from_numpy(np.stack([s[0] for s in samples])).to(self.device)
-        srcs = [torch.from_numpy(np.stack([s[1][m] for s in samples])).to(self.device) for m in range(len(cfg.sources))]
-        return tgt, srcs, torch.from_numpy(np.stack(Ks)).to(self.device)
+        def batch(imgs: list[np.ndarray]) -> torch.Tensor:
+            return torch.from_numpy(np.stack(imgs)).to(self.device)
+
+        tgt = batch([s.target for s in samples])
+        srcs = [batch([s.sources[m] for s in samples]) for m in range(len(cfg.sources))]
+        loss = None
+        if all(s.loss is not None for s in samples):
+            parts = [s.loss for s in samples if s.loss is not None]
+            loss = (batch([p[0] for p in parts]), [batch([p[1][m] for p in parts]) for m in range(len(cfg.sources))])
+        return tgt, srcs, torch.from_numpy(np.stack(Ks)).to(self.device), loss
 
 
 def _prepare_run(out: Path, resume: bool, device: str) -> Path:
@@ -309,13 +322,16 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
     batches.device = device = dist.device
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed + 1000 * dist.rank)
-    depth_net = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
-    pose_net = PoseNet(1, eca=cfg.eca, rot_scale=cfg.rot_scale).to(device)
+    if cfg.pose_encoder == "shared" and dist.world > 1:
+        raise ConfigError("pose_encoder: shared (PoseNet on DepthNet's encoder) trains in one process only, not "
+                          "under torchrun")
+    pose_net, depth_net = make_networks(cfg.eca, cfg.ska, cfg.rot_scale, cfg.depth_encoder, cfg.pose_encoder)
+    pose_net, depth_net = pose_net.to(device), depth_net.to(device)
     if cfg.dino_checkpoint:
         missing, unexpected = load_checkpoint(cfg.dino_checkpoint, depth_net.encoder)
         log.warning("DINO checkpoint %s: %d missing keys %s, %d unexpected keys %s", cfg.dino_checkpoint, len(missing),
                     missing[:5], len(unexpected), unexpected[:5])
-    opt = torch.optim.Adam(list(depth_net.parameters()) + list(pose_net.parameters()), lr=cfg.lr, betas=(0.9, 0.999))
+    opt = torch.optim.Adam(parameters(depth_net, pose_net), lr=cfg.lr, betas=(0.9, 0.999))
     scaler = torch.amp.GradScaler("cuda", enabled=cfg.amp and device.startswith("cuda"))
     step = 0
     if resume and ckpt_path.exists():
@@ -337,8 +353,9 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
         if new_log:
             w.writerow(LOG_FIELDS)
         while step < total:
-            tgt, srcs, K = batches.draw(rng)
-            losses = step_loss(depth_model, pose_model, tgt, srcs, K, cfg, auto_mask=step >= cfg.auto_mask_after)
+            tgt, srcs, K, loss_imgs = batches.draw(rng)
+            losses = step_loss(depth_model, pose_model, tgt, srcs, K, cfg, auto_mask=step >= cfg.auto_mask_after,
+                               loss_images=loss_imgs)
             opt.zero_grad()
             scaler.scale(losses["loss"]).backward()
             scaler.step(opt)
