@@ -155,6 +155,11 @@ class Method(ABC):
         """The arithmetic the method runs in (``float32``, ``bfloat16`` ...), for the efficiency row."""
         return None
 
+    def run_display_name(self) -> str:
+        """``meta.yaml``'s method name of this run (the leaderboard's row): :attr:`display_name` unless the config
+        makes it another row (``orbslam3`` on RGB or thermal frames)."""
+        return self.display_name
+
     def run_inputs(self) -> frozenset[str]:
         """The inputs this run reads (``meta.yaml``'s): :attr:`inputs` unless the config picks some of them."""
         return self.inputs

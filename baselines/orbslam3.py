@@ -139,6 +139,9 @@ class ORBSLAM3(Method):
         self.resolution: str | None = None
         self._vocabulary: Path | None = None
 
+    def run_display_name(self) -> str:
+        return f"ORB-SLAM3 ({'RGB' if self.config.camera == 'rgb' else 'thermal'})"  # the paper's row: RGB
+
     def run_inputs(self) -> frozenset[str]:
         return frozenset({self.config.camera})
 

@@ -80,7 +80,7 @@ def run_method(method: Method, dataset: str | Path | Dataset, out: str | Path, *
         rss = _peak_rss_mb()
         measured = method.measures_efficiency and fps > 0
         meta = SubmissionMeta(
-            method=method.display_name, version=__version__, authors=("thermalbench",),
+            method=method.run_display_name(), version=__version__, authors=("thermalbench",),
             inputs={k: k in method.run_inputs() for k in INPUT_KINDS}, description=method.describe(),
             hardware=method.hardware() if measured else None, fps=round(fps, 3) if measured else None,
             memory_mb=round(rss, 1) if measured else None, efficiency_measured=True if measured else None,

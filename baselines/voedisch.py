@@ -70,7 +70,7 @@ def search_config(c: VoedischConfig) -> LoopSearchConfig:
 
 class Voedisch(Method):
     name = "voedisch"
-    display_name = "Voedisch et al. loop closure"
+    display_name = "Voedisch et al."  # the paper's loop table row
     summary = ("CL-SLAM's loop closure (MobileNetV3-small descriptor, cosine search, PoseNet loop edges, SE(3) "
                "pose graph) on a learned odometry")
     inputs = frozenset({"thermal"})
@@ -161,6 +161,10 @@ class Voedisch(Method):
 
     def precision(self) -> str:
         return "float32"
+
+    def run_display_name(self) -> str:
+        own = self.config.odometry == "sc-sfmlearner"  # the default: the row of the paper's loop table
+        return self.display_name if own else f"{self.display_name} on the {self.config.odometry} PoseNet"
 
     def describe(self) -> str:
         c = self.config
