@@ -30,7 +30,7 @@ from baselines.method import Method, Preset
 from thermalbench.camera import CameraModel
 from thermalbench.dataset import Sequence
 from thermalbench.errors import ConfigError, DatasetError
-from thermalbench.geometry import quat_to_rot
+from thermalbench.geometry import nearest_stamps, quat_to_rot
 from thermalbench.harness.writer import SubmissionSequence
 from thermalbench.layout import MISSING_INT
 from thermalbench.vocabulary import Vocabulary
@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 
 CAMERAS = ("rgb", "thermal")
 TRACKED = ("OK", "OK_KLT", "RECENTLY_LOST")  # the states that give a pose in the current map
-STAMP_MATCH_S = 1e-4  # a saved pose's stamp matches the frame stamp it was tracked at within this
+STAMP_MATCH_NS = 100_000  # a saved pose's stamp matches the frame stamp it was tracked at within this
 
 
 @dataclass(frozen=True)
@@ -220,9 +220,7 @@ class ORBSLAM3(Method):
                     log.warning("orbslam3 on %s: no trajectory saved (%s)", sequence.name, exc)
             st, P = read_euroc(saved)
         # saved poses back to frames: each saved stamp is one of the stamps tracked
-        k_of = np.searchsorted(t_s, st).clip(0, len(t_s) - 1)
-        k_of = np.where(np.abs(t_s[k_of] - st) <= STAMP_MATCH_S, k_of, np.where(
-            np.abs(t_s[(k_of - 1).clip(0)] - st) <= STAMP_MATCH_S, (k_of - 1).clip(0), -1))
+        k_of = nearest_stamps(np.rint(st * 1e9).astype(np.int64), cam_stamps - cam_stamps[0], STAMP_MATCH_NS)
         keep = k_of >= 0
         frames = np.asarray(idx)[k_of[keep]]
         P_rgb = P[keep]
