@@ -67,8 +67,18 @@ def _real(x: float) -> str:
     return s if ("." in s or "e" in s) else s + ".0"
 
 
+MIN_LEVEL_PX = 40  # the smallest pyramid level's shorter side: ORB-SLAM3 fails inside (a C++ vector error) below it
+
+
+def pyramid_levels(cam: CameraModel, cfg: ORBSLAM3Config) -> int:
+    """``cfg.levels``, or fewer for small frames: as many as keep the smallest level's shorter side at
+    ``MIN_LEVEL_PX`` (ORB-SLAM3 with 8 levels failed on 128x96 frames, measured 2026-12-16)."""
+    fit = 1 + int(np.floor(np.log(min(cam.width, cam.height) / MIN_LEVEL_PX) / np.log(cfg.scale_factor)))
+    return max(1, min(cfg.levels, fit))
+
+
 def settings_yaml(cam: CameraModel, fps: float, cfg: ORBSLAM3Config) -> str:
-    """The ORB-SLAM3 (v1.0 format) settings of a monocular pinhole camera."""
+    """The ORB-SLAM3 (v1.0 format) settings of a monocular pinhole camera (:func:`pyramid_levels` levels)."""
     k = list(cam.distortion) if cam.distortion_model == "plumb_bob" else [0.0] * 5
     lines = ["%YAML:1.0", "---", 'File.version: "1.0"', 'Camera.type: "PinHole"',
              f"Camera1.fx: {_real(cam.fx)}", f"Camera1.fy: {_real(cam.fy)}",
@@ -78,7 +88,7 @@ def settings_yaml(cam: CameraModel, fps: float, cfg: ORBSLAM3Config) -> str:
              f"Camera.width: {cam.width}", f"Camera.height: {cam.height}",
              f"Camera.fps: {max(1, round(fps))}", "Camera.RGB: 1",
              f"ORBextractor.nFeatures: {cfg.features}", f"ORBextractor.scaleFactor: {_real(cfg.scale_factor)}",
-             f"ORBextractor.nLevels: {cfg.levels}", f"ORBextractor.iniThFAST: {cfg.ini_fast}",
+             f"ORBextractor.nLevels: {pyramid_levels(cam, cfg)}", f"ORBextractor.iniThFAST: {cfg.ini_fast}",
              f"ORBextractor.minThFAST: {cfg.min_fast}"]
     viewer = {"KeyFrameSize": 0.05, "KeyFrameLineWidth": 1.0, "GraphLineWidth": 0.9, "PointSize": 2.0,
               "CameraSize": 0.08, "CameraLineWidth": 3.0, "ViewpointX": 0.0, "ViewpointY": -0.7,
@@ -197,6 +207,10 @@ class ORBSLAM3(Method):
 
         cam, idx, cam_stamps = self._frames(sequence)
         self.resolution = f"{cam.width}x{cam.height}"
+        levels = pyramid_levels(cam, self.config)
+        if levels < self.config.levels:
+            log.warning("orbslam3 on %s: %d pyramid levels for %dx%d frames (config: %d)", sequence.name, levels,
+                        cam.width, cam.height, self.config.levels)
         t_s = (cam_stamps - cam_stamps[0]) / 1e9  # seconds from the first frame (float64 keeps microseconds)
         fps = 1.0 / float(np.median(np.diff(t_s))) if len(t_s) > 1 else 10.0
         states: list[str] = []
@@ -207,7 +221,11 @@ class ORBSLAM3(Method):
             slam = pyorbslam3.Slam(str(self._vocabulary), str(settings), pyorbslam3.Sensor.MONOCULAR, use_viewer=False)
             try:
                 for k, i in enumerate(idx):
-                    r = slam.track_monocular(self._image(sequence, i), float(t_s[k]))
+                    try:
+                        r = slam.track_monocular(self._image(sequence, i), float(t_s[k]))
+                    except (ValueError, RuntimeError) as exc:  # raised inside ORB-SLAM3
+                        raise DatasetError(f"sequence {sequence.root}: ORB-SLAM3 failed on frame {i} "
+                                           f"({cam.width}x{cam.height}): {exc}") from exc
                     states.append(r.state.name)
                     valid[k] = bool(r.pose_valid)
             finally:
@@ -235,7 +253,7 @@ class ORBSLAM3(Method):
         segs = segments(states, valid)
         counts = {s: states.count(s) for s in dict.fromkeys(states)}
         self.records[sequence.name] = {
-            "camera": self.config.camera, "frames_tracked": int(sum(s in TRACKED for s in states)),
+            "camera": self.config.camera, "pyramid_levels": levels, "frames_tracked": int(sum(s in TRACKED for s in states)),
             "frames_in_trajectory": len(frames), "states": counts, "maps": len(segs),
             "segments": [{"first_frame": int(idx[a]), "last_frame": int(idx[b]), "frames": int(b - a + 1)}
                          for a, b in segs]}
@@ -259,4 +277,4 @@ class ORBSLAM3(Method):
                 + ", ".join(f"{k} {v}" for k, v in r["states"].items()) for n, r in self.records.items()]
 
 
-__all__ = ["ORBSLAM3", "ORBSLAM3Config", "read_euroc", "segments", "settings_yaml"]
+__all__ = ["ORBSLAM3", "ORBSLAM3Config", "pyramid_levels", "read_euroc", "segments", "settings_yaml"]

@@ -90,7 +90,9 @@ def test_settings_write_reals_where_orbslam3_wants_reals():
     assert text.startswith("%YAML:1.0\n")
     assert lines["Camera1.fx"] == "400.0" and lines["Camera1.k2"] == "-0.2" and lines["Camera1.p1"] == "0.0"
     assert lines["Camera.width"] == "640" and lines["Camera.fps"] == "10" and lines["ORBextractor.nFeatures"] == "1000"
-    assert lines["Viewer.ViewpointF"] == "500.0"
+    assert lines["Viewer.ViewpointF"] == "500.0" and lines["ORBextractor.nLevels"] == "8"
+    small = settings_yaml(CameraModel(128, 96, 77, 77, 64, 48), 10.0, ORBSLAM3Config())
+    assert "ORBextractor.nLevels: 5\n" in small  # 96 / 1.2^4 = 46 px >= 40 px; a sixth level would be 39 px
 
 
 def test_segments_split_at_states_without_a_map():
