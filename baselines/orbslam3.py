@@ -9,15 +9,20 @@ after it loses tracking (and drops a map with too few keyframes), each in its ow
 frames of each map are one segment of ``run.json``. The trajectory written is ORB-SLAM3's own final one
 (``SaveTrajectoryEuRoC``: every tracked frame relative to its reference keyframe after local BA, loop closure
 and map merging, in the map with the most keyframes); frames without a pose there are absent (the score's
-completeness shows them). Poses are of the thermal camera: the RGB camera's path is turned into the thermal
+completeness shows them). When no saved map kept a keyframe (ORB-SLAM3 drops a map it loses early), the live
+poses of the longest tracked segment are written instead, and ``run.json`` says so (``trajectory_source``).
+Each sequence runs in a worker process of its own. Poses are of the thermal camera: the RGB camera's path is turned into the thermal
 camera's by the calibrated rotation between them (the ~0.13 m lever arm is left out: its metric length
 has no meaning in ORB-SLAM3's arbitrary monocular scale).
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import multiprocessing
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -128,6 +133,94 @@ def read_euroc(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     return a[:, 0] / 1e9, P
 
 
+@dataclass(frozen=True)
+class _Job:
+    vocabulary: str
+    settings: str
+    root: str
+    camera: str
+    frames: list[int]
+    t_s: list[float]
+    out: str  # the EuRoC trajectory file ORB-SLAM3 saves
+
+
+def _image(sequence: Sequence, i: int, camera: str) -> NDArray[np.uint8]:
+    if camera == "thermal":
+        return sequence.thermal_enhanced(i)
+    rgb = sequence.rgb(i)
+    if rgb is None:
+        raise DatasetError(f"sequence {sequence.root}: rgb frame {i} vanished while running")
+    return np.ascontiguousarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+
+
+def _states_file(job: _Job) -> Path:
+    return Path(job.out + ".states.json")
+
+
+def _track(job: _Job) -> None:
+    """Track ``job``'s frames with a fresh ORB-SLAM3 system (in a worker process), write each frame's tracking
+    state, pose validity and live pose ``T_world_cam`` (16 values, row-major; NaN when none) and an error
+    message (None when none) to :func:`_states_file`, then save ORB-SLAM3's trajectory to ``job.out``."""
+    import pyorbslam3
+
+    seq = Sequence(Path(job.root))
+    states: list[str] = []
+    valid: list[bool] = []
+    live: list[list[float]] = []
+    slam = pyorbslam3.Slam(job.vocabulary, job.settings, pyorbslam3.Sensor.MONOCULAR, use_viewer=False)
+    try:
+        for i, t in zip(job.frames, job.t_s):
+            try:
+                r = slam.track_monocular(_image(seq, i, job.camera), t)
+            except (ValueError, RuntimeError) as exc:  # raised inside ORB-SLAM3
+                _states_file(job).write_text(json.dumps([states, valid, live, f"ORB-SLAM3 failed on frame {i}: {exc}"]))
+                return
+            states.append(r.state.name)
+            valid.append(bool(r.pose_valid))
+            live.append(np.asarray(r.pose_wc, np.float64).ravel().tolist() if r.pose_valid else [float("nan")] * 16)
+    finally:
+        slam.shutdown()
+    _states_file(job).write_text(json.dumps([states, valid, live, None]))  # kept should saving crash or hang
+    if segments(states, np.array(valid, bool)):
+        try:
+            slam.save_trajectory_euroc(job.out)
+        except RuntimeError as exc:  # every map was dropped: no keyframe left to save
+            log.warning("orbslam3 on %s: no trajectory saved (%s)", seq.name, exc)
+
+
+SAVE_TIMEOUT_S = 30.0  # saving a trajectory takes seconds; a worker past this after tracking is stopped
+
+
+def _run_worker(job: _Job, sequence: Sequence, size: str
+                ) -> tuple[list[str], list[bool], list[list[float]], str | None, bool]:
+    """:func:`_track` in a spawned process: states, validity, live poses, error, and whether saving failed
+    (the worker crashed or hung after tracking: no saved trajectory then).
+
+    Raises:
+        DatasetError: the worker died while tracking.
+    """
+    proc = multiprocessing.get_context("spawn").Process(target=_track, args=(job,), daemon=True)
+    proc.start()
+    tracked_at: float | None = None
+    while proc.is_alive():
+        proc.join(0.2)
+        if tracked_at is None and _states_file(job).exists():
+            tracked_at = time.monotonic()
+        if tracked_at is not None and time.monotonic() - tracked_at > SAVE_TIMEOUT_S:
+            proc.kill()
+            proc.join()
+    if not _states_file(job).exists():
+        raise DatasetError(f"sequence {sequence.root}: ORB-SLAM3 crashed its process while tracking ({size} "
+                           f"{job.camera} frames, exit code {proc.exitcode})")
+    states, valid, live, error = json.loads(_states_file(job).read_text())
+    failed = proc.exitcode != 0
+    if failed:
+        log.warning("orbslam3 on %s: ORB-SLAM3 crashed or hung saving its trajectory (exit code %s); no saved pose",
+                    sequence.name, proc.exitcode)
+        Path(job.out).unlink(missing_ok=True)
+    return states, valid, live, error, failed
+
+
 class ORBSLAM3(Method):
     name = "orbslam3"
     display_name = "ORB-SLAM3 (monocular)"
@@ -194,17 +287,7 @@ class ORBSLAM3(Method):
             stamps = np.where(own != MISSING_INT, own, stamps)
         return cam, idx, stamps
 
-    def _image(self, sequence: Sequence, i: int) -> NDArray[np.uint8]:
-        if self.config.camera == "thermal":
-            return sequence.thermal_enhanced(i)
-        rgb = sequence.rgb(i)
-        if rgb is None:
-            raise DatasetError(f"sequence {sequence.root}: rgb frame {i} vanished while running")
-        return np.ascontiguousarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
-
     def run(self, sequence: Sequence, writer: SubmissionSequence) -> None:
-        import pyorbslam3
-
         cam, idx, cam_stamps = self._frames(sequence)
         self.resolution = f"{cam.width}x{cam.height}"
         levels = pyramid_levels(cam, self.config)
@@ -213,35 +296,31 @@ class ORBSLAM3(Method):
                         cam.width, cam.height, self.config.levels)
         t_s = (cam_stamps - cam_stamps[0]) / 1e9  # seconds from the first frame (float64 keeps microseconds)
         fps = 1.0 / float(np.median(np.diff(t_s))) if len(t_s) > 1 else 10.0
-        states: list[str] = []
-        valid = np.zeros(len(idx), bool)
         with tempfile.TemporaryDirectory(prefix="orbslam3-") as tmp:
             settings = Path(tmp) / "settings.yaml"
             settings.write_text(settings_yaml(cam, fps, self.config))
-            slam = pyorbslam3.Slam(str(self._vocabulary), str(settings), pyorbslam3.Sensor.MONOCULAR, use_viewer=False)
-            try:
-                for k, i in enumerate(idx):
-                    try:
-                        r = slam.track_monocular(self._image(sequence, i), float(t_s[k]))
-                    except (ValueError, RuntimeError) as exc:  # raised inside ORB-SLAM3
-                        raise DatasetError(f"sequence {sequence.root}: ORB-SLAM3 failed on frame {i} "
-                                           f"({cam.width}x{cam.height}): {exc}") from exc
-                    states.append(r.state.name)
-                    valid[k] = bool(r.pose_valid)
-            finally:
-                slam.shutdown()
-            saved = Path(tmp) / "trajectory.txt"
-            if any(s in TRACKED for s in states):
-                try:
-                    slam.save_trajectory_euroc(str(saved))
-                except RuntimeError as exc:  # every map was dropped: no keyframe left to save
-                    log.warning("orbslam3 on %s: no trajectory saved (%s)", sequence.name, exc)
-            st, P = read_euroc(saved)
+            job = _Job(str(self._vocabulary), str(settings), str(sequence.root), self.config.camera, list(idx),
+                       t_s.tolist(), str(Path(tmp) / "trajectory.txt"))
+            # in a process of its own: ORB-SLAM3 keeps global state between systems, and saving a trajectory whose
+            # map was reset crashed (segfault) or hung its process (measured 2026-12-16 on the acceptance drive)
+            states, valid_list, live, error, crashed = _run_worker(job, sequence, f"{cam.width}x{cam.height}")
+            if error:
+                raise DatasetError(f"sequence {sequence.root}: {error}")
+            valid = np.array(valid_list, bool)
+            st, P = read_euroc(Path(job.out))
         # saved poses back to frames: each saved stamp is one of the stamps tracked
         k_of = nearest_stamps(np.rint(st * 1e9).astype(np.int64), cam_stamps - cam_stamps[0], STAMP_MATCH_NS)
         keep = k_of >= 0
         frames = np.asarray(idx)[k_of[keep]]
         P_rgb = P[keep]
+        segs = segments(states, valid)
+        source = "saved"
+        if not len(frames) and segs:  # every saved map was dropped: the longest tracked segment's live poses
+            a, b = max(segs, key=lambda ab: ab[1] - ab[0])
+            ks = [k for k in range(a, b + 1) if valid[k]]
+            frames = np.asarray(idx)[ks]
+            P_rgb = np.array([live[k] for k in ks], np.float64).reshape(-1, 4, 4)
+            source = f"live poses of the longest segment (frames {idx[a]}-{idx[b]}): no saved map kept a keyframe"
         if self.config.camera == "rgb":  # the thermal camera's path: T_w_th = R_th_rgb T_w_rgb R_rgb_th
             R = np.eye(4)
             R[:3, :3] = sequence.calib.T_thermal_rgb[:3, :3]
@@ -250,10 +329,10 @@ class ORBSLAM3(Method):
         frames, P_out = frames[order], P_rgb[order]
         frames, first = np.unique(frames, return_index=True)
         writer.trajectory(sequence.stamps_ns[frames], P_out[first])
-        segs = segments(states, valid)
         counts = {s: states.count(s) for s in dict.fromkeys(states)}
         self.records[sequence.name] = {
-            "camera": self.config.camera, "pyramid_levels": levels, "frames_tracked": int(sum(s in TRACKED for s in states)),
+            "camera": self.config.camera, "pyramid_levels": levels, "crashed_saving": crashed,
+            "trajectory_source": source, "frames_tracked": int(sum(s in TRACKED for s in states)),
             "frames_in_trajectory": len(frames), "states": counts, "maps": len(segs),
             "segments": [{"first_frame": int(idx[a]), "last_frame": int(idx[b]), "frames": int(b - a + 1)}
                          for a, b in segs]}
