@@ -35,6 +35,7 @@ from baselines.method import Method, Preset
 from thermalbench.camera import CameraModel
 from thermalbench.dataset import Sequence
 from thermalbench.errors import ConfigError, DatasetError
+from thermalbench.fileio import atomic_write_text
 from thermalbench.geometry import nearest_stamps, quat_to_rot
 from thermalbench.harness.writer import SubmissionSequence
 from thermalbench.layout import MISSING_INT
@@ -173,14 +174,14 @@ def _track(job: _Job) -> None:
             try:
                 r = slam.track_monocular(_image(seq, i, job.camera), t)
             except (ValueError, RuntimeError) as exc:  # raised inside ORB-SLAM3
-                _states_file(job).write_text(json.dumps([states, valid, live, f"ORB-SLAM3 failed on frame {i}: {exc}"]))
+                atomic_write_text(_states_file(job), json.dumps([states, valid, live, f"ORB-SLAM3 failed on frame {i}: {exc}"]))
                 return
             states.append(r.state.name)
             valid.append(bool(r.pose_valid))
             live.append(np.asarray(r.pose_wc, np.float64).ravel().tolist() if r.pose_valid else [float("nan")] * 16)
     finally:
         slam.shutdown()
-    _states_file(job).write_text(json.dumps([states, valid, live, None]))  # kept should saving crash or hang
+    atomic_write_text(_states_file(job), json.dumps([states, valid, live, None]))  # kept should saving crash or hang
     if segments(states, np.array(valid, bool)):
         try:
             slam.save_trajectory_euroc(job.out)

@@ -140,7 +140,7 @@ class Voedisch(Method):
     def embed_keyframes(self, sequence: Sequence) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         """Every ``query_every``-th frame and its descriptor ``(K, 576)`` (for ``calibrate-loops``)."""
         runner = self._ready()
-        frames = runner._frames(sequence)
+        frames = runner.frames(sequence)
         keys = np.arange(0, len(sequence), self.config.query_every, dtype=np.int64)
         loops = runner.loops
         if loops is None:

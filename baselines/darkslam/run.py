@@ -190,7 +190,7 @@ class SlamRunner:
         T_later_earlier = pose_vec_to_mat(self.pose_net(earlier, later).double())[0].cpu().numpy()
         return invert(T_later_earlier)
 
-    def _frames(self, seq: Sequence) -> Triplets:
+    def frames(self, seq: Sequence) -> Triplets:
         if len(seq) < self.search.keyframe_every:
             raise DatasetError(f"{seq.root}: {len(seq)} frames, fewer than one keyframe interval "
                                f"({self.search.keyframe_every} frames)")
@@ -226,7 +226,7 @@ class SlamRunner:
 
     def run(self, seq: Sequence, writer: SubmissionSequence) -> None:
         """Odometry, depth and loop search over the frames, the pose graph, then the trajectory, loops and map."""
-        frames = self._frames(seq)
+        frames = self.frames(seq)
         st = SlamState(np.broadcast_to(np.eye(4), (len(seq), 4, 4)).copy())
         detector = LoopDetector(self.search)
         with torch.no_grad():
