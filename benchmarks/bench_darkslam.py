@@ -36,7 +36,7 @@ def _worker(mode: str, device: str, frames: int, steps: int) -> dict[str, float]
     import torch
 
     from baselines.darkslam.config import resolve_config
-    from baselines.darkslam.models import DepthNet, LoopNet, PoseNet
+    from baselines.darkslam.models import DepthNet, LoopNet, PoseNet, make_networks
     from baselines.darkslam.train import step_loss
     from baselines.nn.resnet import resnet18, resnet50
     from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig
@@ -53,8 +53,8 @@ def _worker(mode: str, device: str, frames: int, steps: int) -> dict[str, float]
 
     if mode.startswith("train-"):
         cfg = resolve_config(mode[len("train-"):], {"tensorboard": False})
-        depth = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder).to(device)
-        pose = PoseNet(1, eca=cfg.eca).to(device)
+        pose, depth = make_networks(cfg)
+        pose, depth = pose.to(device), depth.to(device)
         opt = torch.optim.Adam(list(depth.parameters()) + list(pose.parameters()), lr=cfg.lr)
         K = torch.tensor([[0.9 * cfg.width, 0, cfg.width / 2], [0, 0.9 * cfg.width, cfg.height / 2], [0, 0, 1]],
                          device=device).expand(cfg.batch, 3, 3)

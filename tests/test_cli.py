@@ -30,6 +30,7 @@ def _no_recording(out):
     (["--width", "64", "--height", "47"], "height must be even, got 47"),
     (["--time-of-day", "dusk"], "unknown time of day 'dusk'"),
     (["--jobs", "0"], "--jobs must be >= 1"),
+    (["--block-spacing", "20"], r"block_spacing_m must be in \[30, 200\] metres \(or unset\), got 20.0"),
     (["--duration", "soon"], "argument --duration: invalid float value"),
 ])
 def test_bad_options_give_one_line_and_exit_2(tmp_path, capsys, args, match):

@@ -22,7 +22,7 @@ torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed
 
 from baselines.darkslam.config import resolve_config  # noqa: E402
 from baselines.darkslam.frames import Triplets  # noqa: E402
-from baselines.darkslam.models import DepthNet, PoseNet  # noqa: E402
+from baselines.darkslam.models import make_networks  # noqa: E402
 from baselines.darkslam.train import step_loss, train_darkslam  # noqa: E402
 from thermalbench.dataset import Dataset  # noqa: E402
 from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
@@ -47,9 +47,9 @@ def test_cpu_small_lowers_the_photometric_loss_and_learns_forward_motion(tmp_pat
     src = [torch.from_numpy(np.stack([p.sources[0] for p in picks]))]
     K = torch.from_numpy(np.stack([frames.K] * len(picks)))
     torch.manual_seed(cfg.seed)
-    nets = {"untrained": (DepthNet(1, encoder=cfg.depth_encoder), PoseNet(1, rot_scale=cfg.rot_scale))}
+    nets = {"untrained": make_networks(cfg)[::-1]}
     state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
-    nets["trained"] = (DepthNet(1, encoder=cfg.depth_encoder), PoseNet(1, rot_scale=cfg.rot_scale))
+    nets["trained"] = make_networks(cfg)[::-1]
     nets["trained"][0].load_state_dict(state["depthnet"])
     nets["trained"][1].load_state_dict(state["posenet"])
     photo = {}

@@ -45,15 +45,18 @@ def test_encoder_and_network_shapes():
     assert e.shape == (2, 256) and torch.allclose(e.norm(dim=1), torch.ones(2), atol=1e-5)
 
 
-def test_posenet_rotation_scale_scales_only_the_rotation():
+def test_posenet_output_scales_scale_their_own_half_only():
     torch.manual_seed(0)
     a, b = torch.rand(2, 1, 64, 96), torch.rand(2, 1, 64, 96)
     base = PoseNet(rot_scale=0.01).eval()
     big = PoseNet(rot_scale=0.1).eval()
-    big.load_state_dict(base.state_dict())  # the scale is not a weight: the same checkpoint loads in both
+    far = PoseNet(rot_scale=0.01, trans_scale=0.1).eval()
+    big.load_state_dict(base.state_dict())  # the scales are not weights: the same checkpoint loads in all
+    far.load_state_dict(base.state_dict())
     with torch.no_grad():
-        v, w = base(a, b), big(a, b)
+        v, w, u = base(a, b), big(a, b), far(a, b)
     assert torch.allclose(w[:, :3], v[:, :3]) and torch.allclose(w[:, 3:], 10 * v[:, 3:], rtol=1e-4)
+    assert torch.allclose(u[:, 3:], v[:, 3:]) and torch.allclose(u[:, :3], 10 * v[:, :3], rtol=1e-4)
 
 
 def test_eca_kernel_sizes_and_attention():

@@ -98,7 +98,7 @@ def test_missing_raw_frames_are_one_line_errors_naming_the_sequence(tiny_dataset
 
 def test_posenet_on_the_shared_encoder_trains_it_with_depthnet():
     torch.manual_seed(0)
-    pose, depth = make_networks(False, False, 0.1, "resnet18", "shared")
+    pose, depth = make_networks(resolve_config("shin2022-cpu-small"))
     assert isinstance(pose, SharedEncoderPoseNet) and pose.encoder is depth.encoder
     n_depth, n_pose = len(list(depth.parameters())), len(list(pose.parameters()))
     n_enc = len(list(depth.encoder.parameters()))
@@ -108,7 +108,7 @@ def test_posenet_on_the_shared_encoder_trains_it_with_depthnet():
     assert v.shape == (2, 6)
     v.sum().backward()
     assert depth.encoder.conv1.weight.grad is not None  # PoseNet's loss reaches DepthNet's encoder
-    own, _ = make_networks(True, True, 0.1, "resnet18", "own")
+    own, _ = make_networks(resolve_config("cpu-small"))
     assert not isinstance(own, SharedEncoderPoseNet)
 
 

@@ -116,6 +116,11 @@ def test_drive_has_the_promised_revisits_and_speeds():
     for d in (25, 30, 60):
         assert any(e.direction == "same" for e in drive_revisits(SynthConfig(duration_s=d))), d
     route = World.route_only(SynthConfig(duration_s=120))
+    assert route.spacing == 60.0 and World.route_only(SynthConfig(duration_s=40)).spacing == 30.0
+    # a short drive in the long one's city (training drives for a 120 s test drive): its blocks, its revisits
+    short = World.route_only(SynthConfig(duration_s=40, block_spacing_m=60.0))
+    assert short.spacing == 60.0 and np.allclose(short.body_poses(np.array([5.0]))[0, :2, 3],
+                                                 route.body_poses(np.array([5.0]))[0, :2, 3], atol=5.0)
     v = route.speed(np.arange(0, 120, 0.05))
     assert v.min() >= V_MIN - 1e-9 and v.max() <= V_MAX + 1e-9
 

@@ -6,6 +6,7 @@ each run validated and scored by the harness into ``WORK/results.db``; ``WORK/le
 
 Usage: ``python tools/baselines_acceptance.py WORK [--duration 120] [--test-seed 3] [--train-duration 40]
 [--train-seeds 11 13 14 15] [--calib-seed 12] [--steps 1500] [--loop-steps 400]``
+The training and calibration drives have the test drive's road grid (block spacing).
 Parts already in ``WORK`` are reused: drives (``WORK/<name>_ds``, from ``WORK/<name>_src`` recordings),
 training runs (``WORK/train/<method>`` with a ``checkpoint.pt``, ``WORK/train/loopnet``), vocabularies,
 submissions (``WORK/sub/<run>``); the results database is made anew from the submissions. Prints one line per
@@ -40,12 +41,15 @@ REPO = Path(__file__).resolve().parents[1]
 TRAINED = ("darkslam", "darkslam-no-eca", "darkslam-no-ska", "sc-sfmlearner", "shin2022")
 
 
-def drive(work: Path, name: str, seed: int, duration: float, ds: Path, sequence: str = "s") -> None:
-    """The synthetic drive of ``seed`` (128x96, with RGB) as ``ds/sequence``, made unless there already."""
+def drive(work: Path, name: str, seed: int, duration: float, ds: Path, sequence: str = "s",
+          spacing: float | None = None) -> None:
+    """The synthetic drive of ``seed`` (128x96, with RGB; road grid ``spacing`` m, default the duration's) as
+    ``ds/sequence``, made unless there already."""
     src = work / f"{name}_src"
     if not (ds / sequence / "manifest.json").exists():
         if not (src / "recording.bag").exists():
-            synthesize(src, SynthConfig(duration_s=duration, width=128, height=96, seed=seed), overwrite=True)
+            synthesize(src, SynthConfig(duration_s=duration, width=128, height=96, seed=seed, block_spacing_m=spacing),
+                       overwrite=True)
         ingest([src / "recording.bag"], src / "calib.yaml", ds, sequence, IngestConfig())
 
 
@@ -85,11 +89,14 @@ def main() -> None:
     w.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     train_ds, calib_ds, test_ds = w / "train_ds", w / "calib_ds", w / "test_ds"
+    # the training and calibration drives in the test drive's city: its block spacing (60 m for 120 s; a 40 s
+    # drive alone gets 30 m blocks, on which the networks never saw a straight longer than about 20 m)
+    spacing = SynthConfig(duration_s=a.duration).spacing_m
     for k, seed in enumerate(a.train_seeds):
-        drive(w, f"train{seed}", seed, a.train_duration, train_ds, "s" if k == 0 else f"s{seed}")
+        drive(w, f"train{seed}", seed, a.train_duration, train_ds, "s" if k == 0 else f"s{seed}", spacing)
     write_dataset_json(train_ds, ["s", *(f"s{s}" for s in a.train_seeds[1:])],
                        {"train": ["s", *(f"s{s}" for s in a.train_seeds[1:])]})
-    drive(w, "calib", a.calib_seed, a.train_duration, calib_ds)
+    drive(w, "calib", a.calib_seed, a.train_duration, calib_ds, spacing=spacing)
     drive(w, "test", a.test_seed, a.duration, test_ds)
     write_dataset_json(test_ds, ["s"], {"test": ["s"]})
     if not (test_ds / "s" / "loops.csv").exists():

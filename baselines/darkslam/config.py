@@ -31,6 +31,11 @@ class TrainConfig:
     # 0.01 the yaw stayed 100x too small here: std 0.0001-0.0002 rad at steps 300-800 against the truth's
     # 0.0245; see docs/darkslam.md)
     rot_scale: float = 0.1
+    # PoseNet's translation output scale (SC-SfMLearner, and the paper preset: 0.01). With 0.01 from random init
+    # at 96x64 the disparity outran the translation and saturated its sigmoid within 30-40 steps (every pixel
+    # at 10.01 or 0.01, no gradient back) for the networks without SKA: SC-SfMLearner, Shin et al. and
+    # DarkSLAM without SKA, measured 2026-12-16 (docs/baselines.md); with 0.1 the disparity stayed inside
+    trans_scale: float = 0.1
     depth_encoder: str = "resnet18"
     dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
     w_geo: float = 0.5
@@ -99,7 +104,7 @@ PRESETS = {  # the first is the default
     "cpu-small": TrainConfig(auto_mask_after=1000),  # no moving objects in the synthetic drives
     # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
     "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
-                         sources=(-1, 1), depth_encoder="resnet50", rot_scale=0.01, val_every=1000, val_frames=50,
+                         sources=(-1, 1), depth_encoder="resnet50", rot_scale=0.01, trans_scale=0.01, val_every=1000, val_frames=50,
                          checkpoint_every=1000),
 }
 # the paper's ablation rows: its settings with one attention module left out, at the paper's and the CPU scale
@@ -146,7 +151,7 @@ def input_spec(cfg: TrainConfig) -> InputSpec:
     """What PoseNet and DepthNet trained with ``cfg`` take (recorded in the checkpoint)."""
     return InputSpec(cfg.width, cfg.height, 1, cfg.input_mean, cfg.input_std, cfg.undistort,
                      {"posenet": "resnet18" if cfg.pose_encoder == "own" else f"shared {cfg.depth_encoder}",
-                      "eca": cfg.eca, "rot_scale": cfg.rot_scale, "depthnet": cfg.depth_encoder, "ska": cfg.ska,
+                      "eca": cfg.eca, "rot_scale": cfg.rot_scale, "trans_scale": cfg.trans_scale, "depthnet": cfg.depth_encoder, "ska": cfg.ska,
                       "input": cfg.input if cfg.input == "enhanced" else f"raw / {cfg.raw_scale:g}"})
 
 

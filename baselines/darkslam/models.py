@@ -3,7 +3,8 @@
 
 - :class:`PoseNet`: ResNet18 on the concatenated pair (target, source), a decoder on layer4 with ECA after
   each hidden convolution (``eca=False``: SC-SfMLearner's decoder), output ``(B, 6)``
-  ``[tx, ty, tz, rx, ry, rz]`` = ``T_src_tgt`` (see ``baselines.nn.warp``), scaled by 0.01 as SC-SfMLearner.
+  ``[tx, ty, tz, rx, ry, rz]`` = ``T_src_tgt`` (see ``baselines.nn.warp``), translation and rotation scaled by
+  ``trans_scale`` and ``rot_scale`` (0.01 each in SC-SfMLearner).
 - :class:`DepthNet`: ResNet50 encoder (loadable from a local DINO / torchvision checkpoint), a
   monodepth2-style decoder (channels 16, 32, 64, 128, 256) whose fusion of upsampled and skip features goes
   through Selective Kernel attention (``ska=False``: plain fusion); disparity ``10 sigmoid(x) + 0.01``, so
@@ -17,6 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from baselines.darkslam.config import TrainConfig
 from baselines.nn.attention import ECA, SelectiveKernel
 from baselines.nn.resnet import resnet18, resnet50
 
@@ -24,9 +26,11 @@ MIN_DISP, MAX_DISP = 0.01, 10.01
 
 
 class PoseNet(nn.Module):
-    def __init__(self, image_channels: int = 1, eca: bool = True, rot_scale: float = 0.01) -> None:
+    def __init__(self, image_channels: int = 1, eca: bool = True, rot_scale: float = 0.01,
+                 trans_scale: float = 0.01) -> None:
         super().__init__()
         self.rot_scale = rot_scale
+        self.trans_scale = trans_scale
         self.encoder = resnet18(2 * image_channels)
         self.squeeze = nn.Conv2d(512, 256, 1)
         self.conv1 = nn.Conv2d(256, 256, 3, padding=1)
@@ -42,16 +46,17 @@ class PoseNet(nn.Module):
         x = self.eca1(F.relu(self.conv1(x)))
         x = self.eca2(F.relu(self.conv2(x)))
         v = self.out(x).mean((2, 3))
-        return torch.cat([0.01 * v[:, :3], self.rot_scale * v[:, 3:]], 1)
+        return torch.cat([self.trans_scale * v[:, :3], self.rot_scale * v[:, 3:]], 1)
 
 
 class SharedEncoderPoseNet(nn.Module):
     """Shin et al.'s PoseNet: DepthNet's encoder on each frame, the last levels' features of the two frames
     concatenated, then PoseNet's decoder (without ECA). The encoder is DepthNet's own module (shared weights)."""
 
-    def __init__(self, encoder: nn.Module, channels: int, rot_scale: float = 0.01) -> None:
+    def __init__(self, encoder: nn.Module, channels: int, rot_scale: float = 0.01, trans_scale: float = 0.01) -> None:
         super().__init__()
         self.rot_scale = rot_scale
+        self.trans_scale = trans_scale
         self.encoder = encoder
         self.squeeze = nn.Conv2d(2 * channels, 256, 1)
         self.conv1 = nn.Conv2d(256, 256, 3, padding=1)
@@ -63,16 +68,15 @@ class SharedEncoderPoseNet(nn.Module):
         f = torch.cat([self.encoder(tgt)[-1], self.encoder(src)[-1]], 1)
         x = F.relu(self.conv2(F.relu(self.conv1(F.relu(self.squeeze(f))))))
         v = self.out(x).mean((2, 3))
-        return torch.cat([0.01 * v[:, :3], self.rot_scale * v[:, 3:]], 1)
+        return torch.cat([self.trans_scale * v[:, :3], self.rot_scale * v[:, 3:]], 1)
 
 
-def make_networks(eca: bool, ska: bool, rot_scale: float, depth_encoder: str, pose_encoder: str = "own"
-                  ) -> tuple[nn.Module, DepthNet]:
+def make_networks(cfg: TrainConfig) -> tuple[nn.Module, DepthNet]:
     """PoseNet and DepthNet of a training config (``pose_encoder: shared``: PoseNet on DepthNet's encoder)."""
-    depth = DepthNet(1, ska=ska, encoder=depth_encoder)
-    if pose_encoder == "shared":
-        return SharedEncoderPoseNet(depth.encoder, depth.encoder.channels[-1], rot_scale), depth
-    return PoseNet(1, eca=eca, rot_scale=rot_scale), depth
+    depth = DepthNet(1, ska=cfg.ska, encoder=cfg.depth_encoder)
+    if cfg.pose_encoder == "shared":
+        return SharedEncoderPoseNet(depth.encoder, depth.encoder.channels[-1], cfg.rot_scale, cfg.trans_scale), depth
+    return PoseNet(1, eca=cfg.eca, rot_scale=cfg.rot_scale, trans_scale=cfg.trans_scale), depth
 
 
 def parameters(*nets: nn.Module) -> list[nn.Parameter]:

@@ -58,9 +58,10 @@ def load_networks(weights: str | Path, device: str, method: str = "darkslam"
     check_checkpoint(state, method, str(weights))
     if not isinstance(state, dict) or "posenet" not in state or "depthnet" not in state:
         raise ConfigError(f"{weights}: not a DarkSLAM checkpoint (no posenet / depthnet weights)")
-    # checkpoints from before these keys were trained on distorted frames in [0, 1]
-    cfg = resolve_config("cpu-small", {"undistort": False, "input_mean": 0.0, "input_std": 1.0, **state["config"]})
-    pose, depth = make_networks(cfg.eca, cfg.ska, cfg.rot_scale, cfg.depth_encoder, cfg.pose_encoder)
+    # checkpoints from before these keys were trained on distorted frames in [0, 1], translation scaled by 0.01
+    cfg = resolve_config("cpu-small", {"undistort": False, "input_mean": 0.0, "input_std": 1.0, "trans_scale": 0.01,
+                                       **state["config"]})
+    pose, depth = make_networks(cfg)
     pose, depth = pose.to(device), depth.to(device)
     load_weights(depth, state["depthnet"], f"{weights} (depthnet)")
     load_weights(pose, state["posenet"], f"{weights} (posenet)")  # a shared encoder: the same weights again

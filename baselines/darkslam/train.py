@@ -325,7 +325,7 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
     if cfg.pose_encoder == "shared" and dist.world > 1:
         raise ConfigError("pose_encoder: shared (PoseNet on DepthNet's encoder) trains in one process only, not "
                           "under torchrun")
-    pose_net, depth_net = make_networks(cfg.eca, cfg.ska, cfg.rot_scale, cfg.depth_encoder, cfg.pose_encoder)
+    pose_net, depth_net = make_networks(cfg)
     pose_net, depth_net = pose_net.to(device), depth_net.to(device)
     if cfg.dino_checkpoint:
         missing, unexpected = load_checkpoint(cfg.dino_checkpoint, depth_net.encoder)

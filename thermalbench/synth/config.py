@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from thermalbench.errors import ConfigError
+from thermalbench.synth.route import block_spacing
 
 FORMATS = ("ros1", "ros2", "mcap")
 TIMES_OF_DAY = ("day", "night")
@@ -38,6 +39,9 @@ class SynthConfig:
     duration_s: float = 120.0
     seed: int = 0
     time_of_day: str = "day"
+    # road grid spacing in metres; None: from the duration (thermalbench.synth.route.block_spacing: 30 m for
+    # drives up to 60 s, 60 m from 120 s on). Training drives for a test drive take the test drive's spacing
+    block_spacing_m: float | None = None
     width: int = 640
     height: int = 480
     # sensor rates
@@ -96,6 +100,8 @@ class SynthConfig:
         for name in ("thermal_drop_prob", "rgb_drop_prob", "duplicate_prob", "lidar_dropout_prob"):
             if not (0 <= getattr(self, name) < 0.5):
                 raise ConfigError(f"{name} must be in [0, 0.5), got {getattr(self, name)}")
+        if self.block_spacing_m is not None and not (30.0 <= self.block_spacing_m <= 200.0):
+            raise ConfigError(f"block_spacing_m must be in [30, 200] metres (or unset), got {self.block_spacing_m}")
         if self.truth_depth_every < 1:
             raise ConfigError(f"truth_depth_every must be >= 1, got {self.truth_depth_every}")
         if self.seed < 0:
@@ -105,6 +111,11 @@ class SynthConfig:
     def start_ns(self) -> int:
         """UTC start time of the drive in nanoseconds."""
         return START_NS[self.time_of_day]
+
+    @property
+    def spacing_m(self) -> float:
+        """The road grid spacing of the drive in metres (``block_spacing_m``, or the duration's default)."""
+        return self.block_spacing_m if self.block_spacing_m is not None else block_spacing(self.duration_s)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

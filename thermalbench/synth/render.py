@@ -17,7 +17,7 @@ import numpy as np
 
 from thermalbench.synth.config import SynthConfig
 from thermalbench.synth.rig import Rig
-from thermalbench.synth.route import Route, block_spacing
+from thermalbench.synth.route import Route
 from thermalbench.synth.scene import Scene
 from thermalbench.synth.sensors import Gnss, Lidar, RgbCamera, ThermalCamera
 
@@ -32,7 +32,7 @@ class World:
         # one generator per part: route, scene, thermal, rgb, (unused), gnss, events, clocks, attitude
         seeds = np.random.SeedSequence(cfg.seed).spawn(9)
         self.rngs = [np.random.default_rng(s) for s in seeds]
-        self.spacing = block_spacing(cfg.duration_s)
+        self.spacing = cfg.spacing_m
         self.route = Route(self.spacing, cfg.duration_s, self.rngs[0])
         self.scene = Scene(self.spacing, self.rngs[1])
         self.rig = Rig.from_config(cfg)
@@ -45,7 +45,7 @@ class World:
     def route_only(cfg: SynthConfig) -> Route:
         """The drive of ``cfg`` without building the scene (same generator stream as :class:`World`)."""
         seeds = np.random.SeedSequence(cfg.seed).spawn(9)
-        return Route(block_spacing(cfg.duration_s), cfg.duration_s, np.random.default_rng(seeds[0]))
+        return Route(cfg.spacing_m, cfg.duration_s, np.random.default_rng(seeds[0]))
 
     def frame_rng(self, sensor: str, index: int) -> np.random.Generator:
         return np.random.default_rng([self.cfg.seed, SENSOR_STREAM[sensor], index])
