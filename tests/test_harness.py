@@ -295,6 +295,27 @@ def test_bad_submissions(bench, tmp_path, capsys, case, match):
     _expect(bench, _sub_with(tmp_path, files, meta), match, tmp_path, capsys)
 
 
+def test_a_trajectory_with_under_3_matched_poses_is_scored_untracked(bench, tmp_path, capsys):
+    # before 2026-12-16 this was an error and the run got no row (ORB-SLAM3 on RGB never initialised on the
+    # 120 s drive); the paper's tables show such runs as "-"
+    from thermalbench.harness.leaderboard import write_leaderboard
+
+    sub = _sub_with(tmp_path, {"trajectories/traj1.tum": _tum_lines(bench, n=2), "trajectories/traj2.tum": ""})
+    res = score_submission(sub, bench, db=tmp_path / "r.sqlite", json_out=tmp_path / "r.json")
+    t = res.result["trajectory"]
+    assert t["traj1"]["failed"].startswith("only 2 estimated poses within 10 ms") and "ate_rmse_m" not in t["traj1"]
+    assert (t["traj1"]["estimated_poses"], t["traj1"]["matched_poses"]) == (2, 2)
+    assert t["traj1"]["completeness"] == pytest.approx(2 / (2 * LAP - 5))
+    assert t["traj2"]["matched_poses"] == 0 and t["traj2"]["completeness"] == 0.0
+    assert res.result["average"]["trajectory"] == {"completeness": pytest.approx(1 / (2 * LAP - 5)),
+                                                   "estimated_poses": 2, "matched_poses": 2}
+    assert "trajectory traj2: untracked (0 of 0 estimated poses matched), completeness 0.000" in res.summary()
+    back = submissions(tmp_path / "r.sqlite")[0].report
+    assert set(back.untracked) == {"traj1", "traj2"} and back.trajectory == {}
+    board = write_leaderboard(tmp_path / "b.md", "md", db=tmp_path / "r.sqlite").path.read_text()
+    assert "| oracle 1 | - | - | - | - | - | - |" in board, board
+
+
 def test_unknown_config_is_an_error(bench, tmp_path):
     from thermalbench.errors import ConfigError
 

@@ -82,7 +82,9 @@ def test_every_format_shows_scored_rows_beside_reported_ones(tmp_path, fmt):
 
         p = Rows()
         p.feed(text)
-        assert p.tables == 4 and p.rows > 20 and "<script>" in text  # sortable tables (one config, one dataset)
+        # sortable tables: one config and dataset (trajectory, depth, loops, efficiency), then trajectory and loops
+        # with the computed row beside the reported ones (2026-12-16: 4 before those)
+        assert p.tables == 6 and p.rows > 20 and "<script>" in text
 
 
 def test_leaderboard_errors(tmp_path):
@@ -129,8 +131,9 @@ def test_html_renders_in_headless_chromium(tmp_path):
 
     d = Dom()
     d.feed(dom)
-    # rendered by the browser: 4 tables (trajectory, depth, loops, efficiency); the plots' SVGs
-    assert d.tags.get("table") == 4 and d.tags.get("polyline", 0) == 3 and d.tags.get("svg", 0) == 2
+    # rendered by the browser: 4 tables (trajectory, depth, loops, efficiency) and the reported-beside-computed
+    # trajectory and loop tables (2026-12-16: 4 before those); the plots' SVGs
+    assert d.tags.get("table") == 6 and d.tags.get("polyline", 0) == 3 and d.tags.get("svg", 0) == 2
     assert "MyMethod 1" in d.cells and "DarkSLAM (reported)" in d.cells and "44.930" in d.cells and "20.0" in d.cells
 
 
@@ -190,3 +193,31 @@ def test_score_reports_round_trip_and_other_format_versions_are_refused(tmp_path
     del broken["trajectory"]["Trajectory1"]["ate_rmse_m"]
     with pytest.raises(ConfigError, match="r.json: trajectory.Trajectory1: .*ate_rmse_m"):
         ScoreReport.from_json(broken, "r.json")
+
+
+def test_each_computed_run_stands_beside_the_reported_row_it_is_for(tmp_path):
+    from thermalbench.harness.leaderboard import paper_row_of
+
+    names = ["DarkSLAM", "DarkSLAM without ECA", "Voedisch et al.", "ORB-SLAM3 (RGB)"]
+    assert paper_row_of("DarkSLAM without ECA", names) == "DarkSLAM without ECA"  # the longest, not "DarkSLAM"
+    assert paper_row_of("DarkSLAM (odometry only)", names) == "DarkSLAM"
+    assert paper_row_of("Voedisch et al. on the darkslam PoseNet", names) == "Voedisch et al."
+    assert paper_row_of("ORB-SLAM3 (thermal)", names) is None and paper_row_of("DarkSLAMX", names) is None
+    db = tmp_path / "r.sqlite"
+    for method, ate in (("constant-velocity floor", 40.0), ("DarkSLAM without ECA", 20.0), ("DarkSLAM", 10.0),
+                        ("Voedisch et al. on the darkslam PoseNet", 15.0)):
+        record(db, _result(method, ate, dataset="drive"))
+    text = write_leaderboard(tmp_path / "b.md", "md", db=db, reported=REPORTED).path.read_text()
+    part = text[text.index("## Trajectory (Table 1): each reported row"):text.index("## Loop closure (loop table)")]
+    lines = [ln for ln in part.splitlines() if ln.startswith("| ") and not ln.startswith("| method")]
+    labels = [ln.split(" | ")[0][2:] for ln in lines]
+    assert labels == ["SC-SfM-Learner (reported)", "Shin et al. (reported)", "ORB-SLAM3 (RGB) (reported)",
+                      "DarkSLAM without ECA (reported)", "DarkSLAM without ECA 1", "DarkSLAM (reported)", "DarkSLAM 1",
+                      "constant-velocity floor 1", "Voedisch et al. on the darkslam PoseNet 1"], labels
+    assert lines[4] == "| DarkSLAM without ECA 1 | DarkSLAM without ECA | computed: drive | Trajectory1 | 20.000 | 0.100 | 1.000 |"
+    assert "| constant-velocity floor 1 | - | computed: drive |" in lines[7]
+    assert "Voedisch et al. (not in this table)" in lines[8]  # its paper row is in the loop table only
+    loops = text[text.index("## Loop closure (loop table): each"):]
+    assert "| Voedisch et al. (reported) | Voedisch et al. | reported: Largescale Thermal Dataset | 5 sequences | 6 / 11 " \
+           "| 54.5 % |\n| Voedisch et al. on the darkslam PoseNet 1 | Voedisch et al. | computed: drive | Trajectory1 | 2 / 2 " \
+           "| 100.0 % |" in loops

@@ -177,3 +177,16 @@ def test_resolve_checks_every_key():
     registry.unregister("toy")
     with pytest.raises(ConfigError, match="does not declare display_name"):
         registry.register(type("Bad", (Method,), {"name": "bad", "run": lambda *a: None}))
+
+
+def test_a_run_differing_from_its_paper_row_in_loop_closure_is_its_own_leaderboard_row():
+    # the computed rows of darkslam's odometry and slam runs both read "DarkSLAM 0.1.0" before (2026-12-16)
+    names = {}
+    for method, preset in (("darkslam", "slam"), ("darkslam", "odometry"), ("darkslam-no-eca", "odometry"),
+                           ("darkslam-no-eca", "slam"), ("sc-sfmlearner", "odometry")):
+        cls = registry.get(method)
+        names[method, preset] = cls(resolve(cls.Config, cls.presets, preset, {}, method)).run_display_name()
+    assert names == {("darkslam", "slam"): "DarkSLAM", ("darkslam", "odometry"): "DarkSLAM (odometry only)",
+                     ("darkslam-no-eca", "odometry"): "DarkSLAM without ECA",
+                     ("darkslam-no-eca", "slam"): "DarkSLAM without ECA, with loop closure",
+                     ("sc-sfmlearner", "odometry"): "SC-SfM-Learner"}

@@ -135,12 +135,13 @@ def main() -> None:
             print(run_method(cls(cfg), test_ds, sub, sequences=["s"], preset=preset).summary(), flush=True)
         try:
             rep = score_submission(sub, test_ds, db=db).result
-        except ThermalBenchError as exc:  # a run that cannot be scored (ORB-SLAM3 with fewer than 3 poses)
+        except ThermalBenchError as exc:
             results[key] = {"command": cmd, "score_error": str(exc)}
             print(f"{key}: not scored: {exc}", flush=True)
             continue
-        m = rep["trajectory"]["s"]
-        row = {k: m.get(k) for k in ("ate_rmse_m", "rpe_trans_m_rmse", "rpe_rot_deg_rmse", "completeness", "scale")}
+        m = rep["trajectory"]["s"]  # an untracked run (ORB-SLAM3 never initialised): completeness, no ATE
+        row = {k: m.get(k) for k in ("ate_rmse_m", "rpe_trans_m_rmse", "rpe_rot_deg_rmse", "completeness", "scale",
+                                     "failed")}
         if "depth" in rep and "s" in rep["depth"]:
             row["depth_abs_rel"] = rep["depth"]["s"].get("abs_rel")
         if "loops" in rep and "s" in rep["loops"]:
@@ -149,8 +150,10 @@ def main() -> None:
         run_json = json.loads((sub / "run.json").read_text())
         row |= {"fps": run_json["fps"], "peak_rss_mb": run_json["peak_rss_mb"], "command": cmd}
         results[key] = row
-        print(f"{key}: ATE {row['ate_rmse_m']:.2f} m, RPE {row['rpe_rot_deg_rmse']:.3f} deg, completeness "
-              f"{row['completeness']:.3f}" + (f", loops {row['loops']}" if "loops" in row else ""), flush=True)
+        figures = (f"untracked ({row['failed']})" if row.get("failed") else
+                   f"ATE {row['ate_rmse_m']:.2f} m, RPE {row['rpe_rot_deg_rmse']:.3f} deg")
+        print(f"{key}: {figures}, completeness {row['completeness']:.3f}" + (f", loops {row['loops']}" if "loops" in row
+                                                                              else ""), flush=True)
     board = write_leaderboard(w / "leaderboard.md", "md", db=db, reported=REPO / "leaderboard" / "reported")
     print(board.summary())
     import torch

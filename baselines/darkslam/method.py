@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -74,6 +74,15 @@ class DarkSLAM(Method):
     TrainConfig = TrainConfig
     train_presets = {k: _train_preset(k, PRESETS[k], PAPER_ROWS.get(k)) for k in ("cpu-small", "paper")}
     resumable = True
+    paper_loop_closure: ClassVar[bool] = True  # whether the paper's row of this method closes loops
+
+    def run_display_name(self) -> str:
+        """The paper's row name for the run it stands for; a run that differs in loop closure is its own row
+        ("DarkSLAM (odometry only)", "DarkSLAM without ECA, with loop closure")."""
+        loops = bool(self.config.loop_closure)
+        if loops == self.paper_loop_closure:
+            return self.display_name
+        return f"{self.display_name}, with loop closure" if loops else f"{self.display_name} (odometry only)"
 
     def __init__(self, config: SlamConfig) -> None:
         super().__init__(config)
@@ -136,6 +145,7 @@ class DarkSLAMNoECA(DarkSLAM):
     display_name = "DarkSLAM without ECA"
     summary = "DarkSLAM with PoseNet's ECA attention left out (the paper's Table 1 ablation)"
     presets, train_presets = _ablation_presets("no-eca", display_name)
+    paper_loop_closure = False
 
 
 class DarkSLAMNoSKA(DarkSLAM):
@@ -145,6 +155,7 @@ class DarkSLAMNoSKA(DarkSLAM):
     display_name = "DarkSLAM without SKA"
     summary = "DarkSLAM with DepthNet's Selective Kernel attention left out (the paper's Table 2 ablation)"
     presets, train_presets = _ablation_presets("no-ska", display_name)
+    paper_loop_closure = False
 
 
 class SCSfMLearner(DarkSLAM):
@@ -155,6 +166,7 @@ class SCSfMLearner(DarkSLAM):
     display_name = "SC-SfM-Learner"
     summary = "SC-SfM-Learner (SC-Depth V1): ResNet18 PoseNet, DispResNet, both-direction pose, no loop closure"
     tasks = frozenset({"trajectory", "depth"})
+    paper_loop_closure = False
     presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "SC-SfM-Learner", "PoseNet odometry and depth")}
     train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["sc-sfmlearner-cpu-small"], None),
                      "paper": _train_preset("paper", PRESETS["sc-sfmlearner"], "SC-SfM-Learner")}
@@ -169,6 +181,7 @@ class Shin2022(DarkSLAM):
     display_name = "Shin et al."
     summary = "Shin et al. 2022: raw thermal in, loss on the rearranged + CLAHE snippet, PoseNet on the depth encoder"
     tasks = frozenset({"trajectory", "depth"})
+    paper_loop_closure = False
     presets = {"odometry": Preset(SLAM_PRESETS["odometry"], "Shin et al.", "PoseNet odometry and depth")}
     train_presets = {"cpu-small": _train_preset("cpu-small", PRESETS["shin2022-cpu-small"], None),
                      "paper": _train_preset("paper", PRESETS["shin2022"], "Shin et al.")}

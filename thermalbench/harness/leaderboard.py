@@ -5,7 +5,9 @@ never meet in one table, and each title says which config and dataset it shows. 
 different metric versions are marked and footnoted. Per key, as in the DarkSLAM paper: trajectories (ATE m / RPE deg per sequence and the average,
 best in bold; an average is compared, and bolded, only among rows averaged over the same sequences),
 depth (AbsRel, SqRel, RMSE, a1..a3 per sequence and the average) and loops (ground-truth loop events, detected per sequence, success rate). Reported rows (``leaderboard/reported/*.yaml``: figures
-copied from papers, with their citation) are marked as such beside the scored submissions. Output:
+copied from papers, with their citation) are marked as such beside the scored submissions. Last, per task, a
+table of each reported row followed by the computed runs that stand for it (their averages, with their source).
+Output:
 Markdown, LaTeX, CSV or a self-contained HTML page with sortable tables.
 """
 
@@ -43,6 +45,11 @@ class Row:
     loops: dict[str, dict[str, Any]] = field(default_factory=dict)
     efficiency: dict[str, Any] = field(default_factory=dict)
     inputs: dict[str, bool] = field(default_factory=dict)
+    name: str = ""  # the method's name without its version (computed rows); reported rows: their method
+
+    @property
+    def base(self) -> str:
+        return self.name or self.method
 
     @property
     def plots(self) -> list[tuple[str, str]]:
@@ -101,7 +108,8 @@ def rows_from_db(db: str | Path) -> list[Row]:
         r = s.report
         out.append(Row(f"{r.meta.method} {r.meta.version}", s.reported, s.citation, r.benchmark_config, r.dataset,
                        r.metric_version, r.per_sequence("trajectory"), r.per_sequence("depth"), r.per_sequence("loops"),
-                       {k: v for k, v in dataclasses.asdict(r.efficiency).items() if v is not None}, dict(r.meta.inputs)))
+                       {k: v for k, v in dataclasses.asdict(r.efficiency).items() if v is not None}, dict(r.meta.inputs),
+                       r.meta.method))
     return out
 
 
@@ -256,6 +264,69 @@ def _efficiency_table(rows: list[Row], title: str) -> Table:
     return Table(title, header, out, [[False] * len(header) for _ in out])
 
 
+def paper_row_of(name: str, reported: list[str]) -> str | None:
+    """The reported row that a computed run of method ``name`` stands beside: the same name, or the longest
+    reported name that ``name`` begins with, followed by a space or a comma ("Voedisch et al. on the darkslam
+    PoseNet" beside "Voedisch et al.", "DarkSLAM without ECA" beside itself and not beside "DarkSLAM");
+    None when there is none ("ORB-SLAM3 (thermal)" has no "ORB-SLAM3 (RGB)" row)."""
+    best: str | None = None
+    for r in reported:
+        if (name == r or name.startswith((r + " ", r + ","))) and (best is None or len(r) > len(best)):
+            best = r
+    return best
+
+
+def _mean_of(per_seq: dict[str, dict[str, Any]], key: str) -> float | None:
+    v = [m[key] for m in per_seq.values() if isinstance(m, dict) and isinstance(m.get(key), (int, float))]
+    return float(np.mean(v)) if v else None
+
+
+def _beside_tables(rows: list[Row]) -> list[Table]:
+    """Per task with both kinds of row: every reported row, then the computed runs that stand for it (by
+    :func:`paper_row_of`), then the computed runs that stand for none; each row's average over its own
+    sequences, with where it comes from. Reported and computed figures are of different datasets (or
+    submissions): nothing is bolded."""
+    cols = {"trajectory": [(k, h) for k, h, _ in TRAJ_COLS] + [("completeness", "completeness")],
+            "depth": [(k, h) for k, h, _ in DEPTH_COLS], "loops": []}
+    names = {"trajectory": "Trajectory (Table 1)", "depth": "Depth (Table 2)", "loops": "Loop closure (loop table)"}
+    tables = []
+    for task in ("trajectory", "depth", "loops"):
+        reported = [r for r in rows if r.reported and getattr(r, task)]
+        computed = [r for r in rows if not r.reported and getattr(r, task)]
+        if not reported or not computed:
+            continue
+        every = list(dict.fromkeys(r.base for r in rows if r.reported))  # a paper row of any table
+        stands = {id(c): paper_row_of(c.base, every) for c in computed}
+        order: list[Row] = []
+        for rep in reported:
+            order += [rep] + [c for c in computed if stands[id(c)] == rep.base]
+        here = {rep.base for rep in reported}
+        order += [c for c in computed if stands[id(c)] not in here]
+        header = ["method", "stands for", "source", "sequences"] + (
+            [h for _, h in cols[task]] if task != "loops" else ["detected / loops", "success rate"])
+        out = []
+        for r in order:
+            per = getattr(r, task)
+            seqs = list(per)
+            row_of = r.base if r.reported else stands[id(r)]
+            what = "-" if row_of is None else row_of if row_of in here else f"{row_of} (not in this table)"
+            src = f"{'reported' if r.reported else 'computed'}: {r.dataset}"
+            cells = [r.label, what, src, ", ".join(seqs) if len(seqs) <= 3 else f"{len(seqs)} sequences"]
+            if task == "loops":
+                det = sum(int(m.get("detected_events", 0)) for m in per.values())
+                tot = sum(int(m.get("gt_events", 0)) for m in per.values())
+                cells += [f"{det} / {tot}", _fmt(100 * det / tot, 1) + " %" if tot else "-"]
+            else:
+                cells += [_fmt(_mean_of(per, k), 3 if task == "trajectory" else 4) for k, _ in cols[task]]
+            out.append(cells)
+        t = Table(f"{names[task]}: each reported row with the runs computed for it (averages over each row's own "
+                  "sequences)", header, out, [[False] * len(header) for _ in out])
+        t.notes = ["Reported rows are the paper's figures on its dataset; computed rows are scored here on the "
+                   "dataset their source names. Figures compare within one source and dataset, in the tables above."]
+        tables.append(t)
+    return tables
+
+
 def _titles(config: str, dataset: str) -> dict[str, str]:
     """Table titles from the benchmark config (its alignment and loop protocol) and the dataset."""
     from thermalbench.harness.config import available_configs, load_benchmark_config
@@ -305,7 +376,7 @@ def build_tables(rows: list[Row]) -> list[Table]:
         for t in part:
             t.notes = notes
         tables += part
-    return tables
+    return tables + _beside_tables(rows)
 
 
 def _md(tables: list[Table], cites: list[str]) -> str:
@@ -433,4 +504,5 @@ def write_leaderboard(out: str | Path, fmt: str, db: str | Path | None = None, r
     return LeaderboardResult(Path(out), len(tables), len({r.label for r in rows}))
 
 
-__all__ = ["FORMATS", "LeaderboardResult", "Row", "build_tables", "load_reported", "rows_from_db", "write_leaderboard"]
+__all__ = ["FORMATS", "LeaderboardResult", "Row", "build_tables", "load_reported", "paper_row_of", "rows_from_db",
+           "write_leaderboard"]

@@ -32,6 +32,17 @@ class TrajectoryScore(TrajectoryMetrics):
 
 
 @dataclass
+class UntrackedTrajectory:
+    """A sequence whose estimate pairs fewer than 3 poses with the ground truth (a method that never
+    initialised, or lost every frame): no ATE or RPE, its completeness, and why. The leaderboard shows "-"."""
+
+    failed: str
+    estimated_poses: int
+    matched_poses: int
+    completeness: float
+
+
+@dataclass
 class DepthScore(DepthMetrics):
     """A sequence's depth metrics and the share of its ground-truth frames that had a prediction."""
 
@@ -89,11 +100,16 @@ class ScoreReport:
     loops: dict[str, LoopMetrics] = field(default_factory=dict)
     average: dict[str, dict[str, float | None]] = field(default_factory=dict)
     efficiency: Efficiency = field(default_factory=Efficiency)
+    untracked: dict[str, UntrackedTrajectory] = field(default_factory=dict)
 
     def per_sequence(self, task: str) -> dict[str, dict[str, Any]]:
-        """``task``'s values by sequence, as plain mappings (what tables and the database store)."""
+        """``task``'s values by sequence, as plain mappings (what tables and the database store); the
+        trajectory's include the untracked sequences (``failed``, no ATE)."""
         scores: dict[str, Any] = getattr(self, task)
-        return {s: dataclasses.asdict(m) for s, m in scores.items()}
+        out = {s: dataclasses.asdict(m) for s, m in scores.items()}
+        if task == "trajectory":
+            out |= {s: dataclasses.asdict(u) for s, u in self.untracked.items()}
+        return dict(sorted(out.items()))
 
     def to_json(self) -> dict[str, Any]:
         return {"format": SCORE_FORMAT, "format_version": SCORE_VERSION, "benchmark_config": self.benchmark_config,
@@ -124,12 +140,16 @@ class ScoreReport:
                 str(data["benchmark_config"]), str(data["metric_version"]), str(data["tool_version"]),
                 str(data["dataset"]), str(data["scored_at"]), meta, str(sub["sha256"]), dict(data["config"]),
                 list(sub.get("tasks", [])), list(sub.get("warnings", [])),
-                {s: _entry(TrajectoryScore, v, f"{where}: trajectory.{s}") for s, v in data.get("trajectory", {}).items()},
+                {s: _entry(TrajectoryScore, v, f"{where}: trajectory.{s}") for s, v in data.get("trajectory", {}).items()
+                 if not (isinstance(v, dict) and "failed" in v)},
                 {s: _entry(DepthScore, v, f"{where}: depth.{s}") for s, v in data.get("depth", {}).items()},
                 {s: _entry(LoopMetrics, v, f"{where}: loops.{s}") for s, v in data.get("loops", {}).items()},
-                dict(data.get("average", {})), _entry(Efficiency, data.get("efficiency", {}), f"{where}: efficiency"))
+                dict(data.get("average", {})), _entry(Efficiency, data.get("efficiency", {}), f"{where}: efficiency"),
+                {s: _entry(UntrackedTrajectory, v, f"{where}: trajectory.{s}") for s, v in data.get("trajectory", {}).items()
+                 if isinstance(v, dict) and "failed" in v})
         except (KeyError, TypeError, AttributeError, SubmissionError) as exc:
             raise ConfigError(f"{where}: not a complete score JSON ({type(exc).__name__}: {exc})") from exc
 
 
-__all__ = ["SCORE_FORMAT", "SCORE_VERSION", "DepthScore", "Efficiency", "ScoreReport", "TrajectoryScore"]
+__all__ = ["SCORE_FORMAT", "SCORE_VERSION", "DepthScore", "Efficiency", "ScoreReport", "TrajectoryScore",
+           "UntrackedTrajectory"]

@@ -4,7 +4,8 @@ The score JSON (keys stable, documented in docs/submission-format.md)::
 
     {"benchmark_config": "ltd-v2", "metric_version": "...", "tool_version": "...", "dataset": NAME,
      "scored_at": ISO-8601, "submission": {"meta": {...}, "sha256": ...},
-     "trajectory": {SEQ: {ate_rmse_m, ate_mean_m, ..., t_rel_pct, r_rel_deg_per_100m, scale, completeness}},
+     "trajectory": {SEQ: {ate_rmse_m, ate_mean_m, ..., t_rel_pct, r_rel_deg_per_100m, scale, completeness}
+                    or, under 3 poses matched, {failed, estimated_poses, matched_poses, completeness}},
      "depth": {SEQ: {abs_rel, sq_rel, sq_rel_kitti, rmse, rmse_log, a1, a2, a3, images, completeness, ...}},
      "loops": {SEQ: {gt_events, detected_events, false_detections, precision, recall, max_recall_at_100p, auc, max_f1}},
      "average": {"trajectory": {...}, "depth": {...}, "loops": {...}}}
@@ -31,17 +32,17 @@ from thermalbench.errors import ConfigError, DatasetError, SubmissionError
 from thermalbench.fileio import atomic_write_json, sha256_tree
 from thermalbench.geometry import Trajectory, read_kitti, read_tum
 from thermalbench.harness.config import DEFAULT_CONFIG, BenchmarkConfig, load_benchmark_config
-from thermalbench.harness.report import DepthScore, Efficiency, ScoreReport, TrajectoryScore
+from thermalbench.harness.report import DepthScore, Efficiency, ScoreReport, TrajectoryScore, UntrackedTrajectory
 from thermalbench.harness.submission import Submission, open_submission, read_depth, validate_submission
 from thermalbench.layout import SequenceLayout
 from thermalbench.metrics import METRIC_VERSION, evaluate_depth, evaluate_loops, evaluate_trajectory
 from thermalbench.metrics.depth import DepthConfig
 from thermalbench.metrics.loops import LoopProtocol
-from thermalbench.metrics.trajectory import MetricError, TrajectoryConfig, aligned_track
+from thermalbench.metrics.trajectory import MetricError, TooFewPosesError, TrajectoryConfig, aligned_track
 
 log = logging.getLogger(__name__)
 SUM_KEYS = {"gt_events", "detected_events", "false_detections", "detections", "gt_queries", "images", "pairs",
-            "rpe_pairs", "rpe_gap_pairs", "kitti_segments", "repeated_rows"}
+            "rpe_pairs", "rpe_gap_pairs", "kitti_segments", "repeated_rows", "estimated_poses", "matched_poses"}
 
 
 @dataclass
@@ -61,6 +62,9 @@ class ScoreResult:
             gaps = f", {t.rpe_gap_pairs} RPE pairs across gaps left out" if t.rpe_gap_pairs else ""
             lines.append(f"  trajectory {seq}: ATE {t.ate_rmse_m:.3f} m, RPE {t.rpe_trans_m_rmse:.3f} m / "
                          f"{t.rpe_rot_deg_rmse:.3f} deg, scale {t.scale:.3f}, completeness {t.completeness:.3f}{gaps}")
+        for seq, u in r.untracked.items():
+            lines.append(f"  trajectory {seq}: untracked ({u.matched_poses} of {u.estimated_poses} estimated poses "
+                         f"matched), completeness {u.completeness:.3f}")
         for seq, d in r.depth.items():
             lines.append(f"  depth {seq}: AbsRel {d.abs_rel:.4f}, SqRel {d.sq_rel:.4f}, RMSE {d.rmse:.3f}, "
                          f"a1 {d.a1:.4f} ({d.images} images)")
@@ -113,11 +117,15 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
     """Metrics of a validated submission per task and sequence (``trajectory``: :class:`TrajectoryScore`,
     ``depth``: :class:`DepthScore`, ``loops``: :class:`LoopMetrics`) and their ``average``; no I/O besides
     reading its depth maps and the ground truth."""
-    out: dict[str, Any] = {"trajectory": {}, "depth": {}, "loops": {}}
+    out: dict[str, Any] = {"trajectory": {}, "depth": {}, "loops": {}, "untracked": {}}
     for name, traj in sorted(sub.trajectories.items()):
         gt = _gt_trajectory(dataset, name)
         try:
             m = evaluate_trajectory(gt, traj, cfg.trajectory)
+        except TooFewPosesError as exc:  # scored as untracked: completeness, no ATE (the leaderboard's "-")
+            log.warning("trajectories/%s: %s: scored as untracked", name, exc)
+            out["untracked"][name] = UntrackedTrajectory(str(exc), len(traj), exc.matched, exc.matched / len(gt))
+            continue
         except MetricError as exc:
             raise SubmissionError(f"trajectories/{name}: {exc}") from exc
         out["trajectory"][name] = TrajectoryScore(**m.to_dict(), track=aligned_track(gt, traj, cfg.trajectory))
@@ -151,8 +159,9 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
         positions[np.flatnonzero(seq.frames["pose_valid"])] = gt.positions
         lm = evaluate_loops(q, mt, s, positions, loop_labels(seq, cfg.loops, cfg.name), cfg.loops)
         out["loops"][name] = lm
-    out["average"] = {task: _average({k: dataclasses.asdict(v) for k, v in out[task].items()})
-                      for task in ("trajectory", "depth", "loops") if out[task]}
+    every = {"trajectory": {**out["trajectory"], **out["untracked"]}, "depth": out["depth"], "loops": out["loops"]}
+    out["average"] = {task: _average({k: dataclasses.asdict(v) for k, v in every[task].items()})
+                      for task in ("trajectory", "depth", "loops") if every[task]}
     return out
 
 
@@ -174,7 +183,7 @@ def score_submission(submission: str | Path, dataset_root: str | Path, config: s
         cfg.name, METRIC_VERSION, __version__, dataset.root.name,
         _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), sub.meta, sha256_tree(Path(submission)),
         cfg.to_dict(), sub.tasks, sub.warnings, metrics["trajectory"], metrics["depth"], metrics["loops"],
-        metrics["average"], Efficiency.of(sub.meta))
+        metrics["average"], Efficiency.of(sub.meta), metrics["untracked"])
     sid = None
     if db is not None:
         from thermalbench.harness.db import record

@@ -45,6 +45,15 @@ class MetricError(ThermalBenchError, ValueError):
     """Inputs a metric cannot be computed on (no overlap, too few poses)."""
 
 
+class TooFewPosesError(MetricError):
+    """Fewer than 3 estimated poses pair with a ground-truth stamp (``matched`` of them): nothing to align.
+    The harness scores such a sequence as untracked (a run that never initialised), not as an error."""
+
+    def __init__(self, matched: int, message: str) -> None:
+        super().__init__(message)
+        self.matched = matched
+
+
 @dataclass(frozen=True)
 class TrajectoryConfig:
     """Settings of the trajectory metrics (part of a frozen benchmark config)."""
@@ -219,7 +228,7 @@ def _pair_and_align(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig
     """Ground-truth indices of the pairs, their ground-truth poses, the aligned estimates and the scale."""
     gi, ei = associate(gt.stamps_ns, est.stamps_ns, cfg.max_time_diff_ns)
     if len(gi) < 3:
-        raise MetricError(f"only {len(gi)} estimated poses within {cfg.max_time_diff_ns / 1e6:g} ms of a "
+        raise TooFewPosesError(len(gi), f"only {len(gi)} estimated poses within {cfg.max_time_diff_ns / 1e6:g} ms of a "
                           f"ground-truth stamp (of {len(est)} estimated, {len(gt)} ground truth); need 3")
     G = gt.poses[gi]
     try:
