@@ -314,6 +314,14 @@ def test_a_trajectory_with_under_3_matched_poses_is_scored_untracked(bench, tmp_
     assert set(back.untracked) == {"traj1", "traj2"} and back.trajectory == {}
     board = write_leaderboard(tmp_path / "b.md", "md", db=tmp_path / "r.sqlite").path.read_text()
     assert "| oracle 1 | - | - | - | - | - | - |" in board, board
+    # a run untracked on traj2 averages over traj1 alone: not compared (bolded) with one over both
+    both = _oracle(bench, tmp_path / "both", depth=None, loops=False)
+    score_submission(both, bench, db=tmp_path / "r2.sqlite")
+    (tmp_path / "s" / "trajectories" / "traj1.tum").write_text(_tum_lines(bench))
+    score_submission(sub, bench, db=tmp_path / "r2.sqlite")
+    rows = write_leaderboard(tmp_path / "b2.md", "md", db=tmp_path / "r2.sqlite").path.read_text().splitlines()
+    traj1_only = next(ln for ln in rows if ln.startswith("| oracle 1 | 0.000") and "| - | - |" in ln)
+    assert traj1_only.endswith("| 0.000 | 0.000 |"), traj1_only  # its average: not bold beside the other's
 
 
 def test_unknown_config_is_an_error(bench, tmp_path):

@@ -178,8 +178,9 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
         # averages over different sequence sets do not compare: their best is bolded per set of sequences
         n_avg = len(cols)
         sets: dict[frozenset[str], list[int]] = {}
-        for i, r in enumerate(rows):
-            sets.setdefault(frozenset(s for s in seqs if s in getattr(r, task)), []).append(i)
+        for i, r in enumerate(rows):  # the sequences with figures (an untracked sequence has none)
+            t = getattr(r, task)
+            sets.setdefault(frozenset(s for s in seqs if t.get(s, {}).get(cols[0][0]) is not None), []).append(i)
         avg_groups = list(sets.values())
     else:  # one row per (method, sequence), as the paper's depth table
         header = ["method", "sequence"] + [c[1] for c in cols]
