@@ -48,8 +48,11 @@ class TrainConfig:
     amp: bool = False  # mixed precision for the networks (bfloat16 on CPU, float16 + loss scaling on CUDA)
     # steps before the auto-mask applies: it flattens the loss on the wrong side of zero motion (measured on
     # turns: mirrored rotation 0.238, none 0.229, true 0.086 with it; 0.315 / 0.278 / 0.113 without), so a
-    # network from random init that starts turning the wrong way gets almost no gradient back
-    auto_mask_after: int = 0
+    # network from random init that starts turning the wrong way gets almost no gradient back. None: never
+    # (cpu-small since 2026-12-16: switched on at step 1000, it left DarkSLAM and DarkSLAM without SKA turning
+    # the wrong way on the 120 s drive, turn sums about -35 and +72 deg for the truth's -90; DarkSLAM without it,
+    # the same seed and drives, -93 to -95 deg and ATE 12.8 m against 47.8 m; docs/darkslam.md)
+    auto_mask_after: int | None = 0
     flip: bool = True  # mirror half the samples left-right (K's cx mirrored too): left and right turns alike
     # remove the lens distortion (calib.yaml) from the resized frames, so the pinhole warp of training holds
     # (the synthetic rig's k1 = -0.16 bends rays by ~2 px at 96 px width; measured 2026-12-14 with the former
@@ -87,6 +90,9 @@ class TrainConfig:
             raise ConfigError(f"train: height and width must be multiples of 32, got {self.height}x{self.width}")
         if self.batch < 1 or self.lr <= 0 or not self.sources or 0 in self.sources:
             raise ConfigError("train: batch >= 1, lr > 0 and non-zero source offsets are required")
+        a = self.auto_mask_after
+        if a is not None and (isinstance(a, bool) or not isinstance(a, int) or a < 0):
+            raise ConfigError(f"train: auto_mask_after must be >= 0 or null (never), got {self.auto_mask_after}")
         if not self.input_std > 0:
             raise ConfigError(f"train: input_std must be positive, got {self.input_std}")
         if self.pose_order not in ("time", "both"):
@@ -101,7 +107,7 @@ class TrainConfig:
 
 PRESETS = {  # the first is the default
     # minutes on 2 CPU cores
-    "cpu-small": TrainConfig(auto_mask_after=1000),  # no moving objects in the synthetic drives
+    "cpu-small": TrainConfig(auto_mask_after=None),  # no moving objects in the synthetic drives
     # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
     "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
                          sources=(-1, 1), depth_encoder="resnet50", rot_scale=0.01, trans_scale=0.01, val_every=1000, val_frames=50,

@@ -354,8 +354,8 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
             w.writerow(LOG_FIELDS)
         while step < total:
             tgt, srcs, K, loss_imgs = batches.draw(rng)
-            losses = step_loss(depth_model, pose_model, tgt, srcs, K, cfg, auto_mask=step >= cfg.auto_mask_after,
-                               loss_images=loss_imgs)
+            auto_mask = cfg.auto_mask_after is not None and step >= cfg.auto_mask_after
+            losses = step_loss(depth_model, pose_model, tgt, srcs, K, cfg, auto_mask=auto_mask, loss_images=loss_imgs)
             opt.zero_grad()
             scaler.scale(losses["loss"]).backward()
             scaler.step(opt)
