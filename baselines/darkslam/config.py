@@ -51,7 +51,8 @@ class TrainConfig:
     # network from random init that starts turning the wrong way gets almost no gradient back. None: never
     # (cpu-small since 2026-12-16: switched on at step 1000, it left DarkSLAM and DarkSLAM without SKA turning
     # the wrong way on the 120 s drive, turn sums about -35 and +72 deg for the truth's -90; DarkSLAM without it,
-    # the same seed and drives, -93 to -95 deg and ATE 12.8 m against 47.8 m; docs/darkslam.md)
+    # the same seed and drives, -93 to -95 deg and ATE 12.8 m against 47.8 m; DarkSLAM without SKA still turned
+    # the wrong way without it: docs/darkslam.md)
     auto_mask_after: int | None = 0
     flip: bool = True  # mirror half the samples left-right (K's cx mirrored too): left and right turns alike
     # remove the lens distortion (calib.yaml) from the resized frames, so the pinhole warp of training holds
