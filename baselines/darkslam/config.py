@@ -34,7 +34,7 @@ class TrainConfig:
     # PoseNet's translation output scale (SC-SfMLearner, and the paper preset: 0.01). With 0.01 from random init
     # at 96x64 the disparity outran the translation and saturated its sigmoid within 30-40 steps (every pixel
     # at 10.01 or 0.01, no gradient back) for the networks without SKA: SC-SfMLearner, Shin et al. and
-    # DarkSLAM without SKA, measured 2026-12-16 (docs/baselines.md); with 0.1 the disparity stayed inside
+    # DarkSLAM without SKA, measured 2026-12-16; with 0.1 it stayed within its bounds (docs/darkslam.md)
     trans_scale: float = 0.1
     depth_encoder: str = "resnet18"
     dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded

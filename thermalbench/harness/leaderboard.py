@@ -169,8 +169,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
             for s in seqs:
                 vals += [t.get(s, {}).get(k) for k, _, _ in cols]
             for k, _, _ in cols:
-                v = [t[s][k] for s in seqs if s in t and t[s].get(k) is not None]
-                vals.append(float(np.mean(v)) if v else None)
+                vals.append(_mean_of(t, k))
             values.append(vals)
             labels.append([r.label])
         directions = [c[2] for _ in seqs + ["Average"] for c in cols]
@@ -193,8 +192,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
                 if s == "average":
                     vals = []
                     for k, _, _ in cols:
-                        v = [t[q][k] for q in t if t[q].get(k) is not None]
-                        vals.append(float(np.mean(v)) if v else None)
+                        vals.append(_mean_of(t, k))
                 elif s in t:
                     vals = [t[s].get(k) for k, _, _ in cols]
                 else:
@@ -278,6 +276,7 @@ def paper_row_of(name: str, reported: list[str]) -> str | None:
 
 
 def _mean_of(per_seq: dict[str, dict[str, Any]], key: str) -> float | None:
+    """The mean of ``key`` over the sequences that have it (None when none does): a row's average."""
     v = [m[key] for m in per_seq.values() if isinstance(m, dict) and isinstance(m.get(key), (int, float))]
     return float(np.mean(v)) if v else None
 
