@@ -203,3 +203,63 @@ def test_pair_poses_asks_posenet_once_in_time_order_or_once_per_order():
     calls.clear()
     fwd, back = pair_poses(pose, tgt, src, 1, "both")  # SC-SfMLearner: each direction its own output
     assert calls == [(1.0, 2.0), (2.0, 1.0)] and fwd[0, 2, 3] == 1.0 and back[0, 2, 3] == -1.0
+
+
+def _shifted_pair(shift_px: float, h: int = 48, w: int = 64) -> tuple[torch.Tensor, torch.Tensor]:
+    """A target view and the source view of a camera moved along x in front of a fronto-parallel plane: the
+    pattern moves by ``shift_px`` pixels."""
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij")
+
+    def g(uu: torch.Tensor) -> torch.Tensor:
+        return (0.5 + 0.25 * torch.sin(uu / 5) * torch.cos(v / 7))[None, None]
+
+    return g(u), g(u + shift_px)
+
+
+@pytest.mark.parametrize("scales", [1, 3])
+def test_multi_scale_loss_is_lowest_at_the_true_motion_on_every_scale(scales):
+    # the plane at 5 m, the camera 0.25 m along x: 40 * 0.25 / 5 = 2 px at full resolution, 0.5 px at 1/4; a K left
+    # unscaled at the coarse scales would warp by 2 px there and the loss at the true motion would not vanish
+    from baselines.darkslam.config import resolve_config
+    from baselines.darkslam.train import step_loss
+
+    depth_m, tx = 5.0, 0.25
+    tgt, src = _shifted_pair(K[0, 0].item() * tx / depth_m)
+    h, w = tgt.shape[-2:]
+
+    def depth_net(x):
+        return [torch.full((x.shape[0], 1, h >> s, w >> s), 1.0 / depth_m) for s in range(4)]
+
+    def losses(vec):
+        cfg = resolve_config("cpu-small", {"loss_scales": scales})
+        return step_loss(depth_net, lambda a, b: torch.tensor([vec]), tgt, [src], K[None], cfg, auto_mask=False)
+
+    factors = (0.5, 0.75, 1.0, 1.25, 1.5)
+    photo = [float(losses([-f * tx, 0, 0, 0, 0, 0])["photo"]) for f in factors]
+    still = float(losses([0.0] * 6)["photo"])
+    assert factors[int(np.argmin(photo))] == 1.0 and photo[2] < 0.5 * still
+
+
+def test_loss_scales_reach_the_coarse_disparity_heads():
+    from baselines.darkslam.config import resolve_config
+    from baselines.darkslam.train import step_loss
+
+    torch.manual_seed(0)
+    depth, pose = DepthNet(encoder="resnet18", ska=False), PoseNet()
+    x = torch.rand(2, 1, 64, 96)
+    Kb = K[None].repeat(2, 1, 1)
+    for scales, coarse_grad in ((1, False), (3, True)):
+        depth.zero_grad()
+        step_loss(depth, pose, x, [x.roll(2, -1)], Kb, resolve_config("cpu-small", {"loss_scales": scales}),
+                  auto_mask=False)["loss"].backward()
+        g = depth.heads[2].weight.grad  # the head of the 1/4 scale (heads run coarse to fine: 1/16 .. 1)
+        assert (g is not None and bool(g.abs().sum() > 0)) == coarse_grad
+
+
+def test_loss_scales_out_of_range_is_a_config_error():
+    from baselines.darkslam.config import resolve_config
+    from thermalbench.errors import ConfigError
+
+    for bad in (0, 5):
+        with pytest.raises(ConfigError, match=f"loss_scales must be 1 to 4 .*got {bad}"):
+            resolve_config("cpu-small", {"loss_scales": bad})

@@ -5,7 +5,7 @@ each run validated and scored by the harness into ``WORK/results.db``; ``WORK/le
 ``thermalbench leaderboard`` over those results and the paper's reported rows.
 
 Usage: ``python tools/baselines_acceptance.py WORK [--duration 120] [--test-seed 3] [--train-duration 40]
-[--train-seeds 11 13 14 15] [--calib-seed 12] [--steps 1500] [--loop-steps 400]``
+[--train-seeds 11 13 14 15] [--calib-seed 12] [--calib-duration 80] [--steps 1500] [--loop-steps 400]``
 The training and calibration drives have the test drive's road grid (block spacing).
 Parts already in ``WORK`` are reused: drives (``WORK/<name>_ds``, from ``WORK/<name>_src`` recordings),
 training runs (``WORK/train/<method>`` with a ``checkpoint.pt``, ``WORK/train/loopnet``), vocabularies,
@@ -81,6 +81,9 @@ def main() -> None:
     ap.add_argument("--train-duration", type=float, default=40.0)
     ap.add_argument("--train-seeds", type=int, nargs="+", default=[11, 13, 14, 15])
     ap.add_argument("--calib-seed", type=int, default=12)
+    # long enough for a labelled revisit on the test drive's grid (a 40 s drive on 60 m blocks has none, and the
+    # calibrated threshold then came out 1.0: no loop closed)
+    ap.add_argument("--calib-duration", type=float, default=80.0)
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--loop-steps", type=int, default=400)
     a = ap.parse_args()
@@ -96,7 +99,7 @@ def main() -> None:
         drive(w, f"train{seed}", seed, a.train_duration, train_ds, "s" if k == 0 else f"s{seed}", spacing)
     write_dataset_json(train_ds, ["s", *(f"s{s}" for s in a.train_seeds[1:])],
                        {"train": ["s", *(f"s{s}" for s in a.train_seeds[1:])]})
-    drive(w, "calib", a.calib_seed, a.train_duration, calib_ds, spacing=spacing)
+    drive(w, "calib", a.calib_seed, a.calib_duration, calib_ds, spacing=spacing)
     drive(w, "test", a.test_seed, a.duration, test_ds)
     write_dataset_json(test_ds, ["s"], {"test": ["s"]})
     if not (test_ds / "s" / "loops.csv").exists():

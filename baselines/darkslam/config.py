@@ -39,6 +39,10 @@ class TrainConfig:
     depth_encoder: str = "resnet18"
     dino_checkpoint: str | None = None  # a local torchvision-layout ResNet-50 state dict; never downloaded
     w_geo: float = 0.5
+    # DepthNet scales the photometric and geometry losses are computed at (1: full resolution only, as
+    # SC-SfMLearner's default --num-scales 1; SfMLearner: 4): at scale s the images are area-downsampled to that
+    # disparity's size and K with them, and the pair losses are averaged over the scales
+    loss_scales: int = 1
     w_smooth: float = 0.1
     val_every: int = 50
     val_frames: int = 8
@@ -94,6 +98,8 @@ class TrainConfig:
         a = self.auto_mask_after
         if a is not None and (isinstance(a, bool) or not isinstance(a, int) or a < 0):
             raise ConfigError(f"train: auto_mask_after must be >= 0 or null (never), got {self.auto_mask_after}")
+        if not 1 <= self.loss_scales <= 4:
+            raise ConfigError(f"train: loss_scales must be 1 to 4 (DepthNet's disparity scales), got {self.loss_scales}")
         if not self.input_std > 0:
             raise ConfigError(f"train: input_std must be positive, got {self.input_std}")
         if self.pose_order not in ("time", "both"):
@@ -108,7 +114,11 @@ class TrainConfig:
 
 PRESETS = {  # the first is the default
     # minutes on 2 CPU cores
-    "cpu-small": TrainConfig(auto_mask_after=None),  # no moving objects in the synthetic drives
+    # no moving objects in the synthetic drives; no flips: their tours turn left only, and with mirrored samples
+    # (right turns) PoseNet came out of 1500 steps blind to a turn's direction (the same yaw sign for a pair and
+    # for its mirror image: 4 of 5 networks, half of them turning the wrong way); without them DarkSLAM without
+    # SKA turned -77 to -79 deg of the truth's -90 at step 200, with them +25 to +30 (docs/darkslam.md)
+    "cpu-small": TrainConfig(auto_mask_after=None, flip=False),
     # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
     "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
                          sources=(-1, 1), depth_encoder="resnet50", rot_scale=0.01, trans_scale=0.01, val_every=1000, val_frames=50,

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from baselines.darkslam.config import TrainConfig, input_spec
 from baselines.darkslam.frames import Triplets, mirror, mirror_K
@@ -95,33 +96,44 @@ def step_loss(depth_net: Any, pose_net: Any, tgt: torch.Tensor, srcs: list[torch
     dev = tgt.device.type
     amp = torch.autocast(dev, dtype=torch.bfloat16 if dev == "cpu" else torch.float16, enabled=cfg.amp)
 
-    def depth(x: torch.Tensor) -> torch.Tensor:
+    def depths(x: torch.Tensor) -> list[torch.Tensor]:
         with amp:
-            disp = depth_net(x)[0]
-        return 1.0 / disp.float()  # the warp and the losses stay in float32
+            disps = depth_net(x)[: cfg.loss_scales]
+        return [1.0 / d.float() for d in disps]  # the warp and the losses stay in float32
 
     def pose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         with amp:
             v = pose_net(a, b)
         return pose_vec_to_mat(v.float())
 
+    def scaled(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        """``x`` area-downsampled to ``like``'s size (SfMLearner's and SC-SfMLearner's multi-scale loss)."""
+        return x if x.shape[-2:] == like.shape[-2:] else F.interpolate(x, like.shape[-2:], mode="area")
+
     l_t, l_srcs = loss_images if loss_images is not None else (tgt, srcs)
-    d_t = depth(tgt)
+    d_t = depths(tgt)
+    d_srcs = [depths(src) for src in srcs]
+    poses = [pair_poses(pose, tgt, src, offset, cfg.pose_order) for offset, src in zip(cfg.sources, srcs)]
     photo = geo = torch.zeros((), device=tgt.device)
     n = 0
-    for offset, src, l_s in zip(cfg.sources, srcs, l_srcs):
-        d_s = depth(src)
-        T_src_tgt, T_tgt_src = pair_poses(pose, tgt, src, offset, cfg.pose_order)
-        for a, b, da, db, T in ((l_t, l_s, d_t, d_s, T_src_tgt), (l_s, l_t, d_s, d_t, T_tgt_src)):
-            warped, valid, computed, sampled = inverse_warp(b, da, T, K, src_depth=db)
-            if sampled is None:  # inverse_warp gives it whenever src_depth is passed
-                raise ConfigError("inverse_warp returned no sampled source depth")
-            out = pair_loss(a, b, warped, valid, computed, sampled, auto_mask=auto_mask)
-            photo = photo + out["photo"]
-            geo = geo + out["geometry"]
-            n += 1
+    for s, dt in enumerate(d_t):
+        down = tgt.shape[-1] / dt.shape[-1]
+        K_s = K.clone()  # the downsampled image's: focal lengths / down, principal point in pixel centres
+        K_s[:, 0, 0], K_s[:, 1, 1] = K[:, 0, 0] / down, K[:, 1, 1] / down
+        K_s[:, :2, 2] = (K[:, :2, 2] + 0.5) / down - 0.5
+        lt = scaled(l_t, dt)
+        for l_s, d_s, (T_src_tgt, T_tgt_src) in zip(l_srcs, d_srcs, poses):
+            ls, ds = scaled(l_s, dt), d_s[s]
+            for a, b, da, db, T in ((lt, ls, dt, ds, T_src_tgt), (ls, lt, ds, dt, T_tgt_src)):
+                warped, valid, computed, sampled = inverse_warp(b, da, T, K_s, src_depth=db)
+                if sampled is None:  # inverse_warp gives it whenever src_depth is passed
+                    raise ConfigError("inverse_warp returned no sampled source depth")
+                out = pair_loss(a, b, warped, valid, computed, sampled, auto_mask=auto_mask)
+                photo = photo + out["photo"]
+                geo = geo + out["geometry"]
+                n += 1
     photo, geo = photo / n, geo / n
-    smooth = smoothness(d_t, l_t)
+    smooth = smoothness(d_t[0], l_t)
     return {"loss": photo + cfg.w_geo * geo + cfg.w_smooth * smooth, "photo": photo, "geometry": geo, "smooth": smooth}
 
 
