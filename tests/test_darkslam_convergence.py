@@ -4,8 +4,8 @@ photometric loss clearly and give PoseNet forward motion (the drive goes straigh
 The slowest test of the suite (about 5 minutes on 2 cores): it is the one that says training works.
 Measured when written (2026-12-13): before flips and the auto-mask warm-up, on this drive and seed,
 photometric loss 0.163 -> 0.142 and next-frame PoseNet translation [-0.002, 0.003, -0.011] against the
-ground truth's [0.001, 0.001, -0.010] in the network's depth units; with them (the preset now), on a 40 s
-drive: tz < 0 for every pair at step 250; on this drive (seed 5) the fixed-sample photometric loss
+ground truth's [0.001, 0.001, -0.010] in the network's depth units; with them (the preset then), on a 40 s
+drive: tz < 0 for every pair at step 250 (cpu-small has had no flips since 2026-12-16); on this drive (seed 5) the fixed-sample photometric loss
 0.219 untrained -> 0.198 after 300 steps, next-frame translation [-0.000, 0.001, -0.003], tz < 0 for every
 pair, yaw correlation with the truth 0.70. 2026-12-15, the preset now (undistorted, normalised frames,
 batch 4, lr 2e-4, rotation scale 0.1): next-frame translation [0.0005, 0.0044, -0.0052].

@@ -475,3 +475,23 @@ def test_plan_frames_sorts_drops_repeated_stamps_flags_gaps_and_associates_on_ar
     assert p.lidar_idx.tolist() == [0, 1, 1, 2, 2, -1, -1]  # a sweep may serve two frames
     none = plan_frames(thermal, frozen, np.zeros(8, bool), rgb, lidar, offsets, IngestConfig(), rgb=False, lidar=False)
     assert (none.rgb_idx < 0).all() and (none.lidar_idx < 0).all()
+
+
+@pytest.mark.realdata
+def test_the_real_husky_imu_is_not_taken_as_the_heading_unless_told_to():
+    # its /imu/data orientation is 110-180 deg off the direction of travel (not the vehicle's ENU heading)
+    from thermalbench.ingest.gnss import ground_truth
+    from thermalbench.io.decode import decode_attitude
+
+    reader = open_recording([realdata("husky_navsat_ros1/test1.bag")])
+    fixes = [decode_fix(m) for m in reader.messages(["/fix"])]
+    imu = [decode_attitude(m) for m in reader.messages(["/imu/data"])]
+    calib = Rig.from_config(SynthConfig()).calib()
+    stamps = np.arange(fixes[0].stamp_ns, fixes[-1].stamp_ns, 100_000_000, dtype=np.int64)
+    cfg = GnssConfig(max_gap_s=1.5, window_s=1.0, heading_window_s=2.0, max_horizontal_std_m=2.0)
+    gt = ground_truth(fixes, stamps, calib, cfg, 0, imu, attitude_topic="/imu/data")
+    assert not gt.attitude["adopted"] and gt.attitude["median_yaw_difference_deg"] > 90
+    assert gt.derived[gt.valid].all() and gt.valid.mean() > 0.8
+    with pytest.raises(GroundTruthError, match=r"attitude topic /imu/data: its yaw differs .* by \d+\.\d deg "
+                                               r"\(median over \d+ moving frames; gnss.attitude_max_yaw_deg 10\)"):
+        ground_truth(fixes, stamps, calib, cfg, 0, imu, attitude_topic="/imu/data", attitude_required=True)

@@ -245,3 +245,39 @@ def test_verify_names_what_is_wrong(drive, tmp_path):
     assert "000003.png: checksum differs" in text
     assert "000004.png: listed in the manifest but missing" in text
     assert "extra.csv: not listed in the manifest" in text
+
+
+@pytest.mark.slow  # the drives of the session fixture
+def test_an_attitude_topic_is_used_only_when_its_yaw_agrees_with_the_track(ingested):
+    from dataclasses import replace
+
+    from thermalbench.ingest.config import TopicsConfig
+    from thermalbench.ingest.gnss import GroundTruthError, ground_truth
+    from thermalbench.ingest.pipeline import resolve_topics
+    from thermalbench.io import open_recording
+    from thermalbench.io.decode import decode_attitude, decode_fix
+
+    src, out, r = ingested
+    rec = r.gnss["attitude"]  # the receiver's dual-antenna attitude agrees with the track: used, and recorded
+    assert rec["adopted"] and rec["topic"] == r.topics["attitude"] and rec["median_yaw_difference_deg"] < 2.0
+    assert Dataset(out).sequence("seq").manifest.config["ingest"]["gnss"]["attitude"] == rec
+    reader = open_recording(sorted(p for p in src.iterdir() if p.name.startswith("recording")))
+    assert resolve_topics(reader, IngestConfig(topics=TopicsConfig(attitude="none")))["attitude"] is None
+    seq = Dataset(out).sequence("seq")
+    fixes = [decode_fix(m) for m in reader.messages([r.topics["gnss"]])]
+    turn = np.array([0.0, 0.0, np.sin(np.radians(60)), np.cos(np.radians(60))])  # 120 deg of yaw (x, y, z, w)
+
+    def turned(q):  # the quaternion product turn * q, a mounting the config did not say
+        x1, y1, z1, w1 = turn
+        x2, y2, z2, w2 = q
+        return np.array([w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2])
+
+    bad = [replace(a, q_xyzw=turned(a.q_xyzw)) for a in map(decode_attitude, reader.messages([r.topics["attitude"]]))]
+    cfg, off = _config_for(src).gnss, seq.calib.time_offsets_ns["gnss"]
+    gt = ground_truth(fixes, seq.stamps_ns, seq.calib, cfg, off, bad, attitude_topic="/imu")
+    assert not gt.attitude["adopted"] and 115 < gt.attitude["median_yaw_difference_deg"] < 125
+    assert gt.derived[gt.valid].all() and "the orientation is derived from the track" in gt.attitude["reason"]
+    with pytest.raises(GroundTruthError, match=r"attitude topic /imu: its yaw differs from the GNSS track's heading by "
+                                               r"1[12]\d\.\d deg .*set topics.attitude: none"):
+        ground_truth(fixes, seq.stamps_ns, seq.calib, cfg, off, bad, attitude_topic="/imu", attitude_required=True)

@@ -24,7 +24,10 @@ class TopicsConfig:
     rgb: str | None = None
     lidar: str | None = None
     gnss: str | None = None
-    attitude: str | None = None  # sensor_msgs/Imu with an orientation (vehicle frame in ENU), optional
+    # sensor_msgs/Imu with an orientation (vehicle frame in ENU), optional; "none": never one. Auto-detected,
+    # it is adopted only when its yaw agrees with the track (gnss.attitude_max_yaw_deg); configured, a
+    # disagreement is an error
+    attitude: str | None = None
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,10 @@ class GnssConfig:
     edge_margin_s: float = 0.5  # frames closer than this to the first/last fix of a run of valid fixes get no pose
     min_speed_mps: float = 0.5  # below it the derived heading is held, not computed
     origin: list[float] | None = None  # [lat, lon, height]; None = the first valid fix
+    # an attitude topic's yaw must agree with the track's heading within this (median over the frames moving at
+    # min_speed_mps or more, the whole drive) to be used: a generic IMU's orientation is rarely the vehicle's
+    # heading in ENU (the real Husky bag's is 110-180 deg off the direction of travel)
+    attitude_max_yaw_deg: float = 10.0
 
 
 @dataclass(frozen=True)

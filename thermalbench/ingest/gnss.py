@@ -17,7 +17,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +50,8 @@ class GroundTruth:
     fixes_total: int
     fixes_valid: int
     gated: dict[str, int]
+    # the attitude topic's check against the track: topic, adopted, median yaw difference (deg), frames compared
+    attitude: dict[str, Any] | None = None
 
 
 def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str, int]]:
@@ -140,16 +144,45 @@ class _TrackFit:
 
 
 def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, cfg: GnssConfig,
-                 gnss_offset_ns: int, attitudes: list[Attitude] | None = None) -> GroundTruth:
+                 gnss_offset_ns: int, attitudes: list[Attitude] | None = None, attitude_topic: str = "attitude",
+                 attitude_required: bool = False) -> GroundTruth:
     """Poses ``T_world_thermal`` at ``stamps_ns`` from ``fixes`` (header stamps; the offset is added).
 
-    With ``attitudes`` (the receiver's vehicle-frame orientation in ENU, on the GNSS clock) the
-    orientation is interpolated from them (slerp, no extrapolation, no gap over ``max_gap_s``) instead
-    of being derived from the track; frames without an attitude fall back to the derived one.
+    With ``attitudes`` (the receiver's vehicle-frame orientation in ENU, on the GNSS clock, from
+    ``attitude_topic``) the orientation is interpolated from them (slerp, no extrapolation, no gap over
+    ``max_gap_s``) instead of being derived from the track; frames without an attitude fall back to the
+    derived one. The attitudes are used only if their yaw agrees with the track's heading: the median
+    difference over the frames moving at ``min_speed_mps`` or more within ``attitude_max_yaw_deg``. If it does
+    not, the orientation is derived from the track (``GroundTruth.attitude`` says why) or, with
+    ``attitude_required`` (a configured topic), it is an error.
 
     Raises:
-        GroundTruthError: when no fix passes the gate.
+        GroundTruthError: when no fix passes the gate; a required attitude that disagrees with the track.
     """
+    gt = _ground_truth(fixes, stamps_ns, calib, cfg, gnss_offset_ns, attitudes)
+    if not attitudes:
+        return gt
+    check = gt.attitude or {}
+    diff, n = float(check.get("yaw_diff_deg", float("nan"))), int(check.get("frames_compared", 0))
+    agrees = n > 0 and diff <= cfg.attitude_max_yaw_deg
+    record = {"topic": attitude_topic, "adopted": agrees, "median_yaw_difference_deg": round(diff, 3) if n else None,
+              "frames_compared": n, "bound_deg": cfg.attitude_max_yaw_deg}
+    if agrees:
+        return dataclasses.replace(gt, attitude=record)
+    why = (f"attitude topic {attitude_topic}: its yaw differs from the GNSS track's heading by {diff:.1f} deg "
+           f"(median over {n} moving frames; gnss.attitude_max_yaw_deg {cfg.attitude_max_yaw_deg:g})" if n else
+           f"attitude topic {attitude_topic}: no moving frame to compare its yaw with the GNSS track's heading")
+    if attitude_required:
+        raise GroundTruthError(f"{why}; it is not the vehicle's heading in ENU: set topics.attitude: none, or "
+                               f"raise gnss.attitude_max_yaw_deg")
+    return dataclasses.replace(_ground_truth(fixes, stamps_ns, calib, cfg, gnss_offset_ns, None),
+                               attitude=record | {"reason": f"{why}; the orientation is derived from the track"})
+
+
+def _ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, cfg: GnssConfig,
+                  gnss_offset_ns: int, attitudes: list[Attitude] | None) -> GroundTruth:
+    """:func:`ground_truth` without the attitude check; with attitudes, ``attitude`` holds the median yaw
+    difference to the track (``yaw_diff_deg``) over the moving frames (``frames_compared``)."""
     n = len(stamps_ns)
     good, t_fix, ok, reasons = _usable_fixes(fixes, cfg, gnss_offset_ns)
     lla = np.array([[f.lat, f.lon, f.alt if np.isfinite(f.alt) else 0.0] for f in good])
@@ -169,6 +202,7 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
     tf = fit.tf
     yaw_prev: float | None = None
     pitch_prev = 0.0
+    yaw_diffs: list[float] = []
     for i, t in enumerate((np.asarray(stamps_ns, np.int64) - t_fix[0]) / 1e9):
         room = fit.window(t)
         if room is None:
@@ -181,7 +215,8 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
         _, v, acc = _poly(tf[hs] - t, enu[hs], 3)
         zs = _window(tf, t, min(cfg.pitch_window_s, room))
         _, vz, _ = _poly(tf[zs] - t, enu[zs, 2:3], 1)
-        if float(np.hypot(v[0], v[1])) >= cfg.min_speed_mps:
+        moving = float(np.hypot(v[0], v[1])) >= cfg.min_speed_mps
+        if moving:
             yaw, pitch = fit.heading(v, acc, vz)
         elif yaw_prev is not None:
             yaw, pitch = yaw_prev, pitch_prev
@@ -191,6 +226,9 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
         R_wb = rot_z(yaw) @ rot_y(pitch)
         if att is not None and att[1][i]:
             R_wb = att[0][i, :3, :3]  # the receiver's attitude
+            if moving:  # its body x axis against the track's heading
+                d = float(np.arctan2(R_wb[1, 0], R_wb[0, 0])) - yaw
+                yaw_diffs.append(abs(float(np.degrees(np.arctan2(np.sin(d), np.cos(d))))))
         else:
             derived[i] = True
         poses[i] = make_transform(R_wb, p - R_wb @ fit.t_body_gnss) @ T_body_thermal
@@ -198,7 +236,9 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
         out_status[i] = int(status[sel].min())  # the worst fix the position rests on
         s = std[sel]
         out_std[i] = float(np.nanmax(s)) if np.isfinite(s).any() else np.nan
-    return GroundTruth(poses, valid, out_status, out_std, derived, origin, len(fixes), int(ok.sum()), reasons)
+    check = None if att is None else {"yaw_diff_deg": float(np.median(yaw_diffs)) if yaw_diffs else float("nan"),
+                                      "frames_compared": len(yaw_diffs)}
+    return GroundTruth(poses, valid, out_status, out_std, derived, origin, len(fixes), int(ok.sum()), reasons, check)
 
 
 def _window(tf: NDArray[np.float64], t: float, half: float) -> slice:

@@ -109,6 +109,9 @@ def resolve_topics(reader: RecordingReader, cfg: IngestConfig) -> dict[str, str 
     wanted = {"thermal": IMAGE_TYPES, "rgb": IMAGE_TYPES, "lidar": (CLOUD,), "gnss": FIX_TYPES, "attitude": (IMU,)}
     for sensor, types in wanted.items():
         name = getattr(cfg.topics, sensor)
+        if sensor == "attitude" and name == "none":  # never an attitude source
+            chosen[sensor] = None
+            continue
         if name is not None:
             if name not in infos:
                 raise RecordingError(f"{sensor} topic {name} is not in the recording; present: {present}")
@@ -544,7 +547,7 @@ def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib,
     valid = table["pose_valid"]
     writer.poses(plan.stamps[valid], gt.poses[valid])
     gnss_info = {"fixes_total": gt.fixes_total, "fixes_valid": gt.fixes_valid, "gated": gt.gated,
-                 "valid_poses": int(valid.sum()), "origin": gt.origin.to_dict()}
+                 "valid_poses": int(valid.sum()), "origin": gt.origin.to_dict(), "attitude": gt.attitude}
     flags = {"frozen": int(plan.frozen.sum()), "duplicate": int(plan.duplicate.sum()),
              "gap_before": int(plan.gap_before.sum()), "blank": int(plan.blank.sum()),
              "pose_invalid": int((~valid).sum()), "reordered": plan.reordered}
@@ -611,7 +614,10 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                             "sorted by stamp")
         if topics["lidar"] and len(plan.lidar_stamps) and cfg.write_lidar and not sc.lidar_has_time:
             warnings.append(f"{topics['lidar']}: sweeps carry no per-point time (deskew will be off)")
-        gt = ground_truth(sc.fixes, plan.stamps, calib, cfg.gnss, off["gnss"], sc.attitudes or None)
+        gt = ground_truth(sc.fixes, plan.stamps, calib, cfg.gnss, off["gnss"], sc.attitudes or None,
+                          attitude_topic=str(topics["attitude"]), attitude_required=cfg.topics.attitude is not None)
+        if gt.attitude is not None and not gt.attitude["adopted"]:
+            warnings.append(str(gt.attitude["reason"]))
         table = frame_table(plan, gt)
         enhancer = Enhancer.fit(cfg.enhance, sc.hist if sc.hist.counts.any() else None) \
             if cfg.enhance.method == "fixed" or sc.hist.counts.any() else Enhancer(cfg.enhance, 0, 65535)
