@@ -281,3 +281,65 @@ def test_an_attitude_topic_is_used_only_when_its_yaw_agrees_with_the_track(inges
     with pytest.raises(GroundTruthError, match=r"attitude topic /imu: its yaw differs from the GNSS track's heading by "
                                                r"1[12]\d\.\d deg .*set topics.attitude: none"):
         ground_truth(fixes, seq.stamps_ns, seq.calib, cfg, off, bad, attitude_topic="/imu", attitude_required=True)
+
+
+@pytest.mark.slow  # an ingest per format of the session fixture's drives
+def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(ingested, tmp_path):
+    # the drive's NavSatFix and attitude rewritten as a receiver's log (GGA + RMC + HDT at the fix stamps)
+    import pynmea2
+
+    from thermalbench.geometry import quat_to_rot
+    from thermalbench.ingest.config import TopicsConfig
+    from thermalbench.io import open_recording
+    from thermalbench.io.decode import decode_attitude, decode_fix
+
+    src, out, r = ingested
+    reader = open_recording(sorted(p for p in src.iterdir() if p.name.startswith("recording")))
+    fixes = [decode_fix(m) for m in reader.messages([r.topics["gnss"]])]
+    att = [decode_attitude(m) for m in reader.messages([r.topics["attitude"]])]
+    att_t = np.array([a.stamp_ns for a in att])
+
+    def line(body):
+        return f"${body}*{pynmea2.NMEASentence.checksum(body):02X}\n"
+
+    def dm(deg, pos, neg, width):
+        a = abs(deg)
+        return f"{int(a):0{width}d}{(a - int(a)) * 60:010.7f},{pos if deg >= 0 else neg}"
+
+    quality = {2: 4, 1: 5, 0: 1, -1: 0}  # NavSatFix status -> GGA quality
+    text = []
+    for f in fixes:
+        t = np.datetime64(f.stamp_ns, "ns").astype("datetime64[us]").item()
+        hms, ddmmyy = t.strftime("%H%M%S.%f")[:9], t.strftime("%d%m%y")
+        if not (np.isfinite(f.lat) and np.isfinite(f.lon)):  # no fix: a receiver leaves the fields empty
+            text.append(line(f"GNGGA,{hms},,,,,0,00,,,M,,M,,"))
+            continue
+        text.append(line(f"GNRMC,{hms},A,{dm(f.lat, 'N', 'S', 2)},{dm(f.lon, 'E', 'W', 3)},0.0,0.0,{ddmmyy},,,D"))
+        text.append(line(f"GNGGA,{hms},{dm(f.lat, 'N', 'S', 2)},{dm(f.lon, 'E', 'W', 3)},{quality[f.status]},12,0.8,"
+                         f"{f.alt:.4f},M,0.0,M,1.0,0000"))
+        k = int(np.argmin(np.abs(att_t - f.stamp_ns)))
+        if abs(att_t[k] - f.stamp_ns) < 50_000_000:  # the attitude of the same epoch, as a true heading
+            R = quat_to_rot(att[k].q_xyzw[None])[0]
+            text.append(line(f"GNHDT,{(90.0 - np.degrees(np.arctan2(R[1, 0], R[0, 0]))) % 360:.3f},T"))
+    log = tmp_path / "gnss.nmea"
+    log.write_text("".join(text))
+    cfg = _config_for(src)
+    cfg = IngestConfig(gnss=cfg.gnss, topics=TopicsConfig(gnss="/nmea/fix", attitude="/nmea/heading"))
+    bag = sorted(p for p in src.iterdir() if p.name.startswith("recording"))
+    res = ingest([*bag, log], src / "calib.yaml", tmp_path / "ds", "s", cfg)
+    assert res.gnss["attitude"]["adopted"] and res.gnss["attitude"]["topic"] == "/nmea/heading"
+    a, b = Dataset(out).sequence("seq"), Dataset(tmp_path / "ds").sequence("s")
+    both = a.frames["pose_valid"] & b.frames["pose_valid"] & (b.frames["gnss_status"] == 2)
+    assert both.sum() > 0.5 * len(a)
+    truth = read_tum(src / "truth" / "poses.tum")
+    errors = {}
+    for name, seq in (("navsatfix", a), ("nmea", b)):  # against the true poses, on the same RTK frames
+        est = seq.poses()
+        P = est.poses[np.searchsorted(est.stamps_ns, seq.stamps_ns[both])]
+        T = truth.poses[np.clip(np.searchsorted(truth.stamps_ns, seq.stamps_ns[both] - 500_000), 0, len(truth) - 1)]
+        d_yaw = np.degrees(np.arctan2(P[:, 1, 0], P[:, 0, 0]) - np.arctan2(T[:, 1, 0], T[:, 0, 0]))
+        errors[name] = (float(np.sqrt(np.mean(np.sum((P[:, :3, 3] - T[:, :3, 3]) ** 2, 1)))),
+                        float(np.median(np.abs((d_yaw + 180) % 360 - 180))))
+    # heading from HDT and pitch from the track (roll 0) against the full attitude: position RMSE within 2 cm of
+    # the NavSatFix run's, the heading as good
+    assert errors["nmea"][0] < errors["navsatfix"][0] + 0.02 and errors["nmea"][1] < errors["navsatfix"][1] + 0.05, errors

@@ -151,7 +151,8 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
     With ``attitudes`` (the receiver's vehicle-frame orientation in ENU, on the GNSS clock, from
     ``attitude_topic``) the orientation is interpolated from them (slerp, no extrapolation, no gap over
     ``max_gap_s``) instead of being derived from the track; frames without an attitude fall back to the
-    derived one. The attitudes are used only if their yaw agrees with the track's heading: the median
+    derived one; heading-only attitudes (an NMEA heading) give the yaw, the track the pitch (roll 0). The
+    attitudes are used only if their yaw agrees with the track's heading: the median
     difference over the frames moving at ``min_speed_mps`` or more within ``attitude_max_yaw_deg``. If it does
     not, the orientation is derived from the track (``GroundTruth.attitude`` says why) or, with
     ``attitude_required`` (a configured topic), it is an error.
@@ -192,6 +193,7 @@ def _ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, 
                     for f in good])
     status = np.array([f.status for f in good], np.int64)
     att = _attitude_at(attitudes, gnss_offset_ns, stamps_ns, cfg.max_gap_s) if attitudes else None
+    heading_only = bool(attitudes) and all(a.heading_only for a in attitudes or [])
     T_body_thermal = calib.T_body_thermal
     fit = _TrackFit((t_fix - t_fix[0]) / 1e9, enu, cfg, (T_body_thermal @ calib.T_thermal_gnss)[:3, 3])
     poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
@@ -226,6 +228,8 @@ def _ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, 
         R_wb = rot_z(yaw) @ rot_y(pitch)
         if att is not None and att[1][i]:
             R_wb = att[0][i, :3, :3]  # the receiver's attitude
+            if heading_only:  # a dual-antenna heading: its yaw, the track's pitch
+                R_wb = rot_z(float(np.arctan2(R_wb[1, 0], R_wb[0, 0]))) @ rot_y(pitch)
             if moving:  # its body x axis against the track's heading
                 d = float(np.arctan2(R_wb[1, 0], R_wb[0, 0])) - yaw
                 yaw_diffs.append(abs(float(np.degrees(np.arctan2(np.sin(d), np.cos(d))))))

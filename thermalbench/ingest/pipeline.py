@@ -45,6 +45,7 @@ from thermalbench.ingest.enhance import Enhancer, Histogram
 from thermalbench.ingest.gnss import GroundTruth, ground_truth
 from thermalbench.io import RecordingReader, open_recording
 from thermalbench.io.decode import (
+    ATTITUDE_TYPES,
     CLOUD,
     FIX_TYPES,
     IMAGE_TYPES,
@@ -106,7 +107,7 @@ def resolve_topics(reader: RecordingReader, cfg: IngestConfig) -> dict[str, str 
     infos = {t.name: t for t in reader.topics()}
     present = reader.describe()
     chosen: dict[str, str | None] = {}
-    wanted = {"thermal": IMAGE_TYPES, "rgb": IMAGE_TYPES, "lidar": (CLOUD,), "gnss": FIX_TYPES, "attitude": (IMU,)}
+    wanted = {"thermal": IMAGE_TYPES, "rgb": IMAGE_TYPES, "lidar": (CLOUD,), "gnss": FIX_TYPES, "attitude": ATTITUDE_TYPES}
     for sensor, types in wanted.items():
         name = getattr(cfg.topics, sensor)
         if sensor == "attitude" and name == "none":  # never an attitude source
@@ -134,8 +135,8 @@ def resolve_topics(reader: RecordingReader, cfg: IngestConfig) -> dict[str, str 
         if sensor in chosen:
             continue
         cands = [t.name for t in infos.values() if t.msgtype in wanted[sensor]]
-        if sensor == "attitude":  # only Imu topics that carry an orientation
-            cands = [c for c in cands if _carries_orientation(reader, c)]
+        if sensor == "attitude":  # only Imu topics that carry an orientation; NMEA headings
+            cands = [c for c in cands if infos[c].msgtype != IMU or _carries_orientation(reader, c)]
         if len(cands) > 1:
             raise RecordingError(f"ambiguous {sensor} topic: {', '.join(cands)}; set topics.{sensor} in the config; "
                                  f"present: {present}")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import ConnectionExtRosbag1
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from thermalbench.errors import RecordingError
 from thermalbench.io.base import HeaderOnly, RawMessage, RecordingReader, TopicInfo
@@ -39,8 +39,12 @@ class BagReader(RecordingReader):
 
     def __init__(self, paths: list[Path]) -> None:
         self.paths = list(paths)
+        store = get_typestore(Stores.ROS2_HUMBLE)
+        from thermalbench.io.nmea import SENTENCE, SENTENCE_DEF
+
+        store.register(get_types_from_msg(SENTENCE_DEF, SENTENCE))  # nmea_msgs is not in Humble's core set
         try:
-            self._reader = AnyReader(self.paths, default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+            self._reader = AnyReader(self.paths, default_typestore=store)
             self._reader.open()
         except Exception as exc:  # rosbags raises several unrelated types for damaged files
             names = ", ".join(str(p) for p in self.paths)

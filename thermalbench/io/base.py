@@ -137,7 +137,9 @@ def open_recording(paths: Sequence[str | Path], frame_timestamps: str | Path | N
 
     ROS1 ``.bag`` files, rosbag2 folders (with ``metadata.yaml``) and ``.mcap`` files are read
     together by one bag reader (several bag files of one drive are merged by time); a folder of
-    frames (``.tif``/``.tiff``/``.png``/``.raw``) is a MAGNITY frame folder; ``.gpx`` is a GNSS track.
+    frames (``.tif``/``.tiff``/``.png``/``.raw``) is a MAGNITY frame folder; ``.gpx`` is a GNSS track;
+    ``.nmea`` / ``.log`` is a receiver's NMEA log. Bags' ``nmea_msgs/Sentence`` topics ``T`` read as ``T/fix``
+    and ``T/heading`` (:mod:`thermalbench.io.nmea`).
 
     Raises:
         RecordingError: naming the path that does not exist or is of no known kind.
@@ -145,6 +147,7 @@ def open_recording(paths: Sequence[str | Path], frame_timestamps: str | Path | N
     from thermalbench.io.bag import BagReader
     from thermalbench.io.frames import FrameFolderReader
     from thermalbench.io.gpx import GpxReader
+    from thermalbench.io.nmea import LOG_SUFFIXES, SENTENCE, NmeaLogReader, SentenceTopics
 
     if not paths:
         raise RecordingError("no recording given")
@@ -160,12 +163,16 @@ def open_recording(paths: Sequence[str | Path], frame_timestamps: str | Path | N
             bags.append(p)
         elif p.is_file() and p.suffix.lower() == ".gpx":
             readers.append(GpxReader(p))
+        elif p.is_file() and p.suffix.lower() in LOG_SUFFIXES:
+            readers.append(NmeaLogReader(p))
         elif p.is_dir():
             readers.append(FrameFolderReader(p, timestamps=frame_timestamps))
         else:
-            raise RecordingError(f"{p}: not a recording (expected .bag, .mcap, a rosbag2 folder, a frame folder or .gpx)")
+            raise RecordingError(f"{p}: not a recording (expected .bag, .mcap, a rosbag2 folder, a frame folder, .gpx, "
+                                 ".nmea or .log)")
     if bags:
-        readers.insert(0, BagReader(bags))
+        bag: RecordingReader = BagReader(bags)
+        readers.insert(0, SentenceTopics(bag) if any(t.msgtype == SENTENCE for t in bag.topics()) else bag)
     return readers[0] if len(readers) == 1 else CompositeReader(readers)
 
 

@@ -17,6 +17,7 @@ from thermalbench.errors import RecordingError
 from thermalbench.io.base import RawMessage
 from thermalbench.io.frames import FRAME_MSGTYPE, FrameFile
 from thermalbench.io.gpx import GPX_MSGTYPE
+from thermalbench.io.nmea import NMEA_FIX, NMEA_HEADING
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -24,7 +25,8 @@ CLOUD = "sensor_msgs/msg/PointCloud2"
 FIX = "sensor_msgs/msg/NavSatFix"
 IMU = "sensor_msgs/msg/Imu"
 IMAGE_TYPES = (IMAGE, COMPRESSED, FRAME_MSGTYPE)
-FIX_TYPES = (FIX, GPX_MSGTYPE)
+FIX_TYPES = (FIX, GPX_MSGTYPE, NMEA_FIX)
+ATTITUDE_TYPES = (IMU, NMEA_HEADING)  # a full orientation, or a dual-antenna receiver's heading only
 
 # encoding -> (numpy dtype, channels, conversion to the output layout)
 _ENCODINGS: dict[str, tuple[str, int, int | None]] = {
@@ -191,6 +193,9 @@ def decode_fix(m: RawMessage) -> Fix:
     if m.msgtype == GPX_MSGTYPE:
         g = m.msg
         return Fix(g.stamp_ns, 0, g.latitude, g.longitude, g.altitude, np.full(9, np.nan), 0)
+    if m.msgtype == NMEA_FIX:  # GGA: the quality mapped to a status (thermalbench.io.nmea), no covariance
+        n = m.msg
+        return Fix(n.stamp_ns, n.status, n.latitude, n.longitude, n.altitude, np.full(9, np.nan), 0)
     if m.msgtype != FIX:
         raise RecordingError(f"{m.topic}: {m.msgtype} is not sensor_msgs/NavSatFix")
     msg = m.msg
@@ -202,11 +207,13 @@ def decode_fix(m: RawMessage) -> Fix:
 @dataclass(frozen=True)
 class Attitude:
     """An orientation measurement: header stamp, quaternion ``(x, y, z, w)`` of the vehicle frame in
-    ENU, and its 1-sigma (rad) roll, pitch, yaw from the covariance (NaN if unknown)."""
+    ENU, and its 1-sigma (rad) roll, pitch, yaw from the covariance (NaN if unknown). ``heading_only``: the
+    yaw alone is measured (a dual-antenna receiver's true heading); roll and pitch are not."""
 
     stamp_ns: int
     q_xyzw: NDArray[np.float64]
     std_rad: NDArray[np.float64]
+    heading_only: bool = False
 
 
 def has_orientation(msg: Any) -> bool:
@@ -215,6 +222,10 @@ def has_orientation(msg: Any) -> bool:
 
 
 def decode_attitude(m: RawMessage) -> Attitude:
+    if m.msgtype == NMEA_HEADING:  # clockwise from north -> the ENU yaw of the vehicle's x axis
+        yaw = np.radians(90.0 - float(m.msg.heading_deg))
+        q = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+        return Attitude(int(m.msg.stamp_ns), q, np.full(3, np.nan), heading_only=True)
     if m.msgtype != IMU:
         raise RecordingError(f"{m.topic}: {m.msgtype} is not sensor_msgs/Imu")
     msg = m.msg
