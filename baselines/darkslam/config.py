@@ -116,8 +116,8 @@ PRESETS = {  # the first is the default
     # minutes on 2 CPU cores
     # no moving objects in the synthetic drives; no flips: their tours turn left only, and with mirrored samples
     # (right turns) PoseNet came out of 1500 steps blind to a turn's direction (the same yaw sign for a pair and
-    # for its mirror image: 4 of 5 networks, half of them turning the wrong way); without them DarkSLAM without
-    # SKA turned -77 to -79 deg of the truth's -90 at step 200, with them +25 to +30 (docs/darkslam.md)
+    # for its mirror image: 5 of 7 networks, tools/posenet_turns.py, some turning the wrong way); without them
+    # DarkSLAM without SKA turned -77 to -79 deg of the truth's -90 at step 200, with them +25 to +30 (docs/darkslam.md)
     "cpu-small": TrainConfig(auto_mask_after=None, flip=False),
     # the paper's settings: 640x480, batch 4, Adam 2e-4, 1000 iterations x 100 epochs
     "paper": TrainConfig(name="paper", height=480, width=640, batch=4, lr=2e-4, steps_per_epoch=1000, epochs=100,
