@@ -321,6 +321,7 @@ def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(
         if abs(att_t[k] - f.stamp_ns) < 50_000_000:  # the attitude of the same epoch, as a true heading
             R = quat_to_rot(att[k].q_xyzw[None])[0]
             text.append(line(f"GNHDT,{(90.0 - np.degrees(np.arctan2(R[1, 0], R[0, 0]))) % 360:.3f},T"))
+    text.insert(len(text) // 2, line("GNHDT,123.000,T")[:-4] + "00\n")  # a bad checksum: counted and skipped
     log = tmp_path / "gnss.nmea"
     log.write_text("".join(text))
     cfg = _config_for(src)
@@ -328,6 +329,11 @@ def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(
     bag = sorted(p for p in src.iterdir() if p.name.startswith("recording"))
     res = ingest([*bag, log], src / "calib.yaml", tmp_path / "ds", "s", cfg)
     assert res.gnss["attitude"]["adopted"] and res.gnss["attitude"]["topic"] == "/nmea/heading"
+    # what the decoder skipped is in the manifest and the warnings, per topic
+    rec = json.loads((tmp_path / "ds" / "s" / "manifest.json").read_text())["config"]["ingest"]["gnss"]["decoded"]
+    assert rec["/nmea/fix"]["bad_checksum"] == 1 and rec["/nmea/fix"]["sentences"] == len(text)
+    assert rec["/nmea/fix"]["fixes"] == sum("GGA," in t and ",,,,,0," not in t for t in text)
+    assert any(w.startswith("/nmea/fix: ") and "bad checksum 1" in w for w in res.warnings), res.warnings
     a, b = Dataset(out).sequence("seq"), Dataset(tmp_path / "ds").sequence("s")
     both = a.frames["pose_valid"] & b.frames["pose_valid"] & (b.frames["gnss_status"] == 2)
     assert both.sum() > 0.5 * len(a)

@@ -549,6 +549,8 @@ def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib,
     writer.poses(plan.stamps[valid], gt.poses[valid])
     gnss_info = {"fixes_total": gt.fixes_total, "fixes_valid": gt.fixes_valid, "gated": gt.gated,
                  "valid_poses": int(valid.sum()), "origin": gt.origin.to_dict(), "attitude": gt.attitude}
+    if info["decoded"]:
+        gnss_info["decoded"] = info["decoded"]
     flags = {"frozen": int(plan.frozen.sum()), "duplicate": int(plan.duplicate.sum()),
              "gap_before": int(plan.gap_before.sum()), "blank": int(plan.blank.sum()),
              "pose_invalid": int((~valid).sum()), "reordered": plan.reordered}
@@ -565,6 +567,23 @@ def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib,
         log.info("%s", depth.summary())
     writer.finish()
     return flags, matched, gnss_info
+
+
+def _decode_reports(reader: RecordingReader, topics: dict[str, str | None],
+                    warnings: list[str]) -> dict[str, dict[str, int]]:
+    """The decode reports of the GNSS and attitude topics (NMEA: sentences read, kept, skipped by reason), and
+    a warning per topic whose source had sentences skipped."""
+    out: dict[str, dict[str, int]] = {}
+    for sensor in ("gnss", "attitude"):
+        name = topics.get(sensor)
+        if not name or name in out or (rep := reader.decode_report(name)) is None:
+            continue
+        out[name] = rep
+        skipped = {k: v for k, v in rep.items() if k not in ("sentences", "fixes", "headings") and v}
+        if skipped:
+            why = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in skipped.items())
+            warnings.append(f"{name}: {sum(skipped.values())} of {rep['sentences']} NMEA sentences skipped ({why})")
+    return out
 
 
 def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | Path, sequence: str,
@@ -619,6 +638,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                           attitude_topic=str(topics["attitude"]), attitude_required=cfg.topics.attitude is not None)
         if gt.attitude is not None and not gt.attitude["adopted"]:
             warnings.append(str(gt.attitude["reason"]))
+        decoded = _decode_reports(reader, topics, warnings)
         table = frame_table(plan, gt)
         enhancer = Enhancer.fit(cfg.enhance, sc.hist if sc.hist.counts.any() else None) \
             if cfg.enhance.method == "fixed" or sc.hist.counts.any() else Enhancer(cfg.enhance, 0, 65535)
@@ -629,7 +649,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         spec, records = _pass_two_spec(root, sources, frame_timestamps, topics, plan, sc, enhancer, resume)
         written, skipped = _write_frames(spec, records, reader, writer, jobs, progress, len(plan))
     writer.source_records = [{"path": p.name, "sha256": h.result()} for p, h in zip(reader.paths, hashes)]
-    info = {"topics": topics, "enhancement": enhancer.to_dict(), "hr": hr, "warnings": warnings}
+    info = {"topics": topics, "enhancement": enhancer.to_dict(), "hr": hr, "warnings": warnings, "decoded": decoded}
     flags, matched, gnss_info = _finish(writer, root, table, calib, plan, gt, info, cfg, sc.lidar_has_time, jobs,
                                         progress)
     _register(out, sequence)

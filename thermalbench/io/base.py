@@ -89,6 +89,11 @@ class RecordingReader(abc.ABC):
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def decode_report(self, topic: str) -> dict[str, int] | None:
+        """How the messages of ``topic`` were decoded, for readers that derive them from text and skip what they
+        cannot read (NMEA: sentences read, kept and skipped by reason); None for the others."""
+        return None
+
     def describe(self) -> str:
         """``name (type) xcount`` per topic, for error messages that list what is present."""
         return ", ".join(f"{t.name} ({t.msgtype}) x{t.count}" for t in self.topics()) or "no topics"
@@ -126,6 +131,12 @@ class CompositeReader(RecordingReader):
         streams = [r.messages([t for t in wanted if t in {x.name for x in r.topics()}], ho, start_ns, stop_ns)
                    for r in self.readers]
         return heapq.merge(*streams, key=lambda m: m.record_ns)
+
+    def decode_report(self, topic: str) -> dict[str, int] | None:
+        for r in self.readers:
+            if (rep := r.decode_report(topic)) is not None:
+                return rep
+        return None
 
     def close(self) -> None:
         for r in self.readers:

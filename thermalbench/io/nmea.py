@@ -262,6 +262,9 @@ class NmeaLogReader(RecordingReader):
             out.append(TopicInfo(self.HEADING_TOPIC, NMEA_HEADING, len(self.headings)))
         return out
 
+    def decode_report(self, topic: str) -> dict[str, int] | None:
+        return self.counts.to_dict() if topic in (self.FIX_TOPIC, self.HEADING_TOPIC) else None
+
     def messages(self, topics: Iterable[str], header_only: Iterable[str] = (), start_ns: int | None = None,
                  stop_ns: int | None = None) -> Iterator[RawMessage]:
         wanted = set(topics)
@@ -296,6 +299,12 @@ class SentenceTopics(RecordingReader):
                 out += [(m.record_ns, r) for r in dec.feed(str(m.msg.sentence), header_ns(m.msg))]
             self._decoded[topic] = (out, dec.counts)
         return self._decoded[topic]
+
+    def decode_report(self, topic: str) -> dict[str, int] | None:
+        base, _, kind = topic.rpartition("/")
+        if kind in ("fix", "heading") and base in self.sentence_topics:
+            return self.decoded(base)[1].to_dict()
+        return self.inner.decode_report(topic)
 
     def topics(self) -> list[TopicInfo]:
         out = [t for t in self.inner.topics() if t.msgtype != SENTENCE]
