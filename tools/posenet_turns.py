@@ -8,7 +8,10 @@ Prints, for ``METHOD``'s checkpoint ``WEIGHTS`` (a run folder or ``checkpoint.pt
   1 deg/frame, from 0.5 s before to 4.5 s after its start), beside the truth's sum;
 - the mean yaw output on up to ``--pairs`` turning pairs and on the same pairs mirrored left-right. A network
   that sees a turn's direction gives them opposite signs; one that gives both the same sign sees only that there
-  is a turn (docs/darkslam.md).
+  is a turn (docs/darkslam.md);
+- the mean yaw output on the same pairs given in reverse order (later frame first), as a fraction of the
+  inverse of the forward output: 1 for a network that sees the pair's order, 0 for one that gives both orders
+  one motion (what a PoseNet asked in both orders can settle on, docs/baselines.md).
 
 Yaw is the rotation about the camera's y axis (down): negative turns left.
 """
@@ -57,12 +60,16 @@ def main() -> None:
         turning = frame[np.abs(true_yaw) > 1.0][::3][: a.pairs]
         orig = [float(pose(image(i), image(i + 1))[0, 4]) for i in turning]
         mirrored = [float(pose(torch.flip(image(i), [-1]), torch.flip(image(i + 1), [-1]))[0, 4]) for i in turning]
+        backwards = [float(pose(image(i + 1), image(i))[0, 4]) for i in turning]
     starts = np.flatnonzero(np.diff((np.abs(true_yaw) > 1.0).astype(int)) == 1) + 1
     sums = [(round(float(yaw[w].sum())), round(float(true_yaw[w].sum())))
             for w in ((t > t[i] - 0.5) & (t < t[i] + 4.5) for i in starts)]
     print(f"{a.weights} on {a.dataset}/{a.sequence}: turns (PoseNet, truth) in deg: {sums}")
     print(f"mean yaw output on {len(turning)} turning pairs {np.mean(orig):+.4f}, on them mirrored {np.mean(mirrored):+.4f}"
           f" ({'opposite signs: it sees the direction' if np.mean(orig) * np.mean(mirrored) < 0 else 'the same sign: blind to the direction'})")
+    ratio = -np.mean(backwards) / np.mean(orig) if np.mean(orig) else float("nan")
+    print(f"mean yaw output on them in reverse order {np.mean(backwards):+.4f}: {ratio:+.2f} of the inverse"
+          " (1: the pair's order seen; 0 or below: blind to it)")
 
 
 if __name__ == "__main__":
