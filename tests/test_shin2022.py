@@ -40,11 +40,15 @@ def test_rearrangement_gives_each_bin_the_width_of_its_pixel_fraction():
         rearrange([x], bins=1)
 
 
-def test_group_minmax_scales_the_snippet_by_one_range():
+def test_group_minmax_scales_the_snippet_by_its_mean_window():
     lo, hi = np.full((4, 4), 7000.0), np.full((4, 4), 8000.0)
-    hi[0, 0] = 9000.0
+    hi[0, 0], lo[0, 0] = 9000.0, 6000.0
     a, b = group_minmax([lo, hi])
-    assert a.max() == 0.0 and b.max() == 1.0 and b[1, 1] == pytest.approx(0.5)  # 8000 half-way between 7000 and 9000
+    # window: mean of the minima (6000, 8000) = 7000 to mean of the maxima (7000, 9000) = 8000 (Shin et al.'s
+    # local window); 6000 and 9000 fall outside it and are clipped
+    assert a[0, 0] == 0.0 and a[1, 1] == 0.0 and b[1, 1] == 1.0 and b[0, 0] == 1.0
+    mid, _ = group_minmax([np.array([[7000.0, 7250.0, 8000.0]]), np.array([[7000.0, 8000.0]])])
+    np.testing.assert_allclose(mid, [[0.0, 0.25, 1.0]])
 
 
 def test_clahe_stretches_a_low_contrast_frame_and_keeps_a_flat_one():
@@ -77,7 +81,12 @@ def test_triplets_take_raw_frames_and_carry_loss_images(tiny_dataset):
     np.testing.assert_allclose(f[0], expect, rtol=1e-6)
     s = t.sample(0)
     assert s.loss is not None and s.loss[0].shape == (1, 64, 96) and len(s.loss[1]) == 2
-    assert not np.allclose(s.loss[0], (s.target * cfg.input_std + cfg.input_mean))  # a different image
+    assert not np.allclose(s.loss[0], s.target)  # a different image
+    # normalised as the input: CLAHE's [0, 1] becomes [-0.45 / 0.225, 0.55 / 0.225] = [-2, 2.44]
+    raws = [cv2.resize(seq.thermal_raw(i), (96, 64), interpolation=cv2.INTER_AREA).astype(np.float64)
+            for i in (t.targets[0], t.targets[0] - 1, t.targets[0] + 1)]
+    np.testing.assert_allclose(s.loss[0][0], (loss_images(raws)[0] - 0.45) / 0.225, atol=1e-5)
+    assert s.loss[0].min() >= -2.0 - 1e-6 and s.loss[0].max() > 1.0
     m = mirror(s, True)
     np.testing.assert_array_equal(m.loss[0], s.loss[0][..., ::-1])
     plain = Triplets(seq, resolve_config("cpu-small")).sample(0)

@@ -75,12 +75,15 @@ class Triplets:
         return self._resampled(self.seq.thermal_enhanced(i)).astype(np.float32)[None] / 255.0
 
     def loss_snippet(self, indices: list[int]) -> list[np.ndarray]:
-        """Shin et al.'s loss images ``(1, height, width)`` of the frames ``indices`` taken as one snippet."""
+        """Shin et al.'s loss images ``(1, height, width)`` of the frames ``indices`` taken as one snippet,
+        normalised as the network input (:meth:`normalise`; their code normalises them alike, so the photometric
+        terms weigh against the geometry and smoothness terms as there: unnormalised, the L1 term is 1 /
+        ``input_std`` = 4.4x smaller)."""
         from baselines.nn.thermal_image import loss_images
 
         c = self.cfg
         raws = [self._resampled(self.seq.thermal_raw(i)).astype(np.float64) for i in indices]
-        return [x[None] for x in loss_images(raws, c.rearrange_bins, c.clahe_clip, c.clahe_tiles)]
+        return [self.normalise(x[None]) for x in loss_images(raws, c.rearrange_bins, c.clahe_clip, c.clahe_tiles)]
 
     def depth_to_sensor(self, depth: np.ndarray) -> np.ndarray:
         """A map ``(height, width)`` over the network's input (undistorted with ``cfg.undistort``) resampled

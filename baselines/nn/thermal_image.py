@@ -2,10 +2,13 @@
 
 The networks take the raw radiometric frames; the photometric loss compares images made per snippet (the
 target and its source frames together, so that one scene point keeps one value across the snippet):
-group-wise min-max of the raw values, then the *rearrangement* (a histogram of the snippet's pixels in
+group-wise min-max of the raw values (the window from the mean of the frames' minima to the mean of their
+maxima), then the *rearrangement* (a histogram of the snippet's pixels in
 ``bins`` equal bins over [0, 1]; each bin's interval mapped linearly onto an interval as wide as the fraction
 of pixels in it: a piecewise-linear histogram equalisation that spreads crowded temperatures and squeezes
-empty ones), then CLAHE per frame (``clip`` 2.0 outdoors, ``tiles`` x ``tiles`` tiles).
+empty ones), then CLAHE per frame (``clip`` 2.0 outdoors, ``tiles`` x ``tiles`` tiles). The training
+frames (:meth:`baselines.darkslam.frames.Triplets.loss_snippet`) then normalise them as the network input,
+``(x - 0.45) / 0.225``, as Shin et al.'s code does before the loss.
 """
 
 from __future__ import annotations
@@ -20,11 +23,12 @@ from thermalbench.errors import ConfigError
 
 
 def group_minmax(frames: Sequence[NDArray[np.floating]]) -> list[NDArray[np.float64]]:
-    """The frames ``(H, W)`` scaled to [0, 1] by the snippet's common minimum and maximum."""
-    lo = min(float(np.min(f)) for f in frames)
-    hi = max(float(np.max(f)) for f in frames)
+    """The frames ``(H, W)`` scaled to [0, 1] by the snippet's common window: the mean of the frames' minima to
+    the mean of their maxima (Shin et al.'s local window at trust ratio 1), values outside it clipped."""
+    lo = float(np.mean([np.min(f) for f in frames]))
+    hi = float(np.mean([np.max(f) for f in frames]))
     span = hi - lo if hi > lo else 1.0
-    return [(np.asarray(f, np.float64) - lo) / span for f in frames]
+    return [np.clip((np.asarray(f, np.float64) - lo) / span, 0.0, 1.0) for f in frames]
 
 
 def rearrange(frames: Sequence[NDArray[np.floating]], bins: int = 30) -> list[NDArray[np.float64]]:
