@@ -13,6 +13,7 @@ import yaml
 
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for training")
 
+from baselines.darkslam.config import PRESETS  # noqa: E402
 from thermalbench.cli import main  # noqa: E402
 from thermalbench.errors import ConfigError  # noqa: E402
 from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
@@ -336,7 +337,10 @@ def test_sc_sfmlearner_trains_runs_and_its_checkpoint_is_its_own(tiny, tmp_path,
     assert main(["train", "sc-sfmlearner", "--dataset", str(tiny), "--out", str(run), "--max-steps", "2",
                  "--config", str(cfg)]) == 0
     conf = json.loads((run / "config.json").read_text())
-    assert conf["method"] == "sc-sfmlearner" and conf["config"]["pose_order"] == "both"
+    # cpu-small asks PoseNet in time order (from random init both orders left it blind to the pair's order,
+    # docs/baselines.md); the paper preset in both, as SC-SfMLearner's code
+    assert conf["method"] == "sc-sfmlearner" and conf["config"]["pose_order"] == "time"
+    assert PRESETS["sc-sfmlearner"].pose_order == "both"
     assert not conf["config"]["eca"] and not conf["config"]["ska"]
     sub = tmp_path / "sub"
     assert main(["run", "sc-sfmlearner", "--dataset", str(tiny), "--sequence", "s", "--weights", str(run),
@@ -374,6 +378,10 @@ def test_shin2022_trains_on_raw_frames_and_runs(tiny, tmp_path, capsys):
     assert conf["method"] == "shin2022"
     c = conf["config"]
     assert (c["input"], c["loss_image"], c["pose_encoder"], c["w_smooth"]) == ("raw", "shin", "shared", 0.01)
+    # Shin et al.'s references and both-order PoseNet in the paper preset; cpu-small's -1 / +1 in time order
+    # (with -5 / +5 the CPU-budget PoseNet learned no rotation: docs/baselines.md)
+    assert (PRESETS["shin2022"].sources, PRESETS["shin2022"].pose_order) == ((-5, 5), "both")
+    assert (PRESETS["shin2022-cpu-small"].sources, PRESETS["shin2022-cpu-small"].pose_order) == ((-1, 1), "time")
     state = torch.load(run / "checkpoint.pt", weights_only=False)
     assert state["input_spec"]["architecture"]["input"] == "raw / 16384"
     assert "encoder.conv1.weight" in state["posenet"]  # PoseNet's encoder is DepthNet's

@@ -132,19 +132,29 @@ for _scale in ("paper", "cpu-small"):
 # PoseNet asked in both orders, its loss weights (photo 1, smooth 0.1, geometry 0.5) and normalisation
 # ((x - 0.45) / 0.225), as this trainer's; at the paper's scale its own schedule (Adam 1e-4, batch 4, 200 epochs
 # x 1000 iterations) with ResNet50 depth on the 640x480 thermal frames; at the CPU scale cpu-small's schedule,
-# ResNet18 depth and rotation scale (deviations from the original: docs/methods.md)
+# ResNet18 depth and rotation scale, and PoseNet asked in time order only (deviations from the original:
+# docs/baselines.md). Asked in both orders from random init (no ImageNet weights here), its cpu-small PoseNet came
+# out blind to a pair's order: on the calibration drive's turning pairs the reverse order's yaw was 0.08 of the
+# forward one's inverse after 1500 steps and 0.16 after 2100, and it turned -41 to -57 deg (1500 steps), -18 to
+# -30 deg (2100) of the truth's -90 (tools/posenet_turns.py, 2026-12-17); in time order the same trainer without
+# ECA or without SKA turned -88 to -99 deg
 PRESETS["sc-sfmlearner"] = dataclasses.replace(PRESETS["paper"], name="sc-sfmlearner", eca=False, ska=False, lr=1e-4,
                                                epochs=200, pose_order="both")
 PRESETS["sc-sfmlearner-cpu-small"] = dataclasses.replace(PRESETS["cpu-small"], name="sc-sfmlearner-cpu-small",
-                                                         eca=False, ska=False, pose_order="both")
+                                                         eca=False, ska=False)
 # Shin et al. (RA-L 2022) on SC-SfMLearner's trainer: raw frames / 2^14 in, the loss on the per-snippet rearranged
 # + CLAHE image, PoseNet on DepthNet's (ResNet18) encoder, references at -5 and +5 frames, smoothness 0.01,
 # geometry 0.5, SSIM 0.85 (docs/baselines.md lists what is taken from the paper and what is assumed)
 _SHIN = {"eca": False, "ska": False, "pose_order": "both", "input": "raw", "loss_image": "shin",
          "pose_encoder": "shared", "sources": (-5, 5), "w_smooth": 0.01, "w_geo": 0.5, "depth_encoder": "resnet18"}
 PRESETS["shin2022"] = dataclasses.replace(PRESETS["sc-sfmlearner"], name="shin2022", **_SHIN)  # type: ignore[arg-type]
+# cpu-small: PoseNet in time order (as sc-sfmlearner's cpu-small) and references at -1 and +1 frames. Measured on
+# the acceptance tool's drives (tools/posenet_turns.py on its calibration drive, 2026-12-17): with Shin et al.'s
+# -5 / +5 its PoseNet learned no rotation (turns +1 to +3 deg of the truth's -90 after 200 steps in time order; a
+# constant yaw for every pair, whatever the order or mirroring, after 1500 steps in both orders); with -1 / +1 in
+# time order it turned -81 to -87 deg after 200 steps
 PRESETS["shin2022-cpu-small"] = dataclasses.replace(PRESETS["sc-sfmlearner-cpu-small"], name="shin2022-cpu-small",
-                                                    **_SHIN)  # type: ignore[arg-type]
+                                                    **{**_SHIN, "pose_order": "time", "sources": (-1, 1)})  # type: ignore[arg-type]
 # the rows of the paper's tables that a preset stands for (docs/methods.md)
 PAPER_ROWS = {"paper": "DarkSLAM", "paper-no-eca": "DarkSLAM without ECA", "paper-no-ska": "DarkSLAM without SKA",
               "sc-sfmlearner": "SC-SfM-Learner", "shin2022": "Shin et al."}
