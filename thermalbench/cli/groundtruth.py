@@ -1,4 +1,5 @@
-"""``thermalbench loops``: keyframe loop-closure labels of a dataset sequence."""
+"""``thermalbench loops``, ``depth-gt`` and ``gt-report``: loop labels, LiDAR depth ground truth and how far the
+ground truth of a sequence can be trusted."""
 
 from __future__ import annotations
 
@@ -32,6 +33,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="worker processes, each on a contiguous range of frames (default: up to 2)")
     d.set_defaults(run=run_depth)
 
+    r = sub.add_parser("gt-report", help="how far a sequence's ground truth can be trusted (pose sigma, depth density, "
+                                         "errors against a synthetic truth)",
+                       description="Pose sigma over time and depth density by range of DATASET/SEQUENCE; with --truth "
+                                   "(a synthetic recording's truth/ folder) the pose and depth errors, by range bin and "
+                                   "at occlusion edges (docs/ground-truth.md).")
+    r.add_argument("sequence", help="DATASET/SEQUENCE folder")
+    r.add_argument("--truth", help="the synthetic recording's truth/ folder (poses.tum, thermal_frames.csv, depth/)")
+    r.add_argument("--out", help="write the HTML page here (figures inline)")
+    r.add_argument("--json", dest="json_out", help="write the figures as JSON here")
+    r.add_argument("--lidar", action="store_true",
+                   help="also the LiDAR-vs-GNSS residuals: KISS-ICP odometry of the sweeps against the ground truth's "
+                        "motion (about 0.1 s per sweep)")
+    r.add_argument("--density-every", type=int, default=1, help="density from every n-th frame with depth (default 1)")
+    r.set_defaults(run=run_gt_report)
+
 
 def run_loops(args: argparse.Namespace) -> int:
     import dataclasses
@@ -59,4 +75,21 @@ def run_depth(args: argparse.Namespace) -> int:
     res = depth_sequence(args.sequence, cfg, progress=not args.quiet, jobs=args.jobs)
     if not args.quiet:
         print(f"{args.sequence}: {res.summary()}")
+    return 0
+
+
+def run_gt_report(args: argparse.Namespace) -> int:
+    import json
+
+    from thermalbench.fileio import atomic_write_text
+    from thermalbench.groundtruth.report import GtReportConfig, gt_report, write_report_html
+
+    rep = gt_report(args.sequence, args.truth, GtReportConfig(density_every=args.density_every), lidar=args.lidar,
+                    progress=not args.quiet)
+    if args.out:
+        write_report_html(rep, args.out)
+    if args.json_out:
+        atomic_write_text(args.json_out, json.dumps(rep.to_dict(), indent=2) + "\n")
+    if not args.quiet:
+        print(rep.summary())
     return 0
