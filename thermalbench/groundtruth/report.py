@@ -374,26 +374,24 @@ def write_report_html(report: GtReport, out: str | Path) -> Path:
         ax.legend()
         figs.append(("density", _png(fig)))
         plt.close(fig)
+    def over_time(name: str, t: str, top: str, top_label: str, bottom: str, bottom_label: str, title: str) -> None:
+        """Two scatter panels over time: ``top`` in cm (metres in the series), ``bottom`` as it is."""
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+        a1.plot(s[t], np.array(s[top]) * 100, ".", ms=2)
+        a1.set_ylabel(top_label)
+        a2.plot(s[t], s[bottom], ".", ms=2)
+        a2.set_ylabel(bottom_label)
+        a2.set_xlabel("time since the first frame (s)")
+        a1.set_title(title)
+        figs.append((name, _png(fig)))
+        plt.close(fig)
+
     if report.lidar:
-        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-        a1.plot(s["lidar_t_s"], np.array(s["lidar_trans_residual_m"]) * 100, ".", ms=2)
-        a1.set_ylabel("translation (cm)")
-        a2.plot(s["lidar_t_s"], s["lidar_rot_residual_deg"], ".", ms=2)
-        a2.set_ylabel("rotation (deg)")
-        a2.set_xlabel("time since the first frame (s)")
-        a1.set_title("LiDAR odometry minus ground-truth motion, per sweep pair")
-        figs.append(("LiDAR vs GNSS", _png(fig)))
-        plt.close(fig)
+        over_time("LiDAR vs GNSS", "lidar_t_s", "lidar_trans_residual_m", "translation (cm)", "lidar_rot_residual_deg",
+                  "rotation (deg)", "LiDAR odometry minus ground-truth motion, per sweep pair")
     if report.truth:
-        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-        a1.plot(s["pose_t_s"], np.array(s["position_error_m"]) * 100, ".", ms=2)
-        a1.set_ylabel("position error (cm)")
-        a2.plot(s["pose_t_s"], s["orientation_error_deg"], ".", ms=2)
-        a2.set_ylabel("orientation error (deg)")
-        a2.set_xlabel("time since the first frame (s)")
-        a1.set_title("pose vs truth")
-        figs.append(("pose errors", _png(fig)))
-        plt.close(fig)
+        over_time("pose errors", "pose_t_s", "position_error_m", "position error (cm)", "orientation_error_deg",
+                  "orientation error (deg)", "pose vs truth")
         br = report.truth["depth"]["by_range"]
         fig, ax = plt.subplots(figsize=(8, 3))
         names = list(br)
