@@ -61,7 +61,8 @@ def test_the_ablation_presets_differ_from_darkslams_only_where_they_say():
             ("darkslam-no-eca", "paper", {"name", "eca"}), ("darkslam-no-ska", "paper", {"name", "ska"}),
             ("darkslam-no-eca", "cpu-small", {"name", "eca"}), ("darkslam-no-ska", "cpu-small", {"name", "ska"}),
             ("sc-sfmlearner", "paper", {"name", "eca", "ska", "lr", "epochs", "pose_order"}),
-            ("sc-sfmlearner", "cpu-small", {"name", "eca", "ska", "pose_order"})):
+            # cpu-small asks PoseNet in time order as DarkSLAM does (2026-12-17: both orders left it order-blind)
+            ("sc-sfmlearner", "cpu-small", {"name", "eca", "ska"})):
         base = dataclasses.asdict(dark[scale].config)
         other = dataclasses.asdict(registry.get(method).train_presets[scale].config)
         assert {k for k in base if base[k] != other[k]} == changed, (method, scale)
