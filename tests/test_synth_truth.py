@@ -11,12 +11,13 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from thermalbench.calib import Calib
+from thermalbench.errors import ConfigError, SynthError
 from thermalbench.geometry import invert, read_tum
 from thermalbench.synth import SynthConfig
 from thermalbench.synth.config import TOPIC_THERMAL
 from thermalbench.synth.generate import drive_revisits, settings_of
 from thermalbench.synth.render import World
-from thermalbench.synth.route import V_MAX, V_MIN
+from thermalbench.synth.route import V_MAX, V_MIN, Route
 
 
 def _frames(out):
@@ -141,3 +142,25 @@ def test_truth_poses_are_thermal_camera_poses(warp_drive):
     assert np.median(cos) > 0.98
     assert np.all(np.diff(traj.stamps_ns) > 0)
     assert traj.positions[:, 2].mean() == pytest.approx(1.55, abs=0.05)  # camera height
+
+
+def test_the_both_tour_turns_left_and_right_and_still_revisits():
+    t = np.arange(0.0, 120.0, 0.1)
+
+    def turn_totals(cfg):  # degrees turned left and right over the drive
+        R = World.route_only(cfg).body_poses(t)[:, :3, :3]
+        d = np.degrees(np.diff(np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))))
+        return float(d[d > 0].sum()), float(-d[d < 0].sum())
+
+    left_l, left_r = turn_totals(SynthConfig(duration_s=120))
+    both_l, both_r = turn_totals(SynthConfig(duration_s=120, turns="both"))
+    assert left_l > 900 and left_r < 5  # "left": every corner a left turn (the suspension adds a little yaw)
+    assert both_l > 500 and both_r > 350, (both_l, both_r)  # "both": laps of either sense
+    ev = drive_revisits(SynthConfig(duration_s=120, turns="both"))
+    assert sum(e.direction == "same" for e in ev) >= 2
+    assert World.route_only(SynthConfig(duration_s=40, turns="both")).body_poses(np.array([0.0]))[0, 2, 3] == \
+        World.route_only(SynthConfig(duration_s=40)).body_poses(np.array([0.0]))[0, 2, 3]  # the same start
+    with pytest.raises(ConfigError, match=r"unknown tour 'x' \(choose left or both\)"):
+        SynthConfig(turns="x")
+    with pytest.raises(SynthError, match=r"unknown tour 'x'"):
+        Route(60.0, 10.0, np.random.default_rng(0), turns="x")

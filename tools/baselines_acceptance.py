@@ -5,7 +5,7 @@ each run validated and scored by the harness into ``WORK/results.db``; ``WORK/le
 ``thermalbench leaderboard`` over those results and the paper's reported rows.
 
 Usage: ``python tools/baselines_acceptance.py WORK [--duration 120] [--test-seed 3] [--train-duration 40]
-[--train-seeds 11 13 14 15] [--calib-seed 12] [--calib-duration 80] [--steps 1500] [--loop-steps 400]``
+[--train-seeds 11 13 14 15] [--calib-seed 12] [--calib-duration 80] [--steps 1500] [--loop-steps 400] [--turns left|both]``
 The training and calibration drives have the test drive's road grid (block spacing).
 Parts already in ``WORK`` are reused: drives (``WORK/<name>_ds``, from ``WORK/<name>_src`` recordings),
 training runs (``WORK/train/<method>`` with a ``checkpoint.pt``, ``WORK/train/loopnet``), vocabularies,
@@ -42,14 +42,14 @@ TRAINED = ("darkslam", "darkslam-no-eca", "darkslam-no-ska", "sc-sfmlearner", "s
 
 
 def drive(work: Path, name: str, seed: int, duration: float, ds: Path, sequence: str = "s",
-          spacing: float | None = None) -> None:
-    """The synthetic drive of ``seed`` (128x96, with RGB; road grid ``spacing`` m, default the duration's) as
-    ``ds/sequence``, made unless there already."""
+          spacing: float | None = None, turns: str = "left") -> None:
+    """The synthetic drive of ``seed`` (128x96, with RGB; road grid ``spacing`` m, default the duration's; the
+    ``turns`` tour) as ``ds/sequence``, made unless there already."""
     src = work / f"{name}_src"
     if not (ds / sequence / "manifest.json").exists():
         if not (src / "recording.bag").exists():
-            synthesize(src, SynthConfig(duration_s=duration, width=128, height=96, seed=seed, block_spacing_m=spacing),
-                       overwrite=True)
+            synthesize(src, SynthConfig(duration_s=duration, width=128, height=96, seed=seed, block_spacing_m=spacing,
+                                        turns=turns), overwrite=True)
         ingest([src / "recording.bag"], src / "calib.yaml", ds, sequence, IngestConfig())
 
 
@@ -86,6 +86,8 @@ def main() -> None:
     ap.add_argument("--calib-duration", type=float, default=80.0)
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--loop-steps", type=int, default=400)
+    ap.add_argument("--turns", default="left", choices=("left", "both"),
+                    help="the synthetic tour of every drive: left turns only, or laps of either sense")
     a = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     w = a.work
@@ -96,11 +98,11 @@ def main() -> None:
     # drive alone gets 30 m blocks, on which the networks never saw a straight longer than about 20 m)
     spacing = SynthConfig(duration_s=a.duration).spacing_m
     for k, seed in enumerate(a.train_seeds):
-        drive(w, f"train{seed}", seed, a.train_duration, train_ds, "s" if k == 0 else f"s{seed}", spacing)
+        drive(w, f"train{seed}", seed, a.train_duration, train_ds, "s" if k == 0 else f"s{seed}", spacing, a.turns)
     write_dataset_json(train_ds, ["s", *(f"s{s}" for s in a.train_seeds[1:])],
                        {"train": ["s", *(f"s{s}" for s in a.train_seeds[1:])]})
-    drive(w, "calib", a.calib_seed, a.calib_duration, calib_ds, spacing=spacing)
-    drive(w, "test", a.test_seed, a.duration, test_ds)
+    drive(w, "calib", a.calib_seed, a.calib_duration, calib_ds, spacing=spacing, turns=a.turns)
+    drive(w, "test", a.test_seed, a.duration, test_ds, turns=a.turns)
     write_dataset_json(test_ds, ["s"], {"test": ["s"]})
     if not (test_ds / "s" / "loops.csv").exists():
         from thermalbench.groundtruth import label_sequence

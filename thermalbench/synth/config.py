@@ -74,6 +74,9 @@ class SynthConfig:
     gnss_degraded_noise_m: float = 1.0
     attitude: bool = True  # publish the receiver's dual-antenna attitude (vehicle frame in ENU)
     attitude_noise_deg: tuple[float, float] = (0.03, 0.1)  # roll/pitch, yaw (1 sigma)
+    # the tour: "left" (five laps whose every corner is a left turn, with an opposite-direction pass) or "both"
+    # (two laps turning left, two turning right; thermalbench.synth.route)
+    turns: str = "left"
     # truth
     truth_depth_every: int = 10
     revisit_radius_m: float = 10.0
@@ -102,6 +105,8 @@ class SynthConfig:
                 raise ConfigError(f"{name} must be in [0, 0.5), got {getattr(self, name)}")
         if self.block_spacing_m is not None and not (30.0 <= self.block_spacing_m <= 200.0):
             raise ConfigError(f"block_spacing_m must be in [30, 200] metres (or unset), got {self.block_spacing_m}")
+        if self.turns not in ("left", "both"):
+            raise ConfigError(f"unknown tour {self.turns!r} (choose left or both)")
         if self.truth_depth_every < 1:
             raise ConfigError(f"truth_depth_every must be >= 1, got {self.truth_depth_every}")
         if self.seed < 0:

@@ -3,12 +3,15 @@
 World frame: local ENU (x east, y north, z up), metres. Vehicle body frame: x forward,
 y left, z up, origin on the road surface below the rear axle.
 
-The tour (grid nodes, one block = one cell) repeats five laps: two counter-clockwise
-around block A, two around block B south of it (each ends along A's first edge in the
-opposite direction), and one around block C west of A that leads back into A without a
-U-turn. Driven on the right-hand lane, 120 s at about 10 m/s contain two same-direction
-revisits (laps 2 and 4) and an opposite-direction pass (lap 3). The block spacing shrinks
-for short drives so that even they contain one revisit.
+The tour (grid nodes, one block = one cell), ``turns="left"`` (the default), repeats five laps:
+two counter-clockwise around block A, two around block B south of it (each ends along A's first
+edge in the opposite direction), and one around block C west of A that leads back into A without
+a U-turn. Driven on the right-hand lane, 120 s at about 10 m/s contain two same-direction
+revisits (laps 2 and 4) and an opposite-direction pass (lap 3); every corner is a left turn.
+``turns="both"`` repeats four laps: two counter-clockwise around A (left turns), then two
+clockwise around block D south-west of A (right turns), each pair a same-direction revisit; each
+lap flows into the next straight or with a turn, never a U-turn, and left and right turns are as
+many. The block spacing shrinks for short drives so that even they contain one revisit.
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ A_LON_MAX = 2.0
 _LAP_A = [(0, 0), (1, 0), (1, 1), (0, 1)]
 _LAP_B = [(0, 0), (0, -1), (1, -1), (1, 0)]
 _LAP_C = [(0, 0), (-1, 0), (-1, 1), (0, 1)]
-_PATTERN = _LAP_A + _LAP_A + _LAP_B + _LAP_B + _LAP_C
+_LAP_D = [(0, 0), (0, -1), (-1, -1), (-1, 0)]  # clockwise around D = (-1,-1)-(0,0)
+TOURS = {"left": _LAP_A + _LAP_A + _LAP_B + _LAP_B + _LAP_C, "both": _LAP_A + _LAP_A + _LAP_D + _LAP_D}
 
 
 def block_spacing(duration_s: float) -> float:
@@ -62,11 +66,18 @@ class Route:
         spacing: grid spacing in metres.
         duration_s: how long the drive lasts.
         rng: random generator for the speed profile and suspension phases.
+        turns: the tour, ``"left"`` or ``"both"`` (see the module docstring).
+
+    Raises:
+        SynthError: an unknown tour.
     """
 
-    def __init__(self, spacing: float, duration_s: float, rng: np.random.Generator) -> None:
+    def __init__(self, spacing: float, duration_s: float, rng: np.random.Generator, turns: str = "left") -> None:
+        if turns not in TOURS:
+            raise SynthError(f"unknown tour {turns!r} (choose one of: {', '.join(TOURS)})")
         self.spacing = spacing
         self.duration_s = duration_s
+        self.turns = turns
         nodes = self._tour_nodes()
         self._pieces = self._build_path(nodes)
         self.path_length = self._pieces[-1].s0 + self._pieces[-1].length
@@ -75,9 +86,10 @@ class Route:
 
     # ----------------------------------------------------------------- path
     def _tour_nodes(self) -> list[tuple[int, int]]:
-        pattern_length = 4 * self.spacing * 5
+        pattern = TOURS[self.turns]
+        pattern_length = self.spacing * len(pattern)  # one block edge per node
         repeats = int(np.ceil(self.duration_s * V_MAX / pattern_length)) + 1
-        return _PATTERN * repeats
+        return pattern * repeats
 
     def _build_path(self, nodes: list[tuple[int, int]]) -> list[_Piece]:
         S = self.spacing
