@@ -161,8 +161,8 @@ def _density(seq: Sequence, product: str, cfg: GtReportConfig) -> dict[str, floa
         if d is None:
             continue
         total += d.size
-        for k, (lo, hi) in enumerate(cfg.range_bins_m):
-            counts[k] += int(np.count_nonzero((d > lo) & (d <= hi)) if lo == 0 else np.count_nonzero((d >= lo) & (d < hi)))
+        for k, (lo, hi) in enumerate(cfg.range_bins_m):  # [lo, hi) of the valid depths, as the truth's bins
+            counts[k] += int(np.count_nonzero((d > 0) & (d >= lo) & (d < hi)))
     return {_bin_name(lo, hi): float(c / total) if total else 0.0 for (lo, hi), c in zip(cfg.range_bins_m, counts)}
 
 
