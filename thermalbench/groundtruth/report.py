@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.fileio import atomic_write_text
-from thermalbench.geometry import Trajectory, read_tum
+from thermalbench.geometry import Trajectory, read_tum, rotation_angle
 from thermalbench.groundtruth.depth import compare_depth
 from thermalbench.layout import DEPTH_SCALE
 
@@ -202,13 +202,6 @@ def _frame_change(truth: Path, seq: Sequence) -> NDArray[np.float64]:
     return T
 
 
-def _angle_deg(R: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation angles (deg) of ``R (N, 3, 3)``."""
-    c = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    out: NDArray[np.float64] = np.degrees(np.arccos(c))
-    return out
-
-
 def _truth_errors(seq: Sequence, truth: Path, cfg: GtReportConfig, series: dict[str, list[float]]) -> dict[str, Any]:
     caps, has_depth = _truth_frames(truth)
     if not len(caps):
@@ -235,7 +228,7 @@ def _truth_errors(seq: Sequence, truth: Path, cfg: GtReportConfig, series: dict[
             continue
         T, P = true_poses.poses[j], est.poses[e]
         pos_err.append(float(np.linalg.norm(P[:3, 3] - T[:3, 3])))
-        rot_err.append(float(_angle_deg((P[:3, :3].T @ T[:3, :3])[None])[0]))
+        rot_err.append(float(np.degrees(rotation_angle(P[:3, :3].T @ T[:3, :3]))))
         t_err.append((int(stamps[i]) - int(stamps[0])) / 1e9)
     pe = np.array(pos_err)
     re = np.array(rot_err)
@@ -290,7 +283,7 @@ def _lidar_residuals(seq: Sequence, series: dict[str, list[float]], progress: bo
             continue
         d = invert(invert(T_wl[k - 1]) @ T_wl[k]) @ (invert(odo.poses[k - 1]) @ odo.poses[k])
         trans.append(float(np.linalg.norm(d[:3, 3])))
-        rot.append(float(_angle_deg(d[None, :3, :3])[0]))
+        rot.append(float(np.degrees(rotation_angle(d[:3, :3]))))
         t.append((int(odo.stamps_ns[k]) - int(seq.stamps_ns[0])) / 1e9)
     series.update({"lidar_t_s": t, "lidar_trans_residual_m": trans, "lidar_rot_residual_deg": rot})
     tr, ro = np.array(trans), np.array(rot)
