@@ -331,8 +331,8 @@ def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(
     assert res.gnss["attitude"]["adopted"] and res.gnss["attitude"]["topic"] == "/nmea/heading"
     # what the decoder skipped is in the manifest and the warnings, per topic
     rec = json.loads((tmp_path / "ds" / "s" / "manifest.json").read_text())["config"]["ingest"]["gnss"]["decoded"]
-    assert rec["/nmea/fix"]["bad_checksum"] == 1 and rec["/nmea/fix"]["sentences"] == len(text)
-    assert rec["/nmea/fix"]["fixes"] == sum("GGA," in t and ",,,,,0," not in t for t in text)
+    assert rec["/nmea/fix"]["skipped"]["bad_checksum"] == 1 and rec["/nmea/fix"]["read"] == len(text)
+    assert rec["/nmea/fix"]["kept"]["fixes"] == sum("GGA," in t and ",,,,,0," not in t for t in text)
     assert any(w.startswith("/nmea/fix: ") and "bad checksum 1" in w for w in res.warnings), res.warnings
     a, b = Dataset(out).sequence("seq"), Dataset(tmp_path / "ds").sequence("s")
     both = a.frames["pose_valid"] & b.frames["pose_valid"] & (b.frames["gnss_status"] == 2)

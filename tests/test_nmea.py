@@ -64,8 +64,9 @@ def test_gga_without_any_date_is_counted_undated(tmp_path):
     (tmp_path / "ok.nmea").write_text(_line(RMC.format(t="003832.000", d="290322")) + "\n"
                                       + _line(GGA.format(t="003832.000", q=4)) + "\n")
     ok = open_recording([tmp_path / "ok.nmea"])
-    assert ok.decode_report("/nmea/fix") == ok.decode_report("/nmea/heading") == ok.counts.to_dict()
-    assert ok.decode_report("/nmea/fix")["fixes"] == 1 and ok.decode_report("/gnss") is None
+    rep = ok.decode_report("/nmea/fix")
+    assert rep == ok.decode_report("/nmea/heading") and (rep.read, rep.kept, rep.skipped) == (2, {"fixes": 1, "headings": 0}, {})
+    assert rep.warning("/nmea/fix") is None and ok.decode_report("/gnss") is None
     with pytest.raises(RecordingError, match=r"gnss.nmea: no usable GGA fix .*'no_date': 1"):
         open_recording([log])
     (tmp_path / "empty.log").write_text("# a comment only\n")
@@ -99,7 +100,7 @@ def test_sentence_topics_in_a_bag_read_as_fix_and_heading_with_header_stamps(tmp
     assert np.allclose(att[0].q_xyzw, [0, 0, 0, 1])  # heading 90 deg (east) is ENU yaw 0
     # the decode report of both derived topics is the Sentence topic's; other topics have none
     rep = r.decode_report("/nmea_sentence/fix")
-    assert rep == r.decode_report("/nmea_sentence/heading") and (rep["sentences"], rep["fixes"], rep["headings"]) == (3, 2, 1)
+    assert rep == r.decode_report("/nmea_sentence/heading") and (rep.read, rep.kept) == (3, {"fixes": 2, "headings": 1})
     assert r.decode_report("/nmea_sentence") is None and r.decode_report("/other/fix") is None
 
 

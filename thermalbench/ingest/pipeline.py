@@ -570,19 +570,17 @@ def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib,
 
 
 def _decode_reports(reader: RecordingReader, topics: dict[str, str | None],
-                    warnings: list[str]) -> dict[str, dict[str, int]]:
-    """The decode reports of the GNSS and attitude topics (NMEA: sentences read, kept, skipped by reason), and
-    a warning per topic whose source had sentences skipped."""
-    out: dict[str, dict[str, int]] = {}
+                    warnings: list[str]) -> dict[str, dict[str, Any]]:
+    """The decode reports of the GNSS and attitude topics (readers that derive them from text, such as NMEA),
+    and the warning of each that skipped records."""
+    out: dict[str, dict[str, Any]] = {}
     for sensor in ("gnss", "attitude"):
         name = topics.get(sensor)
         if not name or name in out or (rep := reader.decode_report(name)) is None:
             continue
-        out[name] = rep
-        skipped = {k: v for k, v in rep.items() if k not in ("sentences", "fixes", "headings") and v}
-        if skipped:
-            why = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in skipped.items())
-            warnings.append(f"{name}: {sum(skipped.values())} of {rep['sentences']} NMEA sentences skipped ({why})")
+        out[name] = rep.to_dict()
+        if (w := rep.warning(name)) is not None:
+            warnings.append(w)
     return out
 
 

@@ -61,6 +61,27 @@ class HeaderOnly:
         return self
 
 
+@dataclass(frozen=True)
+class DecodeReport:
+    """What a reader that derives messages from text read: ``read`` records of ``unit`` (e.g. "NMEA
+    sentences"), the messages ``kept`` by kind, the records ``skipped`` by reason (non-zero counts only)."""
+
+    unit: str
+    read: int
+    kept: dict[str, int]
+    skipped: dict[str, int]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"unit": self.unit, "read": self.read, "kept": dict(self.kept), "skipped": dict(self.skipped)}
+
+    def warning(self, topic: str) -> str | None:
+        """One line naming ``topic`` and the reasons when anything was skipped, else None."""
+        if not self.skipped:
+            return None
+        why = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in self.skipped.items())
+        return f"{topic}: {sum(self.skipped.values())} of {self.read} {self.unit} skipped ({why})"
+
+
 class RecordingReader(abc.ABC):
     """Base class: a recording is a set of topics with time-ordered messages."""
 
@@ -89,9 +110,9 @@ class RecordingReader(abc.ABC):
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def decode_report(self, topic: str) -> dict[str, int] | None:
+    def decode_report(self, topic: str) -> DecodeReport | None:
         """How the messages of ``topic`` were decoded, for readers that derive them from text and skip what they
-        cannot read (NMEA: sentences read, kept and skipped by reason); None for the others."""
+        cannot read (NMEA sentences); None for the others."""
         return None
 
     def describe(self) -> str:
@@ -132,7 +153,7 @@ class CompositeReader(RecordingReader):
                    for r in self.readers]
         return heapq.merge(*streams, key=lambda m: m.record_ns)
 
-    def decode_report(self, topic: str) -> dict[str, int] | None:
+    def decode_report(self, topic: str) -> DecodeReport | None:
         for r in self.readers:
             if (rep := r.decode_report(topic)) is not None:
                 return rep
@@ -187,4 +208,4 @@ def open_recording(paths: Sequence[str | Path], frame_timestamps: str | Path | N
     return readers[0] if len(readers) == 1 else CompositeReader(readers)
 
 
-__all__ = ["CompositeReader", "RawMessage", "RecordingError", "RecordingReader", "TopicInfo", "open_recording"]
+__all__ = ["CompositeReader", "DecodeReport", "RawMessage", "RecordingError", "RecordingReader", "TopicInfo", "open_recording"]

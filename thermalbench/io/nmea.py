@@ -33,7 +33,7 @@ from typing import Any
 import pynmea2
 
 from thermalbench.errors import RecordingError
-from thermalbench.io.base import RawMessage, RecordingReader, TopicInfo, in_window
+from thermalbench.io.base import DecodeReport, RawMessage, RecordingReader, TopicInfo, in_window
 
 SENTENCE = "nmea_msgs/msg/Sentence"
 SENTENCE_DEF = "std_msgs/Header header\nstring sentence\n"
@@ -89,6 +89,13 @@ class NmeaCounts:
 
     def to_dict(self) -> dict[str, int]:
         return dict(vars(self))
+
+    def report(self) -> DecodeReport:
+        """The counts as a reader's :class:`~thermalbench.io.base.DecodeReport`."""
+        d = self.to_dict()
+        kept = {"fixes": d.pop("fixes"), "headings": d.pop("headings")}
+        read = d.pop("sentences")
+        return DecodeReport("NMEA sentences", read, kept, {k: v for k, v in d.items() if v})
 
 
 def _float(x: Any) -> float:
@@ -262,8 +269,8 @@ class NmeaLogReader(RecordingReader):
             out.append(TopicInfo(self.HEADING_TOPIC, NMEA_HEADING, len(self.headings)))
         return out
 
-    def decode_report(self, topic: str) -> dict[str, int] | None:
-        return self.counts.to_dict() if topic in (self.FIX_TOPIC, self.HEADING_TOPIC) else None
+    def decode_report(self, topic: str) -> DecodeReport | None:
+        return self.counts.report() if topic in (self.FIX_TOPIC, self.HEADING_TOPIC) else None
 
     def messages(self, topics: Iterable[str], header_only: Iterable[str] = (), start_ns: int | None = None,
                  stop_ns: int | None = None) -> Iterator[RawMessage]:
@@ -300,10 +307,10 @@ class SentenceTopics(RecordingReader):
             self._decoded[topic] = (out, dec.counts)
         return self._decoded[topic]
 
-    def decode_report(self, topic: str) -> dict[str, int] | None:
+    def decode_report(self, topic: str) -> DecodeReport | None:
         base, _, kind = topic.rpartition("/")
         if kind in ("fix", "heading") and base in self.sentence_topics:
-            return self.decoded(base)[1].to_dict()
+            return self.decoded(base)[1].report()
         return self.inner.decode_report(topic)
 
     def topics(self) -> list[TopicInfo]:
