@@ -1,6 +1,7 @@
 """Benchmark: ingestion frames/s against a floor measured in the same run, and peak RSS.
 
-The floor reads, decodes and PNG-encodes the same frames (thermal raw and an 8-bit copy stretched
+Ingestion runs with the LiDAR-GNSS fusion (the default) at one and two jobs, and with ``gnss.fusion: gnss`` at two,
+so the fusion's cost is the difference. The floor reads, decodes and PNG-encodes the same frames (thermal raw and an 8-bit copy stretched
 per frame, which compresses like the enhanced frames; the matched RGB) and does nothing else. Each measurement runs in its own child process, so its peak
 RSS is its own. Usage::
 
@@ -79,22 +80,25 @@ def main() -> None:
     with open(bag, "rb") as f:  # into the page cache first, so no run pays for the disk alone
         deque(iter(lambda: f.read(1 << 24), b""), maxlen=0)
     t_floor, rss_floor, cpu_floor = child([py, __file__, "--_floor", str(bag)])
+    gnss_only = work / "gnss_only.yaml"
+    gnss_only.write_text("gnss:\n  fusion: gnss\n")
     rows = []
-    for jobs in (1, 2):
+    for jobs, fusion in ((1, "lidar-gnss"), (2, "lidar-gnss"), (2, "gnss")):
         out = work / f"ds_j{jobs}"
         shutil.rmtree(out, ignore_errors=True)
+        extra = ["--config", str(gnss_only)] if fusion == "gnss" else []
         t, rss, cpu = child([py, "-m", "thermalbench", "-q", "ingest", str(bag), "--calib", str(src / "calib.yaml"),
-                        "--out", str(out), "--sequence", "s", "--jobs", str(jobs), "--no-depth"])
-        rows.append((jobs, t, rss, cpu))
+                             "--out", str(out), "--sequence", "s", "--jobs", str(jobs), "--no-depth", *extra])
+        rows.append((jobs, fusion, t, rss, cpu))
         shutil.rmtree(out, ignore_errors=True)
     n = args.frames
     print(f"machine: {describe()}; {n} thermal frames at {args.width}x{args.height} "
           f"(+ RGB 30 Hz, LiDAR, GNSS), bag {bag.stat().st_size / 1e6:.0f} MB")
     print(f"floor (read + decode all; PNG-encode thermal and matched RGB; serialise sweeps): {t_floor:.1f} s, {n / t_floor:.1f} frames/s, "
           f"peak RSS {rss_floor:.0f} MiB ({cpu_floor})")
-    for jobs, t, rss, cpu in rows:
-        print(f"ingest --jobs {jobs}: {t:.1f} s, {n / t:.1f} frames/s, {t_floor / t:.2f}x the floor, "
-              f"peak RSS {rss:.0f} MiB (main process; {cpu})")
+    for jobs, fusion, t, rss, cpu in rows:
+        print(f"ingest --jobs {jobs}, gnss.fusion {fusion}: {t:.1f} s, {n / t:.1f} frames/s, {t_floor / t:.2f}x the "
+              f"floor, peak RSS {rss:.0f} MiB (main process; {cpu})")
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -15,6 +15,28 @@ REALDATA = REPO.parent / "shared" / "realdata"
 SMALL = dict(duration_s=4.0, width=160, height=120, seed=3)
 
 
+def without_point_time(bag: Path, out: Path, until_s: float | None = None) -> Path:
+    """``bag`` (ROS1) rewritten as a LiDAR driver without per-point time would record it: the sweeps' ``timestamp``
+    field dropped; thermal frames after ``until_s`` seconds left out when given."""
+    from rosbags.rosbag1 import Reader
+    from rosbags.rosbag1 import Writer as Ros1Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    with Reader(bag) as rd, Ros1Writer(out) as w:
+        conns = {}
+        for c, t, raw in rd.messages():
+            if until_s is not None and c.topic == "/magnity/image_raw" and t > rd.start_time + until_s * 1e9:
+                continue
+            msg = ts.deserialize_ros1(raw, c.msgtype)
+            if c.topic == "/rslidar_points":
+                msg.fields = [f for f in msg.fields if f.name != "timestamp"]
+            if c.topic not in conns:
+                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts)
+            w.write(conns[c.topic], t, ts.serialize_ros1(msg, c.msgtype))
+    return out
+
+
 def realdata(sub: str) -> Path:
     """Path of a real fixture under ../shared/realdata, or skip the test when it is absent."""
     path = REALDATA / sub

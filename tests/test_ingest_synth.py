@@ -91,18 +91,32 @@ def test_every_dropped_duplicated_and_frozen_frame_is_flagged(ingested):
     assert len(by_stamp) == len(published)
 
 
-def test_degraded_and_outage_stretches_are_masked(ingested):
+def test_degraded_and_outage_stretches_are_masked_or_bridged_by_the_lidar(ingested):
+    """The degraded fixes never make a pose; inside those stretches only the LiDAR-GNSS graph gives poses, while
+    its position sigma stays under fusion.max_position_sigma_m, and they are right to a few sigma."""
+    from thermalbench.ingest.config import FusionConfig
+
     src, out, r = ingested
     s = json.loads((src / "truth" / "settings.json").read_text())
     seq = Dataset(out).sequence("seq")
+    assert seq.manifest.config["ingest"]["gnss"]["method"] == "lidar-gnss"
     t = (seq.stamps_ns - s["start_ns"]) / 1e9
+    truth = read_tum(src / "truth" / "poses.tum")
+    est = seq.poses()
+    valid = seq.frames["pose_valid"]
     for lo, hi in (s["gnss_degraded_s"], s["gnss_outage_s"]):
         inside = (t >= lo + 0.3) & (t < hi - 0.3)
         assert inside.sum() > 5
-        assert not seq.frames["pose_valid"][inside].any()
+        bridged = inside & valid
+        assert not bridged.all()  # the sigma grows past the bound in the middle of each stretch
+        assert (seq.frames["pos_std_m"][bridged] <= FusionConfig().max_position_sigma_m).all()
+        P = est.positions[np.searchsorted(est.stamps_ns, seq.stamps_ns[bridged])]
+        T = truth.positions[np.searchsorted(truth.stamps_ns, seq.stamps_ns[bridged] - 500_000)]
+        assert not bridged.any() or np.linalg.norm(P - T, axis=1).max() < 0.25
     rtk = (t > 2) & (t < s["gnss_degraded_s"][0] - 1)
-    assert seq.frames["pose_valid"][rtk].all()
-    assert (seq.frames["gnss_status"][seq.frames["pose_valid"]] == 2).all()
+    assert valid[rtk].all()
+    status = seq.frames["gnss_status"][valid]
+    assert np.isin(status, [2, np.iinfo(np.int64).min]).all()  # RTK, or no usable fix near (bridged)
     assert not seq.frames["orientation_derived"][seq.frames["pose_valid"]].any()  # from the attitude topic
 
 
@@ -128,9 +142,14 @@ def test_association_and_files(ingested):
 
 @pytest.mark.slow  # a drive of its own (7 s)
 def test_without_attitude_the_orientation_is_derived_from_the_track(tmp_path):
+    """GNSS alone (gnss.fusion: gnss; tests/test_fusion.py has the LiDAR-GNSS graph without the attitude topic)."""
+    import dataclasses
+
     src = tmp_path / "src"
     res = synthesize(src, SynthConfig(duration_s=16.0, width=64, height=48, seed=11, attitude=False))
-    r = ingest([res.recording], src / "calib.yaml", tmp_path / "ds", "s", _config_for(src))
+    cfg = _config_for(src)
+    cfg = dataclasses.replace(cfg, gnss=dataclasses.replace(cfg.gnss, fusion="gnss"))
+    r = ingest([res.recording], src / "calib.yaml", tmp_path / "ds", "s", cfg)
     assert r.topics["attitude"] is None
     seq = Dataset(tmp_path / "ds").sequence("s")
     assert seq.frames["orientation_derived"][seq.frames["pose_valid"]].all()

@@ -47,6 +47,7 @@ FRAME_COLUMNS: dict[str, tuple[str, bool]] = {
     "pose_valid": ("flag", True),
     "gnss_status": ("int", False),
     "pos_std_m": ("float", False),
+    "heading_std_deg": ("float", False),
     "orientation_derived": ("flag", True),
     "blank": ("flag", True),
     "depth_valid_px": ("int", False),
@@ -83,7 +84,8 @@ class FrameTable:
             raise DatasetError(f"{path}: cannot read: {exc.strerror or exc}") from exc
         reader = csv.DictReader(io.StringIO(text))
         header = reader.fieldnames or []
-        missing = [c for c in FRAME_COLUMNS if c not in header]
+        # an optional column a tool added later may be absent (empty in every row)
+        missing = [c for c, (_, required) in FRAME_COLUMNS.items() if required and c not in header]
         if missing:
             raise DatasetError(f"{path}: missing column(s) {', '.join(missing)}")
         raw: dict[str, list[Any]] = {c: [] for c in FRAME_COLUMNS}

@@ -60,6 +60,51 @@ class GnssConfig:
     # min_speed_mps or more, the whole drive) to be used: a generic IMU's orientation is rarely the vehicle's
     # heading in ENU (the real Husky bag's is 110-180 deg off the direction of travel)
     attitude_max_yaw_deg: float = 10.0
+    # "gnss": poses from the fixes alone (the fits above); "lidar-gnss": KISS-ICP odometry and the fixes in one
+    # factor graph (the fusion section); None: lidar-gnss where a LiDAR topic with per-point time is written
+    fusion: str | None = None
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """The LiDAR-GNSS factor graph (``gnss.fusion: lidar-gnss``; see thermalbench/ingest/fusion.py)."""
+
+    # 1: KISS-ICP deskews with its constant-velocity model (which turns the sweeps wrongly where the yaw rate
+    # changes); 2: the sweeps are deskewed again with pass 1's solved trajectory and registered again
+    passes: int = 2
+    lidar_voxel_m: float = 1.0  # KISS-ICP's map voxel
+    lidar_min_range_m: float = 1.0
+    lidar_max_range_m: float = 100.0
+    lidar_rot_sigma_deg: float = 0.1  # per axis, per pair of consecutive sweeps
+    lidar_cross_sigma_m: float = 0.03  # translation across and above the direction of travel, per pair
+    lidar_along_sigma_m: float = 0.3  # along it (ICP is nearly degenerate there on a street lined with facades)
+    lidar_huber_k: float = 3.0
+    gnss_default_sigma_m: float = 0.05  # fixes without covariance (vertical: 1.5x)
+    gnss_huber_k: float = 2.0
+    smooth_jerk_mps3: float = 5.0  # the smoothness prior's 1-sigma jerk
+    smooth_huber_k: float = 2.0
+    structure: bool = True  # wall and road-plane factors (roll and pitch without an IMU)
+    structure_voxel_m: float = 0.4
+    structure_min_range_m: float = 2.0
+    structure_max_range_m: float = 40.0
+    ground_below_m: float = 1.0  # road points lie at least this far below the LiDAR
+    wall_sigma_deg: float = 0.1
+    ground_sigma_deg: float = 0.1
+    crossfall_sigma_deg: float = 2.0  # weak: facades decide the roll where there are any
+    attitude_sigma_deg: float = 0.05  # the attitude topic, when adopted
+    prior_sigma_deg: float = 5.0  # weak prior on the orientation derived from the track
+    max_iterations: int = 100
+    max_gap_s: float = 0.25  # no pose between two sweeps further apart than this
+    max_position_sigma_m: float = 0.05  # a frame's horizontal 1-sigma (from the graph's marginals) at most this
+    max_heading_sigma_deg: float = 2.0  # the graph's heading sigma is conservative (0.4 deg where the truth is 0.06 off)
+
+    def __post_init__(self) -> None:
+        positive = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("structure",)}
+        bad = [k for k, v in positive.items() if not (isinstance(v, (int, float)) and v > 0)]
+        if bad:
+            raise ConfigError(f"fusion.{bad[0]} must be a positive number, got {positive[bad[0]]!r}")
+        if self.lidar_min_range_m >= self.lidar_max_range_m or self.structure_min_range_m >= self.structure_max_range_m:
+            raise ConfigError("fusion: each min_range_m must be below its max_range_m")
 
 
 @dataclass(frozen=True)
@@ -85,6 +130,7 @@ class IngestConfig:
     time: TimeConfig = field(default_factory=TimeConfig)
     gnss: GnssConfig = field(default_factory=GnssConfig)
     enhance: EnhanceConfig = field(default_factory=EnhanceConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
     write_rgb: bool = True
     write_lidar: bool = True
     depth_gt: bool = True  # run thermalbench depth-gt (default settings) on the new sequence
@@ -101,6 +147,9 @@ class IngestConfig:
             raise ConfigError("enhance percentiles must satisfy 0 <= low < high <= 100")
         if self.time.lidar_reference not in ("start", "middle"):
             raise ConfigError("time.lidar_reference must be start or middle")
+        if self.gnss.fusion not in (None, "gnss", "lidar-gnss"):
+            raise ConfigError(f"gnss.fusion must be gnss or lidar-gnss (or null: lidar-gnss where a LiDAR is written), "
+                              f"got {self.gnss.fusion!r}")
         if self.gnss.window_s <= 0 or self.gnss.max_gap_s <= 0:
             raise ConfigError("gnss.window_s and gnss.max_gap_s must be positive")
 
@@ -111,7 +160,8 @@ class IngestConfig:
     def from_dict(cls, data: dict[str, Any], source: str = "config") -> IngestConfig:
         if not isinstance(data, dict):
             raise ConfigError(f"{source}: must be a YAML mapping")
-        parts = {"topics": TopicsConfig, "time": TimeConfig, "gnss": GnssConfig, "enhance": EnhanceConfig}
+        parts = {"topics": TopicsConfig, "time": TimeConfig, "gnss": GnssConfig, "enhance": EnhanceConfig,
+                 "fusion": FusionConfig}
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
             if key in parts:

@@ -52,6 +52,8 @@ class GroundTruth:
     gated: dict[str, int]
     # the attitude topic's check against the track: topic, adopted, median yaw difference (deg), frames compared
     attitude: dict[str, Any] | None = None
+    heading_std_deg: NDArray[np.float64] | None = None  # (N,) from the fused graph (None: GNSS only)
+    method: str = "gnss"  # "gnss" (the track fits of this module) or "lidar-gnss" (thermalbench.ingest.fusion)
 
 
 def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str, int]]:

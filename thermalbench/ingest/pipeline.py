@@ -11,11 +11,12 @@ temporary files a killed run left.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,7 @@ from numpy.typing import NDArray
 from thermalbench import __version__
 from thermalbench.calib import Calib
 from thermalbench.dataset import (
+    LIDAR_COLUMNS,
     FileBytes,
     FrameTable,
     SequenceWriter,
@@ -40,8 +42,10 @@ from thermalbench.dataset import (
 from thermalbench.errors import ConfigError, DatasetError, RecordingError
 from thermalbench.fileio import atomic_write_json, sha256_file, sha256_tree
 from thermalbench.geometry import nearest_stamps
+from thermalbench.groundtruth.lidar_odometry import LidarOdometryConfig, register_sweeps, sweep_frames
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
+from thermalbench.ingest.fusion import FusionResult, StructureObs
 from thermalbench.ingest.gnss import GroundTruth, ground_truth
 from thermalbench.io import RecordingReader, open_recording
 from thermalbench.io.decode import (
@@ -452,6 +456,8 @@ def frame_table(plan: FramePlan, gt: GroundTruth) -> FrameTable:
         "pose_valid": bool(gt.valid[i]), "blank": bool(plan.blank[i]),
         "gnss_status": int(gt.status[i]) if gt.status[i] != MISSING_INT else None,
         "pos_std_m": float(gt.std_m[i]) if np.isfinite(gt.std_m[i]) else None,
+        "heading_std_deg": (float(gt.heading_std_deg[i]) if gt.heading_std_deg is not None
+                            and np.isfinite(gt.heading_std_deg[i]) else None),
         "orientation_derived": bool(gt.derived[i]),
     } for i in range(len(plan)))
 
@@ -548,7 +554,8 @@ def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib,
     valid = table["pose_valid"]
     writer.poses(plan.stamps[valid], gt.poses[valid])
     gnss_info = {"fixes_total": gt.fixes_total, "fixes_valid": gt.fixes_valid, "gated": gt.gated,
-                 "valid_poses": int(valid.sum()), "origin": gt.origin.to_dict(), "attitude": gt.attitude}
+                 "valid_poses": int(valid.sum()), "origin": gt.origin.to_dict(), "attitude": gt.attitude,
+                 "method": gt.method, "fusion": info["fusion"]}
     if info["decoded"]:
         gnss_info["decoded"] = info["decoded"]
     flags = {"frozen": int(plan.frozen.sum()), "duplicate": int(plan.duplicate.sum()),
@@ -567,6 +574,122 @@ def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib,
         log.info("%s", depth.summary())
     writer.finish()
     return flags, matched, gnss_info
+
+
+def _fusion_method(cfg: IngestConfig, topics: dict[str, str | None], plan: FramePlan, lidar_has_time: bool,
+                   warnings: list[str]) -> str:
+    """``gnss.fusion`` resolved: ``lidar-gnss`` where asked for (or by default where sweeps with per-point time
+    are written), else ``gnss``.
+
+    Raises:
+        ConfigError: lidar-gnss asked for without a written LiDAR topic.
+    """
+    has_lidar = bool(topics["lidar"]) and cfg.write_lidar and bool((plan.lidar_idx >= 0).sum() >= 2)
+    if cfg.gnss.fusion == "gnss":
+        return "gnss"
+    if cfg.gnss.fusion == "lidar-gnss":
+        if not has_lidar:
+            raise ConfigError("gnss.fusion: lidar-gnss needs a LiDAR topic matched to two or more frames and "
+                              "write_lidar: true")
+        if not lidar_has_time:
+            warnings.append(f"{topics['lidar']}: sweeps carry no per-point time: the LiDAR odometry of the "
+                            "lidar-gnss fusion cannot deskew them")
+        return "lidar-gnss"
+    if not has_lidar:
+        return "gnss"
+    if not lidar_has_time:
+        warnings.append(f"gnss.fusion: {topics['lidar']} has no per-point time, so the sweeps cannot be deskewed: "
+                        "the ground truth is from the GNSS alone (set gnss.fusion: lidar-gnss to fuse anyway)")
+        return "gnss"
+    return "lidar-gnss"
+
+
+def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConfig, gt: GroundTruth,
+           warnings: list[str], progress: bool, required: bool) -> tuple[GroundTruth, dict[str, Any]] | None:
+    """The LiDAR-GNSS ground truth from the sweeps written under ``root`` (:mod:`thermalbench.ingest.fusion`), or
+    None (and a warning) where it fails and was not asked for.
+
+    Raises:
+        FusionError: it fails and ``gnss.fusion: lidar-gnss`` was asked for.
+    """
+    from thermalbench.ingest.fusion import FusionError, fuse, structure
+
+    fc = cfg.fusion
+    lid = np.where(plan.lidar_idx >= 0, plan.lidar_stamps[np.maximum(plan.lidar_idx, 0)], MISSING_INT)
+    frames = sweep_frames(lid, lambda i: bool(plan.lidar_idx[i] >= 0))
+    T_body_lidar = calib.T_body_thermal @ calib.T_thermal_lidar
+    up = T_body_lidar[:3, :3].T[:, 2]
+    obs: list[StructureObs] = []
+
+    def sweeps() -> Iterator[tuple[int, int, NDArray[np.float32]]]:
+        for i in frames:
+            path = root / SequenceLayout.rel("lidar", i)
+            pts = np.fromfile(path, np.float32).reshape(-1, len(LIDAR_COLUMNS))
+            if fc.structure:
+                obs.append(structure(pts, up, fc))
+            yield i, int(lid[i]), pts
+
+    lo_cfg = LidarOdometryConfig(fc.lidar_voxel_m, fc.lidar_min_range_m, fc.lidar_max_range_m)
+    try:
+        odo = register_sweeps(sweeps(), sc.lidar_has_time, lo_cfg, progress, total=len(frames))
+        res = fuse(odo, obs if fc.structure else None, sc.fixes, plan.stamps, calib, cfg.gnss, fc,
+                   calib.time_offsets_ns["gnss"], gt, sc.attitudes if gt.attitude and gt.attitude["adopted"] else None)
+        for p in range(2, fc.passes + 1):  # deskew with the solved trajectory, register and solve again
+            structure_obs = obs if fc.structure else None
+            res = _fusion_pass(root, frames, lid, res, structure_obs, lo_cfg, plan, sc, calib, cfg, gt, progress, p)
+    except (FusionError, DatasetError) as exc:
+        if required:
+            raise FusionError(f"{root}: {exc}") from exc
+        warnings.append(f"gnss.fusion: {exc}; the ground truth is from the GNSS alone")
+        return None
+    rec = res.record
+    if not rec["converged"]:
+        msg = (f"gnss.fusion: the LiDAR-GNSS graph did not converge in {rec['iterations']} iterations "
+               f"(fusion.max_iterations)")
+        if required:
+            raise FusionError(f"{root}: {msg}")
+        warnings.append(msg + "; the ground truth is from the GNSS alone")
+        return None
+    yd = rec["heading_vs_track_deg"]["median"]
+    if yd is not None and yd > cfg.gnss.attitude_max_yaw_deg:
+        msg = (f"gnss.fusion: the fused heading differs from the GNSS track's by {yd:.1f} deg (median over "
+               f"{rec['heading_vs_track_deg']['frames']} frames; gnss.attitude_max_yaw_deg "
+               f"{cfg.gnss.attitude_max_yaw_deg:g}): check T_thermal_lidar")
+        if required:
+            raise FusionError(f"{root}: {msg}")
+        warnings.append(msg + "; the ground truth is from the GNSS alone")
+        return None
+    log.info("lidar-gnss fusion: %d sweeps, %d GNSS factors, %d iterations, %d valid poses (GNSS alone: %d)",
+             rec["sweeps"], rec["factors"]["gnss"], rec["iterations"], rec["valid_poses"], rec["valid_poses_gnss_only"])
+    return res.gt, rec
+
+
+def _fusion_pass(root: Path, frames: list[int], lid: NDArray[np.int64], prev: FusionResult,
+                 obs: list[StructureObs] | None, lo_cfg: LidarOdometryConfig, plan: FramePlan, sc: _Scan, calib: Calib,
+                 cfg: IngestConfig, gt: GroundTruth, progress: bool, number: int) -> FusionResult:
+    """One more pass of the fusion: each sweep deskewed with the previous pass's trajectory (a sweep it does not
+    cover is left out), KISS-ICP on them without its own deskew, and the graph again."""
+    from thermalbench.groundtruth.lidar_odometry import deskew_to_end, register_sweeps
+    from thermalbench.ingest.fusion import fuse
+
+    kept: list[int] = []
+    gap = int(cfg.fusion.max_gap_s * 1e9)
+
+    def sweeps() -> Iterator[tuple[int, int, NDArray[np.float32]]]:
+        for k, i in enumerate(frames):
+            pts = np.fromfile(root / SequenceLayout.rel("lidar", i), np.float32).reshape(-1, len(LIDAR_COLUMNS))
+            d = deskew_to_end(pts, int(lid[i]), prev.lidar, gap)
+            if d is not None:
+                kept.append(k)
+                yield i, d[1], d[0]
+
+    odo = register_sweeps(sweeps(), False, lo_cfg, progress, total=len(frames), desc=f"lidar odometry, pass {number}")
+    odo = dataclasses.replace(odo, deskewed=True)
+    res = fuse(odo, [obs[k] for k in kept] if obs is not None else None, sc.fixes, plan.stamps, calib, cfg.gnss,
+               cfg.fusion, calib.time_offsets_ns["gnss"], gt,
+               sc.attitudes if gt.attitude and gt.attitude["adopted"] else None, previous=prev.lidar)
+    res.record["passes"] = number
+    return res
 
 
 def _decode_reports(reader: RecordingReader, topics: dict[str, str | None],
@@ -632,6 +755,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                             "sorted by stamp")
         if topics["lidar"] and len(plan.lidar_stamps) and cfg.write_lidar and not sc.lidar_has_time:
             warnings.append(f"{topics['lidar']}: sweeps carry no per-point time (deskew will be off)")
+        method = _fusion_method(cfg, topics, plan, sc.lidar_has_time, warnings)  # before anything is written
         gt = ground_truth(sc.fixes, plan.stamps, calib, cfg.gnss, off["gnss"], sc.attitudes or None,
                           attitude_topic=str(topics["attitude"]), attitude_required=cfg.topics.attitude is not None)
         if gt.attitude is not None and not gt.attitude["adopted"]:
@@ -646,8 +770,15 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         atomic_write_json(root / PLAN_FILE, plan_key)
         spec, records = _pass_two_spec(root, sources, frame_timestamps, topics, plan, sc, enhancer, resume)
         written, skipped = _write_frames(spec, records, reader, writer, jobs, progress, len(plan))
+    fusion_record: dict[str, Any] | None = None
+    if method == "lidar-gnss":
+        fused = _fused(root, plan, sc, calib, cfg, gt, warnings, progress, required=cfg.gnss.fusion == "lidar-gnss")
+        if fused is not None:
+            gt, fusion_record = fused
+            table = frame_table(plan, gt)
     writer.source_records = [{"path": p.name, "sha256": h.result()} for p, h in zip(reader.paths, hashes)]
-    info = {"topics": topics, "enhancement": enhancer.to_dict(), "hr": hr, "warnings": warnings, "decoded": decoded}
+    info = {"topics": topics, "enhancement": enhancer.to_dict(), "hr": hr, "warnings": warnings, "decoded": decoded,
+            "fusion": fusion_record}
     flags, matched, gnss_info = _finish(writer, root, table, calib, plan, gt, info, cfg, sc.lidar_has_time, jobs,
                                         progress)
     _register(out, sequence)

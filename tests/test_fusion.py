@@ -1,0 +1,262 @@
+"""The LiDAR-GNSS ground truth (thermalbench.ingest.fusion): its structure cues, its graph on a known trajectory,
+and ingestion with it: the default where sweeps carry per-point time, each fallback named."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from thermalbench.dataset import Dataset
+from thermalbench.errors import ConfigError
+from thermalbench.geodesy import EnuOrigin, enu_to_geodetic
+from thermalbench.geometry import invert, make_transform, read_tum, rot_x, rot_y, rot_z, rotation_angle
+from thermalbench.groundtruth.lidar_odometry import LidarOdometry
+from thermalbench.ingest import IngestConfig, ingest
+from thermalbench.ingest.config import FusionConfig, GnssConfig
+from thermalbench.ingest.fusion import FusionError, fuse, structure
+from thermalbench.ingest.gnss import _ground_truth
+from thermalbench.io.decode import Fix
+from thermalbench.synth import SynthConfig, synthesize
+from thermalbench.synth.rig import Rig
+
+from .conftest import without_point_time
+
+
+def _street(roll_deg: float, pitch_deg: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A sweep of a street in the LiDAR frame: road 1.9 m below, facades 8 m left and right and one 30 m ahead,
+    seen by a LiDAR tilted by ``roll`` and ``pitch``; and the true up in the LiDAR frame."""
+    x = rng.uniform(-30, 30, 6000)
+    y = rng.uniform(-8, 8, 6000)
+    road = np.c_[x, y, np.full_like(x, -1.9)]
+    zs = rng.uniform(-1.9, 8, 3000)
+    xs = rng.uniform(-30, 30, 3000)
+    left = np.c_[xs, np.full_like(xs, 8.0), zs]
+    right = np.c_[xs, np.full_like(xs, -8.0), zs]
+    ys = rng.uniform(-8, 8, 2000)
+    ahead = np.c_[np.full_like(ys, 30.0), ys, rng.uniform(-1.9, 8, 2000)]
+    world = np.vstack([road, left, right, ahead])
+    world += rng.normal(0, 0.01, world.shape)
+    R = rot_y(np.radians(pitch_deg)) @ rot_x(np.radians(roll_deg))  # R_world_lidar
+    pts = world @ R  # p_lidar = R^T p_world
+    return np.c_[pts, np.zeros((len(pts), 3))].astype(np.float32), R.T @ np.array([0.0, 0.0, 1.0])
+
+
+def test_structure_finds_the_vertical_of_a_tilted_street():
+    rng = np.random.default_rng(0)
+    pts, up = _street(0.6, -0.4, rng)
+    obs = structure(pts, np.array([0.0, 0.0, 1.0]), FusionConfig())  # the level guess, 0.7 deg off
+    assert obs.walls > 100 and obs.ground is not None
+    # the walls' matrix vanishes at the true vertical and not at the level guess
+    assert np.sqrt(up @ obs.wall @ up) < np.radians(0.1)
+    level = np.array([0.0, 0.0, 1.0])
+    assert np.sqrt(level @ obs.wall @ level) > np.radians(0.3)
+    assert np.degrees(np.arccos(obs.ground @ up)) < 0.05
+
+
+def test_structure_of_an_empty_or_featureless_sweep_says_nothing():
+    cfg = FusionConfig()
+    none = structure(np.zeros((10, 6), np.float32), np.array([0.0, 0.0, 1.0]), cfg)
+    assert none.walls == 0 and none.ground is None and not none.wall.any()
+    blob = np.random.default_rng(1).normal(0, 5, (3000, 6)).astype(np.float32)  # no plane anywhere
+    obs = structure(blob, np.array([0.0, 0.0, 1.0]), cfg)
+    assert obs.walls == 0 and obs.ground is None
+
+
+def _drive(n: int = 200, dt: float = 0.1):
+    """A true LiDAR trajectory: 10 m/s along a gentle S curve, rolling and pitching by a few tenths of a degree."""
+    t = np.arange(n) * dt
+    yaw = 0.3 * np.sin(t / 4)
+    x = np.cumsum(10 * dt * np.cos(yaw))
+    y = np.cumsum(10 * dt * np.sin(yaw))
+    roll = np.radians(0.4) * np.sin(2 * np.pi * 0.37 * t)
+    pitch = np.radians(0.3) * np.sin(2 * np.pi * 0.29 * t)
+    R = np.array([rot_z(a) @ rot_y(b) @ rot_x(c) for a, b, c in zip(yaw, pitch, roll)])
+    return (t * 1e9).astype(np.int64) + 1_000_000_000, make_transform(R, np.c_[x, y, np.full(n, 1.9)])
+
+
+def test_the_graph_recovers_roll_pitch_and_heading_that_gnss_alone_cannot():
+    rng = np.random.default_rng(2)
+    calib = Rig.from_config(SynthConfig(width=64, height=48)).calib()
+    T_lidar_body = invert(calib.T_body_thermal @ calib.T_thermal_lidar)
+    stamps, T_wb = _drive()
+    T_wl = T_wb @ invert(T_lidar_body)
+    # KISS-ICP-like odometry: the true motion with 0.03 deg and 1 cm noise per step
+    odo = [np.eye(4)]
+    for k in range(len(stamps) - 1):
+        d = invert(T_wl[k]) @ T_wl[k + 1]
+        e = rng.normal(0, np.radians(0.03), 3)
+        odo.append(odo[-1] @ d @ make_transform(rot_z(e[2]) @ rot_y(e[1]) @ rot_x(e[0]), rng.normal(0, 0.01, 3)))
+    lo = LidarOdometry(stamps, np.array(odo), np.arange(len(stamps)), True)
+    # fixes at 10 Hz, 40 ms after each sweep, 2 cm noise, with covariance
+    origin = EnuOrigin(28.2, 113.0, 40.0)
+    T_thermal_gnss = calib.T_thermal_gnss
+    fixes = []
+    for k in range(len(stamps) - 1):
+        tf = stamps[k] + 40_000_000
+        a = (T_wl[k] @ invert(calib.T_thermal_lidar) @ T_thermal_gnss)[:3, 3]
+        b = (T_wl[k + 1] @ invert(calib.T_thermal_lidar) @ T_thermal_gnss)[:3, 3]
+        p = 0.6 * a + 0.4 * b + rng.normal(0, [0.02, 0.02, 0.03])
+        lat, lon, h = enu_to_geodetic(p[None], origin)[0]
+        fixes.append(Fix(int(tf), 2, float(lat), float(lon), float(h), np.diag([4e-4, 4e-4, 9e-4]).ravel(), 2))
+    gcfg = GnssConfig(origin=[origin.lat_deg, origin.lon_deg, origin.height_m])
+    thermal = stamps[5:-5] + 30_000_000
+    gnss_only = _ground_truth(fixes, thermal, calib, gcfg, 0, None)
+    # the structure a sweep shows: its walls and road, without noise, from the true orientation
+    level_guess = T_lidar_body[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    street, _ = _street(0.0, 0.0, rng)
+    obs = [structure(_tilted(street, T_wl[k][:3, :3]), level_guess, FusionConfig()) for k in range(len(stamps))]
+    res = fuse(lo, obs, fixes, thermal, calib, gcfg, FusionConfig(), 0, gnss_only)
+    true_thermal = _interp(stamps, T_wl, thermal) @ invert(calib.T_thermal_lidar)
+    ok = res.gt.valid & gnss_only.valid
+    assert ok.sum() > 150
+    err = np.degrees(rotation_angle(np.swapaxes(true_thermal[ok, :3, :3], 1, 2) @ res.gt.poses[ok, :3, :3]))
+    err_gnss = np.degrees(rotation_angle(np.swapaxes(true_thermal[ok, :3, :3], 1, 2) @ gnss_only.poses[ok, :3, :3]))
+    # the body's roll and pitch errors: what the facades and the road give (measured 0.017 and 0.020 deg)
+    R_tb = invert(calib.T_body_thermal)[:3, :3]
+    D = np.swapaxes(true_thermal[ok, :3, :3] @ R_tb, 1, 2) @ (res.gt.poses[ok, :3, :3] @ R_tb)
+    assert np.degrees(np.median(np.abs(D[:, 2, 1]))) < 0.04 and np.degrees(np.median(np.abs(D[:, 2, 0]))) < 0.04
+    assert np.median(err) < 0.1, np.median(err)  # measured 0.089 (the heading: 0.083)
+    assert np.median(err_gnss) > 0.2  # roll 0 and a noisy track heading
+    pos = np.linalg.norm(res.gt.poses[ok, :3, 3] - true_thermal[ok, :3, 3], axis=1)
+    assert np.sqrt(np.mean(pos**2)) < 0.02
+    rec = res.record
+    assert rec["method"] == "lidar-gnss" and rec["converged"]
+    assert rec["factors"]["gnss"] == len(fixes) and rec["factors"]["wall"] == len(stamps)
+    assert np.isfinite(res.gt.heading_std_deg[res.gt.valid]).all()
+    assert (res.gt.std_m[res.gt.valid] < 0.05).all()
+
+
+def _tilted(pts: np.ndarray, R_world_lidar: np.ndarray) -> np.ndarray:
+    """A level street's points seen by a LiDAR with orientation ``R_world_lidar`` (its yaw leaves the street as is)."""
+    out = pts.copy()
+    out[:, :3] = pts[:, :3] @ R_world_lidar  # p_lidar = R^T p_world
+    return out
+
+
+def _interp(stamps, T, at):
+    from thermalbench.geometry import Trajectory, interpolate_poses
+
+    P, ok = interpolate_poses(Trajectory(stamps, T), at)
+    assert ok.all()
+    return P
+
+
+# ------------------------------------------------------------------ ingestion
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    """A 12 s drive without the attitude topic (the rig's likely case), with its truth."""
+    src = tmp_path_factory.mktemp("fusion_src")
+    res = synthesize(src, SynthConfig(duration_s=12.0, width=64, height=48, seed=7, attitude=False))
+    return src, res.recording
+
+
+def _cfg(src, **sections) -> IngestConfig:
+    o = json.loads((src / "truth" / "settings.json").read_text())["enu_origin"]
+    data = {"gnss": {"origin": [o["lat_deg"], o["lon_deg"], o["height_m"]]}, "depth_gt": False}
+    for key, value in sections.items():
+        data[key] = {**data.get(key, {}), **value} if isinstance(value, dict) else value
+    return IngestConfig.from_dict(data)
+
+
+def _orientation_errors(src, seq) -> np.ndarray:
+    truth = read_tum(src / "truth" / "poses.tum")
+    est = seq.poses()
+    j = np.clip(np.searchsorted(truth.stamps_ns, est.stamps_ns), 1, len(truth) - 1)
+    j = np.where(np.abs(truth.stamps_ns[j - 1] - est.stamps_ns) < np.abs(truth.stamps_ns[j] - est.stamps_ns), j - 1, j)
+    return np.degrees(rotation_angle(np.swapaxes(truth.poses[j, :3, :3], 1, 2) @ est.poses[:, :3, :3]))
+
+
+@pytest.mark.slow  # two ingestions of a 12 s drive, the fused one registering every sweep twice
+def test_ingestion_fuses_lidar_and_gnss_by_default(drive, tmp_path):
+    src, rec = drive
+    r = ingest([rec], src / "calib.yaml", tmp_path / "ds", "fused", _cfg(src))
+    ingest([rec], src / "calib.yaml", tmp_path / "ds", "gnss", _cfg(src, gnss={"fusion": "gnss"}))
+    ds = Dataset(tmp_path / "ds")
+    fused, gnss = ds.sequence("fused"), ds.sequence("gnss")
+    info = fused.manifest.config["ingest"]["gnss"]
+    assert r.gnss["method"] == info["method"] == "lidar-gnss"
+    f = info["fusion"]
+    assert f["converged"] and f["passes"] == 2 and f["factors"]["wall"] > 50 and f["factors"]["gnss"] > 50
+    assert gnss.manifest.config["ingest"]["gnss"]["method"] == "gnss"
+    assert gnss.manifest.config["ingest"]["gnss"]["fusion"] is None
+    valid = fused.frames["pose_valid"]
+    assert np.isfinite(fused.frames["heading_std_deg"][valid]).all()
+    assert (fused.frames["pos_std_m"][valid] <= FusionConfig().max_position_sigma_m).all()
+    assert not fused.frames["orientation_derived"][valid].any()
+    assert np.isnan(gnss.frames["heading_std_deg"]).all() and gnss.frames["orientation_derived"][gnss.frames["pose_valid"]].all()
+    # the LiDAR bridges part of the GNSS outage; roll and pitch come from the facades and the road
+    assert valid.sum() > gnss.frames["pose_valid"].sum()
+    e_fused, e_gnss = np.median(_orientation_errors(src, fused)), np.median(_orientation_errors(src, gnss))
+    assert e_fused < 0.2 and e_gnss > 2 * e_fused, (e_fused, e_gnss)
+
+
+@pytest.mark.slow
+def test_a_graph_that_does_not_converge_is_named_and_the_gnss_kept(drive, tmp_path):
+    src, rec = drive
+    r = ingest([rec], src / "calib.yaml", tmp_path / "ds", "s", _cfg(src, fusion={"max_iterations": 1, "passes": 1}))
+    assert r.gnss["method"] == "gnss"
+    assert any("did not converge in 1 iterations (fusion.max_iterations)" in w for w in r.warnings)
+    with pytest.raises(FusionError, match=r"did not converge in 1 iterations \(fusion.max_iterations\)"):
+        ingest([rec], src / "calib.yaml", tmp_path / "ds2", "s",
+               _cfg(src, gnss={"fusion": "lidar-gnss"}, fusion={"max_iterations": 1, "passes": 1}))
+
+
+@pytest.mark.slow
+def test_sweeps_without_per_point_time_fall_back_to_the_gnss(drive, tmp_path):
+    src, rec = drive
+    out = without_point_time(rec, tmp_path / "notime.bag", until_s=4.0)  # 4 s are enough
+    r = ingest([out], src / "calib.yaml", tmp_path / "ds", "s", _cfg(src))
+    assert r.gnss["method"] == "gnss"
+    assert any("has no per-point time, so the sweeps cannot be deskewed: the ground truth is from the GNSS alone" in w
+               for w in r.warnings)
+
+
+def test_fusion_config_errors(drive, tmp_path):
+    with pytest.raises(ConfigError, match="gnss.fusion must be gnss or lidar-gnss"):
+        IngestConfig.from_dict({"gnss": {"fusion": "kalman"}})
+    with pytest.raises(ConfigError, match=r"fusion.lidar_rot_sigma_deg must be a positive number, got 0"):
+        IngestConfig.from_dict({"fusion": {"lidar_rot_sigma_deg": 0}})
+    with pytest.raises(ConfigError, match="each min_range_m must be below its max_range_m"):
+        IngestConfig.from_dict({"fusion": {"structure_min_range_m": 50}})
+    with pytest.raises(ConfigError, match="unknown key 'fusion.sigma'"):
+        IngestConfig.from_dict({"fusion": {"sigma": 1}})
+    src, rec = drive
+    with pytest.raises(ConfigError, match="lidar-gnss needs a LiDAR topic matched to two or more frames"):
+        ingest([rec], src / "calib.yaml", tmp_path / "ds", "s", _cfg(src, gnss={"fusion": "lidar-gnss"},
+                                                                     write_lidar=False))
+    assert not (tmp_path / "ds" / "s").exists()  # refused before anything is written
+    assert "fusion:" in IngestConfig().dump() and yaml.safe_load(IngestConfig().dump())["gnss"]["fusion"] is None
+
+
+def test_a_lidar_that_does_not_overlap_the_gnss_is_an_error():
+    calib = Rig.from_config(SynthConfig(width=64, height=48)).calib()
+    stamps, T_wb = _drive(20)
+    T_wl = T_wb @ calib.T_body_thermal @ calib.T_thermal_lidar
+    lo = LidarOdometry(stamps, np.array([invert(T_wl[0]) @ T for T in T_wl]), np.arange(20), True)
+    origin = EnuOrigin(28.2, 113.0, 40.0)
+    fixes = []
+    for k in range(20):  # an hour after the sweeps
+        lat, lon, h = enu_to_geodetic(T_wl[k][:3, 3][None], origin)[0]
+        fixes.append(Fix(int(stamps[k] + 3600e9), 2, float(lat), float(lon), float(h), np.zeros(9), 0))
+    gcfg = GnssConfig(origin=[origin.lat_deg, origin.lon_deg, origin.height_m])
+    gnss_only = _ground_truth(fixes, stamps, calib, gcfg, 0, None)
+    with pytest.raises(FusionError, match=r"the LiDAR sweeps \(.* ns\) do not overlap the 20 usable GNSS fixes"):
+        fuse(lo, None, fixes, stamps, calib, gcfg, FusionConfig(), 0, gnss_only)
+
+
+def test_frames_csv_without_the_heading_sigma_column_still_reads(tmp_path):
+    from thermalbench.dataset import FrameTable
+
+    n = 3
+    cols = {"index": np.arange(n), "thermal_stamp_ns": np.arange(n) * 100 + 1}
+    text = FrameTable.from_records({"index": i, "thermal_stamp_ns": int(cols["thermal_stamp_ns"][i]), "frozen": False,
+                                    "duplicate": False, "gap_before": False, "pose_valid": True, "blank": False,
+                                    "orientation_derived": True} for i in range(n)).to_csv()
+    rows = [line.split(",") for line in text.splitlines()]
+    k = rows[0].index("heading_std_deg")
+    (tmp_path / "frames.csv").write_text("\n".join(",".join(r[:k] + r[k + 1:]) for r in rows) + "\n")
+    t = FrameTable.read(tmp_path / "frames.csv")
+    assert np.isnan(t["heading_std_deg"]).all() and len(t) == n

@@ -1,0 +1,466 @@
+"""LiDAR-aided ground truth: KISS-ICP odometry and GNSS fixes in one gtsam factor graph.
+
+The variables are the LiDAR's poses ``T_world_lidar`` at the sweeps KISS-ICP registered (each at its sweep's last
+point, where KISS-ICP deskews to). The factors:
+
+- **LiDAR between-factors** from consecutive KISS-ICP poses: rotation ``lidar_rot_sigma_deg`` per axis; translation
+  ``lidar_cross_sigma_m`` across and ``lidar_along_sigma_m`` along the vehicle's forward axis (on a street lined
+  with facades ICP barely sees the along-track motion); Huber kernel.
+- **GNSS position factors** at each gated fix's time: the antenna (lever arm ``T_thermal_gnss`` in the LiDAR frame)
+  interpolated linearly between the two poses around the fix; the fix's covariance (or
+  ``gnss_default_sigma_m``); Huber kernel against multipath.
+- **A smoothness prior**: the third difference of the LiDAR's position over four evenly spaced sweeps is
+  ``smooth_jerk_mps3 * dt^3`` at 1 sigma (a vehicle's jerk is small; Huber kernel for the turns' onsets).
+- **Structure factors** per sweep (``structure``), which make roll and pitch observable without an IMU: facades are
+  vertical (the normals of the sweep's vertical planes are horizontal in the world; ``wall_sigma_deg``), and the
+  road plane under the vehicle contains its direction of travel (the ground normal is perpendicular to the GNSS
+  track's 3D direction; ``ground_sigma_deg``), with a weak prior of no crossfall (``crossfall_sigma_deg``).
+- **The attitude topic**, when it was adopted: a rotation prior per sweep (``attitude_sigma_deg``; heading-only
+  attitudes give only a yaw prior).
+- **A weak prior** on the orientation derived from the track (``prior_sigma_deg``) keeps the problem well posed
+  where nothing else constrains a rotation (a straight road without facades).
+
+Levenberg-Marquardt solves it; gtsam's marginals give each pose's covariance, from which come the horizontal
+position sigma and the heading sigma of every frame. Thermal poses are the solved poses interpolated (SE(3)) at the
+thermal stamps times ``T_lidar_thermal``. A frame is valid where both neighbouring sweeps are at most
+``max_gap_s`` apart and their position sigma is at most ``max_position_sigma_m`` (so a GNSS outage bridged by
+the LiDAR keeps its poses while they stay certain) and the heading sigma at most ``max_heading_sigma_deg``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from thermalbench.calib import Calib
+from thermalbench.errors import ThermalBenchError
+from thermalbench.geometry import Trajectory, interpolate_poses, invert
+from thermalbench.groundtruth.lidar_odometry import LidarOdometry
+from thermalbench.ingest.config import FusionConfig, GnssConfig
+from thermalbench.ingest.gnss import GroundTruth, _ground_truth, _usable_fixes
+from thermalbench.io.decode import Attitude, Fix
+from thermalbench.layout import MISSING_INT
+
+log = logging.getLogger(__name__)
+
+
+class FusionError(ThermalBenchError):
+    """The LiDAR and GNSS cannot be fused into a trajectory."""
+
+
+@dataclass(frozen=True)
+class StructureObs:
+    """What one sweep says of the vertical, in the LiDAR frame: ``wall (3, 3)`` the mean ``n n^T`` of its vertical
+    planes' normals less its smallest eigenvalue (zero if none), and ``ground (3,)`` its road plane's upward normal
+    (None if none).
+
+    ``u^T wall u`` is then the mean squared tilt of the walls from the vertical ``u`` above that of the best vertical
+    (the normals' noise alone gives about 1 deg RMS): zero at the best fit, with the walls' information about it
+    in ``wall``'s eigenvectors (facades on both sides of a street say nothing of the pitch).
+    """
+
+    wall: NDArray[np.float64]
+    walls: int
+    ground: NDArray[np.float64] | None
+
+
+def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionConfig) -> StructureObs:
+    """Vertical planes and the road plane of one sweep ``points (N, >=3)`` (LiDAR frame), classified with an
+    approximate ``up (3,)`` (unit, LiDAR frame; within a few degrees is enough).
+
+    The points between ``structure_min_range_m`` and ``structure_max_range_m`` are averaged in
+    ``structure_voxel_m`` voxels; each voxel's normal is the smallest principal axis of its 10 nearest
+    voxels, kept where they are planar. Normals within 10 deg of horizontal are walls; normals within 10 deg of
+    vertical, more than ``ground_below_m`` below the LiDAR, are the road, fitted as one plane.
+    """
+    from scipy.spatial import cKDTree
+
+    xyz = np.asarray(points[:, :3], np.float64)
+    r = np.linalg.norm(xyz, axis=1)
+    xyz = xyz[np.isfinite(r) & (r >= cfg.structure_min_range_m) & (r <= cfg.structure_max_range_m)]
+    empty = StructureObs(np.zeros((3, 3)), 0, None)
+    if len(xyz) < 50:
+        return empty
+    key = np.floor(xyz / cfg.structure_voxel_m).astype(np.int64)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    vox = np.zeros((len(cnt), 3))
+    np.add.at(vox, inv, xyz)
+    vox /= cnt[:, None]
+    k = 10
+    if len(vox) <= k:
+        return empty
+    _, nn = cKDTree(vox).query(vox, k)
+    nb = vox[nn] - vox[nn].mean(axis=1, keepdims=True)
+    cov = np.einsum("mki,mkj->mij", nb, nb) / k
+    lam, vec = np.linalg.eigh(cov)  # ascending
+    planar = lam[:, 0] < 0.05 * lam[:, 1]
+    n = vec[:, :, 0]
+    cos_up = n @ up
+    wall = planar & (np.abs(cos_up) < np.sin(np.radians(10.0)))
+    ground_sel = planar & (np.abs(cos_up) > np.cos(np.radians(10.0))) & (vox @ up < -cfg.ground_below_m)
+    W = np.einsum("mi,mj->ij", n[wall], n[wall]) / max(int(wall.sum()), 1)
+    W -= np.linalg.eigvalsh(W)[0] * np.eye(3)
+    g: NDArray[np.float64] | None = None
+    if ground_sel.sum() >= 20:
+        pts = vox[ground_sel]
+        c = pts - pts.mean(0)
+        gvec = np.linalg.eigh(c.T @ c)[1][:, 0]
+        g = gvec if gvec @ up > 0 else -gvec
+    nw = int(wall.sum())
+    return StructureObs(W, nw, g) if nw >= 10 else StructureObs(np.zeros((3, 3)), 0, g)
+
+
+def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _sqrtm_psd(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    lam, vec = np.linalg.eigh(M)
+    return np.asarray((vec * np.sqrt(np.clip(lam, 0.0, None))) @ vec.T)
+
+
+@dataclass(frozen=True)
+class FusionResult:
+    """The fused ground truth at the thermal stamps and what the graph did (``record`` goes into the manifest)."""
+
+    gt: GroundTruth
+    record: dict[str, Any]
+    lidar: Trajectory  # the solved T_world_lidar at the sweeps' stamps
+
+
+def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: list[Fix],
+         stamps_ns: NDArray[np.int64], calib: Calib, gnss_cfg: GnssConfig, cfg: FusionConfig, gnss_offset_ns: int,
+         gnss_gt: GroundTruth, attitudes: list[Attitude] | None = None,
+         previous: Trajectory | None = None) -> FusionResult:
+    """Solve the graph of the module docstring and give ``T_world_thermal`` at ``stamps_ns``.
+
+    Args:
+        odo: KISS-ICP poses of the sweeps (stamps with the LiDAR offset applied).
+        sweep_structure: :func:`structure` of each sweep of ``odo`` (None: no structure factors).
+        fixes: the GNSS fixes (header stamps; ``gnss_offset_ns`` is added).
+        stamps_ns: the thermal stamps.
+        gnss_gt: the GNSS-only ground truth (its ENU origin is kept, its attitude check is reported).
+        attitudes: the adopted attitude topic's messages, or None.
+        previous: an earlier pass's ``T_world_lidar``: the direction of travel comes from its positions (over
+            +-0.5 s) rather than from the GNSS track, so that a stretch the GNSS does not cover has one too.
+
+    Raises:
+        FusionError: no sweep lies within the GNSS fixes; the graph cannot be solved.
+    """
+    import gtsam
+
+    T_thermal_lidar = calib.T_thermal_lidar
+    T_lidar_thermal = invert(T_thermal_lidar)
+    T_body_lidar = calib.T_body_thermal @ T_thermal_lidar
+    arm = (T_lidar_thermal @ calib.T_thermal_gnss)[:3, 3]  # antenna in the LiDAR frame
+    fwd = T_body_lidar[:3, :3].T[:, 0]  # the vehicle's forward axis in the LiDAR frame
+    n = len(odo.stamps_ns)
+    good, t_fix, _, _ = _usable_fixes(fixes, gnss_cfg, gnss_offset_ns)
+    t_node = odo.stamps_ns
+    inside = (t_fix >= t_node[0]) & (t_fix <= t_node[-1])
+    if not inside.any():
+        raise FusionError(f"the LiDAR sweeps ({t_node[0]} .. {t_node[-1]} ns) do not overlap the {len(t_fix)} usable "
+                          f"GNSS fixes ({t_fix[0]} .. {t_fix[-1]} ns): check the time offsets in calib.yaml")
+    # the GNSS-only poses at the sweep stamps: the initial values, the weak orientation prior, the direction of travel
+    at_nodes = _ground_truth(fixes, t_node, calib, gnss_cfg, gnss_offset_ns, None)
+    T_wl0 = at_nodes.poses @ T_thermal_lidar
+    init = np.empty((n, 4, 4))
+    have = at_nodes.valid.copy()
+    if not have.any():
+        raise FusionError("no sweep has a GNSS pose to start from (every sweep lies in a gap of the fixes)")
+    rel = [invert(odo.poses[k]) @ odo.poses[k + 1] for k in range(n - 1)]
+    first = int(np.flatnonzero(have)[0])
+    init[first] = T_wl0[first]
+    for k in range(first + 1, n):
+        init[k] = T_wl0[k] if have[k] else init[k - 1] @ rel[k - 1]
+    for k in range(first - 1, -1, -1):
+        init[k] = init[k + 1] @ invert(rel[k])
+    # direction of travel (world): the body's x axis of the GNSS poses (its climb fitted over +-pitch_window_s);
+    # elsewhere the chord of the previous pass's solution over the same window, else the chained initial values
+    R_wb = (init @ invert(T_body_lidar))[:, :3, :3]
+    travel = R_wb[:, :, 0]
+    if previous is not None:
+        chord = _travel_direction(previous, t_node, invert(T_body_lidar), travel, int(gnss_cfg.pitch_window_s * 1e9))
+        travel = np.where(have[:, None], travel, chord)
+
+    X = gtsam.symbol_shorthand.X
+    graph = gtsam.NonlinearFactorGraph()
+    kinds: list[str] = []
+
+    def add(kind: str, factor: Any) -> None:
+        graph.add(factor)
+        kinds.append(kind)
+
+    values = gtsam.Values()
+    for k in range(n):
+        values.insert(X(k), gtsam.Pose3(init[k]))
+    # LiDAR between-factors
+    rs, cs, al = np.radians(cfg.lidar_rot_sigma_deg), cfg.lidar_cross_sigma_m, cfg.lidar_along_sigma_m
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.eye(3) * rs**2
+    cov[3:, 3:] = np.eye(3) * cs**2 + (al**2 - cs**2) * np.outer(fwd, fwd)
+    between_noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(cfg.lidar_huber_k),
+                                                   gtsam.noiseModel.Gaussian.Covariance(cov))
+    for k in range(n - 1):
+        add("lidar_between", gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(rel[k]), between_noise))
+    # GNSS position factors: the antenna interpolated between the two poses around the fix
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.gnss_huber_k)
+    for f, t in zip(good, t_fix):
+        if not (t_node[0] <= t <= t_node[-1]):
+            continue
+        hi = int(np.searchsorted(t_node, t, side="left"))
+        lo = max(hi - 1, 0) if t_node[hi] != t else hi
+        if t_node[hi] - t_node[lo] > gnss_cfg.max_gap_s * 1e9:
+            continue
+        w = 0.0 if hi == lo else float((t - t_node[lo]) / (t_node[hi] - t_node[lo]))
+        z = _fix_enu(f, gnss_gt)
+        sig = _fix_sigma(f, cfg)
+        add("gnss", _gnss_factor(gtsam, X(lo), X(hi), w, z, arm, gtsam.noiseModel.Robust.Create(
+            huber, gtsam.noiseModel.Diagonal.Sigmas(sig))))
+    # smoothness: the LiDAR's third difference of position over four near-evenly spaced sweeps (jerk)
+    if cfg.smooth_jerk_mps3 > 0:
+        smooth_huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.smooth_huber_k)
+        dt = np.diff(t_node) / 1e9
+        for k in range(n - 3):
+            h = dt[k:k + 3]
+            if h.max() > 1.2 * h.min():
+                continue  # a missing sweep: the difference would not be the jerk's
+            jerk_sigma = cfg.smooth_jerk_mps3 * float(h.mean()) ** 3
+            add("smoothness", _jerk_factor(gtsam, [X(k), X(k + 1), X(k + 2), X(k + 3)], gtsam.noiseModel.Robust.Create(
+                smooth_huber, gtsam.noiseModel.Isotropic.Sigma(3, jerk_sigma))))
+    # structure factors
+    if sweep_structure is not None:
+        for k, obs in enumerate(sweep_structure):
+            if obs.walls:
+                add("wall", _wall_factor(gtsam, X(k), _sqrtm_psd(obs.wall), np.radians(cfg.wall_sigma_deg)))
+            if obs.ground is not None:
+                add("ground", _ground_factor(gtsam, X(k), obs.ground, travel[k], np.radians(cfg.ground_sigma_deg),
+                                         np.radians(cfg.crossfall_sigma_deg)))
+    # attitude topic and the weak prior on the derived orientation
+    if attitudes:
+        from thermalbench.ingest.gnss import _attitude_at
+
+        att, ok = _attitude_at(attitudes, gnss_offset_ns, t_node, gnss_cfg.max_gap_s)
+        heading_only = all(a.heading_only for a in attitudes)
+        for j in np.flatnonzero(ok):
+            R_wl = att[j, :3, :3] @ T_body_lidar[:3, :3]
+            if heading_only:
+                add("attitude", _yaw_factor(gtsam, X(int(j)), R_wl, np.radians(cfg.attitude_sigma_deg)))
+            else:
+                add("attitude", gtsam.PoseRotationPrior3D(X(int(j)), gtsam.Rot3(R_wl), gtsam.noiseModel.Isotropic.Sigma(
+                    3, np.radians(cfg.attitude_sigma_deg))))
+    prior = gtsam.noiseModel.Isotropic.Sigma(3, np.radians(cfg.prior_sigma_deg))
+    for j in np.flatnonzero(have):
+        add("orientation_prior", gtsam.PoseRotationPrior3D(X(int(j)), gtsam.Rot3(T_wl0[j][:3, :3]), prior))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.max_iterations)
+    params.setRelativeErrorTol(1e-6)
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    try:
+        result = opt.optimize()
+    except RuntimeError as exc:  # gtsam's IndeterminantLinearSystemException and the like
+        raise FusionError(f"the LiDAR-GNSS graph could not be solved: {exc}") from exc
+    iterations = int(opt.iterations())
+    converged = iterations < cfg.max_iterations
+    error0, error1 = float(graph.error(values)), float(graph.error(result))
+    if not np.isfinite(error1):
+        raise FusionError("the LiDAR-GNSS graph gave a non-finite error")
+    by_kind: dict[str, float] = {}
+    for i, kind in enumerate(kinds):
+        by_kind[kind] = by_kind.get(kind, 0.0) + float(graph.at(i).error(result))
+    marg = gtsam.Marginals(graph, result)
+    T_wl = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
+    pos_sig = np.empty(n)
+    head_sig = np.empty(n)
+    for k in range(n):
+        C = marg.marginalCovariance(X(k))
+        R = T_wl[k, :3, :3]
+        Cp = R @ C[3:, 3:] @ R.T
+        pos_sig[k] = float(np.sqrt(np.linalg.eigvalsh(Cp[:2, :2]).max()))
+        head_sig[k] = float(np.sqrt(max(np.array([0.0, 0.0, 1.0]) @ R @ C[:3, :3] @ R.T @ np.array([0.0, 0.0, 1.0]),
+                                        0.0)))
+    out = _at_stamps(T_wl, t_node, pos_sig, np.degrees(head_sig), stamps_ns, T_lidar_thermal, gnss_cfg, cfg,
+                     good, t_fix, gnss_gt)
+    # the solved heading against the track's, where moving: a wrong extrinsic or a bad source shows here
+    moving = gnss_gt.valid & out.valid & ~np.all(gnss_gt.poses == np.eye(4), axis=(1, 2))
+    yaw_diff = _yaw_difference(out.poses[moving], gnss_gt.poses[moving], calib)
+    record: dict[str, Any] = {
+        "method": "lidar-gnss", "sweeps": n, "deskewed": odo.deskewed,
+        "factors": {k: kinds.count(k) for k in sorted(set(kinds))},
+        "iterations": iterations, "converged": converged, "error_initial": round(error0, 3),
+        "error_final": round(error1, 3), "error_final_by_factor": {k: round(v, 3) for k, v in sorted(by_kind.items())},
+        "position_sigma_m": {"median": _r(np.median(pos_sig)), "max": _r(pos_sig.max())},
+        "heading_sigma_deg": {"median": _r(np.degrees(np.median(head_sig))), "max": _r(np.degrees(head_sig.max()))},
+        "heading_vs_track_deg": {"median": _r(np.median(yaw_diff)) if len(yaw_diff) else None,
+                                 "frames": int(len(yaw_diff))},
+        "valid_poses": int(out.valid.sum()), "valid_poses_gnss_only": int(gnss_gt.valid.sum()),
+    }
+    return FusionResult(out, record, Trajectory(t_node, T_wl))
+
+
+def _travel_direction(traj: Trajectory, at: NDArray[np.int64], T_lidar_body: NDArray[np.float64],
+                      fallback: NDArray[np.float64], half_ns: int) -> NDArray[np.float64]:
+    """Unit direction of motion of the body's origin at ``at``: the chord of ``traj`` over ``+-half_ns`` (the
+    ``fallback`` row where the trajectory does not cover it, or the vehicle barely moves)."""
+    a, ok_a = interpolate_poses(traj, at - half_ns)
+    b, ok_b = interpolate_poses(traj, at + half_ns)
+    d = (b @ T_lidar_body)[:, :3, 3] - (a @ T_lidar_body)[:, :3, 3]
+    norm = np.linalg.norm(d, axis=1)
+    use = ok_a & ok_b & (norm > 0.2)
+    out = fallback.copy()
+    out[use] = d[use] / norm[use, None]
+    return np.asarray(out, np.float64)
+
+
+def _r(x: float) -> float:
+    return round(float(x), 4)
+
+
+def _fix_enu(f: Fix, gnss_gt: GroundTruth) -> NDArray[np.float64]:
+    from thermalbench.geodesy import geodetic_to_enu
+
+    alt = f.alt if np.isfinite(f.alt) else 0.0
+    return np.asarray(geodetic_to_enu(np.array([[f.lat, f.lon, alt]]), gnss_gt.origin)[0], np.float64)
+
+
+def _fix_sigma(f: Fix, cfg: FusionConfig) -> NDArray[np.float64]:
+    if f.cov_type > 0 and np.all(np.isfinite([f.cov[0], f.cov[4], f.cov[8]])) and min(f.cov[0], f.cov[4], f.cov[8]) > 0:
+        return np.sqrt(np.array([f.cov[0], f.cov[4], f.cov[8]], np.float64))
+    s = cfg.gnss_default_sigma_m
+    return np.array([s, s, 1.5 * s])
+
+
+def _gnss_factor(gtsam: Any, k0: int, k1: int, w: float, z: NDArray[np.float64], arm: NDArray[np.float64],
+                 noise: Any) -> Any:
+    """The antenna position ``(1 - w) (R0 a + t0) + w (R1 a + t1)`` against the fix ``z`` (ENU)."""
+    keys = [k0] if k0 == k1 else [k0, k1]
+    weights = [1.0] if k0 == k1 else [1.0 - w, w]
+    skew_a = _skew(arm)
+
+    def error(this: Any, v: Any, H: Any) -> NDArray[np.float64]:
+        e = -z.copy()
+        for j, (key, wt) in enumerate(zip(this.keys(), weights)):
+            P = v.atPose3(key)
+            R = P.rotation().matrix()
+            e = e + wt * (R @ arm + P.translation())
+            if H is not None:
+                H[j] = wt * np.hstack([-R @ skew_a, R])
+        return np.asarray(e)
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def _jerk_factor(gtsam: Any, keys: list[int], noise: Any) -> Any:
+    """``t3 - 3 t2 + 3 t1 - t0`` of four poses' translations (the third difference)."""
+    coef = (-1.0, 3.0, -3.0, 1.0)
+
+    def error(this: Any, v: Any, H: Any) -> NDArray[np.float64]:
+        e = np.zeros(3)
+        for j, (key, c) in enumerate(zip(this.keys(), coef)):
+            P = v.atPose3(key)
+            e = e + c * P.translation()
+            if H is not None:
+                H[j] = np.hstack([np.zeros((3, 3)), c * P.rotation().matrix()])
+        return e
+
+    return gtsam.CustomFactor(noise, keys, error)
+
+
+def _wall_factor(gtsam: Any, key: int, S: NDArray[np.float64], sigma: float) -> Any:
+    """Facades are vertical: ``S R^T z`` (``S`` the square root of the mean ``n n^T`` of the sweep's wall normals)."""
+    z = np.array([0.0, 0.0, 1.0])
+
+    def error(this: Any, v: Any, H: Any) -> NDArray[np.float64]:
+        R = v.atPose3(this.keys()[0]).rotation().matrix()
+        u = R.T @ z
+        if H is not None:
+            H[0] = np.hstack([S @ _skew(u), np.zeros((3, 3))])
+        return np.asarray(S @ u)
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, sigma), [key], error)
+
+
+def _ground_factor(gtsam: Any, key: int, g: NDArray[np.float64], travel: NDArray[np.float64], sigma: float,
+                   crossfall_sigma: float) -> Any:
+    """The road plane contains the direction of travel: ``(R g) . d``; and, weakly, no crossfall: ``(R g) . l``."""
+    d = travel / np.linalg.norm(travel)
+    lat = np.cross(np.array([0.0, 0.0, 1.0]), d)
+    lat /= max(float(np.linalg.norm(lat)), 1e-9)
+    D = np.vstack([d, lat])
+    skew_g = _skew(g)
+
+    def error(this: Any, v: Any, H: Any) -> NDArray[np.float64]:
+        R = v.atPose3(this.keys()[0]).rotation().matrix()
+        if H is not None:
+            H[0] = np.hstack([-D @ R @ skew_g, np.zeros((2, 3))])
+        return np.asarray(D @ R @ g)
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma, crossfall_sigma])), [key], error)
+
+
+def _yaw_factor(gtsam: Any, key: int, R_meas: NDArray[np.float64], sigma: float) -> Any:
+    """A heading-only attitude: the angle between the measured and solved forward axes, in the horizontal plane."""
+    h = R_meas[:2, 0] / max(float(np.linalg.norm(R_meas[:2, 0])), 1e-9)
+    yaw_m = float(np.arctan2(h[1], h[0]))
+
+    def error(this: Any, v: Any, H: Any) -> NDArray[np.float64]:
+        R = v.atPose3(this.keys()[0]).rotation().matrix()
+        x = R[:, 0]
+        yaw = float(np.arctan2(x[1], x[0]))
+        d = float(np.arctan2(np.sin(yaw - yaw_m), np.cos(yaw - yaw_m)))
+        if H is not None:
+            # d yaw / d omega for R' = R Exp(omega): dx = -R skew(e_x) omega
+            dx = -R @ _skew(np.array([1.0, 0.0, 0.0]))
+            s = x[0] ** 2 + x[1] ** 2
+            J = (x[0] * dx[1] - x[1] * dx[0]) / max(s, 1e-12)
+            H[0] = np.hstack([J[None, :], np.zeros((1, 3))])
+        return np.array([d])
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(1, sigma), [key], error)
+
+
+def _at_stamps(T_wl: NDArray[np.float64], t_node: NDArray[np.int64], pos_sig: NDArray[np.float64],
+               head_sig_deg: NDArray[np.float64], stamps_ns: NDArray[np.int64], T_lidar_thermal: NDArray[np.float64],
+               gnss_cfg: GnssConfig, cfg: FusionConfig, good: list[Fix], t_fix: NDArray[np.int64],
+               gnss_gt: GroundTruth) -> GroundTruth:
+    stamps = np.asarray(stamps_ns, np.int64)
+    T, ok = interpolate_poses(Trajectory(t_node, T_wl), stamps, int(cfg.max_gap_s * 1e9))
+    hi = np.clip(np.searchsorted(t_node, stamps, side="left"), 0, len(t_node) - 1)
+    lo = np.clip(hi - 1, 0, len(t_node) - 1)
+    ps = np.maximum(pos_sig[lo], pos_sig[hi])
+    hs = np.maximum(head_sig_deg[lo], head_sig_deg[hi])
+    valid = ok & (ps <= cfg.max_position_sigma_m) & (hs <= cfg.max_heading_sigma_deg)
+    N = len(stamps)
+    poses = np.broadcast_to(np.eye(4), (N, 4, 4)).copy()
+    poses[valid] = T[valid] @ T_lidar_thermal
+    status = np.full(N, MISSING_INT, np.int64)
+    fs = np.array([f.status for f in good], np.int64)
+    half = int(gnss_cfg.window_s * 1e9)
+    a = np.searchsorted(t_fix, stamps - half)
+    b = np.searchsorted(t_fix, stamps + half, side="right")
+    for i in np.flatnonzero(valid):
+        if b[i] > a[i]:
+            status[i] = int(fs[a[i]:b[i]].min())  # the worst fix near the frame
+    std = np.where(valid, ps, np.nan)
+    head = np.where(valid, hs, np.nan)
+    return GroundTruth(poses, valid, status, std, np.zeros(N, bool), gnss_gt.origin, gnss_gt.fixes_total,
+                       gnss_gt.fixes_valid, gnss_gt.gated, gnss_gt.attitude, heading_std_deg=head, method="lidar-gnss")
+
+
+def _yaw_difference(P: NDArray[np.float64], Q: NDArray[np.float64], calib: Calib) -> NDArray[np.float64]:
+    """Absolute heading differences (deg) of the body x axes of two sets of ``T_world_thermal``."""
+    if len(P) == 0:
+        return np.zeros(0)
+    T_thermal_body = invert(calib.T_body_thermal)
+    a = (P @ T_thermal_body)[:, :3, 0]
+    b = (Q @ T_thermal_body)[:, :3, 0]
+    d = np.arctan2(a[:, 1], a[:, 0]) - np.arctan2(b[:, 1], b[:, 0])
+    return np.asarray(np.abs(np.degrees(np.arctan2(np.sin(d), np.cos(d)))))
+
+
+__all__ = ["FusionError", "FusionResult", "StructureObs", "fuse", "structure"]
