@@ -18,6 +18,8 @@ from thermalbench.ingest import IngestConfig, ingest
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.verify import verify
 
+from .conftest import without_point_time
+
 
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
@@ -68,6 +70,41 @@ def test_accumulated_depth_meets_the_accuracy_bar_and_ablations_hurt(drive):
     # measured: without deskew 0.159 m / 85.1 % / 93.8 %; without the occlusion and edge filters 97.6 % / 98.3 %
     assert no_deskew["median_abs_m"] > 2 * full["median_abs_m"] and no_deskew["within_3pct"] < full["within_3pct"] - 0.05
     assert no_occl["within_10pct"] < full["within_10pct"] - 0.005
+
+
+def _evaluate_products(src, seq):
+    """The written ``depth/`` of ``seq`` (made with its own, ingested poses) against the true depth, pooled."""
+    frames = {int(r["capture_ns"]): r for r in csv.DictReader(open(src / "truth" / "thermal_frames.csv"))}
+    caps = np.array(sorted(frames))
+    pred, true = [], []
+    for i in range(len(seq)):
+        k = int(np.argmin(np.abs(caps - seq.stamps_ns[i])))
+        d = seq.depth(i)
+        if abs(caps[k] - seq.stamps_ns[i]) > 1_000_000 or frames[caps[k]]["truth_depth"] != "1" or d is None:
+            continue
+        tdep = cv2.imread(str(src / "truth" / "depth" / f"{caps[k]}.png"), cv2.IMREAD_UNCHANGED) / 256.0
+        m = (d > 0) & (tdep > 0)
+        pred.append(d[m])
+        true.append(tdep[m])
+    return compare_depth(np.concatenate(pred), np.concatenate(true)) | {"frames": len(pred)}
+
+
+@pytest.mark.slow  # a second ingestion of the drive, without its attitude topic
+def test_depth_from_the_ingested_poses_with_and_without_the_attitude_topic(drive, tmp_path):
+    """The products as ingestion writes them, from its LiDAR-GNSS poses: what a user gets."""
+    src, ds = drive
+    with_att = _evaluate_products(src, Dataset(ds).sequence("s"))
+    ingest([src / "recording.bag"], src / "calib.yaml", tmp_path / "ds", "noatt",
+           IngestConfig.from_dict({"write_rgb": False, "topics": {"attitude": "none"}}))
+    seq = Dataset(tmp_path / "ds").sequence("noatt")
+    assert seq.manifest.config["ingest"]["gnss"]["method"] == "lidar-gnss"
+    without = _evaluate_products(src, seq)
+    assert with_att["frames"] >= 5 and without["frames"] >= 5  # the GNSS outage of this 6 s drive takes the rest
+    # with the attitude topic the issue's bar holds: measured 2026-12-17 0.035 m, 98.91 %, 99.59 % (5 frames)
+    assert with_att["median_abs_m"] <= 0.05 and with_att["within_3pct"] >= 0.98 and with_att["within_10pct"] >= 0.995
+    # without it, not yet (the bar is 0.05 m, 98 %, 99.5 %): measured 0.059 m, 93.84 %, 98.50 %; these bounds
+    # keep what the LiDAR-GNSS graph gained (with the GNSS alone: 0.109 m, 83.4 %, 95.6 % on a 40 s drive)
+    assert without["median_abs_m"] <= 0.07 and without["within_3pct"] >= 0.92 and without["within_10pct"] >= 0.98
 
 
 def test_depth_gt_cli_writes_products_and_keeps_the_dataset_valid(drive, tmp_path, capsys):
@@ -138,7 +175,7 @@ def test_depth_gt_gives_the_same_bytes_for_any_number_of_workers(drive, tmp_path
 def test_depth_config_errors():
     with pytest.raises(ConfigError, match="camera must be thermal or rgb"):
         DepthConfig(camera="lidar")
-    with pytest.raises(ConfigError, match="sweeps_each_side must be >= 0"):
+    with pytest.raises(ConfigError, match=r"sweeps_each_side must be within 0..31"):
         DepthConfig(sweeps_each_side=-1)
 
 
@@ -188,23 +225,9 @@ def test_empty_sweep_and_rgb_camera(drive):
 
 def test_sweeps_without_per_point_time_turn_deskew_off_in_the_manifest(tmp_path):
     """A LiDAR driver that publishes no per-point time: ingestion warns, depth-gt records deskew off."""
-    from rosbags.rosbag1 import Reader
-    from rosbags.rosbag1 import Writer as Ros1Writer
-    from rosbags.typesys import Stores, get_typestore
-
     src = tmp_path / "src"
     res = synthesize(src, SynthConfig(duration_s=3.0, width=64, height=48, seed=4))
-    ts = get_typestore(Stores.ROS1_NOETIC)
-    out = tmp_path / "notime.bag"
-    with Reader(res.recording) as rd, Ros1Writer(out) as w:
-        conns = {}
-        for c, t, raw in rd.messages():
-            msg = ts.deserialize_ros1(raw, c.msgtype)
-            if c.topic == "/rslidar_points":
-                msg.fields = [f for f in msg.fields if f.name != "timestamp"]
-            if c.topic not in conns:
-                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts)
-            w.write(conns[c.topic], t, ts.serialize_ros1(msg, c.msgtype))
+    out = without_point_time(res.recording, tmp_path / "notime.bag")
     r = ingest([out], src / "calib.yaml", tmp_path / "ds", "s")
     assert any("no per-point time" in x for x in r.warnings)
     m = json.loads((tmp_path / "ds" / "s" / "manifest.json").read_text())
@@ -212,12 +235,13 @@ def test_sweeps_without_per_point_time_turn_deskew_off_in_the_manifest(tmp_path)
     assert m["config"]["depth"]["summary"]["deskewed"] is False
 
 
-def _brute_force_filters(depth, owner, reference, ref_id, radius, rel, absolute, do_dyn, do_occ, do_edge):
+def _brute_force_filters(depth, owner, reference, ref_id, radius, up, rel, absolute, do_dyn, do_occ, do_edge):
     """The filters' definitions (docs/ground-truth.md), pixel by pixel: the oracle of the kernel."""
     h, w = depth.shape
 
-    def win(img, y, x):
-        a = img[max(0, y - radius): y + radius + 1, max(0, x - radius): x + radius + 1].astype(np.float64)
+    def win(img, y, x, above=0):
+        top = max(0, y - max(radius, above))
+        a = img[top: y + radius + 1, max(0, x - radius): x + radius + 1].astype(np.float64)
         return a[a > 0]
 
     before = depth.copy()
@@ -228,16 +252,16 @@ def _brute_force_filters(depth, owner, reference, ref_id, radius, rel, absolute,
     out = before.copy()
     for y, x in zip(*np.nonzero(before)):
         near, d = win(before, y, x), float(before[y, x])
-        if do_occ and d > near.min() * (1 + rel) + absolute:
+        if do_occ and d > win(before, y, x, up).min() * (1 + rel) + absolute:
             out[y, x] = 0
         if do_edge and ((near > d * (1 + rel)) | (near < d * (1 - rel))).any():
             out[y, x] = 0
     return out
 
 
-@pytest.mark.parametrize("radius", [1, 3])
+@pytest.mark.parametrize("radius,up", [(1, 0), (3, 0), (1, 6)])
 @pytest.mark.parametrize("switches", [(True, False, False), (False, True, False), (False, False, True), (True, True, True)])
-def test_depth_filters_match_their_pixel_by_pixel_definitions(radius, switches):
+def test_depth_filters_match_their_pixel_by_pixel_definitions(radius, up, switches):
     from thermalbench.groundtruth._depth_kernels import filter_chain
 
     rng = np.random.default_rng(radius)
@@ -247,10 +271,44 @@ def test_depth_filters_match_their_pixel_by_pixel_definitions(radius, switches):
     owner = rng.integers(0, 3, (h, w)).astype(np.int32)
     reference = np.where((owner == 0) & (depth > 0), depth, 0).astype(np.float32)
     reference[30:, :] = np.where(rng.random((h - 30, w)) < 0.5, 60.0, 0)  # free space seen far behind
-    want = _brute_force_filters(depth, owner, reference, 0, radius, 0.03, 0.1, *switches)
-    got = filter_chain(depth, owner, reference, 0, radius, 0.03, 0.1, radius, 0.03, 0.1, radius, 0.03, *switches)
+    want = _brute_force_filters(depth, owner, reference, 0, radius, up, 0.03, 0.1, *switches)
+    got = filter_chain(depth, owner, reference, 0, radius, 0.03, 0.1, radius, up, 0.03, 0.1, radius, 0.03, *switches)
     assert np.array_equal(got, want)
     assert (got != depth).any()  # each filter removes something here: the comparison is not vacuous
+    if up > radius and switches[1]:  # the taller window removes more: a far point below a near one
+        shorter = filter_chain(depth, owner, reference, 0, radius, 0.03, 0.1, radius, 0, 0.03, 0.1, radius, 0.03,
+                               *switches)
+        assert (shorter > 0).sum() > (got > 0).sum()
+
+
+def test_sweep_agreement_counts_the_sweeps_that_see_a_pixels_depth():
+    """``agreement`` + ``popcount`` against their definition: bit k of a pixel is set when a point of sweep k lands
+    within the radius at the pixel's depth (3 % + 5 cm)."""
+    from thermalbench.groundtruth._depth_kernels import agreement, popcount
+
+    h, w, f = 20, 30, 20.0
+    depth = np.zeros((h, w), np.float32)
+    depth[10, 15] = 10.0
+    depth[5, 5] = 20.0
+    mask = np.zeros((h, w), np.int64)
+    R, t, dist = np.eye(3), np.zeros(3), np.zeros(0)
+
+    def at(u, v, z):  # a world point (camera = world) that projects to pixel (u, v) at depth z
+        return [(u - 15.0) * z / f, (v - 10.0) * z / f, z]
+
+    sweeps = [np.array([at(15, 10, 10.0)]),  # on the pixel, same depth
+              np.array([at(16, 11, 10.2)]),  # a pixel away, 2 % deeper
+              np.array([at(15, 10, 11.0)]),  # same pixel, 10 % deeper: disagrees
+              np.array([at(17, 10, 10.0), at(5, 5, 20.5)])]  # two pixels away (outside radius 1); the other pixel
+    for k, pts in enumerate(sweeps):
+        agreement(pts.astype(np.float64), R, t, f, f, 15.0, 10.0, dist, w, h, k, depth, 0.03, 0.05, 1, mask)
+    assert mask[10, 15] == 0b0011 and mask[5, 5] == 0b1000
+    n = popcount(mask)
+    assert n[10, 15] == 2 and n[5, 5] == 1 and n.sum() == 3
+    with pytest.raises(ConfigError, match="consistency_min_sweeps must be >= 1"):
+        DepthConfig(consistency_min_sweeps=0)
+    with pytest.raises(ConfigError, match=r"sweeps_each_side must be within 0..31"):
+        DepthConfig(sweeps_each_side=32)
 
 
 def test_png_products_follow_the_dataset_depth_convention():

@@ -12,10 +12,14 @@ KITTI) are
    than the nearest depth within a few pixels by more than a relative and absolute margin (occlusion,
    including the LiDAR-camera parallax), are removed; last, pixels next to a depth discontinuity
    (a neighbour differs by more than 10 %) are dropped: at a silhouette a point may land in a pixel
-   whose centre sees the other surface.
+   whose centre sees the other surface;
+4. consistency: a pixel is kept where ``consistency_min_sweeps`` of the sweeps put a point near it (within
+   ``consistency_radius_px``) at its depth (within ``consistency_rel`` and ``consistency_abs_m``), or where
+   frame ``i``'s own sweep does: a point that only one other sweep saw there (misaligned, or seen through a
+   gap from that sweep's position) goes.
 
 Products: ``depth_raw/`` (frame ``i``'s sweep alone, z-buffered, deskewed), ``depth/`` (accumulated and
-filtered), ``depth_support/`` (uint8 points per pixel of the accumulated map: a confidence), all in the
+filtered), ``depth_support/`` (uint8: how many sweeps agree with the pixel's depth: a confidence), all in the
 KITTI PNG convention, and ``depth_valid_px`` in ``frames.csv``.
 """
 
@@ -41,12 +45,16 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class DepthConfig:
-    name: str = "depth-v1"
+    name: str = "depth-v2"  # v2: the occlusion window reaches occlusion_above_px up; depth_support counts agreeing sweeps
     sweeps_each_side: int = 5
     deskew: bool = True
     dynamic_filter: bool = True
     occlusion_filter: bool = True
     occlusion_radius_px: int = 3  # at 640 px width; scaled with the image width
+    # the window reaches this far above the pixel too (at 640 px): a nearer object's LiDAR rings leave gaps of
+    # about f tan(vertical resolution) pixels through which other sweeps see what lies behind it; the ground,
+    # nearer below a pixel and farther above it, is not touched
+    occlusion_above_px: int = 16
     occlusion_rel: float = 0.03
     occlusion_abs_m: float = 0.10
     edge_filter: bool = True
@@ -55,14 +63,23 @@ class DepthConfig:
     dynamic_radius_px: int = 2
     dynamic_rel: float = 0.05
     dynamic_abs_m: float = 0.30
+    # consistency across sweeps: a pixel is kept where at least consistency_min_sweeps sweeps (its own sweep
+    # counting as all of them) put a point within consistency_radius_px (at 640 px) and
+    # consistency_rel * d + consistency_abs_m of its depth; 1 turns the test off
+    consistency_min_sweeps: int = 1
+    consistency_rel: float = 0.03
+    consistency_abs_m: float = 0.05
+    consistency_radius_px: int = 1
     min_range_m: float = 0.5
     max_range_m: float = 150.0
     max_pose_gap_s: float = 0.25
     camera: str = "thermal"
 
     def __post_init__(self) -> None:
-        if self.sweeps_each_side < 0:
-            raise ConfigError("depth: sweeps_each_side must be >= 0")
+        if not 0 <= self.sweeps_each_side <= 31:
+            raise ConfigError("depth: sweeps_each_side must be within 0..31 (63 sweeps at most)")
+        if self.consistency_min_sweeps < 1 or self.consistency_radius_px < 0:
+            raise ConfigError("depth: consistency_min_sweeps must be >= 1 and consistency_radius_px >= 0")
         if self.camera not in ("thermal", "rgb"):
             raise ConfigError(f"depth: camera must be thermal or rgb, got {self.camera!r}")
 
@@ -131,7 +148,17 @@ class DepthProjector:
             K.project_into(np.ascontiguousarray(pts, np.float64), R, t, cam.fx, cam.fy, cam.cx, cam.cy, dist, W, H,
                            k, depth, owner, count, single, -1 if reference is None else reference)
         acc = self.filter(depth, owner, single, reference)
-        support = np.where(acc > 0, count, 0).astype(np.uint16)
+        c = self.cfg
+        mask = np.zeros((H, W), np.int64)
+        radius = max(0, round(c.consistency_radius_px * self.scale))
+        for k, pts in enumerate(sweeps):
+            K.agreement(np.ascontiguousarray(pts, np.float64), R, t, cam.fx, cam.fy, cam.cx, cam.cy, dist, W, H, k,
+                        acc, c.consistency_rel, c.consistency_abs_m, radius, mask)
+        agree = K.popcount(mask)
+        own = (mask >> np.int64(reference)) & 1 if reference is not None else np.zeros((H, W), np.int64)
+        keep = (agree >= c.consistency_min_sweeps) | (own == 1)
+        acc = np.where(keep, acc, np.float32(0))
+        support = np.where(acc > 0, agree, 0).astype(np.uint16)
         return single, acc, support
 
 
@@ -143,7 +170,8 @@ class DepthProjector:
         c = self.cfg
         return np.asarray(K.filter_chain(depth, owner, single, -1 if reference is None else reference,
                               max(1, round(c.dynamic_radius_px * self.scale)), c.dynamic_rel, c.dynamic_abs_m,
-                              max(1, round(c.occlusion_radius_px * self.scale)), c.occlusion_rel, c.occlusion_abs_m,
+                              max(1, round(c.occlusion_radius_px * self.scale)),
+                              max(0, round(c.occlusion_above_px * self.scale)), c.occlusion_rel, c.occlusion_abs_m,
                               c.edge_radius_px, c.edge_rel, c.dynamic_filter and reference is not None,
                               c.occlusion_filter, c.edge_filter), dtype=np.float32)
 
