@@ -36,8 +36,11 @@ def _pair_auc(net, seq, images, idx, pos, neg):
 
 def test_trained_loopnet_ranks_revisits_above_distant_places(tmp_path):
     synthesize(tmp_path / "drive", SynthConfig(duration_s=40.0, width=128, height=96, seed=7))  # a revisit from 25 s
+    # GNSS-only poses: the figures below were measured on them. With the LiDAR-GNSS default more frames have a pose
+    # (the outage is partly bridged), the sampled pairs differ, and 150 steps took the loss from 0.105 to 0.063
+    # (2026-12-17), short of this test's halving; the test is about LoopNet, not the ground-truth method
     ingest([tmp_path / "drive" / "recording.bag"], tmp_path / "drive" / "calib.yaml", tmp_path / "ds", "s",
-           IngestConfig(write_rgb=False, depth_gt=False))
+           IngestConfig.from_dict({"write_rgb": False, "depth_gt": False, "gnss": {"fusion": "gnss"}}))
     seq = Dataset(tmp_path / "ds").sequence("s")
     idx = np.flatnonzero(seq.frames["pose_valid"])
     P = seq.poses().positions

@@ -660,7 +660,7 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
         warnings.append(msg + "; the ground truth is from the GNSS alone")
         return None
     log.info("lidar-gnss fusion: %d sweeps, %d GNSS factors, %d iterations, %d valid poses (GNSS alone: %d)",
-             rec["sweeps"], rec["factors"]["gnss"], rec["iterations"], rec["valid_poses"], rec["valid_poses_gnss_only"])
+             rec["sweeps"], rec["factors"].get("gnss", 0), rec["iterations"], rec["valid_poses"], rec["valid_poses_gnss_only"])
     return res.gt, rec
 
 
