@@ -210,7 +210,8 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
         add("lidar_between", gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(rel[k]), between_noise))
     # GNSS position factors: the antenna interpolated between the two poses around the fix
     huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.gnss_huber_k)
-    for f, t in zip(good, t_fix):
+    enu = _fixes_enu(good, gnss_gt)  # one conversion for every fix, not one per factor
+    for f, t, z in zip(good, t_fix, enu):
         if not (t_node[0] <= t <= t_node[-1]):
             continue
         hi = int(np.searchsorted(t_node, t, side="left"))
@@ -218,7 +219,6 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
         if t_node[hi] - t_node[lo] > gnss_cfg.max_gap_s * 1e9:
             continue
         w = 0.0 if hi == lo else float((t - t_node[lo]) / (t_node[hi] - t_node[lo]))
-        z = _fix_enu(f, gnss_gt)
         sig = _fix_sigma(f, cfg)
         add("gnss", _gnss_factor(gtsam, X(lo), X(hi), w, z, arm, gtsam.noiseModel.Robust.Create(
             huber, gtsam.noiseModel.Diagonal.Sigmas(sig))))
@@ -321,11 +321,12 @@ def _r(x: float) -> float:
     return round(float(x), 4)
 
 
-def _fix_enu(f: Fix, gnss_gt: GroundTruth) -> NDArray[np.float64]:
+def _fixes_enu(fixes: list[Fix], gnss_gt: GroundTruth) -> NDArray[np.float64]:
+    """``(M, 3)`` ENU positions of ``fixes`` about the GNSS ground truth's origin (a missing altitude is 0)."""
     from thermalbench.geodesy import geodetic_to_enu
 
-    alt = f.alt if np.isfinite(f.alt) else 0.0
-    return np.asarray(geodetic_to_enu(np.array([[f.lat, f.lon, alt]]), gnss_gt.origin)[0], np.float64)
+    lla = np.array([[f.lat, f.lon, f.alt if np.isfinite(f.alt) else 0.0] for f in fixes], np.float64).reshape(-1, 3)
+    return np.asarray(geodetic_to_enu(lla, gnss_gt.origin), np.float64)
 
 
 def _fix_sigma(f: Fix, cfg: FusionConfig) -> NDArray[np.float64]:
