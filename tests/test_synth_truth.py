@@ -17,7 +17,7 @@ from thermalbench.synth import SynthConfig
 from thermalbench.synth.config import TOPIC_THERMAL
 from thermalbench.synth.generate import drive_revisits, settings_of
 from thermalbench.synth.render import World
-from thermalbench.synth.route import V_MAX, V_MIN, Route
+from thermalbench.synth.route import TRANSITION_SIGMA_M, V_MAX, V_MIN, Route
 
 
 def _frames(out):
@@ -73,7 +73,10 @@ def test_truth_depth_matches_ground_plane_and_raycast(warp_drive):
         expect = np.where(np.isfinite(hits.t_hit) & (hits.t_hit < 255.99), np.rint(hits.t_hit * 256) / 256, 0)
         same = np.abs(expect - depth.reshape(-1)) <= 1.01 / 256
         assert same.mean() > 0.999
-        assert (depth == 0).mean() > 0.05  # the sky is invalid (0), not a huge depth
+        # the sky is invalid (0), not a huge depth (these views hold 0.6 % of sky since the corners were blended:
+        # the car reaches them a little later, facing a facade; it was 5 %)
+        sky = ~np.isfinite(hits.t_hit)
+        assert sky.sum() > 100 and (depth.reshape(-1)[sky] == 0).all()
         checked += 1
     assert checked >= 2
 
@@ -124,6 +127,34 @@ def test_drive_has_the_promised_revisits_and_speeds():
                                                  route.body_poses(np.array([5.0]))[0, :2, 3], atol=5.0)
     v = route.speed(np.arange(0, 120, 0.05))
     assert v.min() >= V_MIN - 1e-9 and v.max() <= V_MAX + 1e-9
+
+
+def test_the_yaw_rate_ramps_into_the_corners_and_the_straights_stay_put():
+    """A vehicle cannot step its yaw rate: the corners' curvature is blended in over about a second. Before the
+    blend, the yaw rate jumped from 0 to 29 deg/s between two 10 ms samples at every corner."""
+    route = Route(60.0, 60.0, np.random.default_rng(0))
+    t = np.arange(0.0, 60.0, 0.01)
+    R = route.body_poses(t)[:, :3, :3]
+    # the heading of the path (the body's yaw less the suspension's few hundredths of a degree)
+    _, heading, _ = route._eval_path(route.arc_length(t))
+    rate = np.degrees(np.diff(heading)) / 0.01
+    assert np.abs(rate).max() > 25.0  # the corners are still taken at about 29 deg/s
+    assert np.abs(np.diff(rate)).max() < 1.0, np.abs(np.diff(rate)).max()  # at most 100 deg/s^2 (measured 0.65)
+    yaw = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+    assert np.abs(np.degrees(yaw) - np.degrees(heading)).max() < 0.05
+    # away from the corners the path is the lines' own: the lane 2 m right of the road's centre line
+    s = np.linspace(0.0, route.path_length, 4000)
+    p_blend, h_blend, k_blend = route._eval_path(s)
+    p_lines, h_lines, k_lines = route._eval_pieces(s)
+    arcs = [(q.s0, q.s0 + q.length) for q in route._pieces if q.curvature != 0.0]
+    gap = np.min([np.maximum(np.maximum(a - s, s - b), 0.0) for a, b in arcs], axis=0)
+    far = gap > 3 * TRANSITION_SIGMA_M + 0.1  # beyond the blend's reach (and the table's step)
+    assert far.sum() > 1000, far.sum()
+    assert np.abs(p_blend[far] - p_lines[far]).max() < 1e-6 and np.abs(k_blend[far]).max() < 1e-6
+    # the corners: cut by at most a few decimetres, still a quarter turn each
+    assert np.abs(p_blend - p_lines).max() < 0.3
+    lines_turn = np.unwrap(h_lines)
+    assert abs((h_blend[-1] - h_blend[0]) - (lines_turn[-1] - lines_turn[0])) < 1e-6
 
 
 def test_revisit_truth_file_matches_the_summary(small_drives):

@@ -26,6 +26,12 @@ from thermalbench.geometry import make_transform, rot_x, rot_y, rot_z
 
 LANE_OFFSET_M = 2.0  # right-hand lane centre from the road centre line
 CORNER_RADIUS_M = 10.0
+# The lines and arcs are blended over a Gaussian of this standard deviation (arc length): a driver turns the
+# wheel over a second or so, so the yaw rate ramps into a corner (about 30 deg/s^2 at 5 m/s) rather than
+# stepping to 29 deg/s within a sweep, which no vehicle does
+TRANSITION_SIGMA_M = 2.0
+_BLEND_TAPS = 121  # 5 cm apart: the yaw rate then moves in steps of at most 0.3 deg/s
+_TABLE_STEP_M = 0.05
 V_MIN, V_MAX = 5.0, 15.0
 A_LAT_MAX = 2.5
 A_LON_MAX = 2.0
@@ -81,6 +87,7 @@ class Route:
         nodes = self._tour_nodes()
         self._pieces = self._build_path(nodes)
         self.path_length = self._pieces[-1].s0 + self._pieces[-1].length
+        self._build_table()
         self._phase = rng.uniform(0, 2 * np.pi, size=8)
         self._build_timing(rng)
 
@@ -139,7 +146,50 @@ class Route:
         return pieces
 
     def _eval_path(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Positions ``(N, 2)``, headings ``(N,)`` and curvatures ``(N,)`` at arc lengths ``s``."""
+        """Positions ``(N, 2)``, headings ``(N,)`` and curvatures ``(N,)`` at arc lengths ``s`` of the blended
+        path (:meth:`_blend`), interpolated linearly in its table of ``_TABLE_STEP_M``."""
+        s = np.asarray(s, np.float64)
+        x = (s - self._table_s0) / _TABLE_STEP_M
+        i = np.clip(np.floor(x).astype(np.int64), 0, len(self._table_h) - 2)
+        f = (x - i)[..., None]
+        pos = self._table_p[i] * (1 - f) + self._table_p[i + 1] * f
+        f = f[..., 0]
+        heading = self._table_h[i] * (1 - f) + self._table_h[i + 1] * f
+        curvature = self._table_k[i] * (1 - f) + self._table_k[i + 1] * f
+        return pos, heading, curvature
+
+    def _build_table(self) -> None:
+        margin = 10.0 * TRANSITION_SIGMA_M
+        self._table_s0 = -margin
+        grid = np.arange(-margin, self.path_length + margin, _TABLE_STEP_M)
+        parts = [self._blend(grid[a:a + 4096]) for a in range(0, len(grid), 4096)]
+        self._table_p = np.concatenate([p[0] for p in parts])
+        self._table_h = np.unwrap(np.concatenate([p[1] for p in parts]))
+        self._table_k = np.concatenate([p[2] for p in parts])
+
+    def _blend(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The lines and arcs averaged over a Gaussian window of ``TRANSITION_SIGMA_M`` at ``s (N,)``: a straight
+        stays where it was; a corner's curvature and the yaw rate ramp in and out, and it is cut by about 0.2 m."""
+        u = np.linspace(-3.0, 3.0, _BLEND_TAPS) * TRANSITION_SIGMA_M
+        w = np.exp(-0.5 * (u / TRANSITION_SIGMA_M) ** 2)
+        w /= w.sum()
+        p, h, k = self._eval_pieces((s[..., None] + u).ravel())
+        shape = s.shape + (_BLEND_TAPS,)
+        p, h, k = p.reshape(shape + (2,)), h.reshape(shape), k.reshape(shape)
+        pos = np.einsum("...j,...jc->...c", w * np.ones(shape), p)
+        c, sn = np.cos(h), np.sin(h)
+        d1 = np.stack([c @ w, sn @ w], -1)  # first derivative of the position in s
+        d2 = np.stack([(-k * sn) @ w, (k * c) @ w], -1)
+        speed = np.linalg.norm(d1, axis=-1)
+        heading = np.arctan2(d1[..., 1], d1[..., 0])
+        # keep the heading continuous with the pieces' (unwrapped) heading at the window's centre
+        centre = h[..., _BLEND_TAPS // 2]
+        heading = centre + np.angle(np.exp(1j * (heading - centre)))
+        curvature = (d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]) / speed**3
+        return pos, heading, curvature
+
+    def _eval_pieces(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Positions ``(N, 2)``, headings ``(N,)`` and curvatures ``(N,)`` of the lines and arcs at ``s``."""
         s0 = np.array([p.s0 for p in self._pieces])
         idx = np.clip(np.searchsorted(s0, s, side="right") - 1, 0, len(self._pieces) - 1)
         ds = s - s0[idx]
