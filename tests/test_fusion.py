@@ -56,6 +56,24 @@ def test_structure_finds_the_vertical_of_a_tilted_street():
     assert np.degrees(np.arccos(obs.ground @ up)) < 0.05
 
 
+def test_the_road_plane_is_the_road_not_the_sidewalk_a_kerb_above_it():
+    """A sidewalk 15 cm up on one side tilts a plane fitted through all the low points by about 0.7 deg; the road
+    plane is the one through most of them (RANSAC), within 0.01 deg."""
+    rng = np.random.default_rng(5)
+    x, y = rng.uniform(-30, 30, 6000), rng.uniform(-5, 5, 6000)
+    xs, ys = rng.uniform(-30, 30, 3000), rng.uniform(5, 8, 3000)
+    world = np.vstack([np.c_[x, y, np.full_like(x, -1.9)], np.c_[xs, ys, np.full_like(xs, -1.75)]])
+    world += rng.normal(0, 0.01, world.shape)
+    R = rot_y(np.radians(-0.2)) @ rot_x(np.radians(0.3))
+    pts = world @ R
+    up = R.T @ np.array([0.0, 0.0, 1.0])
+    obs = structure(np.c_[pts, np.zeros((len(pts), 3))].astype(np.float32), np.array([0.0, 0.0, 1.0]), FusionConfig())
+    assert obs.ground is not None and np.degrees(np.arccos(min(obs.ground @ up, 1.0))) < 0.01
+    c = pts - pts.mean(0)  # the plane through every low point, as before
+    through_all = np.linalg.eigh(c.T @ c)[1][:, 0]
+    assert np.degrees(np.arccos(abs(through_all @ up))) > 0.3
+
+
 def test_structure_of_an_empty_or_featureless_sweep_says_nothing():
     cfg = FusionConfig()
     none = structure(np.zeros((10, 6), np.float32), np.array([0.0, 0.0, 1.0]), cfg)
@@ -83,11 +101,12 @@ def test_the_graph_recovers_roll_pitch_and_heading_that_gnss_alone_cannot():
     T_lidar_body = invert(calib.T_body_thermal @ calib.T_thermal_lidar)
     stamps, T_wb = _drive()
     T_wl = T_wb @ invert(T_lidar_body)
-    # KISS-ICP-like odometry: the true motion with 0.03 deg and 1 cm noise per step
+    # KISS-ICP-like odometry: the true motion with 1 cm noise per step, and rotation noise as KISS-ICP's measured
+    # on the synthetic drives (0.06 deg about the LiDAR's horizontal axes, 0.015 deg about its vertical)
     odo = [np.eye(4)]
     for k in range(len(stamps) - 1):
         d = invert(T_wl[k]) @ T_wl[k + 1]
-        e = rng.normal(0, np.radians(0.03), 3)
+        e = rng.normal(0, np.radians([0.06, 0.06, 0.015]))
         odo.append(odo[-1] @ d @ make_transform(rot_z(e[2]) @ rot_y(e[1]) @ rot_x(e[0]), rng.normal(0, 0.01, 3)))
     lo = LidarOdometry(stamps, np.array(odo), np.arange(len(stamps)), True)
     # fixes at 10 Hz, 40 ms after each sweep, 2 cm noise, with covariance
@@ -118,7 +137,7 @@ def test_the_graph_recovers_roll_pitch_and_heading_that_gnss_alone_cannot():
     R_tb = invert(calib.T_body_thermal)[:3, :3]
     D = np.swapaxes(true_thermal[ok, :3, :3] @ R_tb, 1, 2) @ (res.gt.poses[ok, :3, :3] @ R_tb)
     assert np.degrees(np.median(np.abs(D[:, 2, 1]))) < 0.04 and np.degrees(np.median(np.abs(D[:, 2, 0]))) < 0.04
-    assert np.median(err) < 0.1, np.median(err)  # measured 0.089 (the heading: 0.083)
+    assert np.median(err) < 0.1, np.median(err)  # measured 0.087 (0.089 with isotropic 0.03 deg odometry noise and sigma)
     assert np.median(err_gnss) > 0.2  # roll 0 and a noisy track heading
     pos = np.linalg.norm(res.gt.poses[ok, :3, 3] - true_thermal[ok, :3, 3], axis=1)
     assert np.sqrt(np.mean(pos**2)) < 0.02

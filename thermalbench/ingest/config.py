@@ -75,7 +75,10 @@ class FusionConfig:
     lidar_voxel_m: float = 1.0  # KISS-ICP's map voxel
     lidar_min_range_m: float = 1.0
     lidar_max_range_m: float = 100.0
-    lidar_rot_sigma_deg: float = 0.1  # per axis, per pair of consecutive sweeps
+    # per pair of consecutive sweeps: roll and pitch, and the yaw (KISS-ICP against the truth on the synthetic drives,
+    # median per step: 0.06-0.07 deg about the horizontal axes, 0.01-0.02 deg about the vertical)
+    lidar_rot_sigma_deg: float = 0.1
+    lidar_yaw_sigma_deg: float = 0.03
     lidar_cross_sigma_m: float = 0.03  # translation across and above the direction of travel, per pair
     lidar_along_sigma_m: float = 0.3  # along it (ICP is nearly degenerate there on a street lined with facades)
     lidar_huber_k: float = 3.0
@@ -88,10 +91,13 @@ class FusionConfig:
     structure_min_range_m: float = 2.0
     structure_max_range_m: float = 40.0
     ground_below_m: float = 1.0  # road points lie at least this far below the LiDAR
+    ground_inlier_m: float = 0.03  # the road plane's points: within this of it (a kerb is 10-20 cm)
     wall_sigma_deg: float = 0.1
-    ground_sigma_deg: float = 0.1
+    ground_sigma_deg: float = 0.1  # the road plane contains the direction of travel (from the track)
+    road_plane_sigma_deg: float = 0.02  # one sweep's road plane (RANSAC; 0.009 deg median error measured)
+    road_bend_deg_per_m: float = 0.02  # how fast the road's slope may change along the way (a 2.9 km vertical curve)
     crossfall_sigma_deg: float = 2.0  # weak: facades decide the roll where there are any
-    attitude_sigma_deg: float = 0.05  # the attitude topic, when adopted
+    attitude_sigma_deg: float = 0.05  # the attitude topic, when adopted, for each axis its messages give no covariance of
     prior_sigma_deg: float = 5.0  # weak prior on the orientation derived from the track
     max_iterations: int = 100
     max_gap_s: float = 0.25  # no pose between two sweeps further apart than this

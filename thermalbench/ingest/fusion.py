@@ -3,7 +3,8 @@
 The variables are the LiDAR's poses ``T_world_lidar`` at the sweeps KISS-ICP registered (each at its sweep's last
 point, where KISS-ICP deskews to). The factors:
 
-- **LiDAR between-factors** from consecutive KISS-ICP poses: rotation ``lidar_rot_sigma_deg`` per axis; translation
+- **LiDAR between-factors** from consecutive KISS-ICP poses: rotation ``lidar_yaw_sigma_deg`` about the vehicle's up
+  axis and ``lidar_rot_sigma_deg`` about the others (a 16-beam LiDAR sees the turn far better than the tilt); translation
   ``lidar_cross_sigma_m`` across and ``lidar_along_sigma_m`` along the vehicle's forward axis (on a street lined
   with facades ICP barely sees the along-track motion); Huber kernel.
 - **GNSS position factors** at each gated fix's time: the antenna (lever arm ``T_thermal_gnss`` in the LiDAR frame)
@@ -12,11 +13,16 @@ point, where KISS-ICP deskews to). The factors:
 - **A smoothness prior**: the third difference of the LiDAR's position over four evenly spaced sweeps is
   ``smooth_jerk_mps3 * dt^3`` at 1 sigma (a vehicle's jerk is small; Huber kernel for the turns' onsets).
 - **Structure factors** per sweep (``structure``), which make roll and pitch observable without an IMU: facades are
-  vertical (the normals of the sweep's vertical planes are horizontal in the world; ``wall_sigma_deg``), and the
-  road plane under the vehicle contains its direction of travel (the ground normal is perpendicular to the GNSS
-  track's 3D direction; ``ground_sigma_deg``), with a weak prior of no crossfall (``crossfall_sigma_deg``).
-- **The attitude topic**, when it was adopted: a rotation prior per sweep (``attitude_sigma_deg``; heading-only
-  attitudes give only a yaw prior).
+  vertical (the normals of the sweep's vertical planes are horizontal in the world; ``wall_sigma_deg``); and the
+  sweep's road plane (RANSAC, so the sidewalks a kerb above it do not tilt it) is the road's, a latent slope per
+  sweep (``R g = n(slope)``, ``road_plane_sigma_deg``) that bends slowly along the way (``road_bend_deg_per_m``)
+  and contains the direction of travel (the GNSS track's 3D direction; ``ground_sigma_deg``), with a weak prior
+  of no crossfall (``crossfall_sigma_deg``). The chain averages the per-sweep planes, so neighbouring sweeps agree
+  on the tilt far better than any one track direction says.
+- **The attitude topic**, when it was adopted: a rotation prior per sweep with the messages' roll, pitch and yaw
+  sigmas (their median; ``attitude_sigma_deg`` for an axis without one); heading-only attitudes give only a yaw
+  prior.
+- Pass 2 and later fit the structure again on the sweeps deskewed to their end, where the pose is.
 - **A weak prior** on the orientation derived from the track (``prior_sigma_deg``) keeps the problem well posed
   where nothing else constrains a rotation (a straight road without facades).
 
@@ -75,7 +81,8 @@ def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionC
     The points between ``structure_min_range_m`` and ``structure_max_range_m`` are averaged in
     ``structure_voxel_m`` voxels; each voxel's normal is the smallest principal axis of its 10 nearest
     voxels, kept where they are planar. Normals within 10 deg of horizontal are walls; normals within 10 deg of
-    vertical, more than ``ground_below_m`` below the LiDAR, are the road, fitted as one plane.
+    vertical, more than ``ground_below_m`` below the LiDAR, are the road: the plane through most of them
+    (:func:`_road_plane`).
     """
     from scipy.spatial import cKDTree
 
@@ -105,14 +112,41 @@ def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionC
     ground_sel = planar & (np.abs(cos_up) > np.cos(np.radians(10.0))) & (vox @ up < -cfg.ground_below_m)
     W = np.einsum("mi,mj->ij", n[wall], n[wall]) / max(int(wall.sum()), 1)
     W -= np.linalg.eigvalsh(W)[0] * np.eye(3)
-    g: NDArray[np.float64] | None = None
-    if ground_sel.sum() >= 20:
-        pts = vox[ground_sel]
-        c = pts - pts.mean(0)
-        gvec = np.linalg.eigh(c.T @ c)[1][:, 0]
-        g = gvec if gvec @ up > 0 else -gvec
+    g = _road_plane(vox[ground_sel], up, cfg.ground_inlier_m) if ground_sel.sum() >= 20 else None
     nw = int(wall.sum())
     return StructureObs(W, nw, g) if nw >= 10 else StructureObs(np.zeros((3, 3)), 0, g)
+
+
+def _road_plane(pts: NDArray[np.float64], up: NDArray[np.float64], inlier_m: float,
+                iterations: int = 200) -> NDArray[np.float64] | None:
+    """The upward normal of the plane through most of ``pts (M, 3)`` (RANSAC on triples within 10 deg of ``up``,
+    then least squares on the points within ``inlier_m``), or None.
+
+    A plane through all of them would tilt towards the sidewalks: they lie a kerb's height above the road and
+    more of them on one side (measured on synthetic drives, sweeps deskewed with the true poses: 0.056 deg median
+    error against 0.009 deg for this fit). Seeded, so a sweep always gives the same plane.
+    """
+    rng = np.random.default_rng(0)
+    tri = rng.integers(0, len(pts), size=(iterations, 3))
+    a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+    nrm = np.cross(b - a, c - a)
+    length = np.linalg.norm(nrm, axis=1)
+    ok = length > 1e-6
+    nrm[ok] /= length[ok, None]
+    ok &= np.abs(nrm @ up) > np.cos(np.radians(10.0))
+    if not ok.any():
+        return None
+    nrm, a = nrm[ok], a[ok]
+    counts = (np.abs(np.einsum("kj,mj->km", nrm, pts) - np.einsum("kj,kj->k", nrm, a)[:, None]) < inlier_m).sum(1)
+    n, o = nrm[int(np.argmax(counts))], a[int(np.argmax(counts))]
+    for _ in range(3):
+        inl = pts[np.abs((pts - o) @ n) < inlier_m]
+        if len(inl) < 20:
+            return None
+        o = inl.mean(0)
+        c0 = inl - o
+        n = np.linalg.eigh(c0.T @ c0)[1][:, 0]
+    return np.asarray(n if n @ up > 0 else -n, np.float64)
 
 
 def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -200,9 +234,11 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     for k in range(n):
         values.insert(X(k), gtsam.Pose3(init[k]))
     # LiDAR between-factors
-    rs, cs, al = np.radians(cfg.lidar_rot_sigma_deg), cfg.lidar_cross_sigma_m, cfg.lidar_along_sigma_m
+    rs, ys = np.radians(cfg.lidar_rot_sigma_deg), np.radians(cfg.lidar_yaw_sigma_deg)
+    cs, al = cfg.lidar_cross_sigma_m, cfg.lidar_along_sigma_m
+    up = T_body_lidar[:3, :3].T[:, 2]  # the vehicle's up in the LiDAR frame
     cov = np.zeros((6, 6))
-    cov[:3, :3] = np.eye(3) * rs**2
+    cov[:3, :3] = np.eye(3) * rs**2 + (ys**2 - rs**2) * np.outer(up, up)
     cov[3:, 3:] = np.eye(3) * cs**2 + (al**2 - cs**2) * np.outer(fwd, fwd)
     between_noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(cfg.lidar_huber_k),
                                                    gtsam.noiseModel.Gaussian.Covariance(cov))
@@ -233,27 +269,43 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
             jerk_sigma = cfg.smooth_jerk_mps3 * float(h.mean()) ** 3
             add("smoothness", _jerk_factor(gtsam, [X(k), X(k + 1), X(k + 2), X(k + 3)], gtsam.noiseModel.Robust.Create(
                 smooth_huber, gtsam.noiseModel.Isotropic.Sigma(3, jerk_sigma))))
-    # structure factors
+    # structure factors: the walls per sweep; the road plane as a slowly bending latent slope L(k) per sweep that
+    # each sweep's plane observes and that contains the direction of travel
     if sweep_structure is not None:
+        L = gtsam.symbol_shorthand.L
+        with_ground = [k for k, obs in enumerate(sweep_structure) if obs.ground is not None]
+        if with_ground:
+            lo_k, hi_k = with_ground[0], with_ground[-1]
+            for k in range(lo_k, hi_k + 1):
+                values.insert(L(k), np.zeros(2))
+            step = np.linalg.norm(np.diff(init[lo_k:hi_k + 1, :3, 3], axis=0), axis=1)
+            for k in range(lo_k, hi_k):
+                bend = max(float(step[k - lo_k] * np.radians(cfg.road_bend_deg_per_m)), 1e-6)
+                add("road_bend", gtsam.BetweenFactorPoint2(L(k), L(k + 1), np.zeros(2),
+                                                           gtsam.noiseModel.Isotropic.Sigma(2, bend)))
+            for k in range(lo_k, hi_k + 1):
+                add("road_travel", _road_travel_factor(gtsam, L(k), travel[k], np.radians(cfg.ground_sigma_deg),
+                                                       np.radians(cfg.crossfall_sigma_deg)))
         for k, obs in enumerate(sweep_structure):
             if obs.walls:
                 add("wall", _wall_factor(gtsam, X(k), _sqrtm_psd(obs.wall), np.radians(cfg.wall_sigma_deg)))
             if obs.ground is not None:
-                add("ground", _ground_factor(gtsam, X(k), obs.ground, travel[k], np.radians(cfg.ground_sigma_deg),
-                                         np.radians(cfg.crossfall_sigma_deg)))
+                add("ground", _ground_factor(gtsam, X(k), L(k), obs.ground, np.radians(cfg.road_plane_sigma_deg)))
     # attitude topic and the weak prior on the derived orientation
     if attitudes:
         from thermalbench.ingest.gnss import _attitude_at
 
         att, ok = _attitude_at(attitudes, gnss_offset_ns, t_node, gnss_cfg.max_gap_s)
         heading_only = all(a.heading_only for a in attitudes)
+        sig_rpy = _attitude_sigmas(attitudes, np.radians(cfg.attitude_sigma_deg))
+        R_bl = T_body_lidar[:3, :3]
+        att_noise = gtsam.noiseModel.Gaussian.Covariance(R_bl.T @ np.diag(sig_rpy**2) @ R_bl)  # in the LiDAR frame
         for j in np.flatnonzero(ok):
-            R_wl = att[j, :3, :3] @ T_body_lidar[:3, :3]
+            R_wl = att[j, :3, :3] @ R_bl
             if heading_only:
-                add("attitude", _yaw_factor(gtsam, X(int(j)), R_wl, np.radians(cfg.attitude_sigma_deg)))
+                add("attitude", _yaw_factor(gtsam, X(int(j)), R_wl, float(sig_rpy[2])))
             else:
-                add("attitude", gtsam.PoseRotationPrior3D(X(int(j)), gtsam.Rot3(R_wl), gtsam.noiseModel.Isotropic.Sigma(
-                    3, np.radians(cfg.attitude_sigma_deg))))
+                add("attitude", gtsam.PoseRotationPrior3D(X(int(j)), gtsam.Rot3(R_wl), att_noise))
     prior = gtsam.noiseModel.Isotropic.Sigma(3, np.radians(cfg.prior_sigma_deg))
     for j in np.flatnonzero(have):
         add("orientation_prior", gtsam.PoseRotationPrior3D(X(int(j)), gtsam.Rot3(T_wl0[j][:3, :3]), prior))
@@ -301,6 +353,19 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
         "valid_poses": int(out.valid.sum()), "valid_poses_gnss_only": int(gnss_gt.valid.sum()),
     }
     return FusionResult(out, record, Trajectory(t_node, T_wl))
+
+
+def _attitude_sigmas(attitudes: list[Attitude], fallback_rad: float) -> NDArray[np.float64]:
+    """The attitude topic's 1-sigma roll, pitch and yaw (rad): the median of its messages' covariances, each axis
+    without one ``fallback_rad``."""
+    std = np.array([a.std_rad for a in attitudes], np.float64).reshape(-1, 3)
+    out = np.full(3, fallback_rad)
+    for axis in range(3):
+        col = std[:, axis]
+        col = col[np.isfinite(col) & (col > 0)]
+        if len(col):
+            out[axis] = float(np.median(col))
+    return out
 
 
 def _travel_direction(traj: Trajectory, at: NDArray[np.int64], T_lidar_body: NDArray[np.float64],
@@ -386,22 +451,46 @@ def _wall_factor(gtsam: Any, key: int, S: NDArray[np.float64], sigma: float) -> 
     return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, sigma), [key], error)
 
 
-def _ground_factor(gtsam: Any, key: int, g: NDArray[np.float64], travel: NDArray[np.float64], sigma: float,
-                   crossfall_sigma: float) -> Any:
-    """The road plane contains the direction of travel: ``(R g) . d``; and, weakly, no crossfall: ``(R g) . l``."""
-    d = travel / np.linalg.norm(travel)
-    lat = np.cross(np.array([0.0, 0.0, 1.0]), d)
-    lat /= max(float(np.linalg.norm(lat)), 1e-9)
-    D = np.vstack([d, lat])
+def _slope_normal(slope: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The upward unit normal ``(3,)`` of a plane ``z = -a x - b y`` with ``slope = (a, b)``, and its ``(3, 2)``
+    derivative."""
+    v = np.array([-slope[0], -slope[1], 1.0])
+    s = float(np.linalg.norm(v))
+    n = v / s
+    dv = np.array([[-1.0, 0.0], [0.0, -1.0], [0.0, 0.0]])
+    return n, (np.eye(3) - np.outer(n, n)) / s @ dv
+
+
+def _ground_factor(gtsam: Any, key: int, slope_key: int, g: NDArray[np.float64], sigma: float) -> Any:
+    """The sweep's road plane ``g`` (LiDAR frame) is the road's: ``R g - n(slope)``."""
     skew_g = _skew(g)
 
     def error(this: Any, v: Any, H: Any) -> NDArray[np.float64]:
         R = v.atPose3(this.keys()[0]).rotation().matrix()
+        n, dn = _slope_normal(np.asarray(v.atPoint2(this.keys()[1]), np.float64))
         if H is not None:
-            H[0] = np.hstack([-D @ R @ skew_g, np.zeros((2, 3))])
-        return np.asarray(D @ R @ g)
+            H[0] = np.hstack([-R @ skew_g, np.zeros((3, 3))])
+            H[1] = -dn
+        return np.asarray(R @ g - n)
 
-    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma, crossfall_sigma])), [key], error)
+    return gtsam.CustomFactor(gtsam.noiseModel.Isotropic.Sigma(3, sigma), [key, slope_key], error)
+
+
+def _road_travel_factor(gtsam: Any, slope_key: int, travel: NDArray[np.float64], sigma: float,
+                        crossfall_sigma: float) -> Any:
+    """The road plane contains the direction of travel: ``n . d``; and, weakly, no crossfall: ``n . l``."""
+    d = travel / np.linalg.norm(travel)
+    lat = np.cross(np.array([0.0, 0.0, 1.0]), d)
+    lat /= max(float(np.linalg.norm(lat)), 1e-9)
+    D = np.vstack([d, lat])
+
+    def error(this: Any, v: Any, H: Any) -> NDArray[np.float64]:
+        n, dn = _slope_normal(np.asarray(v.atPoint2(this.keys()[0]), np.float64))
+        if H is not None:
+            H[0] = D @ dn
+        return np.asarray(D @ n)
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.array([sigma, crossfall_sigma])), [slope_key], error)
 
 
 def _yaw_factor(gtsam: Any, key: int, R_meas: NDArray[np.float64], sigma: float) -> Any:

@@ -670,10 +670,12 @@ def _fusion_pass(root: Path, frames: list[int], lid: NDArray[np.int64], prev: Fu
     """One more pass of the fusion: each sweep deskewed with the previous pass's trajectory (a sweep it does not
     cover is left out), KISS-ICP on them without its own deskew, and the graph again."""
     from thermalbench.groundtruth.lidar_odometry import deskew_to_end, register_sweeps
-    from thermalbench.ingest.fusion import fuse
+    from thermalbench.ingest.fusion import fuse, structure
 
     kept: list[int] = []
     gap = int(cfg.fusion.max_gap_s * 1e9)
+    up = (calib.T_body_thermal @ calib.T_thermal_lidar)[:3, :3].T[:, 2]
+    fresh: list[StructureObs] = []
 
     def sweeps() -> Iterator[tuple[int, int, NDArray[np.float32]]]:
         for k, i in enumerate(frames):
@@ -681,11 +683,13 @@ def _fusion_pass(root: Path, frames: list[int], lid: NDArray[np.int64], prev: Fu
             d = deskew_to_end(pts, int(lid[i]), prev.lidar, gap)
             if d is not None:
                 kept.append(k)
+                if obs is not None:  # the planes of the deskewed sweep: they belong to the pose at its end
+                    fresh.append(structure(d[0], up, cfg.fusion))
                 yield i, d[1], d[0]
 
     odo = register_sweeps(sweeps(), False, lo_cfg, progress, total=len(frames), desc=f"lidar odometry, pass {number}")
     odo = dataclasses.replace(odo, deskewed=True)
-    res = fuse(odo, [obs[k] for k in kept] if obs is not None else None, sc.fixes, plan.stamps, calib, cfg.gnss,
+    res = fuse(odo, fresh if obs is not None else None, sc.fixes, plan.stamps, calib, cfg.gnss,
                cfg.fusion, calib.time_offsets_ns["gnss"], gt,
                sc.attitudes if gt.attitude and gt.attitude["adopted"] else None, previous=prev.lidar)
     res.record["passes"] = number
