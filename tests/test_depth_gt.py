@@ -100,11 +100,13 @@ def test_depth_from_the_ingested_poses_with_and_without_the_attitude_topic(drive
     assert seq.manifest.config["ingest"]["gnss"]["method"] == "lidar-gnss"
     without = _evaluate_products(src, seq)
     assert with_att["frames"] >= 5 and without["frames"] >= 5  # the GNSS outage of this 6 s drive takes the rest
-    # with the attitude topic the bar holds: measured 2026-12-17 0.035 m, 98.91 %, 99.59 % (5 frames)
+    # the bar is 0.05 m, 98 %, 99.5 % (on 40 s drives at 640x480: met with and without the attitude topic,
+    # docs/ground-truth.md). Measured on this 6 s drive (5 frames), 2026-12-17, after the road-plane chain, the
+    # KISS-ICP yaw sigma, the blended corners of the generator and depth-v3: with the attitude topic 0.031 m,
+    # 99.25 %, 99.75 % (was 0.035 m, 98.91 %, 99.59 %); without it 0.031 m, 97.95 %, 99.68 % (was 0.059 m, 93.84 %,
+    # 98.50 %; with the GNSS alone 0.109 m, 83.4 %, 95.6 % on a 40 s drive)
     assert with_att["median_abs_m"] <= 0.05 and with_att["within_3pct"] >= 0.98 and with_att["within_10pct"] >= 0.995
-    # without it, not yet (the bar is 0.05 m, 98 %, 99.5 %): measured 0.059 m, 93.84 %, 98.50 %; these bounds
-    # keep what the LiDAR-GNSS graph gained (with the GNSS alone: 0.109 m, 83.4 %, 95.6 % on a 40 s drive)
-    assert without["median_abs_m"] <= 0.07 and without["within_3pct"] >= 0.92 and without["within_10pct"] >= 0.98
+    assert without["median_abs_m"] <= 0.05 and without["within_3pct"] >= 0.97 and without["within_10pct"] >= 0.995
 
 
 def test_depth_gt_cli_writes_products_and_keeps_the_dataset_valid(drive, tmp_path, capsys):

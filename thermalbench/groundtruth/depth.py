@@ -45,7 +45,9 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class DepthConfig:
-    name: str = "depth-v2"  # v2: the occlusion window reaches occlusion_above_px up; depth_support counts agreeing sweeps
+    # v2: the occlusion window reaches occlusion_above_px up; depth_support counts agreeing sweeps. v3: the edge
+    # window is 2 px at 640 px width (scaled with it like the others; 1 px at 320)
+    name: str = "depth-v3"
     sweeps_each_side: int = 5
     deskew: bool = True
     dynamic_filter: bool = True
@@ -58,7 +60,7 @@ class DepthConfig:
     occlusion_rel: float = 0.03
     occlusion_abs_m: float = 0.10
     edge_filter: bool = True
-    edge_radius_px: int = 1
+    edge_radius_px: int = 2  # at 640 px width; scaled with the image width
     edge_rel: float = 0.10
     dynamic_radius_px: int = 2
     dynamic_rel: float = 0.05
@@ -172,7 +174,8 @@ class DepthProjector:
                               max(1, round(c.dynamic_radius_px * self.scale)), c.dynamic_rel, c.dynamic_abs_m,
                               max(1, round(c.occlusion_radius_px * self.scale)),
                               max(0, round(c.occlusion_above_px * self.scale)), c.occlusion_rel, c.occlusion_abs_m,
-                              c.edge_radius_px, c.edge_rel, c.dynamic_filter and reference is not None,
+                              max(1, round(c.edge_radius_px * self.scale)), c.edge_rel,
+                              c.dynamic_filter and reference is not None,
                               c.occlusion_filter, c.edge_filter), dtype=np.float32)
 
 
