@@ -42,9 +42,13 @@ def test_synthetic_revisit_events_are_found_without_false_events(tmp_path):
     poses = route.body_poses(t) @ Rig.from_config(cfg).T_body_thermal
     stamps = cfg.start_ns + np.rint(t * 1e9).astype(np.int64)
     labels = label_loops(np.arange(len(t)), stamps, poses[:, :3, 3], headings_of(poses))
-    assert len(labels.events) == len(truth_events) == 3
+    # an event that starts in the drive's last 15 m is cut short by its end, and the truth drops events under 15 m:
+    # since the corners were blended the car reaches an opposite pass at 118.5 s (one keyframe, 3 pairs)
+    s = route.arc_length(t)
+    whole = [e for e in labels.events if s[-1] - s[e.query_first] >= 15.0]
+    assert len(whole) == len(truth_events) == 3 and len(labels.events) - len(whole) <= 1
     for ev in truth_events:
-        hits = [e for e in labels.events if e.direction == ev.direction
+        hits = [e for e in whole if e.direction == ev.direction
                 and stamps[e.query_first] <= ev.query_end_ns and stamps[e.query_last] >= ev.query_start_ns]
         assert len(hits) == 1, ev
     csv_text = labels.to_csv()
