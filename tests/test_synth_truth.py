@@ -139,7 +139,7 @@ def test_the_yaw_rate_ramps_into_the_corners_and_the_straights_stay_put():
     _, heading, _ = route._eval_path(route.arc_length(t))
     rate = np.degrees(np.diff(heading)) / 0.01
     assert np.abs(rate).max() > 25.0  # the corners are still taken at about 29 deg/s
-    assert np.abs(np.diff(rate)).max() < 1.0, np.abs(np.diff(rate)).max()  # at most 100 deg/s^2 (measured 0.65)
+    assert np.abs(np.diff(rate)).max() < 1.0, np.abs(np.diff(rate)).max()  # at most 100 deg/s^2 (measured 0.68; 28.2 before)
     yaw = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
     assert np.abs(np.degrees(yaw) - np.degrees(heading)).max() < 0.05
     # away from the corners the path is the lines' own: the lane 2 m right of the road's centre line

@@ -27,10 +27,10 @@ from thermalbench.geometry import make_transform, rot_x, rot_y, rot_z
 LANE_OFFSET_M = 2.0  # right-hand lane centre from the road centre line
 CORNER_RADIUS_M = 10.0
 # The lines and arcs are blended over a Gaussian of this standard deviation (arc length): a driver turns the
-# wheel over a second or so, so the yaw rate ramps into a corner (about 30 deg/s^2 at 5 m/s) rather than
-# stepping to 29 deg/s within a sweep, which no vehicle does
+# wheel over a second or so, so the yaw rate ramps into a corner (0.8 s from 10 to 90 % of the corner's rate, at
+# most 39 deg/s^2) rather than stepping to 29 deg/s within a sweep, which no vehicle does
 TRANSITION_SIGMA_M = 2.0
-_BLEND_TAPS = 121  # 5 cm apart: the yaw rate then moves in steps of at most 0.3 deg/s
+_BLEND_TAPS = 121  # 5 cm apart over +-3 sigma
 _TABLE_STEP_M = 0.05
 V_MIN, V_MAX = 5.0, 15.0
 A_LAT_MAX = 2.5
