@@ -97,7 +97,7 @@ class FusionConfig:
     road_plane_sigma_deg: float = 0.02  # one sweep's road plane (RANSAC; 0.009 deg median error measured)
     road_bend_deg_per_m: float = 0.02  # how fast the road's slope may change along the way (a 2.9 km vertical curve)
     crossfall_sigma_deg: float = 2.0  # weak: facades decide the roll where there are any
-    attitude_sigma_deg: float = 0.05  # the attitude topic, when adopted, for each axis its messages give no covariance of
+    attitude_sigma_deg: float = 0.05  # the adopted attitude topic, on each axis its messages carry no covariance for
     prior_sigma_deg: float = 5.0  # weak prior on the orientation derived from the track
     max_iterations: int = 100
     max_gap_s: float = 0.25  # no pose between two sweeps further apart than this

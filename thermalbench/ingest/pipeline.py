@@ -668,21 +668,20 @@ def _fusion_pass(root: Path, frames: list[int], lid: NDArray[np.int64], prev: Fu
                  obs: list[StructureObs] | None, lo_cfg: LidarOdometryConfig, plan: FramePlan, sc: _Scan, calib: Calib,
                  cfg: IngestConfig, gt: GroundTruth, progress: bool, number: int) -> FusionResult:
     """One more pass of the fusion: each sweep deskewed with the previous pass's trajectory (a sweep it does not
-    cover is left out), KISS-ICP on them without its own deskew, and the graph again."""
+    cover is left out), KISS-ICP on them without its own deskew, their structure fitted again where ``obs`` (the
+    first pass's) is not None, and the graph again."""
     from thermalbench.groundtruth.lidar_odometry import deskew_to_end, register_sweeps
     from thermalbench.ingest.fusion import fuse, structure
 
-    kept: list[int] = []
     gap = int(cfg.fusion.max_gap_s * 1e9)
     up = (calib.T_body_thermal @ calib.T_thermal_lidar)[:3, :3].T[:, 2]
     fresh: list[StructureObs] = []
 
     def sweeps() -> Iterator[tuple[int, int, NDArray[np.float32]]]:
-        for k, i in enumerate(frames):
+        for i in frames:
             pts = np.fromfile(root / SequenceLayout.rel("lidar", i), np.float32).reshape(-1, len(LIDAR_COLUMNS))
             d = deskew_to_end(pts, int(lid[i]), prev.lidar, gap)
             if d is not None:
-                kept.append(k)
                 if obs is not None:  # the planes of the deskewed sweep: they belong to the pose at its end
                     fresh.append(structure(d[0], up, cfg.fusion))
                 yield i, d[1], d[0]
