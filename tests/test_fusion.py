@@ -57,8 +57,8 @@ def test_structure_finds_the_vertical_of_a_tilted_street():
 
 
 def test_the_road_plane_is_the_road_not_the_sidewalk_a_kerb_above_it():
-    """A sidewalk 15 cm up on one side tilts a plane fitted through all the low points by about 0.7 deg; the road
-    plane is the one through most of them (RANSAC), within 0.01 deg."""
+    """A sidewalk 15 cm up on one side tilts a plane fitted through all the low points (measured: 0.82 deg); the
+    road plane is the one through most of them (RANSAC; measured 0.004 deg off)."""
     rng = np.random.default_rng(5)
     x, y = rng.uniform(-30, 30, 6000), rng.uniform(-5, 5, 6000)
     xs, ys = rng.uniform(-30, 30, 3000), rng.uniform(5, 8, 3000)
