@@ -75,7 +75,7 @@ class FusionConfig:
     lidar_voxel_m: float = 1.0  # KISS-ICP's map voxel
     lidar_min_range_m: float = 1.0
     lidar_max_range_m: float = 100.0
-    # per pair of consecutive sweeps: roll and pitch, and the yaw (KISS-ICP against the truth on the synthetic drives,
+    # per pair of consecutive sweeps: roll and pitch, and the yaw (KISS-ICP against the truth of synthetic seed 23,
     # median per step: 0.06-0.07 deg about the horizontal axes, 0.01-0.02 deg about the vertical)
     lidar_rot_sigma_deg: float = 0.1
     lidar_yaw_sigma_deg: float = 0.03
