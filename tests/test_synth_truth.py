@@ -191,7 +191,61 @@ def test_the_both_tour_turns_left_and_right_and_still_revisits():
     assert sum(e.direction == "same" for e in ev) >= 2
     assert World.route_only(SynthConfig(duration_s=40, turns="both")).body_poses(np.array([0.0]))[0, 2, 3] == \
         World.route_only(SynthConfig(duration_s=40)).body_poses(np.array([0.0]))[0, 2, 3]  # the same start
-    with pytest.raises(ConfigError, match=r"unknown tour 'x' \(choose left or both\)"):
+    with pytest.raises(ConfigError, match=r"unknown tour 'x' \(choose left, both or blocks\)"):
         SynthConfig(turns="x")
     with pytest.raises(SynthError, match=r"unknown tour 'x'"):
         Route(60.0, 10.0, np.random.default_rng(0), turns="x")
+
+
+@pytest.mark.parametrize("blocks", [1, 2, 4])
+def test_the_blocks_tour_has_one_same_direction_revisit_per_block(blocks):
+    """The tour of the reproduction's test trajectories: their loop counts (2 / 1 / 4 / 1 / 3) are its blocks."""
+    from thermalbench.groundtruth.loops import label_loops
+    from thermalbench.harness.config import DEFAULT_CONFIG, load_benchmark_config
+
+    protocol = load_benchmark_config(DEFAULT_CONFIG).loops
+    for spacing, seed in ((30.0, 0), (60.0, 3)):
+        cfg = SynthConfig(duration_s=70.0 * blocks * spacing / 30.0 + 60.0, turns="blocks", blocks=blocks,
+                          block_spacing_m=spacing, seed=seed)
+        route = World.route_only(cfg)
+        end = route.tour_end_s()
+        assert 20.0 * blocks < end < cfg.duration_s - 30.0
+        t = np.arange(0.0, cfg.duration_s, 0.1)  # past the end: the staircase of new roads adds no revisit
+        P = route.body_poses(t)
+        labels = label_loops(np.arange(len(t)), (t * 1e9).astype(np.int64), P[:, :3, 3],
+                             np.arctan2(P[:, 1, 0], P[:, 0, 0]), protocol)
+        assert [e.direction for e in labels.events] == ["same"] * blocks, (spacing, labels.events)
+        assert all(e.query_last <= end * 10 for e in labels.events)
+    with pytest.raises(SynthError, match="only the blocks tour has"):
+        World.route_only(SynthConfig(duration_s=30.0)).tour_end_s()
+    with pytest.raises(ConfigError, match="blocks must be an integer from 1 to 20, got 0"):
+        SynthConfig(turns="blocks", blocks=0)
+    with pytest.raises(ConfigError, match=r"gnss_outage_start must be a fraction of the drive in \[0, 1\], got 1.5"):
+        SynthConfig(gnss_outage_start=1.5)
+
+
+def test_a_rig_without_lidar_or_rgb_keeps_the_other_streams(tmp_path):
+    """Switching sensors off drops their topics: the thermal frames and fixes of the same seed stay (their header
+    jitter is drawn from one clock generator in record order, so their stamps move by that jitter, under 1 ms)."""
+    from thermalbench.synth import synthesize
+
+    small = dict(duration_s=2.0, width=64, height=48, seed=4, gnss_degraded_start=0.2, gnss_outage_start=0.6)
+    full = synthesize(tmp_path / "full", SynthConfig(**small))
+    bare = synthesize(tmp_path / "bare", SynthConfig(**small, lidar=False, rgb=False))
+    assert {t.topic for t in full.topics} - {t.topic for t in bare.topics} == {"/rslidar_points", "/camera/color/image_raw"}
+
+    def messages(res, topic):
+        with AnyReader([res.recording]) as rd:
+            out = []
+            for c, _, raw in rd.messages([c for c in rd.connections if c.topic == topic]):
+                msg = rd.deserialize(raw, c.msgtype)
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                body = bytes(msg.data) if hasattr(msg, "data") else (msg.latitude, msg.longitude, msg.altitude) \
+                    if hasattr(msg, "latitude") else tuple(msg.orientation.__dict__.values())
+                out.append((stamp, body))
+            return out
+
+    for topic in ("/magnity/image_raw", "/gnss/fix", "/gnss/attitude"):
+        a, b = messages(full, topic), messages(bare, topic)
+        assert len(a) == len(b) > 10 and [x[1] for x in a] == [x[1] for x in b], topic
+        assert max(abs(x[0] - y[0]) for x, y in zip(a, b)) < 1_000_000, topic

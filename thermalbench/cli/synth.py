@@ -21,8 +21,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--height", type=int, default=480, help="image height (even)")
     p.add_argument("--block-spacing", type=float, default=None, metavar="M",
                    help="road grid spacing in metres, 30-200 (default: 30 m up to 60 s of driving, 60 m from 120 s)")
-    p.add_argument("--turns", default="left", choices=("left", "both"),
-                   help="the tour: every corner a left turn (default), or laps turning left and laps turning right")
+    p.add_argument("--turns", default="left", choices=("left", "both", "blocks"),
+                   help="the tour: every corner a left turn (default), laps turning left and laps turning right, or "
+                        "--blocks blocks in a row with one revisit each")
+    p.add_argument("--blocks", type=int, default=1, help="blocks of the blocks tour, 1-20 (default 1)")
+    p.add_argument("--no-lidar", action="store_true", help="no LiDAR topic (a thermal + GNSS rig)")
+    p.add_argument("--no-rgb", action="store_true", help="no RGB camera topic")
     p.add_argument("--gps-time", action="store_true", help="stamp GNSS messages in GPS time (18 s ahead of UTC)")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="rendering worker processes")
     p.add_argument("--overwrite", action="store_true", help="replace an earlier output in OUT")
@@ -36,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     cfg = SynthConfig(format=args.format, duration_s=args.duration, seed=args.seed, time_of_day=args.time_of_day,
                       width=args.width, height=args.height, gps_time=args.gps_time,
-                      block_spacing_m=args.block_spacing, turns=args.turns)
+                      block_spacing_m=args.block_spacing, turns=args.turns, blocks=args.blocks,
+                      lidar=not args.no_lidar, rgb=not args.no_rgb)
     result = synthesize(args.out, cfg, overwrite=args.overwrite, progress=not args.quiet, jobs=args.jobs)
     if not args.quiet:
         print(result.summary())

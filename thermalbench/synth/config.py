@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from thermalbench.errors import ConfigError
-from thermalbench.synth.route import block_spacing
+from thermalbench.synth.route import MAX_BLOCKS, block_spacing
 
 FORMATS = ("ros1", "ros2", "mcap")
 TIMES_OF_DAY = ("day", "night")
@@ -72,11 +72,19 @@ class SynthConfig:
     # gnss
     gnss_rtk_noise_m: float = 0.02
     gnss_degraded_noise_m: float = 1.0
+    # where the degraded stretch and the outage start, as fractions of the drive (1.0: not in the drive)
+    gnss_degraded_start: float = 0.45
+    gnss_outage_start: float = 0.75
     attitude: bool = True  # publish the receiver's dual-antenna attitude (vehicle frame in ENU)
     attitude_noise_deg: tuple[float, float] = (0.03, 0.1)  # roll/pitch, yaw (1 sigma)
-    # the tour: "left" (five laps whose every corner is a left turn, with an opposite-direction pass) or "both"
-    # (two laps turning left, two turning right; thermalbench.synth.route)
+    # the tour: "left" (five laps whose every corner is a left turn, with an opposite-direction pass), "both"
+    # (two laps turning left, two turning right) or "blocks" (``blocks`` blocks in a row, one same-direction revisit
+    # each, then straight on; thermalbench.synth.route)
     turns: str = "left"
+    blocks: int = 1
+    # which sensors publish: a drive without LiDAR or RGB (a thermal + GNSS rig) has no such topic
+    lidar: bool = True
+    rgb: bool = True
     # truth
     truth_depth_every: int = 10
     revisit_radius_m: float = 10.0
@@ -105,8 +113,13 @@ class SynthConfig:
                 raise ConfigError(f"{name} must be in [0, 0.5), got {getattr(self, name)}")
         if self.block_spacing_m is not None and not (30.0 <= self.block_spacing_m <= 200.0):
             raise ConfigError(f"block_spacing_m must be in [30, 200] metres (or unset), got {self.block_spacing_m}")
-        if self.turns not in ("left", "both"):
-            raise ConfigError(f"unknown tour {self.turns!r} (choose left or both)")
+        if self.turns not in ("left", "both", "blocks"):
+            raise ConfigError(f"unknown tour {self.turns!r} (choose left, both or blocks)")
+        if isinstance(self.blocks, bool) or not isinstance(self.blocks, int) or not 1 <= self.blocks <= MAX_BLOCKS:
+            raise ConfigError(f"blocks must be an integer from 1 to {MAX_BLOCKS}, got {self.blocks!r}")
+        for name in ("gnss_degraded_start", "gnss_outage_start"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name} must be a fraction of the drive in [0, 1], got {getattr(self, name)}")
         if self.truth_depth_every < 1:
             raise ConfigError(f"truth_depth_every must be >= 1, got {self.truth_depth_every}")
         if self.seed < 0:

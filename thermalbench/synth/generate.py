@@ -376,18 +376,22 @@ def synthesize(out: str | Path, cfg: SynthConfig, *, overwrite: bool = False, pr
     try:
         renderer = Renderer(world, jobs)
         rec = Recorder(cfg.format, recording_path(out, cfg.format))
-        for topic, msgtype in ((TOPIC_THERMAL, MSGTYPE_IMAGE), (TOPIC_RGB, MSGTYPE_IMAGE),
-                               (TOPIC_LIDAR, MSGTYPE_CLOUD), (TOPIC_GNSS, MSGTYPE_FIX)):
-            rec.add_topic(topic, msgtype)
+        for topic, msgtype, on in ((TOPIC_THERMAL, MSGTYPE_IMAGE, True), (TOPIC_RGB, MSGTYPE_IMAGE, cfg.rgb),
+                                   (TOPIC_LIDAR, MSGTYPE_CLOUD, cfg.lidar), (TOPIC_GNSS, MSGTYPE_FIX, True)):
+            if on:
+                rec.add_topic(topic, msgtype)
         if cfg.attitude:
             rec.add_topic(TOPIC_ATTITUDE, MSGTYPE_IMU)
         sink = _Sink(cfg, world, rec, renderer, world.rngs[7], cost)
         events_rng = world.rngs[6]  # the streams draw from it in this order: thermal, then RGB
         thermal, rgb, lidar, gnss = (_ThermalStream(sink, events_rng, truth_tmp), _RgbStream(sink, events_rng),
                                      _LidarStream(sink), _GnssStream(sink, origin))
-        total = int(thermal.caps.size * (1 - cfg.thermal_drop_prob) + rgb.caps.size + lidar.starts.size + len(gnss.epochs))
-        _write_messages(rec, [thermal.messages(), rgb.messages(), lidar.messages(), gnss.messages(), gnss.attitudes()],
-                        cost, total, progress)
+        # a sensor that is off still draws its events (the other streams stay those of the same seed with it on)
+        streams = [thermal.messages(), *([rgb.messages()] if cfg.rgb else []),
+                   *([lidar.messages()] if cfg.lidar else []), gnss.messages(), gnss.attitudes()]
+        total = int(thermal.caps.size * (1 - cfg.thermal_drop_prob) + rgb.caps.size * cfg.rgb
+                    + lidar.starts.size * cfg.lidar + len(gnss.epochs))
+        _write_messages(rec, streams, cost, total, progress)
         settings, revisits = _write_truth(truth_tmp, out, world, origin, thermal, gnss)
         for sensor, seconds in renderer.seconds.items():
             cost[sensor] += seconds

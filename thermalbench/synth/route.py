@@ -11,7 +11,11 @@ revisits (laps 2 and 4) and an opposite-direction pass (lap 3); every corner is 
 ``turns="both"`` repeats four laps: two counter-clockwise around A (left turns), then two
 clockwise around block D south-west of A (right turns), each pair a same-direction revisit; each
 lap flows into the next straight or with a turn, never a U-turn, and left and right turns are as
-many. The block spacing shrinks for short drives so that even they contain one revisit.
+many. ``turns="blocks"`` drives round ``blocks`` blocks in a row, one after the other (cells (2k, 0), one block
+apart): each counter-clockwise once and along its first edge again, which is one same-direction revisit per
+block and no opposite pass, then a staircase of new roads for as long as the drive lasts (:meth:`Route.tour_end_s`
+says when the last revisit is over). The
+block spacing shrinks for short drives so that even they contain one revisit.
 """
 
 from __future__ import annotations
@@ -41,7 +45,25 @@ _LAP_A = [(0, 0), (1, 0), (1, 1), (0, 1)]
 _LAP_B = [(0, 0), (0, -1), (1, -1), (1, 0)]
 _LAP_C = [(0, 0), (-1, 0), (-1, 1), (0, 1)]
 _LAP_D = [(0, 0), (0, -1), (-1, -1), (-1, 0)]  # clockwise around D = (-1,-1)-(0,0)
-TOURS = {"left": _LAP_A + _LAP_A + _LAP_B + _LAP_B + _LAP_C, "both": _LAP_A + _LAP_A + _LAP_D + _LAP_D}
+TOURS = {"left": _LAP_A + _LAP_A + _LAP_B + _LAP_B + _LAP_C, "both": _LAP_A + _LAP_A + _LAP_D + _LAP_D,
+         "blocks": []}  # built per drive: _blocks_nodes
+MAX_BLOCKS = 20
+
+
+def _blocks_nodes(blocks: int, runout_edges: int) -> list[tuple[int, int]]:
+    """The ``blocks`` tour: round each block of the row and along its first edge again, then ``runout_edges`` edges
+    of a staircase to the north-east (east, north, east, ...: new roads, turning right and left), and back to the
+    start along the road one block south of the row (so that the path closes; no drive lasts that long)."""
+    out: list[tuple[int, int]] = []
+    for k in range(blocks):
+        x = 2 * k
+        out += [(x, 0), (x + 1, 0), (x + 1, 1), (x, 1), (x, 0), (x + 1, 0)]
+    x, y = 2 * blocks, 0
+    out.append((x, y))
+    for e in range(runout_edges):
+        x, y = (x + 1, y) if e % 2 == 0 else (x, y + 1)
+        out.append((x, y))
+    return out + [(x + 1, y), (x + 1, -1), (0, -1)]
 
 
 def block_spacing(duration_s: float) -> float:
@@ -78,12 +100,16 @@ class Route:
         SynthError: an unknown tour.
     """
 
-    def __init__(self, spacing: float, duration_s: float, rng: np.random.Generator, turns: str = "left") -> None:
+    def __init__(self, spacing: float, duration_s: float, rng: np.random.Generator, turns: str = "left",
+                 blocks: int = 1) -> None:
         if turns not in TOURS:
             raise SynthError(f"unknown tour {turns!r} (choose one of: {', '.join(TOURS)})")
+        if not 1 <= blocks <= MAX_BLOCKS:
+            raise SynthError(f"blocks must be 1 to {MAX_BLOCKS}, got {blocks}")
         self.spacing = spacing
         self.duration_s = duration_s
         self.turns = turns
+        self.blocks = blocks
         nodes = self._tour_nodes()
         self._pieces = self._build_path(nodes)
         self.path_length = self._pieces[-1].s0 + self._pieces[-1].length
@@ -93,6 +119,8 @@ class Route:
 
     # ----------------------------------------------------------------- path
     def _tour_nodes(self) -> list[tuple[int, int]]:
+        if self.turns == "blocks":  # straight on after the last block for longer than the drive can last
+            return _blocks_nodes(self.blocks, int(np.ceil(self.duration_s * V_MAX / self.spacing)) + 1)
         pattern = TOURS[self.turns]
         pattern_length = self.spacing * len(pattern)  # one block edge per node
         repeats = int(np.ceil(self.duration_s * V_MAX / pattern_length)) + 1
@@ -222,6 +250,16 @@ class Route:
         self._t_table, self._s_table, self._v_table = t, s, v
         if t[-1] < self.duration_s:
             raise SynthError(f"the tour lasts {t[-1]:.1f} s, shorter than the {self.duration_s:.1f} s drive")
+
+    def tour_end_s(self) -> float:
+        """When the ``blocks`` tour is done, in seconds from the start: half an edge past the last block, its
+        revisit over (the drive may last longer, straight on). Raises: SynthError for another tour."""
+        if self.turns != "blocks":
+            raise SynthError(f"the {self.turns!r} tour has no end; only the blocks tour has")
+        s = np.arange(0.0, self.path_length, 0.25)
+        xy, _, _ = self._eval_path(s)
+        past = np.flatnonzero(xy[:, 0] > (2 * self.blocks + 0.5) * self.spacing)  # the first point past it
+        return float(np.interp(s[past[0]], self._s_table, self._t_table))
 
     def arc_length(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """Distance travelled (m) at times ``t`` (s from the start), linear in the 0.25 m table."""

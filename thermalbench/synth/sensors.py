@@ -243,16 +243,17 @@ class GnssEpoch:
 class Gnss:
     """SinoGNSS RTK receiver: 2 cm noise, a degraded stretch (metre-level, correlated) and an outage.
 
-    The degraded stretch starts at 45 % of the drive and lasts max(3 s, 12 %); the outage
-    starts at 75 % and lasts max(1.5 s, 3 %): silent for its first half, then ``status = -1``
-    fixes with NaN coordinates.
+    The degraded stretch starts at 45 % of the drive (``gnss_degraded_start``) and lasts max(3 s, 12 %); the
+    outage starts at 75 % (``gnss_outage_start``) and lasts max(1.5 s, 3 %): silent for its first half, then
+    ``status = -1`` fixes with NaN coordinates. A stretch that starts at 100 % is not in the drive.
     """
 
     def __init__(self, route: Route, T_body_gnss: NDArray[np.float64], cfg: SynthConfig, rng: np.random.Generator) -> None:
         self.route, self.T_body_gnss, self.cfg, self.rng = route, T_body_gnss, cfg, rng
         D = cfg.duration_s
-        self.degraded = (0.45 * D, 0.45 * D + max(3.0, 0.12 * D))
-        self.outage = (0.75 * D, 0.75 * D + max(1.5, 0.03 * D))
+        d0, o0 = cfg.gnss_degraded_start * D, cfg.gnss_outage_start * D
+        self.degraded = (d0, d0 + max(3.0, 0.12 * D))
+        self.outage = (o0, o0 + max(1.5, 0.03 * D))
 
     def epochs(self, t_first: float) -> list[GnssEpoch]:
         cfg = self.cfg
