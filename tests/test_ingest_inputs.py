@@ -17,7 +17,7 @@ from thermalbench.ingest.gnss import GroundTruthError
 from thermalbench.io import open_recording
 from thermalbench.io.base import RawMessage
 from thermalbench.io.decode import decode_cloud, decode_fix, decode_image
-from thermalbench.synth import SynthConfig
+from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.synth.rig import Rig
 from thermalbench.verify import verify
 
@@ -424,7 +424,7 @@ def test_split_drive_over_several_bags(tmp_path):
     assert (tmp_path / "one/s/poses.tum").read_text() == (tmp_path / "two/s/poses.tum").read_text()
 
 
-def test_plan_converts_several_drives_with_split(tmp_path, capsys):
+def _two_drive_plan(tmp_path):
     write_bag(tmp_path / "a.bag")
     write_bag(tmp_path / "b.bag", n=30)
     _calib(tmp_path)
@@ -433,7 +433,12 @@ def test_plan_converts_several_drives_with_split(tmp_path, capsys):
         "drives:\n"
         "  - {sequence: train_01, recordings: [a.bag], split: train}\n"
         "  - {sequence: test_01, recordings: b.bag, split: test}\n")
-    assert main(["-q", "ingest", "--plan", str(tmp_path / "plan.yaml"), "--out", str(tmp_path / "ds")]) == 0
+    return tmp_path / "plan.yaml"
+
+
+def test_plan_converts_several_drives_with_split(tmp_path, capsys):
+    plan = _two_drive_plan(tmp_path)
+    assert main(["-q", "ingest", "--plan", str(plan), "--out", str(tmp_path / "ds")]) == 0
     ds = Dataset(tmp_path / "ds")
     assert ds.sequences == ["train_01", "test_01"] and ds.split == {"train": ["train_01"], "test": ["test_01"]}
     assert len(ds.sequence("test_01")) == 30 and verify(tmp_path / "ds").ok
@@ -442,6 +447,62 @@ def test_plan_converts_several_drives_with_split(tmp_path, capsys):
     assert "drives[0]: missing key 'recordings'" in capsys.readouterr().err
     assert main(["-q", "ingest", str(tmp_path / "a.bag"), "--out", str(tmp_path / "ds3")]) == 2
     assert "ingest needs --calib, --sequence" in capsys.readouterr().err
+
+
+def test_plan_in_array_tasks_then_finish(tmp_path, capsys):
+    """--only per drive (as a batch scheduler's array tasks would), then --finish writes the index."""
+    plan = _two_drive_plan(tmp_path)
+    out = tmp_path / "ds"
+    assert main(["-q", "ingest", "--plan", str(plan), "--out", str(out), "--only", "test_01"]) == 0
+    assert (out / "test_01" / "manifest.json").exists() and not (out / "dataset.json").exists()
+    assert main(["-q", "ingest", "--plan", str(plan), "--out", str(out), "--finish"]) == 2
+    assert "the plan's drives train_01 are not ingested yet (run them with --only)" in capsys.readouterr().err
+    assert main(["-q", "ingest", "--plan", str(plan), "--out", str(out), "--only", "train_01"]) == 0
+    assert main(["-q", "ingest", "--plan", str(plan), "--out", str(out), "--finish"]) == 0
+    ds = Dataset(out)
+    assert ds.sequences == ["train_01", "test_01"] and ds.split == {"train": ["train_01"], "test": ["test_01"]}
+    assert verify(out).ok
+    assert main(["-q", "ingest", "--plan", str(plan), "--out", str(out), "--only", "nope"]) == 2
+    assert "--only nope: not a drive of" in capsys.readouterr().err
+    assert main(["-q", "ingest", "--plan", str(plan), "--out", str(out), "--only", "nope", "--finish"]) == 2
+    assert "--finish and --ray do not go with it" in capsys.readouterr().err
+
+
+def test_plan_refuses_unknown_keys_and_flags_it_does_not_use(tmp_path, capsys):
+    plan = _two_drive_plan(tmp_path)
+    (tmp_path / "typo.yaml").write_text("calib: calib.yaml\ndrive: []\ndrives:\n  - {sequence: a, recordings: a.bag}\n")
+    assert main(["-q", "ingest", "--plan", str(tmp_path / "typo.yaml"), "--out", str(tmp_path / "x")]) == 2
+    assert "typo.yaml: unknown key 'drive' (a plan has calib, config, drives)" in capsys.readouterr().err
+    (tmp_path / "typo2.yaml").write_text("calib: calib.yaml\ndrives:\n  - {sequence: a, recordings: a.bag, spilt: test}\n")
+    assert main(["-q", "ingest", "--plan", str(tmp_path / "typo2.yaml"), "--out", str(tmp_path / "x")]) == 2
+    assert "drives[0]: unknown key 'spilt' (a drive has calib, recordings, sequence, split)" in capsys.readouterr().err
+    (tmp_path / "typo3.yaml").write_text("calib: calib.yaml\ndrives:\n  - {sequence: a, recordings: a.bag, split: [1]}\n")
+    assert main(["-q", "ingest", "--plan", str(tmp_path / "typo3.yaml"), "--out", str(tmp_path / "x")]) == 2
+    assert "drives[0]: 'split' must be a name" in capsys.readouterr().err
+    for extra in (["--calib", "calib.yaml"], ["--sequence", "s"], ["--no-depth"], ["--config", "c.yaml"]):
+        assert main(["-q", "ingest", "--plan", str(plan), "--out", str(tmp_path / "x"), *extra]) == 2
+        assert f"{extra[0]} cannot go with it (put them in the plan)" in capsys.readouterr().err
+    assert main(["-q", "ingest", str(tmp_path / "a.bag"), "--calib", "c", "--sequence", "s", "--out", str(tmp_path / "x"),
+                 "--only", "s"]) == 2
+    assert "--only go with --plan only" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_plan_on_a_ray_cluster_labels_loops_per_drive(tmp_path, ray_cluster):
+    from thermalbench.ingest.plan import ingest_plan
+
+    src = tmp_path / "drive"
+    synthesize(src, SynthConfig(duration_s=30.0, width=64, height=48, seed=1, lidar=False))
+    (tmp_path / "plan.yaml").write_text(
+        "calib: drive/calib.yaml\ndrives:\n"
+        "  - {sequence: d1, recordings: [drive/recording.bag], split: train}\n"
+        "  - {sequence: d2, recordings: [drive/recording.bag], split: test}\n")
+    res = ingest_plan(tmp_path / "plan.yaml", tmp_path / "ds", ray_address=ray_cluster)
+    assert res.loops == {"d1": 1, "d2": 1}  # the 30 s drive's one revisit, labelled in each drive's task
+    ds = Dataset(tmp_path / "ds")
+    assert ds.split == {"train": ["d1"], "test": ["d2"]} and (tmp_path / "ds" / "d2" / "loops.csv").exists()
+    assert (tmp_path / "ds" / "d1" / "poses.tum").read_text() == (tmp_path / "ds" / "d2" / "poses.tum").read_text()
 
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])

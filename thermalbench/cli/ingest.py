@@ -20,6 +20,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--jobs", type=int, default=1, help="worker processes for decoding and PNG encoding")
     p.add_argument("--resume", action="store_true", help="continue an interrupted ingestion")
     p.add_argument("--no-depth", action="store_true", help="skip the LiDAR depth ground truth (thermalbench depth-gt)")
+    p.add_argument("--only", metavar="SEQ", help="with --plan: ingest this drive alone, no dataset.json (one array task)")
+    p.add_argument("--finish", action="store_true",
+                   help="with --plan: write dataset.json from the drives ingested with --only")
+    p.add_argument("--ray", metavar="auto|ADDRESS", help="with --plan: one Ray task per drive on this cluster")
     p.set_defaults(run=run_ingest)
 
     v = sub.add_parser("verify", help="re-check a dataset's checksums and consistency")
@@ -36,14 +40,23 @@ def run_ingest(args: argparse.Namespace) -> int:
     from thermalbench.ingest import IngestConfig, ingest
 
     if args.plan:
-        if args.recordings or args.sequence:
-            raise ConfigError("give either --plan or RECORDING... --sequence, not both")
+        unused = [flag for flag, given in (("RECORDING", args.recordings), ("--sequence", args.sequence),
+                                           ("--calib", args.calib), ("--config", args.config),
+                                           ("--frame-timestamps", args.frame_timestamps), ("--no-depth", args.no_depth))
+                  if given]
+        if unused:
+            raise ConfigError(f"--plan gives every drive's recordings, calib and config; {', '.join(unused)} "
+                              "cannot go with it (put them in the plan)")
         from thermalbench.ingest.plan import ingest_plan
 
-        plan = ingest_plan(args.plan, args.out, jobs=args.jobs, resume=args.resume, progress=not args.quiet)
+        plan = ingest_plan(args.plan, args.out, jobs=args.jobs, resume=args.resume, progress=not args.quiet,
+                           only=args.only, finish=args.finish, ray_address=args.ray)
         if not args.quiet:
             print(plan.summary())
         return 0
+    plan_only = [flag for flag, given in (("--only", args.only), ("--finish", args.finish), ("--ray", args.ray)) if given]
+    if plan_only:
+        raise ConfigError(f"{', '.join(plan_only)} go with --plan only")
     missing = [name for name, v in (("RECORDING", args.recordings), ("--calib", args.calib),
                                     ("--sequence", args.sequence)) if not v]
     if missing:

@@ -712,8 +712,9 @@ def _decode_reports(reader: RecordingReader, topics: dict[str, str | None],
 
 def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | Path, sequence: str,
            config: IngestConfig | None = None, *, jobs: int = 1, resume: bool = False, progress: bool = False,
-           frame_timestamps: str | Path | None = None) -> IngestResult:
-    """Convert one drive into ``out/sequence`` (dataset format v1) and register it in ``out/dataset.json``:
+           frame_timestamps: str | Path | None = None, register: bool = True) -> IngestResult:
+    """Convert one drive into ``out/sequence`` (dataset format v1) and register it in ``out/dataset.json``
+    (unless ``register`` is False: a plan writes the index once, from every finished drive):
     topics, pass one (:func:`_scan`), the resume check, the frame table and association (:func:`plan_frames`),
     GNSS ground truth, the enhancement fit, pass two (:func:`_write_frames`), then :func:`_finish`.
 
@@ -784,7 +785,8 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
             "fusion": fusion_record}
     flags, matched, gnss_info = _finish(writer, root, table, calib, plan, gt, info, cfg, sc.lidar_has_time, jobs,
                                         progress)
-    _register(out, sequence)
+    if register:
+        _register(out, sequence)
     for w in warnings:
         log.warning("%s", w)
     return IngestResult(root, len(plan), topics, flags, matched, gnss_info, hr, written, skipped,
