@@ -5,12 +5,12 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 DEMO   ?= demo
 
-.PHONY: demo test test-fast lint typecheck bench clean install
+.PHONY: demo paper test test-fast lint typecheck bench clean install
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,learn]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,learn,ray]'
 	@# Debian's chromium renders the leaderboard page in a test (which skips, saying so, without it)
 	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
 		{ apt-get install -y -qq --no-install-recommends chromium >/dev/null 2>&1 || \
@@ -20,29 +20,16 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## demo: synthesise a 30 s drive (ROS1 bag, calib, truth), ingest it, make depth and loop ground truth, verify;
-## train DarkSLAM's cpu-small presets on it (DarkSLAM's first 300 steps: minutes), run the SLAM system,
-## score it, and print its row beside the paper's reported rows
+## demo: a small reproduction (thermalbench reproduce --preset demo): synthesise the drives (ROS1 bags), ingest them,
+## label loops, train DarkSLAM and the baselines that train in minutes (300 steps), run and score them on one test
+## trajectory and one depth sequence beside the constant-velocity floor; a progress line per stage, then its own
+## table and what it says (about 10 minutes on 2 idle cores; a rerun reuses every finished stage in demo/stages)
 demo: $(STAMP)
-	$(BIN)/thermalbench synth $(DEMO)/drive --format ros1 --duration 30 --seed 0 --overwrite
-	rm -rf $(DEMO)/dataset
-	$(BIN)/thermalbench ingest $(DEMO)/drive/recording.bag --calib $(DEMO)/drive/calib.yaml \
-		--out $(DEMO)/dataset --sequence synth_day_01 --jobs 2
-	$(BIN)/thermalbench loops $(DEMO)/dataset/synth_day_01
-	$(BIN)/thermalbench verify $(DEMO)/dataset
-	rm -rf $(DEMO)/darkslam $(DEMO)/loopnet $(DEMO)/submission $(DEMO)/results.db
-	$(BIN)/thermalbench train darkslam --dataset $(DEMO)/dataset --preset cpu-small --out $(DEMO)/darkslam \
-		--max-steps 300
-	$(BIN)/thermalbench train loopnet --dataset $(DEMO)/dataset --preset cpu-small --out $(DEMO)/loopnet
-	$(BIN)/thermalbench run darkslam --dataset $(DEMO)/dataset --sequence synth_day_01 \
-		--weights $(DEMO)/darkslam --set loop_weights=$(DEMO)/loopnet --set depth_every=10 \
-		--out $(DEMO)/submission
-	$(BIN)/thermalbench score $(DEMO)/submission --dataset $(DEMO)/dataset --db $(DEMO)/results.db
-	$(BIN)/thermalbench leaderboard --db $(DEMO)/results.db --reported leaderboard/reported --format md \
-		--out $(DEMO)/leaderboard.md
-	@awk '/^## /{p=/^## Trajectory/} p' $(DEMO)/leaderboard.md
-	$(BIN)/thermalbench leaderboard --db $(DEMO)/results.db --reported leaderboard/reported --format html \
-		--out $(DEMO)/leaderboard.html
+	$(BIN)/thermalbench reproduce --benchmark synthetic-ltd --preset demo --out $(DEMO) --jobs 2
+
+## paper: the cpu-small reproduction (every method, the four tables and the report in paper/; see docs/reproduce.md)
+paper: $(STAMP)
+	$(BIN)/thermalbench reproduce --benchmark synthetic-ltd --preset cpu-small --out paper --jobs 2
 
 ## test: lint, types, then the whole test suite (pytest's "no tests collected" counts as a failure)
 test: lint typecheck
@@ -67,4 +54,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_score.py
 
 clean:
-	rm -rf $(VENV) $(DEMO) .pytest_cache
+	rm -rf $(VENV) $(DEMO) paper .pytest_cache

@@ -73,3 +73,40 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     root = tmp_path_factory.mktemp("tiny_ds")
     ingest([src / "recording.bag"], src / "calib.yaml", root, "s", IngestConfig(write_rgb=False, depth_gt=False))
     return root, "s"
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """A local Ray cluster of 2 CPUs, started for the tests that use it (skipped without the ray package)."""
+    import os
+    import shutil
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+
+    pytest.importorskip("ray", reason="the ray extra is not installed (pip install -e '.[ray]')")
+    ray_bin = Path(sys.executable).parent / "ray"
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    import secrets
+
+    tmp = Path(tempfile.mkdtemp(prefix="ray", dir="/tmp"))  # short: Ray's socket paths must stay under 108 bytes
+    # Ray 2.61 asks every cluster for a token: one for this cluster, given to this process's driver too
+    saved = {k: os.environ.get(k) for k in ("RAY_AUTH_TOKEN", "PYTHONPATH")}
+    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(REPO)}  # the workers import tests.*
+    subprocess.run([str(ray_bin), "start", "--head", "--num-cpus", "2", "--port", str(port), "--temp-dir", str(tmp),
+                    "--include-dashboard", "false", "--disable-usage-stats"], check=True, env=env,
+                   capture_output=True, timeout=180)
+    try:
+        yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run([str(ray_bin), "stop", "--force"], env=env, capture_output=True, timeout=120)
+        shutil.rmtree(tmp, ignore_errors=True)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v

@@ -16,12 +16,13 @@ from thermalbench.cli import groundtruth as groundtruth_cli
 from thermalbench.cli import harness as harness_cli
 from thermalbench.cli import ingest as ingest_cli
 from thermalbench.cli import methods as methods_cli
+from thermalbench.cli import reproduce as reproduce_cli
 from thermalbench.cli import synth as synth_cli
 from thermalbench.cli import vocabulary as vocabulary_cli
 from thermalbench.errors import ThermalBenchError
 
 EXIT_USAGE = 2
-VERBS = (synth_cli, ingest_cli, groundtruth_cli, vocabulary_cli, harness_cli, methods_cli)
+VERBS = (synth_cli, ingest_cli, groundtruth_cli, vocabulary_cli, harness_cli, methods_cli, reproduce_cli)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -58,14 +58,14 @@ class Row:
         for seq, m in self.trajectory.items():
             tr = m.get("track") if isinstance(m, dict) else None
             if tr and tr.get("gt"):
-                out.append((f"{seq}: trajectory", _svg_lines(
+                out.append((f"{seq}: trajectory", svg_lines(
                     [(np.asarray(tr["gt"])[:, :2], "#000"), (np.asarray(tr["est"])[:, :2], "#d62728")], equal=True)))
         for seq, m in self.loops.items():
             c = m.get("pr_curve") if isinstance(m, dict) else None
             if c and c.get("recall"):
                 pts = np.stack([c["recall"], c["precision"]], 1)
                 out.append((f"{seq}: loop PR curve (AP {m.get('auc', 0):.2f})",
-                            _svg_lines([(pts, "#1f77b4")], equal=False, box=((0, 0), (1, 1)))))
+                            svg_lines([(pts, "#1f77b4")], equal=False, box=((0, 0), (1, 1)))))
         return out
 
     @property
@@ -113,7 +113,7 @@ def rows_from_db(db: str | Path) -> list[Row]:
     return out
 
 
-def _svg_lines(lines: list[tuple[Any, str]], equal: bool, box: tuple[tuple[float, float], tuple[float, float]] | None = None,
+def svg_lines(lines: list[tuple[Any, str]], equal: bool, box: tuple[tuple[float, float], tuple[float, float]] | None = None,
                size: int = 260) -> str:
     """An inline SVG of polylines ``(points (N, 2), colour)`` scaled into a square (y up)."""
     allp = np.concatenate([p for p, _ in lines])
@@ -468,6 +468,18 @@ def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) 
     return "\n".join(parts) + "\n"
 
 
+def render_tables(tables: list[Table], fmt: str, cites: list[str], rows: list[Row] | None = None) -> str:
+    """``tables`` as one document of ``fmt`` (md, latex, csv or html; html adds the plots of ``rows``).
+
+    Raises:
+        ConfigError: an unknown format.
+    """
+    if fmt not in FORMATS:
+        raise ConfigError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
+    return {"md": lambda: _md(tables, cites), "latex": lambda: _latex(tables, cites), "csv": lambda: _csv(tables),
+            "html": lambda: _html(tables, cites, rows)}[fmt]()
+
+
 @dataclass
 class LeaderboardResult:
     path: Path
@@ -498,11 +510,9 @@ def write_leaderboard(out: str | Path, fmt: str, db: str | Path | None = None, r
                           f"{' ...' if len(other) > 3 else ''} (leave --config out for one table per config)")
     tables = build_tables(rows)
     cites = sorted({r.citation for r in rows if r.reported and r.citation})
-    text = {"md": lambda: _md(tables, cites), "latex": lambda: _latex(tables, cites), "csv": lambda: _csv(tables),
-            "html": lambda: _html(tables, cites, rows)}[fmt]()
-    atomic_write_text(Path(out), text)
+    atomic_write_text(Path(out), render_tables(tables, fmt, cites, rows))
     return LeaderboardResult(Path(out), len(tables), len({r.label for r in rows}))
 
 
-__all__ = ["FORMATS", "LeaderboardResult", "Row", "build_tables", "load_reported", "paper_row_of", "rows_from_db",
-           "write_leaderboard"]
+__all__ = ["FORMATS", "LeaderboardResult", "Row", "Table", "build_tables", "load_reported", "paper_row_of",
+           "render_tables", "rows_from_db", "svg_lines", "write_leaderboard"]

@@ -1,0 +1,172 @@
+"""The stage graph of ``thermalbench reproduce``: keys, caching, failures, kill -9 and resume, Ray (toy stages from
+tests/_reproduce_toy.py; the real graph on the tiny preset is tests/test_reproduce.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from thermalbench.errors import ConfigError
+from thermalbench.reproduce.graph import Stage, run_graph, stage_keys
+
+TOY = "tests._reproduce_toy:"
+REPO = Path(__file__).resolve().parents[1]
+
+
+def toy_graph(calls: Path, **extra: dict) -> list[Stage]:
+    """a -> b -> d, c -> d (d sums them: a 1, b 1 + 2, c 4, d 8 + 3 + 4 = 15)."""
+    def p(name: str, value: int) -> dict:
+        return {"name": name, "value": value, "calls": str(calls), **extra.get(name, {})}
+
+    return [Stage("a", TOY + "write", p("a", 1), kind="synthesise"),
+            Stage("b", TOY + "write", p("b", 2), ("a",), kind="train"),
+            Stage("c", TOY + "write", p("c", 4), kind="train"),
+            Stage("d", TOY + "write", p("d", 8), ("b", "c"), kind="tables")]
+
+
+def calls_of(calls: Path) -> list[str]:
+    return calls.read_text().split() if calls.exists() else []
+
+
+def test_keys_follow_params_code_and_inputs(tmp_path: Path) -> None:
+    g = toy_graph(tmp_path / "calls")
+    k = stage_keys(g, "code1")
+    assert len(set(k.values())) == 4
+    assert stage_keys(g, "code2")["a"] != k["a"]  # another code version: every stage is new
+    g2 = toy_graph(tmp_path / "calls", b={"value": 3})
+    k2 = stage_keys(g2, "code1")
+    assert k2["a"] == k["a"] and k2["c"] == k["c"]  # untouched stages keep their keys
+    assert k2["b"] != k["b"] and k2["d"] != k["d"]  # a changed stage and what reads it get new ones
+
+
+def test_malformed_graphs_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="stage a appears twice"):
+        stage_keys([Stage("a", TOY + "write"), Stage("a", TOY + "write")], "c")
+    with pytest.raises(ConfigError, match="stage a reads zz, which is not in the graph"):
+        stage_keys([Stage("a", TOY + "write", deps=("zz",))], "c")
+    with pytest.raises(ConfigError, match="cycle: a -> b -> a"):
+        stage_keys([Stage("a", TOY + "write", deps=("b",)), Stage("b", TOY + "write", deps=("a",))], "c")
+    with pytest.raises(ConfigError, match="no slashes"):
+        Stage("../x", TOY + "write")
+    with pytest.raises(ConfigError, match="--jobs must be >= 1"):
+        run_graph([], tmp_path, jobs=0)
+
+
+def test_a_rerun_skips_what_is_done(tmp_path: Path) -> None:
+    calls = tmp_path / "calls"
+    first = run_graph(toy_graph(calls), tmp_path / "store", jobs=2, code="c")
+    assert {o.status for o in first.outcomes.values()} == {"done"}
+    assert first.outcomes["d"].result["value"] == 15
+    assert sorted(calls_of(calls)) == ["a", "b", "c", "d"]
+    again = run_graph(toy_graph(calls), tmp_path / "store", jobs=2, code="c")
+    assert {o.status for o in again.outcomes.values()} == {"cached"}
+    assert len(calls_of(calls)) == 4  # nothing ran again
+    changed = run_graph(toy_graph(calls, c={"value": 5}), tmp_path / "store", jobs=1, code="c")
+    assert {n: o.status for n, o in changed.outcomes.items()} == {"a": "cached", "b": "cached", "c": "done", "d": "done"}
+    assert changed.outcomes["d"].result["value"] == 16
+    doc = json.loads((changed.outcomes["d"].path / "stage.json").read_text())
+    assert doc["params"]["value"] == 8 and doc["seconds"] >= 0 and doc["inputs"].keys() == {"b", "c"}
+
+
+def test_a_failed_stage_skips_its_readers_and_the_others_go_on(tmp_path: Path) -> None:
+    calls = tmp_path / "calls"
+    g = toy_graph(calls, b={"fail": True})
+    g.append(Stage("e", TOY + "write", {"name": "e", "value": 16, "calls": str(calls)}, soft_deps=("b", "c")))
+    g.append(Stage("f", TOY + "crash", deps=("a",)))
+    res = run_graph(g, tmp_path / "store", jobs=2, code="c")
+    st = {n: o.status for n, o in res.outcomes.items()}
+    assert st == {"a": "done", "b": "failed", "c": "done", "d": "skipped", "e": "done", "f": "failed"}
+    assert res.outcomes["b"].error == "b: asked to fail (b)"
+    assert res.outcomes["d"].error == "needs b"
+    assert res.outcomes["f"].error.startswith("f: ZeroDivisionError: integer division or modulo by zero")
+    assert res.outcomes["e"].result == {"value": 20, "inputs": ["c"], "pid": res.outcomes["e"].result["pid"]}
+    assert "b failed: b: asked to fail (b)" in res.summary()
+    assert not list((tmp_path / "store").glob(".tmp-*"))  # a failed stage leaves nothing behind
+    # once b succeeds, e is made again with both inputs (its folder is keyed by what it went without)
+    fixed = run_graph(toy_graph(calls) + [g[4]], tmp_path / "store", jobs=1, code="c")
+    assert fixed.outcomes["e"].status == "done" and fixed.outcomes["e"].result["value"] == 23
+
+
+_KILL_SCRIPT = """
+import sys
+from pathlib import Path
+sys.path.insert(0, {repo!r})
+from tests.test_reproduce_graph import toy_graph
+from thermalbench.reproduce.graph import run_graph
+if __name__ == "__main__":  # the workers are spawned: they import this file again
+    calls = Path(sys.argv[1])
+    run_graph(toy_graph(calls, **{{k: {{"sleep_s": float(sys.argv[3])}} for k in sys.argv[4:]}}), Path(sys.argv[2]),
+              jobs=2, code="c")
+"""
+
+
+def _run_toy(tmp_path: Path, sleep_s: float, slow: list[str]) -> subprocess.Popen:
+    script = tmp_path / "run.py"
+    script.write_text(_KILL_SCRIPT.format(repo=str(REPO)))
+    return subprocess.Popen([sys.executable, str(script), str(tmp_path / "calls"), str(tmp_path / "store"), str(sleep_s),
+                             *slow], start_new_session=True)
+
+
+@pytest.mark.slow
+def test_kill_9_mid_stage_then_rerun_continues(tmp_path: Path) -> None:
+    proc = _run_toy(tmp_path, 60.0, ["b"])
+    deadline = time.time() + 60
+    while not (tmp_path / "started.b").exists():
+        assert time.time() < deadline and proc.poll() is None, "stage b never started"
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver and its workers
+    proc.wait()
+    store = tmp_path / "store"
+    assert [p.name.split("-")[0] for p in store.iterdir() if not p.name.startswith(".")].count("a") == 1
+    assert list(store.glob(".tmp-b-*"))  # b's half-made folder
+    res = run_graph(toy_graph(tmp_path / "calls"), store, jobs=1, code="c")
+    st = {n: o.status for n, o in res.outcomes.items()}
+    assert st["a"] == "cached" and st["b"] == "done" and st["d"] == "done"
+    assert res.outcomes["d"].result["value"] == 15
+    assert calls_of(tmp_path / "calls").count("a") == 1  # the finished stage was not redone
+    assert not list(store.glob(".tmp-*"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.slow
+def test_ray_gives_the_local_results(tmp_path: Path, ray_cluster: str) -> None:
+    local = run_graph(toy_graph(tmp_path / "calls"), tmp_path / "local", jobs=1, code="c")
+    remote = run_graph(toy_graph(tmp_path / "calls"), tmp_path / "ray", ray_address=ray_cluster, code="c")
+    assert {n: o.status for n, o in remote.outcomes.items()} == {n: "done" for n in "abcd"}
+    assert {n: o.result["value"] for n, o in remote.outcomes.items()} == \
+        {n: o.result["value"] for n, o in local.outcomes.items()}
+    assert {o.path.name for o in remote.outcomes.values()} == {o.path.name for o in local.outcomes.values()}
+    failing = run_graph(toy_graph(tmp_path / "calls_f", c={"fail": True}), tmp_path / "ray_f", ray_address=ray_cluster,
+                        code="c")
+    assert failing.outcomes["c"].status == "failed" and "asked to fail (c)" in failing.outcomes["c"].error
+    assert failing.outcomes["d"].status == "skipped" and failing.outcomes["b"].status == "done"
+
+
+def test_a_ray_address_that_does_not_answer(tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="the ray extra is not installed")
+    store = tmp_path / "store"
+    run_graph(toy_graph(tmp_path / "calls")[:1], store, code="c")
+    before = sorted(p.name for p in store.iterdir())
+    port = _free_port()  # nothing listens there
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError, match=f"--ray 127.0.0.1:{port}: no Ray cluster answers there"):
+        run_graph(toy_graph(tmp_path / "calls"), store, ray_address=f"127.0.0.1:{port}", code="c")
+    assert time.perf_counter() - t0 < 30
+    with pytest.raises(ConfigError, match="expected auto or HOST:PORT"):
+        run_graph(toy_graph(tmp_path / "calls"), store, ray_address="nowhere", code="c")
+    assert sorted(p.name for p in store.iterdir()) == before  # the cache is untouched
+    shutil.rmtree(store)
