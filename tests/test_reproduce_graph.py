@@ -170,3 +170,30 @@ def test_a_ray_address_that_does_not_answer(tmp_path: Path) -> None:
         run_graph(toy_graph(tmp_path / "calls"), store, ray_address="nowhere", code="c")
     assert sorted(p.name for p in store.iterdir()) == before  # the cache is untouched
     shutil.rmtree(store)
+
+
+def test_every_preset_makes_a_graph_of_the_paper_protocol() -> None:
+    from thermalbench.reproduce.benchmark import PRESETS, TEST_TRAJECTORIES, build_graph, get_preset
+
+    for name, preset in PRESETS.items():
+        stages = build_graph("synthetic-ltd", preset, None, None)
+        by = {s.name: s for s in stages}
+        stage_keys(stages, "c")  # well formed: no cycle, no unknown input
+        trajectories = [s for s in by if s.startswith("synth.Trajectory")]
+        assert len(trajectories) == len(preset.trajectories), name
+        for seq in preset.trajectories:
+            synth = by[f"synth.{seq}"].params["synth"]
+            assert synth["turns"] == "blocks" and synth["blocks"] == TEST_TRAJECTORIES[seq], name
+            assert by[f"ingest.{seq}"].params["expected_events"] == TEST_TRAJECTORIES[seq]
+        scores = [s for s in by if s.startswith("score.")]
+        assert set(by["tables"].soft_deps) >= set(scores) and not by["tables"].deps
+        assert all(by[s].gpu for s in by if s.startswith("train."))
+    paper = {s.name: s for s in build_graph("synthetic-ltd", get_preset("paper"), None, None)}
+    assert paper["synth.Trajectory2"].params["synth"]["duration_s"] == 647.3  # the paper's 6,473 frames
+    assert sum(1 for s in paper if s.startswith("synth.train_")) == 11  # its 11 training road sections
+    demo = {s.name for s in build_graph("synthetic-ltd", get_preset("demo"), None, None)}
+    assert {s.split(".")[1] for s in demo if s.startswith("run.")} == set(get_preset("demo").methods or ())
+    only = {s.name for s in build_graph("synthetic-ltd", get_preset("tiny"), ["constant-velocity"], None)}
+    assert not any(s.startswith(("train.", "calibrate", "vocabulary")) for s in only)  # only what the run needs
+    with pytest.raises(ConfigError, match="unknown preset 'huge'; presets: tiny, demo, cpu-small, paper"):
+        get_preset("huge")

@@ -67,19 +67,23 @@ PRESETS = {
                                        "for the test suite; its figures mean nothing"),
     "demo": Preset("demo", 128, 96, 30.0, ((11, "day", 30.0), (12, "night", 30.0)), 50.0, 20.0, 96, 64, 300, 100, 10,
                    "gnss", variants=False, trajectories=("Trajectory2",), depth_sequences=("path1",),
-                   methods=("darkslam", "sc-sfmlearner", "shin2022", "classical-vo", "constant-velocity"),
+                   # Shin et al. is left out: its 300 steps took over 10 minutes on one core (its per-snippet loss
+                   # image), DarkSLAM's 273 s and SC-SfM-Learner's 219 s (2026-12-17)
+                   methods=("darkslam", "sc-sfmlearner", "classical-vo", "constant-velocity"),
                    description="make demo: one test trajectory and one depth sequence, DarkSLAM and the baselines that "
-                               "train in minutes (300 steps), the floor; about 10 minutes on 2 cores"),
+                               "train in minutes (300 steps), the floor; under 10 minutes on 2 cores"),
     "cpu-small": Preset("cpu-small", 128, 96, 40.0, ((11, "day", 40.0), (13, "day", 40.0), (14, "night", 40.0),
                                                       (15, "night", 40.0)),
                         80.0, 30.0, 96, 64, 1500, 400, 10, "lidar-gnss",
                         description="the meaningful comparison on 2 CPU cores: 128x96 drives, the methods' cpu-small "
                                     "training (1500 steps at 96x64)"),
-    "paper": Preset("paper", 640, 480, 60.0, tuple((20 + k, "day" if k % 2 == 0 else "night", 600.0) for k in range(16)),
+    # 11 training drives of 773.6 s: the paper's 11 training road sections, 85,091 frames (here 85,096)
+    "paper": Preset("paper", 640, 480, 60.0, tuple((20 + k, "day" if k % 2 == 0 else "night", 773.6) for k in range(11)),
                     300.0, 120.0, 640, 480, 100_000, 100_000, 1, "lidar-gnss", train_preset="paper",
                     trajectory_s={"Trajectory1": 349.1, "Trajectory2": 647.3, "Trajectory3": 246.0, "Trajectory4": 475.1,
                                   "Trajectory5": 332.0},  # the paper's 3,491 / 6,473 / 2,460 / 4,751 / 3,320 frames
-                    description="the paper's resolution and schedule (640x480, 100 epochs x 1000 iterations): GPUs"),
+                    description="the paper's resolution, lengths and schedule (640x480, 100 epochs x 1000 iterations): "
+                                "GPUs"),
 }
 
 
