@@ -19,7 +19,7 @@ from typing import Any
 from thermalbench import __version__
 from thermalbench.errors import ConfigError
 from thermalbench.fileio import atomic_write_text
-from thermalbench.reproduce.benchmark import PRESETS, build_graph, get_preset
+from thermalbench.reproduce.benchmark import PRESETS, Preset, build_graph, get_preset
 from thermalbench.reproduce.graph import GraphResult, Progress, code_digest, run_graph
 
 DEFAULT_REPORTED = Path(__file__).resolve().parents[2] / "leaderboard" / "reported"
@@ -31,6 +31,7 @@ class ReproduceResult:
     graph: GraphResult
     summary_path: Path
     tables: list[Path]
+    preset: Preset
 
     @property
     def ok(self) -> bool:
@@ -47,6 +48,8 @@ class ReproduceResult:
         brief = str((t.result or {}).get("brief", "")) if t is not None else ""
         lines = ([brief.rstrip()] if brief else []) + [self.graph.summary()]
         word = {True: "holds", False: "does not hold", None: "not measured"}
+        if self.claims:
+            lines.append(f"What this run says (preset {self.preset.name}: {self.preset.description}):")
         lines += [f"  {c['claim']}: {word[c['holds']]} ({c['evidence']})" for c in self.claims]
         if self.tables:
             lines.append(f"tables in {self.out / 'tables'}, report {self.out / 'report.html'}, figures "
@@ -106,7 +109,7 @@ def reproduce(benchmark: str, preset: str, out: str | Path, *, methods: list[str
     summary_path = out / "summary.json"
     atomic_write_text(summary_path, json.dumps(doc, indent=2, default=str) + "\n")
     _write_sqlite(out / "results.sqlite", doc)
-    return ReproduceResult(out, result, summary_path, written)
+    return ReproduceResult(out, result, summary_path, written, p)
 
 
 def _write_sqlite(path: Path, doc: dict[str, Any]) -> None:

@@ -24,6 +24,7 @@ import multiprocessing
 import os
 import shutil
 import socket
+import sys
 import time
 import traceback
 from collections.abc import Callable, Mapping
@@ -116,13 +117,12 @@ def _call(fn: str, out: str, inputs: dict[str, str], params: dict[str, Any], thr
           key: str, tmp_root: str) -> dict[str, Any]:
     """Run one stage in this process (a worker or a Ray task): into a temporary folder, then renamed into ``out``.
     Returns ``stage.json``'s document; raises StageError with the stage's message."""
-    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
-    try:  # the networks' intra-op threads: the cores of this worker, not of the machine
-        import torch
-
-        torch.set_num_threads(threads)
-    except ImportError:
-        pass
+    # the networks' intra-op threads: those of this stage, not the machine's cores (torch reads these when a stage
+    # imports it in this fresh process; a process that has it already is told directly)
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
     final = Path(out)
     tmp = Path(tmp_root) / f".tmp-{final.name}-{os.getpid()}-{time.time_ns()}"
     tmp.mkdir(parents=True)
@@ -188,7 +188,9 @@ class _Local:
     """Stages in ``jobs`` spawned worker processes."""
 
     def __init__(self, jobs: int) -> None:
-        self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+        # a fresh process per stage: a run's measured peak RSS is its own, not that of a training before it
+        fresh: dict[str, Any] = {"max_tasks_per_child": 1} if sys.version_info >= (3, 11) else {}
+        self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"), **fresh)
         self.capacity = jobs
 
     def submit(self, stage: Stage, args: tuple[Any, ...]) -> Any:
@@ -216,7 +218,7 @@ class _Ray:
         resources = ray.cluster_resources()
         self.gpus = float(resources.get("GPU", 0))
         self.capacity = max(1, int(resources.get("CPU", 1)))  # in flight at once (Ray queues the rest itself)
-        self.remote = ray.remote(_call)
+        self.remote = ray.remote(max_calls=1)(_call)  # a fresh worker per stage, as locally
 
     def submit(self, stage: Stage, args: tuple[Any, ...]) -> Any:
         gpus = 1 if stage.gpu and self.gpus >= 1 else 0

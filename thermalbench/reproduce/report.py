@@ -128,11 +128,15 @@ def claims(rows: list[Row]) -> list[dict[str, Any]]:
                     "evidence": f"DarkSLAM {d} of {n}, {voe} {v} of {n}"})
     floor = traj.get("constant-velocity floor")
     if floor is not None:
-        beat = sorted((k for k, v in traj.items() if v < floor), key=traj.__getitem__)
-        out.append({"claim": "the methods beat the constant-velocity floor", "holds": len(beat) == len(traj) - 1,
+        methods = sorted((k for k in traj if k != "constant-velocity floor"), key=traj.__getitem__)
+        beat = [k for k in methods if traj[k] < floor]
+        not_beat = [k for k in methods if traj[k] >= floor]
+        out.append({"claim": "every method beats the constant-velocity floor", "holds": not not_beat,
                     "evidence": f"floor {floor:.2f} m; below it: "
                                 + (", ".join(f"{k} {traj[k]:.2f} m ({100 * (1 - traj[k] / floor):.0f} % lower)"
-                                             for k in beat) or "none")})
+                                             for k in beat) or "none")
+                                + ("; not below it: " + ", ".join(f"{k} {traj[k]:.2f} m" for k in not_beat)
+                                   if not_beat else "")})
     return out
 
 
