@@ -197,3 +197,32 @@ def test_every_preset_makes_a_graph_of_the_paper_protocol() -> None:
     assert not any(s.startswith(("train.", "calibrate", "vocabulary")) for s in only)  # only what the run needs
     with pytest.raises(ConfigError, match="unknown preset 'huge'; presets: tiny, demo, cpu-small, paper"):
         get_preset("huge")
+
+
+def test_a_converted_dataset_brings_its_own_split(tmp_path: Path) -> None:
+    from thermalbench.dataset import write_dataset_json
+    from thermalbench.errors import DatasetError
+    from thermalbench.reproduce.benchmark import build_graph, get_preset
+
+    root = tmp_path / "ds"
+    for seq in ("a", "b", "c", "d"):
+        (root / seq).mkdir(parents=True)
+        (root / seq / "manifest.json").write_text(f'{{"sequence": "{seq}"}}')
+    (root / "d" / "depth").mkdir()  # a test drive with LiDAR depth: the depth sequence
+    write_dataset_json(root, ["a", "b", "c", "d"], {"train": ["a"], "val": ["b"], "test": ["c", "d"]})
+    stages = {s.name: s for s in build_graph(str(root), get_preset("tiny"), ["darkslam", "classical-vo"], None)}
+    stage_keys(list(stages.values()), "c")
+    assert not any(n.startswith(("synth.", "ingest.")) for n in stages)
+    assert stages["calibrate"].params["sequences"] == ["b"]
+    assert {n for n in stages if n.startswith("run.")} == {"run.darkslam.c", "run.darkslam.d", "run.classical-vo.c"}
+    assert stages["run.darkslam.d"].params["depth_every"] == 5 and stages["run.darkslam.c"].params["depth_every"] == 0
+    assert stages["tables"].params["trajectories"] == ["c"] and stages["tables"].params["depth_sequences"] == ["d"]
+    before = stages["dataset"].params["digest"]
+    (root / "c" / "manifest.json").write_text('{"sequence": "c", "changed": true}')  # another conversion: new keys
+    assert {s.name: s for s in build_graph(str(root), get_preset("tiny"), ["classical-vo"], None)}[
+        "dataset"].params["digest"] != before
+    write_dataset_json(root, ["a", "b"], {"train": ["a"], "val": ["b"]})
+    with pytest.raises(DatasetError, match="dataset.json has no test split; reproduce scores the test split"):
+        build_graph(str(root), get_preset("tiny"), None, None)
+    with pytest.raises(ConfigError, match="unknown benchmark 'nowhere'"):
+        build_graph("nowhere", get_preset("tiny"), None, None)

@@ -226,9 +226,8 @@ def build_graph(benchmark: str, preset: Preset, methods: list[str] | None, repor
         stages.append(Stage("dataset", S + "link_dataset", {"root": str(root.resolve()),
                                                             "digest": dataset_digest(root)}, kind="dataset",
                             estimate_s=1))
-        has_depth = {s: (root / s / "depth").is_dir() for s in test}
-        traj = [s for s in test if not has_depth[s]] or test
-        depth = [s for s in test if has_depth[s]]
+        depth = [s for s in test if (root / s / "depth").is_dir()]  # the test sequences with depth ground truth
+        traj = [s for s in test if s not in depth] or test  # every test sequence when all have depth
         label = f"{root.name}/{preset.name}"
     trained = sorted({r[len("train."):] for run in chosen for v in run.overrides.values() for r in _refs(v)
                       if r.startswith("train.")})
@@ -254,15 +253,16 @@ def build_graph(benchmark: str, preset: Preset, methods: list[str] | None, repor
     for run in chosen:
         deps = tuple(sorted({r for v in run.overrides.values() for r in _refs(v)}))
         tasks = _tasks(run.method)
-        for seq in traj + [s for s in depth if "depth" in tasks]:
+        for seq in dict.fromkeys(traj + depth):  # a sequence can be both (a real dataset's test drives with LiDAR)
+            if seq not in traj and "depth" not in tasks:
+                continue
             is_depth = seq in depth
             params = {"run": run.name, "method": run.method, "preset": run.preset, "overrides": run.overrides,
                       "sequence": seq, "depth_every": preset.depth_every if is_depth else 0}
             stages.append(Stage(f"run.{run.name}.{seq}", S + "run", params, ("dataset", *deps),
                                 gpu=run.method not in ("classical-vo", "constant-velocity", "orbslam3"), kind="run",
                                 estimate_s=30))
-            stages.append(Stage(f"score.{run.name}.{seq}", S + "score", {"sequence": seq, "task_of": "depth"
-                                                                         if is_depth else "trajectory"},
+            stages.append(Stage(f"score.{run.name}.{seq}", S + "score", {"sequence": seq},
                                 ("dataset", f"run.{run.name}.{seq}"), kind="score", estimate_s=3))
             scores.append(f"score.{run.name}.{seq}")
     rep_digest = _folder_digest(reported) if reported else None

@@ -217,8 +217,12 @@ class _Ray:
         self.ray = ray
         resources = ray.cluster_resources()
         self.gpus = float(resources.get("GPU", 0))
-        self.capacity = max(1, int(resources.get("CPU", 1)))  # in flight at once (Ray queues the rest itself)
+        self.cpus = float(resources.get("CPU", 1))
+        self.capacity = max(1, int(self.cpus))  # in flight at once: what the cluster's CPUs run (set_threads)
         self.remote = ray.remote(max_calls=1)(_call)  # a fresh worker per stage, as locally
+
+    def set_threads(self, threads: int) -> None:
+        self.capacity = max(1, int(self.cpus // threads))
 
     def submit(self, stage: Stage, args: tuple[Any, ...]) -> Any:
         gpus = 1 if stage.gpu and self.gpus >= 1 else 0
@@ -287,6 +291,8 @@ def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int |
     code = code or code_digest()
     keys = stage_keys(stages, code)
     runner: _Local | _Ray = _Ray(ray_address) if ray_address else _Local(jobs)  # a bad address fails here, first
+    if isinstance(runner, _Ray):
+        runner.set_threads(threads)
     store.mkdir(parents=True, exist_ok=True)
     for stale in store.glob(".tmp-*"):  # a stage killed mid-way: nothing of it is kept
         shutil.rmtree(stale, ignore_errors=True)
