@@ -226,3 +226,20 @@ def test_a_converted_dataset_brings_its_own_split(tmp_path: Path) -> None:
         build_graph(str(root), get_preset("tiny"), None, None)
     with pytest.raises(ConfigError, match="unknown benchmark 'nowhere'"):
         build_graph("nowhere", get_preset("tiny"), None, None)
+
+
+def test_a_stage_is_keyed_by_the_code_it_can_run() -> None:
+    from thermalbench.reproduce.codeversion import modules_of, stage_code_digest
+
+    fn = "thermalbench.reproduce.stages:"
+    assert stage_code_digest(fn + "synth_drive") == stage_code_digest(fn + "synth_drive")
+    assert len({stage_code_digest(fn + f) for f in ("synth_drive", "ingest_drive", "train", "score", "tables")}) == 5
+    synth = modules_of(fn + "synth_drive")
+    assert "thermalbench.synth.route" in synth and "thermalbench.synth.render" in synth
+    # an edit to the leaderboard or to a method does not make the drives again; it makes the tables again
+    assert "thermalbench.harness.leaderboard" not in synth and not any(m.startswith("baselines") for m in synth)
+    assert "thermalbench.harness.leaderboard" in modules_of(fn + "tables")
+    train = modules_of(fn + "train")
+    assert "baselines.darkslam.train" in train and "baselines.orbslam3" in train  # the registry imports by name
+    assert "thermalbench.synth.route" not in train
+    assert modules_of(TOY + "write") == [] and len(stage_code_digest(TOY + "write")) == 64  # a test's: its file

@@ -77,8 +77,7 @@ def reproduce(benchmark: str, preset: str, out: str | Path, *, methods: list[str
         raise ConfigError(f"--out {out}: exists and is not a folder")
     code = code_digest()
     t0 = time.time()
-    result = run_graph(stages, out / "stages", jobs=jobs, threads=threads, ray_address=ray_address, progress=progress,
-                       code=code)
+    result = run_graph(stages, out / "stages", jobs=jobs, threads=threads, ray_address=ray_address, progress=progress)
     tables_stage = result.outcomes["tables"]
     written: list[Path] = []
     if tables_stage.status in ("done", "cached") and tables_stage.path is not None:

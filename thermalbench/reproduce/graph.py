@@ -1,8 +1,8 @@
 """A graph of stages whose outputs are cached by digest: what ``thermalbench reproduce`` runs.
 
 A :class:`Stage` names a module-level function (``"module:function"``), its JSON parameters and the stages it
-reads. Its **key** is the sha256 of its name, function, parameters, the code digest (:func:`code_digest`: every
-source file of thermalbench and baselines) and the keys of the stages it reads; its output lives in
+reads. Its **key** is the sha256 of its name, function, parameters, its code version (the source it can run:
+:mod:`thermalbench.reproduce.codeversion`) and the keys of the stages it reads; its output lives in
 ``STORE/<name>-<key[:16]>/``. A stage runs in a folder of its own (``STORE/.tmp-...``) that is renamed into place
 only when the function returned and ``stage.json`` (parameters, result, seconds) is written; so a rerun skips
 every stage whose folder is there, and a kill -9 at any point leaves at most a temporary folder, removed by the
@@ -81,8 +81,10 @@ def code_digest(packages: tuple[str, ...] = ("thermalbench", "baselines")) -> st
     return h.hexdigest()
 
 
-def stage_keys(stages: list[Stage], code: str) -> dict[str, str]:
-    """Every stage's key (see the module docstring); ``stages`` in any order.
+def stage_keys(stages: list[Stage], code: str | Callable[[str], str]) -> dict[str, str]:
+    """Every stage's key (see the module docstring); ``stages`` in any order. ``code`` is the code version of every
+    stage, or a function of a stage's ``fn`` that gives its own (:func:`~thermalbench.reproduce.codeversion.
+    stage_code_digest`).
 
     Raises:
         ConfigError: a stage reads one that is not in the graph, a name appears twice, or a cycle.
@@ -103,7 +105,7 @@ def stage_keys(stages: list[Stage], code: str) -> dict[str, str]:
         for d in (*s.deps, *s.soft_deps):
             if d not in by_name:
                 raise ConfigError(f"stage {name} reads {d}, which is not in the graph")
-        doc = {"name": s.name, "fn": s.fn, "params": s.params, "code": code,
+        doc = {"name": s.name, "fn": s.fn, "params": s.params, "code": code if isinstance(code, str) else code(s.fn),
                "deps": {d: key(d, path + (name,)) for d in (*s.deps, *s.soft_deps)}}
         keys[name] = hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()
         return keys[name]
@@ -277,7 +279,8 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 
 def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int | None = None,
-              ray_address: str | None = None, progress: Progress | None = None, code: str | None = None) -> GraphResult:
+              ray_address: str | None = None, progress: Progress | None = None,
+              code: str | Callable[[str], str] | None = None) -> GraphResult:
     """Run every stage not already in ``store`` (see the module docstring), ``jobs`` at a time, each with ``threads``
     intra-op threads (default: the cores over ``jobs``; on Ray, the CPUs each task asks for).
 
@@ -288,7 +291,11 @@ def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int |
         raise ConfigError(f"--jobs must be >= 1, got {jobs}")
     threads = threads or max(1, (os.cpu_count() or 1) // jobs)
     t_start = time.perf_counter()
-    code = code or code_digest()
+    if code is None:
+        from thermalbench.reproduce.codeversion import stage_code_digest
+
+        cache: dict[str, str] = {}
+        code = lambda fn: cache.setdefault(fn, stage_code_digest(fn))  # noqa: E731
     keys = stage_keys(stages, code)
     runner: _Local | _Ray = _Ray(ray_address) if ray_address else _Local(jobs)  # a bad address fails here, first
     if isinstance(runner, _Ray):
