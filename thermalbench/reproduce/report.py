@@ -181,7 +181,10 @@ def _report_html(rows: list[Row], scores: dict[str, dict[str, dict[str, Any]]], 
                 legend.append((f"{r.name} ({r.trajectory[seq]['ate_rmse_m']:.2f} m)", colour[r.method]))
         if gt is None:
             continue
+        every = np.concatenate([gt, *(p for p, _ in lines)])
+        across = float(np.max(every.max(0) - every.min(0)))
         parts.append(f"<figure>{svg_lines([(gt, '#000'), *lines], equal=True, size=420)}<figcaption>{html.escape(seq)}"
+                     f" (the square is {across:.0f} m across; straight segments of the ground truth bridge GNSS gaps)"
                      f"{_legend(legend)}</figcaption></figure>")
     parts.append("<h2>Loop detectors: precision-recall</h2><p>Recall of ground-truth revisit keyframes against the "
                  "precision of the detections, the score threshold swept.</p>")
@@ -195,6 +198,9 @@ def _report_html(rows: list[Row], scores: dict[str, dict[str, dict[str, Any]]], 
         if curves:
             parts.append(f"<figure>{svg_lines(curves, equal=False, box=((0, 0), (1, 1)), size=300)}<figcaption>"
                          f"{html.escape(seq)}: recall (x) against precision (y){_legend(legend)}</figcaption></figure>")
+        elif any(seq in r.loops for r in rows):
+            parts.append(f"<p>{html.escape(seq)}: no loop detector made a detection, so there is no curve to draw "
+                         "(the loop table counts 0 detected events).</p>")
     parts.append("<h2>Depth error by range</h2>")
     bins: list[str] = []
     for r in rows:

@@ -187,7 +187,9 @@ def score(out: Path, inputs: dict[str, Path], params: dict[str, Any]) -> dict[st
     res = score_submission(run_dir / "submission", dataset_of(inputs), json_out=out / "score.json")
     doc = res.result
     seq = params["sequence"]
-    return {task: doc[task][seq] for task in ("trajectory", "depth", "loops") if seq in doc.get(task, {})}
+    bulky = ("track", "pr_curve")  # in score.json; the stage's result (and summary.json) keeps the numbers
+    return {task: {k: v for k, v in doc[task][seq].items() if k not in bulky}
+            for task in ("trajectory", "depth", "loops") if seq in doc.get(task, {})}
 
 
 def tables(out: Path, inputs: dict[str, Path], params: dict[str, Any]) -> dict[str, Any]:
