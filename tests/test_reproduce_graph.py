@@ -185,6 +185,10 @@ def test_every_preset_makes_a_graph_of_the_paper_protocol() -> None:
             synth = by[f"synth.{seq}"].params["synth"]
             assert synth["turns"] == "blocks" and synth["blocks"] == TEST_TRAJECTORIES[seq], name
             assert by[f"ingest.{seq}"].params["expected_events"] == TEST_TRAJECTORIES[seq]
+        for seq in by:  # the LiDAR-GNSS fusion only where the drive has a LiDAR (the depth sequences)
+            if seq.startswith("ingest."):
+                lidar = by["synth." + seq.split(".", 1)[1]].params["synth"].get("lidar", True)
+                assert by[seq].params["fusion"] == (preset.fusion if lidar else "gnss"), (name, seq)
         scores = [s for s in by if s.startswith("score.")]
         assert set(by["tables"].soft_deps) >= set(scores) and not by["tables"].deps
         assert all(by[s].gpu for s in by if s.startswith("train."))

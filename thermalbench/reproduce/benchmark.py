@@ -46,7 +46,7 @@ class Preset:
     steps: int  # PoseNet + DepthNet steps
     loop_steps: int
     depth_every: int  # depth maps of every N-th frame of the depth sequences
-    fusion: str  # gnss.fusion of the ingestion: lidar-gnss (the default) or gnss (GNSS alone: fast)
+    fusion: str  # gnss.fusion of the drives with a LiDAR: lidar-gnss (the default) or gnss (GNSS alone: fast)
     train_preset: str = "cpu-small"  # the methods' train presets the schedule overrides
     variants: bool = True  # the variant rows too (DarkSLAM's odometry alone, ORB-SLAM3 on thermal frames)
     trajectories: tuple[str, ...] = tuple(TEST_TRAJECTORIES)  # the test trajectories it drives
@@ -171,8 +171,9 @@ def _drive_stages(p: Preset) -> tuple[list[Stage], dict[str, list[str]]]:
         frames = (synth.get("duration_s") or 30.0 * (events or 1)) * 10
         stages.append(Stage(f"synth.{name}", S + "synth_drive", {"synth": synth}, kind="synthesise",
                             estimate_s=frames * p.width * p.height / 64 / 48 * 0.0025 + 2))
+        lidar = synth.get("lidar", True)  # drives without a LiDAR take their poses from the GNSS alone
         stages.append(Stage(f"ingest.{name}", S + "ingest_drive",
-                            {"sequence": name, "fusion": p.fusion, "expected_events": events},
+                            {"sequence": name, "fusion": p.fusion if lidar else "gnss", "expected_events": events},
                             (f"synth.{name}",), kind="ingest", estimate_s=frames * (0.3 if synth.get("lidar", True)
                                                                                      and p.fusion != "gnss" else 0.01)))
         split.setdefault(part, []).append(name)
