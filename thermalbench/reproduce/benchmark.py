@@ -28,6 +28,10 @@ BENCHMARKS = ("synthetic-ltd",)
 TEST_TRAJECTORIES = {"Trajectory1": 2, "Trajectory2": 1, "Trajectory3": 4, "Trajectory4": 1, "Trajectory5": 3}
 DEPTH_SEQUENCES = ("path1", "path2", "path3")
 S = "thermalbench.reproduce.stages:"
+# seconds a training step takes at 96x64 on one core, for the order of the stages (the longest first) and the ETA:
+# measured by the demo preset, 2026-12-17 (DarkSLAM 273 s and SC-SfM-Learner 219 s for 300 steps; Shin et al. 2.8 s a
+# step: two source frames and the shared encoder run per frame; LoopNet 39 s for 100 steps)
+STEP_S = {"darkslam": 0.91, "sc-sfmlearner": 0.73, "shin2022": 2.8, "loopnet": 0.39}
 
 
 @dataclass(frozen=True)
@@ -236,8 +240,8 @@ def build_graph(benchmark: str, preset: Preset, methods: list[str] | None, repor
         stages.append(Stage(f"train.{name}", S + "train", {"method": name, "preset": preset.train_preset,
                                                            "schedule": _schedule(preset, name)},
                             ("dataset",), gpu=True, kind="train",
-                            estimate_s=(0.4 if name != "loopnet" else 0.3) * (preset.loop_steps if name == "loopnet"
-                                                                              else preset.steps)
+                            estimate_s=STEP_S.get(name, STEP_S["darkslam"]) * (preset.loop_steps if name == "loopnet"
+                                                                               else preset.steps)
                             * preset.train_width * preset.train_height / 96 / 64 + 5))
     refs = {r for run in chosen for v in run.overrides.values() for r in _refs(v)}
     if "calibrate" in refs:
