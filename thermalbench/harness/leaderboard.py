@@ -169,7 +169,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
             for s in seqs:
                 vals += [t.get(s, {}).get(k) for k, _, _ in cols]
             for k, _, _ in cols:
-                vals.append(_mean_of(t, k))
+                vals.append(mean_of(t, k))
             values.append(vals)
             labels.append([r.label])
         directions = [c[2] for _ in seqs + ["Average"] for c in cols]
@@ -192,7 +192,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
                 if s == "average":
                     vals = []
                     for k, _, _ in cols:
-                        vals.append(_mean_of(t, k))
+                        vals.append(mean_of(t, k))
                 elif s in t:
                     vals = [t[s].get(k) for k, _, _ in cols]
                 else:
@@ -275,7 +275,7 @@ def paper_row_of(name: str, reported: list[str]) -> str | None:
     return best
 
 
-def _mean_of(per_seq: dict[str, dict[str, Any]], key: str) -> float | None:
+def mean_of(per_seq: dict[str, dict[str, Any]], key: str) -> float | None:
     """The mean of ``key`` over the sequences that have it (None when none does): a row's average."""
     v = [m[key] for m in per_seq.values() if isinstance(m, dict) and isinstance(m.get(key), (int, float))]
     return float(np.mean(v)) if v else None
@@ -317,7 +317,7 @@ def _beside_tables(rows: list[Row]) -> list[Table]:
                 tot = sum(int(m.get("gt_events", 0)) for m in per.values())
                 cells += [f"{det} / {tot}", _fmt(100 * det / tot, 1) + " %" if tot else "-"]
             else:
-                cells += [_fmt(_mean_of(per, k), 3 if task == "trajectory" else 4) for k, _ in cols[task]]
+                cells += [_fmt(mean_of(per, k), 3 if task == "trajectory" else 4) for k, _ in cols[task]]
             out.append(cells)
         t = Table(f"{names[task]}: each reported row with the runs computed for it (averages over each row's own "
                   "sequences)", header, out, [[False] * len(header) for _ in out])
@@ -514,5 +514,5 @@ def write_leaderboard(out: str | Path, fmt: str, db: str | Path | None = None, r
     return LeaderboardResult(Path(out), len(tables), len({r.label for r in rows}))
 
 
-__all__ = ["FORMATS", "LeaderboardResult", "Row", "Table", "build_tables", "load_reported", "paper_row_of",
+__all__ = ["FORMATS", "LeaderboardResult", "Row", "Table", "build_tables", "load_reported", "mean_of", "paper_row_of",
            "render_tables", "rows_from_db", "svg_lines", "write_leaderboard"]

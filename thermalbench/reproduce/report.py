@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from thermalbench.fileio import atomic_write_text
-from thermalbench.harness.leaderboard import Row, Table, build_tables, load_reported, render_tables, svg_lines
+from thermalbench.harness.leaderboard import Row, Table, build_tables, load_reported, mean_of, render_tables, svg_lines
 
 TABLES = {"table1": "Trajectory", "table2": "Depth", "loops": "Loop closure", "efficiency": "Efficiency"}
 EXTENSIONS = {"md": "md", "latex": "tex", "csv": "csv", "html": "html"}
@@ -92,18 +92,13 @@ def write_outputs(out: Path, inputs: dict[str, Path], params: dict[str, Any]) ->
             "tables": {t.title: {"header": t.header, "rows": t.rows} for t in every}}
 
 
-def _avg(per: dict[str, dict[str, Any]], key: str) -> float | None:
-    v = [m[key] for m in per.values() if isinstance(m.get(key), (int, float))]
-    return float(np.mean(v)) if v else None
-
-
 def claims(rows: list[Row]) -> list[dict[str, Any]]:
     """The paper's claims, checked on the computed rows: ``{claim, holds (None: not measurable here), evidence}``.
     Rows are found by the methods' display names (DarkSLAM, DarkSLAM without ECA / SKA, Voedisch et al., ...)."""
     by = {r.name: r for r in rows}
     out: list[dict[str, Any]] = []
 
-    traj = {r.name: a for r in rows if r.trajectory and (a := _avg(r.trajectory, "ate_rmse_m")) is not None
+    traj = {r.name: a for r in rows if r.trajectory and (a := mean_of(r.trajectory, "ate_rmse_m")) is not None
             and all(m.get("ate_rmse_m") is not None for m in r.trajectory.values())}
     if "DarkSLAM" in by and "DarkSLAM" in traj:
         others = {k: v for k, v in traj.items() if k != "DarkSLAM" and not k.startswith("DarkSLAM")}
@@ -115,7 +110,7 @@ def claims(rows: list[Row]) -> list[dict[str, Any]]:
     if odo in traj and "DarkSLAM without ECA" in traj:
         out.append({"claim": "ECA lowers the ATE", "holds": traj[odo] < traj["DarkSLAM without ECA"],
                     "evidence": f"{odo} {traj[odo]:.2f} m, without ECA {traj['DarkSLAM without ECA']:.2f} m"})
-    rel = {r.name: a for r in rows if (a := _avg(r.depth, "abs_rel")) is not None}
+    rel = {r.name: a for r in rows if (a := mean_of(r.depth, "abs_rel")) is not None}
     if "DarkSLAM" in rel and "DarkSLAM without SKA" in rel:
         out.append({"claim": "SKA lowers the depth AbsRel", "holds": rel["DarkSLAM"] < rel["DarkSLAM without SKA"],
                     "evidence": f"DarkSLAM {rel['DarkSLAM']:.4f}, without SKA {rel['DarkSLAM without SKA']:.4f}"})
