@@ -247,3 +247,13 @@ def test_a_stage_is_keyed_by_the_code_it_can_run() -> None:
     assert "baselines.darkslam.train" in train and "baselines.orbslam3" in train  # the registry imports by name
     assert "thermalbench.synth.route" not in train
     assert modules_of(TOY + "write") == [] and len(stage_code_digest(TOY + "write")) == 64  # a test's: its file
+
+
+def test_the_summary_names_the_failures_and_counts_what_they_skipped(tmp_path: Path) -> None:
+    calls = tmp_path / "calls"
+    g = toy_graph(calls, a={"fail": True})
+    res = run_graph(g, tmp_path / "store", jobs=1, code="c")
+    text = res.summary()
+    assert "4 stages in" in text and "1 done, 1 failed, 2 skipped" in text
+    assert "  a failed: a: asked to fail (a)" in text
+    assert "  2 skipped because they need a stage that failed: b, d (summary.json lists them all)" in text

@@ -304,10 +304,5 @@ def _folder_digest(folder: Path) -> str:
     return h.hexdigest()
 
 
-def describe(benchmark: str, preset: Preset) -> dict[str, Any]:
-    return {"benchmark": benchmark, "preset": preset.to_dict(), "runs": [dataclasses.asdict(r) for r in runs()],
-            "test_trajectories": TEST_TRAJECTORIES, "depth_sequences": list(DEPTH_SEQUENCES)}
-
-
 __all__ = ["BENCHMARKS", "DEPTH_SEQUENCES", "PRESETS", "Preset", "Run", "TEST_TRAJECTORIES", "build_graph",
-           "dataset_digest", "describe", "get_preset", "runs", "select_runs"]
+           "dataset_digest", "get_preset", "runs", "select_runs"]

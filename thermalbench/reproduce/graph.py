@@ -179,7 +179,11 @@ class GraphResult:
             counts[o.status] = counts.get(o.status, 0) + 1
         lines = [f"{len(self.outcomes)} stages in {self.wall_s:.0f} s: "
                  + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))]
-        lines += [f"  {o.name} {o.status}: {o.error}" for o in self.failed()]
+        lines += [f"  {o.name} failed: {o.error}" for o in self.outcomes.values() if o.status == "failed"]
+        skipped = [o.name for o in self.outcomes.values() if o.status == "skipped"]
+        if skipped:
+            lines.append(f"  {len(skipped)} skipped because they need a stage that failed: {', '.join(skipped[:5])}"
+                         + (" ..." if len(skipped) > 5 else "") + " (summary.json lists them all)")
         return "\n".join(lines)
 
 
