@@ -46,9 +46,12 @@ def _gt_depth(i: int) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
+    return make_bench(tmp_path_factory.mktemp("bench_ds"))
+
+
+def make_bench(root: Path) -> Path:
     """A dataset of two sequences: two laps of a circle (one same-direction loop event) with depth
     ground truth on 10 frames and 5 frames without a pose, and a straight line without loops."""
-    root = tmp_path_factory.mktemp("bench_ds")
     calib = Rig.from_config(SynthConfig(width=W, height=H)).calib()
     specs = {"traj1": _circle_poses(2 * LAP), "traj2": make_transform(
         np.broadcast_to(np.eye(3), (200, 3, 3)), np.stack([np.arange(200.0), np.zeros(200), np.zeros(200)], 1))}

@@ -95,13 +95,52 @@ def sha256_tree(path: Path) -> str:
     return h.hexdigest()
 
 
-def read_yaml(path: Path, error: type[Exception]) -> Any:
-    """Parse a YAML file; a missing or unreadable file or bad YAML raises ``error`` naming the file."""
+MAX_YAML_BYTES = 16 << 20  # a calibration, config, plan or meta file is kilobytes
+
+
+def _no_alias_loader() -> type[Any]:
     import yaml
 
+    class NoAliasLoader(yaml.SafeLoader):
+        """SafeLoader that refuses aliases (``*name``): a few hundred bytes of nested aliases ("billion
+        laughs") expand to gigabytes when the values are copied or serialised, and no file of ours needs one."""
+
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                event = self.peek_event()  # type: ignore[no-untyped-call]
+                raise yaml.composer.ComposerError(None, None, f"alias *{event.anchor} is not allowed (anchors and "
+                                                  "aliases are refused in files read from outside)", event.start_mark)
+            return super().compose_node(parent, index)
+
+    return NoAliasLoader
+
+
+def parse_yaml(text: str, source: str, error: type[Exception]) -> Any:
+    """Parse YAML text from outside (``source`` names it in errors): safe types only, no aliases, a bounded
+    size and nesting; any problem raises ``error`` naming ``source``."""
+    import yaml
+
+    if len(text) > MAX_YAML_BYTES:
+        raise error(f"{source}: {len(text)} characters, more than a YAML file of ours may hold ({MAX_YAML_BYTES})")
     try:
-        return yaml.safe_load(Path(path).read_text())
+        return yaml.load(text, Loader=_no_alias_loader())  # noqa: S506 (a SafeLoader subclass)
+    except yaml.YAMLError as exc:
+        raise error(f"{source}: not valid YAML: {' '.join(str(exc).split())}") from exc
+    except RecursionError as exc:
+        raise error(f"{source}: not valid YAML: nested too deeply") from exc
+
+
+def read_yaml(path: Path, error: type[Exception]) -> Any:
+    """Parse a YAML file (see :func:`parse_yaml`); a missing, unreadable, non-UTF-8 or oversized file or bad
+    YAML raises ``error`` naming the file."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_YAML_BYTES:
+            raise error(f"{path}: {size} bytes, more than a YAML file of ours may hold ({MAX_YAML_BYTES})")
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise error(f"{path}: cannot read: {exc.strerror or exc}") from exc
-    except yaml.YAMLError as exc:
-        raise error(f"{path}: not valid YAML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text (byte {exc.start})") from exc
+    return parse_yaml(text, str(path), error)

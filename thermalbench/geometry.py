@@ -31,6 +31,15 @@ class PoseFileError(ThermalBenchError, ValueError):
     """A pose file cannot be parsed; the message names the file and line."""
 
 
+# The physical range of a position in a pose file: 10,000 km from the origin covers any local metric frame
+# on Earth (and UTM eastings and northings); beyond it a coordinate is an error, not a place. A bound also
+# keeps every sum of squares of an alignment finite (1e308 made the SVD of its covariance hang).
+MAX_COORD_M = 1.0e7
+# the int64 nanosecond range every stamp must fit (about 1678..2262)
+STAMP_NS_MIN, STAMP_NS_MAX = -(2**63), 2**63 - 1
+MAX_FRAME_INDEX = 10**9  # 3 years of frames at 10 Hz
+
+
 def make_transform(R: ArrayLike, t: ArrayLike) -> FloatArray:
     """Build ``(..., 4, 4)`` transforms from rotations ``(..., 3, 3)`` and translations ``(..., 3)``."""
     R = np.asarray(R, dtype=np.float64)
@@ -239,9 +248,8 @@ def write_tum(path: str | os.PathLike[str], stamps_ns: ArrayLike, poses: ArrayLi
     t = P[:, :3, 3]
     lines = []
     for s, ti, qi in zip(stamps.tolist(), t, q):
-        sec, ns = divmod(int(s), 1_000_000_000)
         lines.append(
-            f"{sec}.{ns:09d} {ti[0]:.9f} {ti[1]:.9f} {ti[2]:.9f} {qi[0]:.9f} {qi[1]:.9f} {qi[2]:.9f} {qi[3]:.9f}\n"
+            f"{format_stamp(s)} {ti[0]:.9f} {ti[1]:.9f} {ti[2]:.9f} {qi[0]:.9f} {qi[1]:.9f} {qi[2]:.9f} {qi[3]:.9f}\n"
         )
     from thermalbench.fileio import atomic_write_text
 
@@ -264,7 +272,52 @@ def parse_stamp_ns(text: str) -> int:
         raise ValueError(f"not a timestamp: {text!r}") from None
     if not d.is_finite() or t.lower().lstrip("+-").startswith(("nan", "inf", "snan")):
         raise ValueError(f"not a timestamp: {text!r}")
-    return int(d.scaleb(9).to_integral_value(rounding=ROUND_HALF_EVEN))
+    if d.adjusted() > 11:  # the decimal exponent alone (no arithmetic, so "1e999999999" costs nothing)
+        raise ValueError(f"timestamp {text!r} is outside the int64 nanosecond range (years 1678..2262)")
+    ns = int(d.scaleb(9).to_integral_value(rounding=ROUND_HALF_EVEN))
+    if not STAMP_NS_MIN <= ns <= STAMP_NS_MAX:
+        raise ValueError(f"timestamp {text!r} is outside the int64 nanosecond range (years 1678..2262)")
+    return ns
+
+
+def parse_stamp_ns_or_s(text: str) -> int:
+    """A stamp that is integer nanoseconds (digits only, ``1600000000100000000``) or decimal seconds
+    (``1600000000.1``, ``1.6e9``), as the frame-folder and raw-input formats document it.
+
+    Raises:
+        ValueError: not a number, or outside the int64 nanosecond range.
+    """
+    t = text.strip()
+    if t.lstrip("+-").isdigit() and t.isascii():
+        ns = int(t)
+        if not STAMP_NS_MIN <= ns <= STAMP_NS_MAX:
+            raise ValueError(f"stamp {text!r} ns is outside the int64 range")
+        return ns
+    return parse_stamp_ns(t)
+
+
+def format_stamp(stamp_ns: int) -> str:
+    """int64 nanoseconds as decimal seconds with nine decimals, exact, negative stamps included
+    (``-4_900_000_000`` is ``-4.900000000``)."""
+    s = int(stamp_ns)
+    sec, ns = divmod(abs(s), 1_000_000_000)
+    return f"{'-' if s < 0 else ''}{sec}.{ns:09d}"
+
+
+def _read_pose_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise PoseFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise PoseFileError(f"{path}: not UTF-8 text (byte {exc.start}); a pose file is plain text") from exc
+
+
+def _check_coords(path: Path, lineno: int, xyz: list[float]) -> None:
+    big = [v for v in xyz if abs(v) > MAX_COORD_M]
+    if big:
+        raise PoseFileError(f"{path}:{lineno}: coordinate {big[0]:g} m is outside the physical range "
+                            f"±{MAX_COORD_M:g} m")
 
 
 def read_tum(path: str | os.PathLike[str]) -> Trajectory:
@@ -275,10 +328,7 @@ def read_tum(path: str | os.PathLike[str]) -> Trajectory:
             a zero quaternion or non-increasing stamps.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise PoseFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    text = _read_pose_text(path)
     stamps: list[int] = []
     rows: list[list[float]] = []
     repeated = 0
@@ -296,8 +346,11 @@ def read_tum(path: str | os.PathLike[str]) -> Trajectory:
             raise PoseFileError(f"{path}:{lineno}: not a number: {exc}") from exc
         if not all(np.isfinite(vals)):
             raise PoseFileError(f"{path}:{lineno}: non-finite value")
+        _check_coords(path, lineno, vals[:3])
         if np.linalg.norm(vals[3:]) < 1e-9:
             raise PoseFileError(f"{path}:{lineno}: zero quaternion")
+        if max(abs(v) for v in vals[3:]) > 1e3:
+            raise PoseFileError(f"{path}:{lineno}: quaternion component beyond ±1000 (a unit quaternion's are within ±1)")
         if stamps and stamp == stamps[-1] and vals == rows[-1]:
             repeated += 1  # an exactly repeated row (recorders write them): kept once, as evo does
             continue
@@ -324,10 +377,7 @@ def read_kitti(path: str | os.PathLike[str], times: str | os.PathLike[str] | Non
             decreasing index, a times file of another length.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise PoseFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    text = _read_pose_text(path)
     keys: list[int] = []
     rows: list[list[float]] = []
     for lineno, line in enumerate(text.splitlines(), 1):
@@ -343,12 +393,15 @@ def read_kitti(path: str | os.PathLike[str], times: str | os.PathLike[str] | Non
         if not all(np.isfinite(vals)):
             raise PoseFileError(f"{path}:{lineno}: non-finite value")
         if len(vals) == 13:
-            if vals[0] != int(vals[0]) or vals[0] < 0:
-                raise PoseFileError(f"{path}:{lineno}: frame index {parts[0]} is not a non-negative integer")
+            if vals[0] != int(vals[0]) or vals[0] < 0 or vals[0] > MAX_FRAME_INDEX:
+                raise PoseFileError(f"{path}:{lineno}: frame index {parts[0]} is not an integer in 0..{MAX_FRAME_INDEX}")
             key = int(vals[0])
             vals = vals[1:]
         else:
             key = len(keys)
+        _check_coords(path, lineno, [vals[3], vals[7], vals[11]])
+        if max(abs(v) for k, v in enumerate(vals) if k % 4 != 3) > 1e3:
+            raise PoseFileError(f"{path}:{lineno}: the 3x3 part holds values far from a rotation's")
         if keys and key <= keys[-1]:
             raise PoseFileError(f"{path}:{lineno}: frame index {key} is not after the previous one")
         keys.append(key)
@@ -360,9 +413,7 @@ def read_kitti(path: str | os.PathLike[str], times: str | os.PathLike[str] | Non
     if times is not None:
         tpath = Path(times)
         try:
-            stamps = [parse_stamp_ns(s) for s in tpath.read_text().split()]
-        except OSError as exc:
-            raise PoseFileError(f"{tpath}: cannot read: {exc.strerror or exc}") from exc
+            stamps = [parse_stamp_ns(s) for s in _read_pose_text(tpath).split()]
         except ValueError as exc:
             raise PoseFileError(f"{tpath}: not a number: {exc}") from exc
         if out_keys.size and out_keys[-1] >= len(stamps):

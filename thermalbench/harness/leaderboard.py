@@ -139,6 +139,12 @@ class Table:
     rows: list[list[str]]
     bold: list[list[bool]]
     notes: list[str] = field(default_factory=list)
+    # per row: the paper's figures (from a reported-results file) rather than a computed run; only
+    # load_reported makes such a row, whatever a submission calls itself
+    reported: list[bool] = field(default_factory=list)
+
+    def is_reported(self, i: int) -> bool:
+        return i < len(self.reported) and self.reported[i]
 
 
 def _fmt(v: Any, digits: int) -> str:
@@ -161,6 +167,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
     values: list[list[float | None]] = []
     avg_groups: list[list[int]]
     labels: list[list[str]] = []
+    kinds: list[bool] = []
     if not by_sequence_rows:  # one row per method: per sequence, then the average
         header = ["method"] + [f"{s} {c[1]}" for s in seqs + ["Average"] for c in cols]
         for r in rows:
@@ -172,6 +179,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
                 vals.append(mean_of(t, k))
             values.append(vals)
             labels.append([r.label])
+            kinds.append(r.reported)
         directions = [c[2] for _ in seqs + ["Average"] for c in cols]
         groups = [list(range(len(rows)))]
         # averages over different sequence sets do not compare: their best is bolded per set of sequences
@@ -202,6 +210,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
                 g.append(len(values))
                 values.append(vals)
                 labels.append([r.label, s])
+                kinds.append(r.reported)
             groups += list(avg_sets.values()) if s == "average" else [g]
         directions = [c[2] for c in cols]
         n_avg = 0
@@ -211,7 +220,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
     def mark_best(row_groups: list[list[int]], columns: range) -> None:  # best per column within each group
         for g in row_groups:
             for j in columns:
-                col = [(float(v), i) for i in g if (v := values[i][j]) is not None]
+                col = [(float(v), i) for i in g if (v := values[i][j]) is not None and np.isfinite(float(v))]
                 if len(col) > 1:
                     best = (min if directions[j] == "min" else max)(v for v, _ in col)
                     for v, i in col:
@@ -222,7 +231,7 @@ def _metric_table(rows: list[Row], task: str, cols: tuple[tuple[str, str, str], 
     mark_best(avg_groups, range(split, len(directions)))
     out_rows = [lab + [_fmt(v, digits) for v in vals] for lab, vals in zip(labels, values)]
     out_bold = [[False] * len(lab) + b for lab, b in zip(labels, bold)]
-    return Table(title, header, out_rows, out_bold)
+    return Table(title, header, out_rows, out_bold, reported=kinds)
 
 
 def _loop_table(rows: list[Row], title: str) -> Table:
@@ -247,7 +256,7 @@ def _loop_table(rows: list[Row], title: str) -> Table:
     best = max((x for x in rates if x is not None), default=None)
     for k, cells in enumerate(out):
         bold.append([False] * (len(cells) - 1) + [rates[k] is not None and len(rows) > 1 and rates[k] == best])
-    return Table(title, header, out, bold)
+    return Table(title, header, out, bold, reported=[r.reported for r in rows])
 
 
 def _efficiency_table(rows: list[Row], title: str) -> Table:
@@ -260,7 +269,7 @@ def _efficiency_table(rows: list[Row], title: str) -> Table:
         out.append([r.label, used, _fmt(e.get("fps"), 1), _fmt(e.get("memory_mb"), 0), str(e.get("resolution") or "-"),
                     str(e.get("precision") or "-"), str(e.get("hardware") or "-"), str(e.get("mode") or "-"),
                     str(e.get("source") or "declared")])
-    return Table(title, header, out, [[False] * len(header) for _ in out])
+    return Table(title, header, out, [[False] * len(header) for _ in out], reported=[r.reported for r in rows])
 
 
 def paper_row_of(name: str, reported: list[str]) -> str | None:
@@ -320,7 +329,7 @@ def _beside_tables(rows: list[Row]) -> list[Table]:
                 cells += [_fmt(mean_of(per, k), 3 if task == "trajectory" else 4) for k, _ in cols[task]]
             out.append(cells)
         t = Table(f"{names[task]}: each reported row with the runs computed for it (averages over each row's own "
-                  "sequences)", header, out, [[False] * len(header) for _ in out])
+                  "sequences)", header, out, [[False] * len(header) for _ in out], reported=[r.reported for r in order])
         t.notes = ["Reported rows are the paper's figures on its dataset; computed rows are scored here on the "
                    "dataset their source names. Figures compare within one source and dataset, in the tables above."]
         tables.append(t)
@@ -379,44 +388,79 @@ def build_tables(rows: list[Row]) -> list[Table]:
     return tables + _beside_tables(rows)
 
 
+def _plain(s: str) -> str:
+    """One line of text: control characters (newlines, tabs, escapes) become spaces."""
+    return "".join(" " if (ord(c) < 32 or 0x7F <= ord(c) < 0xA0 or c in "\u2028\u2029") else c for c in s)
+
+
+_MD_SPECIAL = set("\\`*_[]|~$")
+
+
+def md_escape(s: str) -> str:
+    """Text for a Markdown table cell: the characters that end a cell or start emphasis, code, a link or
+    math (``\\ ` * _ [ ] | ~ $``) backslash-escaped, ``& < >`` as entities (no raw HTML), on one line."""
+    out = []
+    for c in _plain(s):
+        out.append("&amp;" if c == "&" else "&lt;" if c == "<" else "&gt;" if c == ">" else "\\" + c if c in _MD_SPECIAL else c)
+    return "".join(out)
+
+
 def _md(tables: list[Table], cites: list[str]) -> str:
     out = []
     for t in tables:
-        out.append(f"## {t.title}\n")
-        out.append("| " + " | ".join(t.header) + " |")
+        out.append(f"## {md_escape(t.title)}\n")
+        out.append("| " + " | ".join(md_escape(h) for h in t.header) + " |")
         out.append("|" + "---|" * len(t.header))
         for r, b in zip(t.rows, t.bold):
-            out.append("| " + " | ".join(f"**{c}**" if bb else c for c, bb in zip(r, b)) + " |")
-        out += [f"\n{n}" for n in t.notes]
+            out.append("| " + " | ".join(f"**{md_escape(c)}**" if bb else md_escape(c) for c, bb in zip(r, b)) + " |")
+        out += [f"\n{md_escape(n)}" for n in t.notes]
         out.append("")
-    out += [f"Reported: {c}" for c in cites]
+    out += [f"Reported: {md_escape(c)}" for c in cites]
     return "\n".join(out) + "\n"
 
 
-def _latex_escape(s: str) -> str:
-    return s.replace("\\", r"\textbackslash{}").replace("&", r"\&").replace("%", r"\%").replace("_", r"\_").replace("#", r"\#")
+_LATEX = {"\\": r"\textbackslash{}", "{": r"\{", "}": r"\}", "$": r"\$", "&": r"\&", "#": r"\#", "%": r"\%", "_": r"\_",
+          "^": r"\textasciicircum{}", "~": r"\textasciitilde{}", "<": r"\textless{}", ">": r"\textgreater{}",
+          "|": r"\textbar{}", '"': r"\textquotedbl{}"}
+
+
+def latex_escape(s: str) -> str:
+    """Text for LaTeX: each of its ten special characters (``\\ { } $ & # % _ ^ ~``) and ``< > | "`` as a
+    command, so no input can form a command (``^^5c`` is a backslash to TeX: ``^`` is escaped) or a new line."""
+    return "".join(_LATEX.get(c, c) for c in _plain(s))
 
 
 def _latex(tables: list[Table], cites: list[str]) -> str:
     out = []
     for t in tables:
-        out += [r"\begin{table}[t]", r"\centering", f"\\caption{{{_latex_escape(t.title)}}}",
+        out += [r"\begin{table}[t]", r"\centering", f"\\caption{{{latex_escape(t.title)}}}",
                 r"\begin{tabular}{" + "l" * len(t.header) + "}", r"\hline",
-                " & ".join(_latex_escape(h) for h in t.header) + r" \\", r"\hline"]
+                " & ".join(latex_escape(h) for h in t.header) + r" \\", r"\hline"]
         for r, b in zip(t.rows, t.bold):
-            out.append(" & ".join(f"\\textbf{{{_latex_escape(c)}}}" if bb else _latex_escape(c) for c, bb in zip(r, b)) + r" \\")
-        out += [r"\hline", r"\end{tabular}"] + [f"\\par {_latex_escape(n)}" for n in t.notes] + [r"\end{table}", ""]
-    out += [f"% reported: {c}" for c in cites]
+            out.append(" & ".join(f"\\textbf{{{latex_escape(c)}}}" if bb else latex_escape(c) for c, bb in zip(r, b)) + r" \\")
+        out += [r"\hline", r"\end{tabular}"] + [f"\\par {latex_escape(n)}" for n in t.notes] + [r"\end{table}", ""]
+    out += [f"% reported: {_plain(c)}" for c in cites]
     return "\n".join(out) + "\n"
+
+
+def csv_cell(s: str) -> str:
+    """A CSV cell a spreadsheet shows as text: one starting with ``= + - @`` (or a tab or carriage return)
+    that is not a number gets a leading ``'`` (OWASP's rule against formula injection)."""
+    if s and s[0] in "=+-@\t\r":
+        try:
+            float(s)
+        except ValueError:
+            return "'" + s
+    return s
 
 
 def _csv(tables: list[Table]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     for t in tables:
-        w.writerow(["table", *t.header])
+        w.writerow(["table", *(csv_cell(h) for h in t.header)])
         for r in t.rows:
-            w.writerow([t.title, *r])
+            w.writerow([csv_cell(t.title), *(csv_cell(c) for c in r)])
     return buf.getvalue()
 
 
@@ -449,8 +493,8 @@ def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) 
     for t in tables:
         parts.append(f"<h2>{html.escape(t.title)}</h2><table class='board'><thead><tr>"
                      + "".join(f"<th>{html.escape(h)}</th>" for h in t.header) + "</tr></thead><tbody>")
-        for r, b in zip(t.rows, t.bold):
-            cls = " class='reported'" if r[0].endswith("(reported)") else ""
+        for i, (r, b) in enumerate(zip(t.rows, t.bold)):
+            cls = " class='reported'" if t.is_reported(i) else ""
             parts.append(f"<tr{cls}>" + "".join(f"<td>{'<b>' if bb else ''}{html.escape(c)}{'</b>' if bb else ''}</td>"
                                                 for c, bb in zip(r, b)) + "</tr>")
         parts.append("</tbody></table>")

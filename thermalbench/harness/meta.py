@@ -23,6 +23,20 @@ META_OPTIONAL = ("hardware", "fps", "memory_mb", "efficiency_measured", "resolut
                  "description", "url")
 
 
+MAX_NAME_CHARS = 120  # method, version, an author, hardware, precision, url: one table cell
+MAX_DESCRIPTION_CHARS = 4000
+MAX_EFFICIENCY = {"fps": 1e6, "memory_mb": 1e9}
+
+
+def _line(text: str, key: str, where: str, limit: int) -> str:
+    """``text`` as one line of a table: no control characters, at most ``limit`` characters."""
+    if any(ord(c) < 32 or 0x7F <= ord(c) < 0xA0 or c in "\u2028\u2029" for c in text):
+        raise SubmissionError(f"{where}: {key} holds a control character (a newline, tab or escape); one line of text")
+    if len(text) > limit:
+        raise SubmissionError(f"{where}: {key} is {len(text)} characters, more than {limit}")
+    return text
+
+
 @dataclass(frozen=True)
 class SubmissionMeta:
     """What ``meta.yaml`` says of a submission; :meth:`to_dict` leaves out the optional keys that are None."""
@@ -78,13 +92,16 @@ class SubmissionMeta:
             raise SubmissionError(f"{where}: unknown key(s) {', '.join(unknown)}")
         values: dict[str, Any] = {}
         for k in ("method", "version"):
-            if not isinstance(meta[k], (str, int, float)) or not str(meta[k]).strip():
+            if not isinstance(meta[k], (str, int, float)) or isinstance(meta[k], bool) or not str(meta[k]).strip():
                 raise SubmissionError(f"{where}: {k} must be a non-empty string")
-            values[k] = str(meta[k])
+            values[k] = _line(str(meta[k]), k, where, MAX_NAME_CHARS)
+            if "(reported)" in values[k].lower().replace(" ", ""):
+                raise SubmissionError(f"{where}: {k} may not contain '(reported)': that label marks the figures "
+                                      "copied from papers (leaderboard/reported), which a submission is not")
         authors = [meta["authors"]] if isinstance(meta["authors"], str) else meta["authors"]
-        if not isinstance(authors, list) or not authors:
-            raise SubmissionError(f"{where}: authors must be a name or a list of names")
-        values["authors"] = tuple(authors)
+        if not isinstance(authors, list) or not authors or len(authors) > 200 or not all(isinstance(a, str) for a in authors):
+            raise SubmissionError(f"{where}: authors must be a name or a list of up to 200 names")
+        values["authors"] = tuple(_line(a, "authors", where, MAX_NAME_CHARS) for a in authors)
         inputs = meta["inputs"]
         if (not isinstance(inputs, dict) or set(inputs) - set(INPUT_KINDS)
                 or not all(isinstance(v, bool) for v in inputs.values())):
@@ -93,17 +110,22 @@ class SubmissionMeta:
         for k in ("fps", "memory_mb"):
             v = meta.get(k)
             if v is not None and (not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v)
-                                  or v <= 0):
-                raise SubmissionError(f"{where}: {k} must be a positive number")
+                                  or not 0 < v <= MAX_EFFICIENCY[k]):
+                raise SubmissionError(f"{where}: {k} must be a positive number up to {MAX_EFFICIENCY[k]:g}")
         for k in ("depth_is_metric", "efficiency_measured"):
             if k in meta and not isinstance(meta[k], bool):
                 raise SubmissionError(f"{where}: {k} must be true or false")
         res = meta.get("resolution")
-        if res is not None and not (isinstance(res, str) and len(p := res.split("x")) == 2 and all(x.isdigit() for x in p)):
-            raise SubmissionError(f"{where}: resolution must be WIDTHxHEIGHT (e.g. 640x480), got {res!r}")
+        if res is not None and not (isinstance(res, str) and len(p := res.split("x")) == 2
+                                    and all(x.isdigit() and x.isascii() and 0 < len(x) <= 5 for x in p)):
+            raise SubmissionError(f"{where}: resolution must be WIDTHxHEIGHT (e.g. 640x480), got {str(res)[:40]!r}")
         for k in ("hardware", "precision", "description", "url"):
             if meta.get(k) is not None and not isinstance(meta[k], str):
                 raise SubmissionError(f"{where}: {k} must be text")
+            if meta.get(k) is not None:
+                limit = MAX_DESCRIPTION_CHARS if k == "description" else MAX_NAME_CHARS
+                if len(meta[k]) > limit:
+                    raise SubmissionError(f"{where}: {k} is {len(meta[k])} characters, more than {limit}")
         for k in META_OPTIONAL:
             if k in meta:
                 values[k] = meta[k]

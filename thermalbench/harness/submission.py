@@ -20,13 +20,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import SubmissionError, ThermalBenchError
-from thermalbench.geometry import Trajectory, nearest_stamps, read_kitti, read_tum
+from thermalbench.fileio import read_yaml
+from thermalbench.geometry import Trajectory, format_stamp, nearest_stamps, read_kitti, read_tum
 from thermalbench.harness.config import SubmissionLimits
 from thermalbench.harness.meta import INPUT_KINDS, SubmissionMeta
 from thermalbench.layout import DEPTH_SCALE, SubmissionLayout
@@ -165,15 +167,10 @@ class Submission:
 
 
 def _read_meta(root: Path) -> SubmissionMeta:
-    import yaml
-
     path = root / SubmissionLayout.META
     if not path.is_file():
         raise SubmissionError(f"{path}: missing (every submission needs meta.yaml)")
-    try:
-        meta = yaml.safe_load(path.read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise SubmissionError(f"{path}: not valid YAML: {exc}") from exc
+    meta = read_yaml(path, SubmissionError)
     return SubmissionMeta.from_mapping(meta, str(path))
 
 
@@ -257,7 +254,7 @@ def read_trajectory(path: Path, seq: Sequence, limits: SubmissionLimits) -> Traj
     bad = np.flatnonzero(nearest < 0)
     if len(bad):
         t = traj.stamps_ns[bad[0]]
-        raise SubmissionError(f"{path}: pose {bad[0] + 1} (stamp {t // 10**9}.{t % 10**9:09d}) matches no frame of "
+        raise SubmissionError(f"{path}: pose {bad[0] + 1} (stamp {format_stamp(t)}) matches no frame of "
                               f"{seq.root.name} within {limits.stamp_tolerance_ns / 1e6:g} ms")
     if len(np.unique(nearest)) != len(nearest):
         dup = int(np.flatnonzero(np.diff(nearest) == 0)[0])
@@ -265,15 +262,59 @@ def read_trajectory(path: Path, seq: Sequence, limits: SubmissionLimits) -> Traj
     return Trajectory(stamps[nearest], traj.poses)
 
 
+def _png_size(path: Path) -> tuple[int, int]:
+    """``(height, width)`` from a PNG's IHDR chunk, read without decoding the image."""
+    import struct
+
+    try:
+        with open(path, "rb") as f:
+            head = f.read(26)
+    except OSError as exc:
+        raise SubmissionError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise SubmissionError(f"{path}: not a readable PNG (no PNG signature and IHDR header)")
+    w, h = struct.unpack(">II", head[16:24])
+    return h, w
+
+
+def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype[Any]]:
+    """Shape and dtype of a ``.npy`` file from its header, read without loading the array."""
+    try:
+        with open(path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+            elif version in ((2, 0), (3, 0)):
+                shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+            else:
+                raise ValueError(f"unsupported .npy version {version}")
+    except (ValueError, OSError, EOFError, SyntaxError) as exc:
+        raise SubmissionError(f"{path}: not a readable .npy array: {exc}") from exc
+    return tuple(int(n) for n in shape), dtype
+
+
+def _check_depth_size(path: Path, size: tuple[int, ...], shape: tuple[int, int]) -> None:
+    h, w = shape
+    if len(size) != 2 or min(size) <= 0:
+        raise SubmissionError(f"{path}: a depth map is a non-empty 2-D image, got shape {size}")
+    dh, dw = size
+    if dh > h or dw > w:
+        raise SubmissionError(f"{path}: shape {dw}x{dh} is larger than the camera's {w}x{h} (refused before decoding)")
+    if abs(dw / dh - w / h) > 0.01 * w / h:
+        raise SubmissionError(f"{path}: shape {dw}x{dh} does not have the camera's aspect ratio ({w}x{h})")
+
+
 def read_depth(path: Path, shape: tuple[int, int], limits: SubmissionLimits) -> NDArray[np.float32]:
     """A submitted depth map in metres (0 = no prediction), checked for dtype, shape and range.
 
-    The map may be smaller or larger than the camera but must have its aspect ratio (it is resized
-    in inverse depth when scored).
+    The map may be the camera's size ``shape (H, W)`` or smaller with its aspect ratio (it is resized in
+    inverse depth when scored). Its size is read from the file's header before the pixels are decoded, so
+    a small file that claims a huge image costs nothing.
     """
     import cv2
 
     if path.suffix == ".png":
+        _check_depth_size(path, _png_size(path), shape)
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise SubmissionError(f"{path}: not a readable PNG")
@@ -282,20 +323,19 @@ def read_depth(path: Path, shape: tuple[int, int], limits: SubmissionLimits) -> 
                                   f"with shape {img.shape}")
         d = img.astype(np.float32) / DEPTH_SCALE
     else:
+        size, dtype = _npy_header(path)
+        if dtype not in (np.float16, np.float32, np.float64) or len(size) != 2:
+            raise SubmissionError(f"{path}: depth .npy must be a 2-D float array (metres), got {dtype} {size}")
+        _check_depth_size(path, size, shape)
         try:
             arr = np.load(path, allow_pickle=False)
         except (ValueError, OSError, EOFError) as exc:
             raise SubmissionError(f"{path}: not a readable .npy array: {exc}") from exc
-        if arr.dtype not in (np.float16, np.float32, np.float64) or arr.ndim != 2:
-            raise SubmissionError(f"{path}: depth .npy must be a 2-D float array (metres), got {arr.dtype} {arr.shape}")
         d = arr.astype(np.float32)
         if not np.isfinite(d).all():
             raise SubmissionError(f"{path}: {int((~np.isfinite(d)).sum())} NaN/inf values (use 0 for no prediction)")
         if (d < 0).any() or (d > limits.max_depth_m).any():
             raise SubmissionError(f"{path}: values outside 0..{limits.max_depth_m:g} m (min {d.min():g}, max {d.max():g})")
-    h, w = shape
-    if abs(d.shape[1] / d.shape[0] - w / h) > 0.01 * w / h:
-        raise SubmissionError(f"{path}: shape {d.shape[1]}x{d.shape[0]} does not have the camera's aspect ratio ({w}x{h})")
     return d
 
 

@@ -13,10 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from thermalbench.errors import RecordingError
-from thermalbench.geometry import parse_stamp_ns
+from thermalbench.fileio import read_yaml
+from thermalbench.geometry import parse_stamp_ns_or_s
 from thermalbench.io.base import RawMessage, RecordingReader, TopicInfo, in_window
 
 FRAME_TOPIC = "/thermal/frames"
@@ -50,11 +49,13 @@ class FrameFolderReader(RecordingReader):
         raw_meta: dict[str, Any] = {}
         if any(f.suffix.lower() == ".raw" for f in files):
             meta_path = self.folder / "frames.yaml"
+            raw_meta = read_yaml(meta_path, RecordingError) or {}
             try:
-                raw_meta = yaml.safe_load(meta_path.read_text()) or {}
                 w, h = int(raw_meta["width"]), int(raw_meta["height"])
-            except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
+            except (KeyError, TypeError, ValueError, OverflowError) as exc:
                 raise RecordingError(f"{meta_path}: raw frames need 'width' and 'height' ({exc})") from exc
+            if not (0 < w <= 16384 and 0 < h <= 16384):
+                raise RecordingError(f"{meta_path}: width {w} and height {h} must be in 1..16384")
             order = str(raw_meta.get("byte_order", "little"))
             if order not in ("little", "big"):
                 raise RecordingError(f"{meta_path}: byte_order must be little or big, got {order!r}")
@@ -65,16 +66,22 @@ class FrameFolderReader(RecordingReader):
     def _read_stamps(self, ts_path: Path, files: list[Path]) -> list[int]:
         by_name: dict[str, int] = {}
         plain: list[int] = []
-        for lineno, line in enumerate(ts_path.read_text().splitlines(), 1):
+        try:
+            text = ts_path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as exc:
+            raise RecordingError(f"{ts_path}: not UTF-8 text (byte {exc.start})") from exc
+        except OSError as exc:
+            raise RecordingError(f"{ts_path}: cannot read: {exc.strerror or exc}") from exc
+        for lineno, line in enumerate(text.splitlines(), 1):
             s = line.strip()
             if not s or s.startswith("#"):
                 continue
             parts = s.replace(",", " ").split()
             try:
                 if len(parts) == 1:
-                    plain.append(parse_stamp_ns(parts[0]))
+                    plain.append(parse_stamp_ns_or_s(parts[0]))
                 elif len(parts) == 2:
-                    by_name[Path(parts[0]).name] = parse_stamp_ns(parts[1])
+                    by_name[Path(parts[0]).name] = parse_stamp_ns_or_s(parts[1])
                 else:
                     raise ValueError("expected '<file> <stamp>' or '<stamp>'")
             except ValueError as exc:

@@ -131,7 +131,7 @@ def evaluate_depth(pairs: Iterable[tuple[NDArray[np.floating], NDArray[np.floati
     """Mean per-image metrics over ``(prediction, ground truth)`` pairs (streamed: one image in memory).
 
     Raises:
-        MetricError: no image has a valid ground-truth pixel.
+        MetricError: no image has a valid ground-truth pixel, or a metric is not finite.
     """
     cfg = cfg or DepthConfig()
     sums = dict.fromkeys(DEPTH_KEYS, 0.0)
@@ -157,6 +157,9 @@ def evaluate_depth(pairs: Iterable[tuple[NDArray[np.floating], NDArray[np.floati
     if n == 0:
         raise MetricError(f"no depth image with valid ground truth ({empty} images, all without a pixel in "
                           f"({cfg.min_depth_m:g}, {cfg.max_depth_m:g}) m)")
+    bad = [k for k, v in sums.items() if not np.isfinite(v)]
+    if bad:
+        raise MetricError(f"non-finite depth metric(s) {', '.join(bad)}; nothing is recorded")
     by_range = {name: {k: v / bin_counts[name] for k, v in acc.items()} | {"images": bin_counts[name]}
                 for name, acc in bin_sums.items()}
     return DepthMetrics(**{k: v / n for k, v in sums.items()}, images=n, images_without_valid_gt=empty,

@@ -251,7 +251,7 @@ def evaluate_trajectory(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig |
     """All trajectory metrics of ``est`` against ``gt`` (both ``T_world_frame``; stamps in ns).
 
     Raises:
-        MetricError: fewer than 3 associated poses, or degenerate estimated positions.
+        MetricError: fewer than 3 associated poses, degenerate estimated positions, or a non-finite result.
     """
     cfg = cfg or TrajectoryConfig()
     gi, G, A, scale = _pair_and_align(gt, est, cfg)
@@ -277,6 +277,10 @@ def evaluate_trajectory(gt: Trajectory, est: Trajectory, cfg: TrajectoryConfig |
     present = np.zeros(len(gt), bool)
     present[gi] = True
     t_rel, r_rel, segs = kitti_relative(gt.poses, full, present, cfg.kitti_lengths_m, cfg.kitti_step)
+    must = {"ATE": ate, "scale": np.array([scale]), "RPE": np.concatenate([tr, rot_deg])}
+    bad = [k for k, v in must.items() if not np.isfinite(v).all()]
+    if bad:  # finite, bounded inputs cannot give these; a NaN in a table would hide every best value
+        raise MetricError(f"non-finite {', '.join(bad)} (positions too large or degenerate?); nothing is recorded")
     return TrajectoryMetrics(
         ate_rmse_m=float(np.sqrt(np.mean(ate**2))), ate_mean_m=float(ate.mean()), ate_median_m=float(np.median(ate)),
         ate_max_m=float(ate.max()), rpe_trans_m_rmse=tr_rmse, rpe_rot_deg_rmse=rot_rmse, rpe_trans_m_mean=tr_mean,
