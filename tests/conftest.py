@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import pytest
 
 from thermalbench.synth import SynthConfig, synthesize
 
+# the checksum cache of scoring's ground-truth checks: one per test run, not the user's
+os.environ.setdefault("THERMALBENCH_CACHE", tempfile.mkdtemp(prefix="tb-cache-"))
 REPO = Path(__file__).resolve().parents[1]
 REALDATA = REPO.parent / "shared" / "realdata"
 

@@ -204,7 +204,7 @@ def test_dataset_json_has_one_reader_with_named_errors(tmp_path):
               "'split' must map parts to lists"),
              ('{"format": "thermalbench-dataset", "version": 1, "sequences": ["a"], "split": {"test": ["z"]}}',
               "split 'test' names unknown sequence"),
-             ("{", "unreadable")]
+             ("{", "dataset.json: not valid JSON")]
     for text, match in cases:
         (tmp_path / "dataset.json").write_text(text)
         with pytest.raises(DatasetError, match=match):

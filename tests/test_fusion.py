@@ -240,7 +240,7 @@ def test_fusion_config_errors(drive, tmp_path):
         IngestConfig.from_dict({"fusion": {"lidar_rot_sigma_deg": 0}})
     with pytest.raises(ConfigError, match="each min_range_m must be below its max_range_m"):
         IngestConfig.from_dict({"fusion": {"structure_min_range_m": 50}})
-    with pytest.raises(ConfigError, match="unknown key 'fusion.sigma'"):
+    with pytest.raises(ConfigError, match="unknown keys fusion.sigma"):
         IngestConfig.from_dict({"fusion": {"sigma": 1}})
     src, rec = drive
     with pytest.raises(ConfigError, match="lidar-gnss needs a LiDAR topic matched to two or more frames"):

@@ -211,7 +211,7 @@ def test_fixed_window_enhancement_and_config_errors():
 
     with pytest.raises(ConfigError, match="enhance.window must be"):
         IngestConfig(enhance=EnhanceConfig(method="fixed"))
-    with pytest.raises(ConfigError, match="unknown key 'gnss.radius'"):
+    with pytest.raises(ConfigError, match="unknown keys gnss.radius"):
         IngestConfig.from_dict({"gnss": {"radius": 3}})
 
 

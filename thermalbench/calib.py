@@ -29,6 +29,7 @@ from thermalbench.geometry import is_rotation
 
 CALIB_FORMAT = "thermalbench-calib"
 CALIB_VERSION = 1
+MAX_TIME_OFFSET_NS = 86_400 * 10**9  # a clock offset between two sensors of one rig: at most a day
 SENSORS = ("thermal", "rgb", "lidar", "gnss")
 EXTRINSICS = ("T_thermal_lidar", "T_thermal_rgb", "T_thermal_gnss")
 # The vehicle frame (x forward along the direction of travel, y left, z up) in the thermal frame's
@@ -122,8 +123,13 @@ class Calib:
                 if str(exc).startswith(source):
                     raise
                 raise CalibError(f"{source}: '{where}': {exc}") from exc
-            except (TypeError, ValueError) as exc:
+            except (TypeError, ValueError, OverflowError) as exc:
                 raise CalibError(f"{source}: '{where}' holds a non-numeric value: {exc}") from exc
+            m = models[name]
+            if not (0 < m.width <= 16384 and 0 < m.height <= 16384):
+                raise CalibError(f"{source}: '{where}' width and height must be in 1..16384, got {m.width}x{m.height}")
+            if not all(np.isfinite([m.fx, m.fy, m.cx, m.cy, *m.distortion])) or m.fx <= 0 or m.fy <= 0:
+                raise CalibError(f"{source}: '{where}.intrinsics' must be finite with fx, fy > 0")
         ext = need(data, "extrinsics", "")
         mats = {}
         for name in (*EXTRINSICS, "T_body_thermal"):
@@ -141,8 +147,8 @@ class Calib:
                 raise CalibError(f"{source}: 'extrinsics.{name}' last row must be [0, 0, 0, 1]")
             if not is_rotation(T[:3, :3], tol=1e-6):
                 raise CalibError(f"{source}: 'extrinsics.{name}' rotation is not orthonormal with det +1")
-            if not np.all(np.isfinite(T)):
-                raise CalibError(f"{source}: 'extrinsics.{name}' holds a non-finite value")
+            if not np.all(np.isfinite(T)) or np.abs(T[:3, 3]).max() > 1000:
+                raise CalibError(f"{source}: 'extrinsics.{name}' must be finite with a translation within ±1000 m")
             mats[name] = T
         offs = need(data, "time_offsets_ns", "")
         offsets = {}
@@ -150,6 +156,9 @@ class Calib:
             val = need(offs, name, "time_offsets_ns")
             if isinstance(val, bool) or not isinstance(val, int):
                 raise CalibError(f"{source}: 'time_offsets_ns.{name}' must be an integer (nanoseconds), got {val!r}")
+            if abs(val) > MAX_TIME_OFFSET_NS:
+                raise CalibError(f"{source}: 'time_offsets_ns.{name}' is {val:g} ns, beyond the ±1 day a clock offset "
+                                 "between two sensors of one rig can be")
             offsets[name] = int(val)
         frame_ids = data.get("frame_ids") or {}
         if not isinstance(frame_ids, dict):

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import csv
 import io
-import json
+import logging
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from collections.abc import Sequence as Sequence_
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,9 +28,25 @@ from numpy.typing import NDArray
 from thermalbench import __version__
 from thermalbench.calib import Calib
 from thermalbench.errors import DatasetError
-from thermalbench.fileio import atomic_path, atomic_write_bytes, atomic_write_json, atomic_write_text, sha256_file
+from thermalbench.fileio import (
+    atomic_path,
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_text,
+    read_json,
+    read_text,
+    sha256_cached,
+    sha256_file,
+)
 from thermalbench.geometry import PoseFileError, Trajectory, read_tum, write_tum
-from thermalbench.layout import DEPTH_MAX_M, DEPTH_MISSING, DEPTH_SCALE, MISSING_INT, SequenceLayout
+from thermalbench.layout import (
+    DEPTH_MAX_M,
+    DEPTH_MISSING,
+    DEPTH_SCALE,
+    MISSING_INT,
+    SequenceLayout,
+    sequence_name_problem,
+)
 
 DATASET_FORMAT = "thermalbench-dataset"
 FORMAT_VERSION = 1
@@ -52,6 +69,9 @@ FRAME_COLUMNS: dict[str, tuple[str, bool]] = {
     "blank": ("flag", True),
     "depth_valid_px": ("int", False),
 }
+
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -78,12 +98,14 @@ class FrameTable:
     @classmethod
     def read(cls, path: Path) -> FrameTable:
         """Parse ``frames.csv``; errors name the file, line and column."""
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise DatasetError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+        text = read_text(path, DatasetError)
+        if "\0" in text:
+            raise DatasetError(f"{path}: holds a NUL character; frames.csv is text")
         reader = csv.DictReader(io.StringIO(text))
-        header = reader.fieldnames or []
+        try:
+            header = reader.fieldnames or []
+        except csv.Error as exc:
+            raise DatasetError(f"{path}:1: {exc}") from exc
         # an optional column a tool added later may be absent (empty in every row)
         missing = [c for c, (_, required) in FRAME_COLUMNS.items() if required and c not in header]
         if missing:
@@ -91,7 +113,14 @@ class FrameTable:
         raw: dict[str, list[Any]] = {c: [] for c in FRAME_COLUMNS}
         extra_names = [c for c in header if c not in FRAME_COLUMNS]
         extra: dict[str, list[str]] = {c: [] for c in extra_names}
-        for lineno, row in enumerate(reader, 2):
+        rows = enumerate(reader, 2)
+        while True:
+            try:
+                lineno, row = next(rows)
+            except StopIteration:
+                break
+            except csv.Error as exc:
+                raise DatasetError(f"{path}:{reader.line_num}: {exc}") from exc
             for col, (kind, required) in FRAME_COLUMNS.items():
                 val = (row.get(col) or "").strip()
                 if val == "":
@@ -101,6 +130,8 @@ class FrameTable:
                     continue
                 try:
                     if kind == "int":
+                        if not (len(val) <= 20 and -(2**63) <= int(val) < 2**63):
+                            raise ValueError(val)
                         raw[col].append(int(val))
                     elif kind == "float":
                         raw[col].append(float(val))
@@ -168,6 +199,26 @@ class Manifest:
 
     data: dict[str, Any]
 
+    @classmethod
+    def read(cls, path: Path) -> Manifest:
+        """Parse a sequence's ``manifest.json``.
+
+        Raises:
+            DatasetError: missing (the sequence is incomplete), not UTF-8 JSON, or not a mapping whose ``files``
+                map relative paths to sha256 digests and whose ``config`` is a mapping.
+        """
+        if not path.is_file():
+            raise DatasetError(f"{path}: missing: the sequence is incomplete")
+        data = read_json(path, DatasetError)
+        if not isinstance(data, dict):
+            raise DatasetError(f"{path}: must be a JSON object")
+        files = data.get("files", {})
+        if not isinstance(files, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in files.items()):
+            raise DatasetError(f"{path}: 'files' must map file names to sha256 digests")
+        if not isinstance(data.get("config", {}), dict):
+            raise DatasetError(f"{path}: 'config' must be a JSON object")
+        return cls(data)
+
     @property
     def files(self) -> dict[str, str]:
         return dict(self.data.get("files", {}))
@@ -186,15 +237,39 @@ class Sequence:
 
     Args:
         root: the sequence folder.
+        verified: check each ground-truth file it reads (frames.csv, calib.yaml, poses.tum, loops.csv, depth
+            maps) against the sha256 its manifest lists before using it (scoring does: tampered ground truth, a
+            flipped ``pose_valid`` or a deleted manifest is an error, not a score). Digests are cached by path,
+            size, mtime and inode (:func:`~thermalbench.fileio.sha256_cached`).
     """
 
-    def __init__(self, root: Path) -> None:
+    def __init__(self, root: Path, verified: bool = False) -> None:
         self.root = Path(root)
         self.name = self.root.name
         if not (self.root / SequenceLayout.FRAMES).is_file():
             raise DatasetError(f"{self.root}: not a sequence (no frames.csv)")
-        self.frames = FrameTable.read(self.root / SequenceLayout.FRAMES)
+        self._listed: dict[str, str] | None = None
+        if verified:
+            path = self.root / SequenceLayout.MANIFEST
+            if not path.is_file():
+                raise DatasetError(f"{path}: missing, so the ground truth cannot be checked (the sequence is incomplete "
+                                   "or was altered); re-ingest it")
+            self._listed = Manifest.read(path).files
+        self.frames = FrameTable.read(self._checked(SequenceLayout.FRAMES))
         self._calib: Calib | None = None
+
+    def _checked(self, rel: str) -> Path:
+        """``root/rel``, after checking it against the manifest when the sequence is ``verified``."""
+        path = self.root / rel
+        if self._listed is None or not path.exists():
+            return path
+        want = self._listed.get(rel)
+        if want is None:
+            raise DatasetError(f"{path}: not listed in the manifest, so it is not ground truth of this sequence")
+        if sha256_cached(path) != want:
+            raise DatasetError(f"{path}: its sha256 differs from the manifest's: the ground truth was changed after "
+                               f"it was made (thermalbench verify {self.root.parent} lists every such file)")
+        return path
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -210,23 +285,17 @@ class Sequence:
     @property
     def calib(self) -> Calib:
         if self._calib is None:
-            self._calib = Calib.load(self.root / SequenceLayout.CALIB)
+            self._calib = Calib.load(self._checked(SequenceLayout.CALIB))
         return self._calib
 
     @property
     def manifest(self) -> Manifest:
-        path = self.root / SequenceLayout.MANIFEST
-        if not path.is_file():
-            raise DatasetError(f"{path}: missing: the sequence is incomplete")
-        try:
-            return Manifest(json.loads(path.read_text()))
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{path}: not valid JSON: {exc}") from exc
+        return Manifest.read(self.root / SequenceLayout.MANIFEST)
 
     def poses(self) -> Trajectory:
         """Ground truth ``T_world_thermal`` at the stamps of frames with a valid pose."""
         try:
-            return read_tum(self.root / SequenceLayout.POSES)
+            return read_tum(self._checked(SequenceLayout.POSES))
         except PoseFileError as exc:
             raise DatasetError(str(exc)) from exc
 
@@ -280,6 +349,7 @@ class Sequence:
         path = self._path(product, index)
         if not path.exists():
             return None
+        self._checked(path.relative_to(self.root).as_posix())
         d = self._read_png(path, cv2.IMREAD_UNCHANGED)
         if d.dtype != np.uint16:
             raise DatasetError(f"{path}: depth must be uint16, got {d.dtype}")
@@ -287,10 +357,13 @@ class Sequence:
 
     def loops(self) -> list[dict[str, str]]:
         """Rows of ``loops.csv`` (query, match, stamps, distance, heading, event id, direction)."""
-        path = self.root / SequenceLayout.LOOPS
+        path = self._checked(SequenceLayout.LOOPS)
         if not path.exists():
             return []
-        return list(csv.DictReader(io.StringIO(path.read_text())))
+        try:
+            return list(csv.DictReader(io.StringIO(read_text(path, DatasetError))))
+        except csv.Error as exc:
+            raise DatasetError(f"{path}: {exc}") from exc
 
 
 class Dataset:
@@ -301,8 +374,9 @@ class Dataset:
             a sequence that does not exist.
     """
 
-    def __init__(self, root: str | os.PathLike[str]) -> None:
+    def __init__(self, root: str | os.PathLike[str], verified: bool = False) -> None:
         self.root = Path(root)
+        self.verified = verified  # its sequences check their ground truth against their manifests
         info = read_dataset_json(self.root)
         self.meta = info.meta
         self.sequences: list[str] = info.sequences
@@ -314,7 +388,7 @@ class Dataset:
     def sequence(self, name: str) -> Sequence:
         if name not in self.sequences:
             raise DatasetError(f"{self.root}: no sequence {name!r} (have: {', '.join(self.sequences) or 'none'})")
-        return Sequence(self.root / name)
+        return Sequence(self.root / name, self.verified)
 
 
 def select_sequences(ds: Dataset, sequences: Sequence_[str] = (), split: str | None = None) -> list[str]:
@@ -335,14 +409,44 @@ def select_sequences(ds: Dataset, sequences: Sequence_[str] = (), split: str | N
     return list(dict.fromkeys(sequences))
 
 
+def train_sequences(ds: Dataset, requested: Sequence_[str] = ()) -> list[str]:
+    """The sequences a method trains on: ``requested`` (none of them in the test split), else the ``train``
+    split, else (a dataset without one) every sequence outside its ``test`` and ``val`` splits, with a warning.
+    Never a test sequence (the benchmark's discipline).
+
+    Raises:
+        DatasetError: a requested sequence that is unknown or in the test split; nothing left to train on.
+    """
+    test = set(ds.split.get("test", []))
+    if requested:
+        unknown = [n for n in requested if n not in ds.sequences]
+        if unknown:
+            raise DatasetError(f"{ds.root}: unknown sequence(s) {', '.join(unknown)}")
+        tested = [n for n in requested if n in test]
+        if tested:
+            raise DatasetError(f"{ds.root}: {', '.join(tested)} in the test split; methods never train on test sequences")
+        return list(dict.fromkeys(requested))
+    if "train" in ds.split:
+        names = [n for n in ds.split["train"] if n not in test]
+        if not names:
+            raise DatasetError(f"{ds.root}: its train split is empty")
+        return names
+    held = test | set(ds.split.get("val", []))
+    names = [n for n in ds.sequences if n not in held]
+    if not names:
+        raise DatasetError(f"{ds.root}: no train split, and every sequence is in its test or val split: nothing to "
+                           "train on")
+    log.warning("%s: no train split; training on the %d sequences outside its test and val splits (%s)", ds.root,
+                len(names), ", ".join(names))
+    return names
+
+
 def update_manifest(root: Path, changed: list[str], key: str, value: Any,
                     hashes: Mapping[str, str] | None = None) -> Manifest:
     """Re-checksum ``changed`` files of a complete sequence (from ``hashes`` where known) and record
     ``value`` under ``config[key]``."""
     path = Path(root) / SequenceLayout.MANIFEST
-    if not path.is_file():
-        raise DatasetError(f"{path}: missing: the sequence is incomplete")
-    data = json.loads(path.read_text())
+    data = Manifest.read(path).data
     for rel in changed:
         data["files"][rel] = (hashes or {}).get(rel) or sha256_file(Path(root) / rel)
     data.setdefault("config", {})[key] = value
@@ -367,12 +471,9 @@ def read_dataset_json(root: Path) -> DatasetInfo:
             are not a list of names, a split naming an unknown sequence.
     """
     meta_path = Path(root) / "dataset.json"
-    try:
-        meta = json.loads(meta_path.read_text())
-    except FileNotFoundError as exc:
-        raise DatasetError(f"{root}: not a thermalbench dataset (no dataset.json)") from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DatasetError(f"{meta_path}: unreadable: {exc}") from exc
+    if not meta_path.exists():
+        raise DatasetError(f"{root}: not a thermalbench dataset (no dataset.json)")
+    meta = read_json(meta_path, DatasetError)
     if not isinstance(meta, dict) or meta.get("format") != DATASET_FORMAT:
         raise DatasetError(f"{meta_path}: 'format' must be {DATASET_FORMAT!r}")
     if meta.get("version") != FORMAT_VERSION:
@@ -380,15 +481,56 @@ def read_dataset_json(root: Path) -> DatasetInfo:
     seqs = meta.get("sequences")
     if not isinstance(seqs, list) or not all(isinstance(s, str) for s in seqs):
         raise DatasetError(f"{meta_path}: 'sequences' must be a list of names")
+    for s in seqs:  # a name is one folder of the dataset: never "../other/seq" or "/etc"
+        if (why := sequence_name_problem(s)) is not None:
+            raise DatasetError(f"{meta_path}: sequence {s[:40]!r} {why}")
+    if len(set(seqs)) != len(seqs):
+        raise DatasetError(f"{meta_path}: 'sequences' names a sequence twice")
     raw_split = meta.get("split") or {}
-    if not isinstance(raw_split, dict) or not all(isinstance(v, list) for v in raw_split.values()):
+    if not isinstance(raw_split, dict) or not all(isinstance(v, list) and all(isinstance(n, str) for n in v)
+                                                  for v in raw_split.values()):
         raise DatasetError(f"{meta_path}: 'split' must map parts to lists of sequence names")
-    split = {str(k): [str(n) for n in v] for k, v in raw_split.items()}
+    split = {str(k): list(v) for k, v in raw_split.items()}
     for part, names in split.items():
         unknown = [n for n in names if n not in seqs]
         if unknown:
             raise DatasetError(f"{meta_path}: split '{part}' names unknown sequence(s) {', '.join(unknown)}")
     return DatasetInfo(list(seqs), split, meta)
+
+
+@contextmanager
+def dataset_json_lock(root: Path) -> Iterator[None]:
+    """Hold the dataset's registration lock (``flock`` on ``ROOT/.dataset.lock``) for a read-modify-write of
+    ``dataset.json``: several ingestions registering at once each keep their sequence."""
+    import fcntl
+
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / ".dataset.lock", "a+b") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def register_sequences(root: Path, sequences: Iterable[str], split: Mapping[str, Iterable[str]] | None = None) -> DatasetInfo:
+    """Add ``sequences`` (and their ``split`` parts) to ``ROOT/dataset.json`` under the registration lock,
+    keeping what it holds; returns what it holds after."""
+    with dataset_json_lock(root):
+        seqs: list[str] = []
+        parts: dict[str, list[str]] = {}
+        if (Path(root) / "dataset.json").exists():
+            info = read_dataset_json(root)
+            seqs, parts = list(info.sequences), {k: list(v) for k, v in info.split.items()}
+        for name in sequences:
+            if name not in seqs:
+                seqs.append(name)
+        for part, names in (split or {}).items():
+            have = parts.setdefault(str(part), [])
+            have += [n for n in names if n not in have]
+        write_dataset_json(root, seqs, parts)
+        return read_dataset_json(root)
 
 
 def write_dataset_json(root: Path, sequences: list[str], split: dict[str, list[str]] | None = None,

@@ -33,3 +33,8 @@ class RecordingError(ThermalBenchError):
 
 class SubmissionError(ThermalBenchError, ValueError):
     """A submission that is malformed, unsafe or does not fit the dataset (names the file and line)."""
+
+
+class OutputError(ThermalBenchError):
+    """An output path that must not be written: a folder, a file inside a dataset, or a file of another kind
+    that would be replaced (``--overwrite`` insists)."""

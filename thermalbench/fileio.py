@@ -74,6 +74,53 @@ def atomic_write_with(path: Path, write: Callable[[Path], None]) -> None:
         write(tmp)
 
 
+def dataset_above(path: Path) -> Path | None:
+    """The dataset or sequence folder that ``path`` would be written into (a folder above it holding
+    ``dataset.json``, or ``frames.csv`` and ``manifest.json``), or None."""
+    for d in Path(path).absolute().parents:
+        if (d / "dataset.json").is_file() or ((d / "frames.csv").is_file() and (d / "manifest.json").is_file()):
+            return d
+    return None
+
+
+def guard_output(path: str | os.PathLike[str], kind: str, is_own: Callable[[Path], bool], overwrite: bool = False) -> Path:
+    """Check an output file before anything is written to it: not a folder; unless ``overwrite``, not inside a
+    dataset and not an existing file that ``is_own`` does not recognise as a ``kind`` (a score JSON, a board).
+
+    Raises:
+        OutputError: naming the path and what it is.
+    """
+    from thermalbench.errors import OutputError
+
+    p = Path(path)
+    if p.is_dir():
+        raise OutputError(f"{p}: is a folder; give the {kind}'s file name")
+    if overwrite:
+        return p
+    if (d := dataset_above(p)) is not None:
+        raise OutputError(f"{p}: inside the dataset {d}; a {kind} is not written into a dataset (--overwrite insists)")
+    if p.exists():
+        try:
+            own = p.is_file() and is_own(p)
+        except (OSError, ValueError):
+            own = False
+        if not own:
+            raise OutputError(f"{p}: exists and is not a {kind}; it is not replaced (--overwrite replaces it)")
+    return p
+
+
+def json_with_keys(*keys: str) -> Callable[[Path], bool]:
+    """``is_own`` for :func:`guard_output`: a JSON object (under 64 MB) holding every one of ``keys``."""
+
+    def check(p: Path) -> bool:
+        if p.stat().st_size > 64 << 20:
+            return False
+        data = json.loads(p.read_text(encoding="utf-8"))
+        return isinstance(data, dict) and all(k in data for k in keys)
+
+    return check
+
+
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
     """Hex sha256 of a file, read in chunks (memory bounded)."""
     h = hashlib.sha256()
@@ -81,6 +128,55 @@ def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
         while block := f.read(chunk):
             h.update(block)
     return h.hexdigest()
+
+
+def _checksum_cache() -> Any:
+    """The per-user checksum cache (SQLite, ``$THERMALBENCH_CACHE`` or ``~/.cache/thermalbench``), or None
+    where it cannot be opened (every digest is then computed)."""
+    import sqlite3
+
+    folder = Path(os.environ.get("THERMALBENCH_CACHE") or Path.home() / ".cache" / "thermalbench")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        con = sqlite3.connect(str(folder / "sha256.sqlite"), timeout=10.0, isolation_level=None)
+        con.execute("PRAGMA journal_mode=WAL")
+        con.execute("PRAGMA synchronous=OFF")  # a cache: a lost row is computed again
+        con.execute("CREATE TABLE IF NOT EXISTS sha256 (path TEXT PRIMARY KEY, size INTEGER, mtime_ns INTEGER, "
+                    "ino INTEGER, digest TEXT)")
+        return con
+    except (OSError, sqlite3.Error):
+        return None
+
+
+_CACHE: list[Any] = []
+
+
+def sha256_cached(path: Path) -> str:
+    """:func:`sha256_file`, remembered per (absolute path, size, mtime, inode): a file read again unchanged is
+    not hashed again, so checking ground truth on every score stays fast. A file changed in any of those is
+    hashed again."""
+    import sqlite3
+
+    p = Path(path).absolute()
+    st = p.stat()
+    if not _CACHE:
+        _CACHE.append(_checksum_cache())
+    con = _CACHE[0]
+    key = (str(p), st.st_size, st.st_mtime_ns, st.st_ino)
+    if con is not None:
+        try:
+            row = con.execute("SELECT digest FROM sha256 WHERE path=? AND size=? AND mtime_ns=? AND ino=?", key).fetchone()
+            if row is not None:
+                return str(row[0])
+        except sqlite3.Error:
+            pass
+    digest = sha256_file(p)
+    if con is not None:
+        try:
+            con.execute("INSERT OR REPLACE INTO sha256 VALUES (?,?,?,?,?)", (*key, digest))
+        except sqlite3.Error:
+            pass
+    return digest
 
 
 def sha256_tree(path: Path) -> str:
@@ -93,6 +189,29 @@ def sha256_tree(path: Path) -> str:
         h.update(f.relative_to(path).as_posix().encode())
         h.update(sha256_file(f).encode())
     return h.hexdigest()
+
+
+def read_text(path: Path, error: type[Exception], limit: int | None = None) -> str:
+    """A UTF-8 text file from outside; a missing or unreadable file, text that is not UTF-8 or a file over
+    ``limit`` bytes raises ``error`` naming the file (and the first bad byte)."""
+    path = Path(path)
+    try:
+        if limit is not None and (size := path.stat().st_size) > limit:
+            raise error(f"{path}: {size} bytes, more than the {limit} this file may hold")
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: not UTF-8 text (byte {exc.start})") from exc
+
+
+def read_json(path: Path, error: type[Exception]) -> Any:
+    """A JSON file from outside (see :func:`read_text`); invalid JSON raises ``error`` naming the file."""
+    text = read_text(path, error)
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise error(f"{path}: not valid JSON: {exc}") from exc
 
 
 MAX_YAML_BYTES = 16 << 20  # a calibration, config, plan or meta file is kilobytes
@@ -133,14 +252,4 @@ def parse_yaml(text: str, source: str, error: type[Exception]) -> Any:
 def read_yaml(path: Path, error: type[Exception]) -> Any:
     """Parse a YAML file (see :func:`parse_yaml`); a missing, unreadable, non-UTF-8 or oversized file or bad
     YAML raises ``error`` naming the file."""
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_YAML_BYTES:
-            raise error(f"{path}: {size} bytes, more than a YAML file of ours may hold ({MAX_YAML_BYTES})")
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise error(f"{path}: cannot read: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise error(f"{path}: not UTF-8 text (byte {exc.start})") from exc
-    return parse_yaml(text, str(path), error)
+    return parse_yaml(read_text(path, error, MAX_YAML_BYTES), str(path), error)

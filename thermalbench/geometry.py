@@ -305,12 +305,9 @@ def format_stamp(stamp_ns: int) -> str:
 
 
 def _read_pose_text(path: Path) -> str:
-    try:
-        return path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise PoseFileError(f"{path}: cannot read: {exc.strerror or exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise PoseFileError(f"{path}: not UTF-8 text (byte {exc.start}); a pose file is plain text") from exc
+    from thermalbench.fileio import read_text
+
+    return read_text(path, PoseFileError)
 
 
 def _check_coords(path: Path, lineno: int, xyz: list[float]) -> None:

@@ -29,6 +29,21 @@ DEPTH_MISSING = 0  # the value of a pixel without depth, in PNGs and in metres a
 DEPTH_MAX_M = 65535 / DEPTH_SCALE  # the deepest value a depth PNG holds (255.996 m)
 MISSING_INT = int(np.iinfo(np.int64).min)  # an empty integer cell of frames.csv, read into int64 arrays
 INDEX_DIGITS = 6
+MAX_NAME_CHARS = 100  # a sequence name: a folder name on every file system, a table cell
+_NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
+
+
+def sequence_name_problem(name: object) -> str | None:
+    """Why ``name`` cannot name a sequence (None when it can): a sequence name is one folder of the dataset,
+    1-100 characters of ``A-Z a-z 0-9 . _ -`` that do not start with a dot, so no name reaches outside the
+    dataset (``..``, ``/etc``) or breaks a file system or a table."""
+    if not isinstance(name, str) or not name:
+        return "must be a non-empty name"
+    if len(name) > MAX_NAME_CHARS:
+        return f"is {len(name)} characters, more than {MAX_NAME_CHARS}"
+    if name.startswith(".") or not set(name) <= _NAME_CHARS:
+        return "may hold only A-Z a-z 0-9 . _ - and not start with a dot (one folder of the dataset)"
+    return None
 
 
 @dataclass(frozen=True)

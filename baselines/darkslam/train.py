@@ -33,18 +33,14 @@ from baselines.nn.losses import pair_loss, smoothness
 from baselines.nn.resnet import load_checkpoint
 from baselines.nn.warp import inverse_warp, pose_vec_to_mat
 from thermalbench import __version__
-from thermalbench.dataset import Dataset
+from thermalbench.dataset import Dataset, train_sequences
 from thermalbench.errors import ConfigError, DatasetError
 
 log = logging.getLogger(__name__)
 
 
 def _sequences(ds: Dataset, cfg: TrainConfig) -> list[str]:
-    names = list(cfg.sequences) or ds.split.get("train") or list(ds.sequences)
-    unknown = [n for n in names if n not in ds.sequences]
-    if unknown:
-        raise DatasetError(f"{ds.root}: unknown sequence(s) {', '.join(unknown)}")
-    return names
+    return train_sequences(ds, cfg.sequences)
 
 
 # ------------------------------------------------------------ training

@@ -31,7 +31,7 @@ from baselines.darkslam.frames import Triplets
 from baselines.darkslam.models import LoopNet
 from baselines.method import InputSpec
 from baselines.nn.losses import contrastive_loss
-from thermalbench.dataset import Dataset
+from thermalbench.dataset import Dataset, train_sequences
 from thermalbench.errors import DatasetError
 
 
@@ -68,7 +68,7 @@ def train_loopnet(dataset: str | Path | Dataset, cfg: LoopTrainConfig, out: str 
         raise DatasetError(f"{out}: holds a LoopNet run already; choose another folder")
     out.mkdir(parents=True, exist_ok=True)
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
-    names = ds.split.get("train") or list(ds.sequences)
+    names = train_sequences(ds)
     img_cfg = TrainConfig(height=cfg.height, width=cfg.width, sources=(1,))
     seqs = []
     for n in names:

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from thermalbench import __version__
@@ -52,14 +54,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     level = logging.ERROR if args.quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    # SIGTERM (a batch scheduler's, a kill) unwinds like Ctrl-C, so every temporary folder and partial file
+    # is removed on the way out (kill -9 cannot be caught: stale work folders are removed on the next start)
+    previous = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() else None
     try:
         return int(args.run(args) or 0)
     except ThermalBenchError as exc:
-        print(f"thermalbench: error: {exc}", file=sys.stderr)
+        print(f"thermalbench: error: {' '.join(str(exc).splitlines())}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("thermalbench: interrupted", file=sys.stderr)
         return 130
+    except _Terminated:
+        print("thermalbench: terminated", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so ``finally`` blocks and context managers clean up."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise _Terminated()
 
 
 if __name__ == "__main__":  # pragma: no cover

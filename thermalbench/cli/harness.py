@@ -24,6 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     s.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config name or YAML file (default {DEFAULT_CONFIG})")
     s.add_argument("--db", help="results database (SQLite) to record the result in")
     s.add_argument("--json", dest="json_out", help="write the result JSON here")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing file that is not this verb's own output, or write inside a dataset")
     s.set_defaults(run=run_score)
 
     e = sub.add_parser("eval-traj", help="ATE / RPE / KITTI t_rel of any two pose files (like evo_ape)",
@@ -34,6 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     e.add_argument("--format", dest="fmt", default="tum", help="tum (pair by stamp) or kitti (pair by frame index)")
     e.add_argument("--max-time-diff-ms", type=float, default=10.0, help="TUM pairing tolerance (default 10 ms)")
     e.add_argument("--json", dest="json_out", help="write the metrics JSON here")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing file that is not this verb's own output, or write inside a dataset")
     e.set_defaults(run=run_eval_traj)
 
     b = sub.add_parser("leaderboard", help="the paper's tables from a results database and the reported rows",
@@ -44,6 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     b.add_argument("--format", dest="fmt", default="md", help="md, latex, csv or html")
     b.add_argument("--config", help="only results of this benchmark config (an error when others are there)")
     b.add_argument("--out", required=True)
+    b.add_argument("--overwrite", action="store_true", help="replace an existing file that is not this verb's own output, or write inside a dataset")
     b.set_defaults(run=run_leaderboard)
 
     pl = sub.add_parser("plot", help="trajectory overlays, loop PR curves, depth error by range",
@@ -62,7 +65,7 @@ def run_validate(args: argparse.Namespace) -> int:
     from thermalbench.harness.submission import open_submission, validate_submission
 
     cfg = load_benchmark_config(args.config)
-    dataset = Dataset(args.dataset)
+    dataset = Dataset(args.dataset, verified=True)
     with open_submission(args.submission, cfg.submission) as root:
         sub = validate_submission(root, dataset, cfg.submission)
     if not args.quiet:
@@ -73,7 +76,8 @@ def run_validate(args: argparse.Namespace) -> int:
 def run_score(args: argparse.Namespace) -> int:
     from thermalbench.harness.score import score_submission
 
-    res = score_submission(args.submission, args.dataset, args.config, db=args.db, json_out=args.json_out)
+    res = score_submission(args.submission, args.dataset, args.config, db=args.db, json_out=args.json_out,
+                           overwrite=args.overwrite)
     if not args.quiet:
         print(res.summary())
     return 0
@@ -99,8 +103,8 @@ def run_plot(args: argparse.Namespace) -> int:
 
 def run_leaderboard(args: argparse.Namespace) -> int:
     from thermalbench.harness.leaderboard import write_leaderboard
-    res = write_leaderboard(args.out, args.fmt, db=args.db, reported=args.reported, config=args.config)
-    res = write_leaderboard(args.out, args.fmt, db=args.db, reported=args.reported)
+    res = write_leaderboard(args.out, args.fmt, db=args.db, reported=args.reported, config=args.config,
+                            overwrite=args.overwrite)
     if not args.quiet:
         print(res.summary())
     return 0
@@ -110,7 +114,7 @@ def run_eval_traj(args: argparse.Namespace) -> int:
     from thermalbench.harness.score import eval_traj
 
     res = eval_traj(args.gt, args.est, align=args.align, fmt=args.fmt, max_time_diff_ms=args.max_time_diff_ms,
-                    json_out=args.json_out)
+                    json_out=args.json_out, overwrite=args.overwrite)
     if not args.quiet:
         print(res.summary())
     return 0

@@ -50,13 +50,54 @@ def _locked(path: str | Path, timeout_s: float) -> ResultsDbError:
     return ResultsDbError(f"{path}: the results database stayed locked by another writer for {timeout_s:g} s")
 
 
+def _marker(con: sqlite3.Connection) -> str | None:
+    """The schema version a thermalbench results database records (None: the file is not one)."""
+    tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    if not {"meta", "submissions", "metrics"} <= tables:
+        return None
+    row = con.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+    return None if row is None else str(row[0])
+
+
+def check_results_db(path: str | Path, timeout_s: float = 60.0) -> None:
+    """Refuse, before any work, a ``path`` that is a folder or a file that is not a results database of this
+    schema (another application's SQLite file, any other file). A missing or empty file is fine (created).
+
+    Raises:
+        ResultsDbError: naming the file and what it is.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ResultsDbError(f"{p}: is a folder, not a results database")
+    if not p.exists() or p.stat().st_size == 0:
+        return
+    with open(p, "rb") as f:
+        if f.read(16) != b"SQLite format 3\0":
+            raise ResultsDbError(f"{p}: not a thermalbench results database (not a SQLite file); not written")
+    try:
+        con = sqlite3.connect(f"file:{p.absolute()}?mode=ro", uri=True, timeout=timeout_s)
+        try:
+            version = _marker(con)
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        raise ResultsDbError(f"{p}: cannot read the results database: {exc}") from exc
+    if version is None:
+        raise ResultsDbError(f"{p}: a SQLite database without thermalbench's schema marker (another application's?); "
+                             "not written")
+    if version != str(SCHEMA_VERSION):
+        raise ResultsDbError(f"{p}: schema version {version}, this thermalbench writes {SCHEMA_VERSION}")
+
+
 @contextmanager
 def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Connection]:
-    """An open connection with the schema in place (created on first use).
+    """An open connection with the schema in place (created on first use, in a new or empty file only: a
+    database without thermalbench's schema marker is refused, not extended).
 
     Raises:
         ResultsDbError: the file is not a results database of this schema, or cannot be opened.
     """
+    check_results_db(path, timeout_s)
     deadline = time.monotonic() + timeout_s
     while True:
         try:
@@ -157,8 +198,15 @@ def submissions(path: str | Path) -> list[Stored]:
     """
     if not Path(path).is_file():
         raise ResultsDbError(f"{path}: no such results database")
-    with connect(path) as con:
-        rows = con.execute("SELECT id, reported, citation, result FROM submissions ORDER BY id").fetchall()
+    check_results_db(path)
+    try:  # read-only: a reader never takes the write lock, so it never waits behind a scorer (WAL)
+        con = sqlite3.connect(f"file:{Path(path).absolute()}?mode=ro", uri=True, timeout=60.0)
+        try:
+            rows = con.execute("SELECT id, reported, citation, result FROM submissions ORDER BY id").fetchall()
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        raise ResultsDbError(f"{path}: cannot read the results database: {exc}") from exc
     out = []
     for sid, rep, cite, text in rows:
         try:
@@ -168,4 +216,4 @@ def submissions(path: str | Path) -> list[Stored]:
     return out
 
 
-__all__ = ["ResultsDbError", "SCHEMA_VERSION", "Stored", "connect", "record", "submissions"]
+__all__ = ["ResultsDbError", "SCHEMA_VERSION", "Stored", "check_results_db", "connect", "record", "submissions"]

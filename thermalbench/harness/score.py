@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from thermalbench import __version__
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError, DatasetError, SubmissionError
-from thermalbench.fileio import atomic_write_json, sha256_tree
+from thermalbench.fileio import atomic_write_json, guard_output, json_with_keys, sha256_tree
 from thermalbench.geometry import Trajectory, read_kitti, read_tum
 from thermalbench.harness.config import DEFAULT_CONFIG, BenchmarkConfig, load_benchmark_config
 from thermalbench.harness.report import DepthScore, Efficiency, ScoreReport, TrajectoryScore, UntrackedTrajectory
@@ -166,16 +166,26 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
 
 
 def score_submission(submission: str | Path, dataset_root: str | Path, config: str = DEFAULT_CONFIG, *,
-                     db: str | Path | None = None, json_out: str | Path | None = None) -> ScoreResult:
+                     db: str | Path | None = None, json_out: str | Path | None = None,
+                     overwrite: bool = False) -> ScoreResult:
     """Validate and score a submission (folder or ``.zip``) against a dataset; optionally record it in
     the results database and write the JSON.
 
+    ``json_out`` is refused (before scoring) when it is a folder, inside a dataset, or an existing file that is
+    not a score JSON, unless ``overwrite``; ``db`` when it is a file that is not a results database.
+
     Raises:
-        SubmissionError, DatasetError, ConfigError, ResultsDbError: one line naming the file; nothing is
-            recorded and no JSON is written then.
+        SubmissionError, DatasetError, ConfigError, ResultsDbError, OutputError: one line naming the file;
+            nothing is recorded and no JSON is written then.
     """
+    if json_out is not None:
+        guard_output(json_out, "score JSON", json_with_keys("benchmark_config", "metric_version"), overwrite)
+    if db is not None:
+        from thermalbench.harness.db import check_results_db
+
+        check_results_db(db)
     cfg = load_benchmark_config(config)
-    dataset = Dataset(dataset_root)
+    dataset = Dataset(dataset_root, verified=True)  # ground truth checked against the manifests
     with open_submission(submission, cfg.submission) as root:
         sub = validate_submission(root, dataset, cfg.submission)
         metrics = score_parsed(sub, dataset, cfg)
@@ -209,7 +219,8 @@ class EvalTrajResult:
 
 
 def eval_traj(gt_path: str | Path, est_path: str | Path, *, align: str = "sim3", fmt: str = "tum",
-              max_time_diff_ms: float = 10.0, json_out: str | Path | None = None) -> EvalTrajResult:
+              max_time_diff_ms: float = 10.0, json_out: str | Path | None = None, overwrite: bool = False
+              ) -> EvalTrajResult:
     """``thermalbench eval-traj``: any two pose files, like ``evo_ape`` (the keys of ``trajectory.<seq>``).
 
     ``fmt="kitti"``: 12 or 13 values per line, paired by frame index (the line number or the leading
@@ -220,6 +231,8 @@ def eval_traj(gt_path: str | Path, est_path: str | Path, *, align: str = "sim3",
     """
     if fmt not in ("tum", "kitti"):
         raise ConfigError(f"format must be tum or kitti, got {fmt!r}")
+    if json_out is not None:
+        guard_output(json_out, "metrics JSON", json_with_keys("ate_rmse_m", "metric_version"), overwrite)
     if fmt == "tum":
         gt, est = read_tum(gt_path), read_tum(est_path)
         cfg = TrajectoryConfig(align=align, max_time_diff_ns=int(max_time_diff_ms * 1e6))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import shutil
 import stat
 import tempfile
@@ -57,12 +58,42 @@ def open_submission(path: str | Path, limits: SubmissionLimits | None = None) ->
         return
     if not zipfile.is_zipfile(p):
         raise SubmissionError(f"{p}: not a zip archive or a folder (truncated zip?)")
-    work = Path(tempfile.mkdtemp(prefix="tb-submission-"))
+    remove_stale_work_folders()
+    work = Path(tempfile.mkdtemp(prefix=f"{WORK_PREFIX}{os.getpid()}-"))
     try:
         _extract(p, work, limits)
-        yield work
+        try:
+            yield work
+        except SubmissionError as exc:  # name the archive's entry, not the temporary folder
+            raise SubmissionError(str(exc).replace(f"{work}/", f"{p}:").replace(str(work), str(p))) from exc
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+WORK_PREFIX = "tb-submission-"
+
+
+def remove_stale_work_folders(tmp: str | None = None) -> list[Path]:
+    """Remove the extraction folders of scorers that died (kill -9, a crash): ``tb-submission-<pid>-*`` in
+    the temporary folder whose process no longer runs. Returns what was removed."""
+    removed = []
+    for d in Path(tmp or tempfile.gettempdir()).glob(f"{WORK_PREFIX}*-*"):
+        pid = d.name[len(WORK_PREFIX):].split("-", 1)[0]
+        if not (pid.isdigit() and d.is_dir()) or _alive(int(pid)):
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        removed.append(d)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
 
 
 def _check_folder(root: Path, limits: SubmissionLimits) -> None:
@@ -104,6 +135,13 @@ def _extract(archive: Path, work: Path, limits: SubmissionLimits) -> None:
             if info.compress_size and info.file_size / info.compress_size > limits.max_compression_ratio:
                 raise SubmissionError(f"{archive}: entry {name!r} expands {info.file_size / info.compress_size:.0f}x, "
                                       f"above the limit of {limits.max_compression_ratio:g}x (zip bomb?)")
+        files = [PurePosixPath(i.filename) for i in infos if not i.is_dir()]
+        folders = {p for f in files for p in f.parents} | {PurePosixPath(i.filename) for i in infos if i.is_dir()}
+        seen: set[PurePosixPath] = set()
+        for f in files:
+            if f in folders or f in seen:
+                raise SubmissionError(f"{archive}: entry {str(f)!r} is both a file and a folder, or twice in the archive")
+            seen.add(f)
         root = work.resolve()
         for info in infos:
             target = (work / info.filename).resolve()

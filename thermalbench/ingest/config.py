@@ -10,6 +10,7 @@ from typing import Any
 
 import yaml
 
+from thermalbench.config import from_mapping
 from thermalbench.errors import ConfigError
 from thermalbench.fileio import atomic_write_text, read_yaml
 
@@ -63,6 +64,13 @@ class GnssConfig:
     # "gnss": poses from the fixes alone (the fits above); "lidar-gnss": KISS-ICP odometry and the fixes in one
     # factor graph (the fusion section); None: lidar-gnss where a LiDAR topic with per-point time is written
     fusion: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.origin is not None:
+            o = self.origin
+            if len(o) != 3 or not (-90 <= o[0] <= 90 and -180 <= o[1] <= 180 and -1e4 <= o[2] <= 1e5):
+                raise ConfigError(f"gnss.origin must be [lat, lon, height] (degrees within ±90 and ±180, height "
+                                  f"-10 km..100 km), got {list(o)}")
 
 
 @dataclass(frozen=True)
@@ -128,6 +136,13 @@ class EnhanceConfig:
     detail_gain: float = 2.5
     background_gain: float = 1.0
 
+    def __post_init__(self) -> None:
+        if not 0 < self.sigma_px <= 1000 or not 0 <= self.background_sigma_px <= 1000:
+            raise ConfigError(f"enhance: sigma_px must be in (0, 1000] pixels and background_sigma_px in [0, 1000], "
+                              f"got {self.sigma_px!r} and {self.background_sigma_px!r}")
+        if not 0 <= self.out_low < self.out_high <= 255:
+            raise ConfigError("enhance: out_low and out_high must satisfy 0 <= out_low < out_high <= 255")
+
 
 @dataclass(frozen=True)
 class IngestConfig:
@@ -164,28 +179,14 @@ class IngestConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "config") -> IngestConfig:
+        """The config of a parsed YAML mapping; every key and value checked (:func:`~thermalbench.config.from_mapping`).
+
+        Raises:
+            ConfigError: naming ``source``, the key (``time.gap_factor``) and the type it expects.
+        """
         if not isinstance(data, dict):
             raise ConfigError(f"{source}: must be a YAML mapping")
-        parts = {"topics": TopicsConfig, "time": TimeConfig, "gnss": GnssConfig, "enhance": EnhanceConfig,
-                 "fusion": FusionConfig}
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if key in parts:
-                if not isinstance(value, dict):
-                    raise ConfigError(f"{source}: '{key}' must be a mapping")
-                known = {f.name for f in dataclasses.fields(parts[key])}
-                unknown = sorted(set(value) - known)
-                if unknown:
-                    raise ConfigError(f"{source}: unknown key '{key}.{unknown[0]}' (known: {', '.join(sorted(known))})")
-                kwargs[key] = parts[key](**value)
-            elif key in ("version", "write_rgb", "write_lidar", "depth_gt"):
-                kwargs[key] = value
-            else:
-                raise ConfigError(f"{source}: unknown key '{key}'")
-        try:
-            return cls(**kwargs)
-        except TypeError as exc:
-            raise ConfigError(f"{source}: {exc}") from exc
+        return from_mapping(cls, data, source)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str] | None) -> IngestConfig:

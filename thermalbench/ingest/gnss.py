@@ -61,7 +61,10 @@ def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str
     ok = np.ones(len(fixes), bool)
     reasons = {"non_finite": 0, "status": 0, "std": 0}
     for i, f in enumerate(fixes):
-        if not (np.isfinite(f.lat) and np.isfinite(f.lon) and abs(f.lat) <= 90 and abs(f.lon) <= 180):
+        # "non_finite" counts the fixes off the Earth too: |lat| > 90, |lon| > 180, or a height (a NaN one reads as 0)
+        # outside -10 km..100 km (1e300 overflowed the ENU conversion)
+        if not (np.isfinite(f.lat) and np.isfinite(f.lon) and abs(f.lat) <= 90 and abs(f.lon) <= 180
+                and (np.isnan(f.alt) or -1e4 <= f.alt <= 1e5)):
             ok[i] = False
             reasons["non_finite"] += 1
         elif f.status < cfg.min_status:

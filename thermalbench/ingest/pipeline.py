@@ -33,10 +33,9 @@ from thermalbench.dataset import (
     FrameTable,
     SequenceWriter,
     lidar_files,
-    read_dataset_json,
+    register_sequences,
     rgb_files,
     thermal_files,
-    write_dataset_json,
     write_files,
 )
 from thermalbench.errors import ConfigError, DatasetError, RecordingError
@@ -46,7 +45,7 @@ from thermalbench.groundtruth.lidar_odometry import LidarOdometryConfig, registe
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
 from thermalbench.ingest.fusion import FusionResult, StructureObs
-from thermalbench.ingest.gnss import GroundTruth, ground_truth
+from thermalbench.ingest.gnss import GroundTruth, GroundTruthError, ground_truth
 from thermalbench.io import RecordingReader, open_recording
 from thermalbench.io.decode import (
     ATTITUDE_TYPES,
@@ -60,7 +59,7 @@ from thermalbench.io.decode import (
     decode_image,
     has_orientation,
 )
-from thermalbench.layout import MISSING_INT, SequenceLayout
+from thermalbench.layout import MISSING_INT, SequenceLayout, sequence_name_problem
 
 log = logging.getLogger(__name__)
 PLAN_FILE = ".ingest-plan.json"
@@ -330,9 +329,10 @@ def _frame_done(root: Path, kind: str, index: int) -> bool:
 
 
 def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = None,
-                  tick: Any = None) -> tuple[dict[str, str], int, int]:
+                  tick: Any = None) -> tuple[dict[str, str], int, int, int]:
     """Decode and write the frames of one window (in a worker process, which opens the recording
-    itself, or in-process on ``reader``). Returns the written files' sha256, frames written, skipped.
+    itself, or in-process on ``reader``). Returns the written files' sha256, frames written, skipped, and
+    the LiDAR points with a return dropped for a non-finite intensity, ring or time.
 
     Decoding and encoding run here; writing and hashing the files run in one I/O thread beside
     it (both release the GIL), a few frames behind."""
@@ -341,7 +341,7 @@ def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = N
         reader = open_recording(spec.sources, frame_timestamps=spec.frame_timestamps)
     root = Path(spec.root)
     hashes: dict[str, str] = {}
-    written = skipped = 0
+    written = skipped = dropped = 0
     counters = dict(win.first)
     by_topic = {v: k for k, v in spec.topics.items()}
     io_thread = ThreadPoolExecutor(1)
@@ -368,7 +368,8 @@ def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = N
                 if payload.ndim != 3:
                     raise RecordingError(f"{m.topic}: RGB frames must have 3 channels, got shape {payload.shape}")
             else:
-                payload = decode_cloud(m).points
+                cloud = decode_cloud(m)
+                payload, dropped = cloud.points, dropped + cloud.dropped_bad
             pending.append(io_thread.submit(write_files, root, _frame_files(sensor, idx, payload, spec.enhancer)))
             while len(pending) > 8:
                 hashes.update(pending.popleft().result())
@@ -382,7 +383,7 @@ def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = N
         io_thread.shutdown(wait=True, cancel_futures=True)
         if own:
             reader.close()
-    return hashes, written, skipped
+    return hashes, written, skipped, dropped
 
 
 # ------------------------------------------------------- frame table (pure)
@@ -513,11 +514,12 @@ def _pass_two_spec(root: Path, sources: list[Path], frame_timestamps: str | Path
 
 
 def _write_frames(spec: _Pass2, records: dict[str, list[int]], reader: RecordingReader, writer: SequenceWriter,
-                  jobs: int, progress: bool, n: int) -> tuple[int, int]:
+                  jobs: int, progress: bool, n: int) -> tuple[int, int, int]:
     """Pass two: decode and write every frame, in ``jobs`` worker processes (each opens the recording and
-    reads only its window: no frame crosses a pipe) or in-process. Returns frames written, skipped."""
+    reads only its window: no frame crosses a pipe) or in-process. Returns frames written, skipped, and LiDAR
+    points with a return dropped for a non-finite intensity, ring or time."""
     bar = _bar(progress, "write", n)
-    written = skipped = 0
+    written = skipped = dropped = 0
     try:
         windows = _windows(records, 4 * jobs) if jobs > 1 else []
         if len(windows) > 1:
@@ -525,9 +527,9 @@ def _write_frames(spec: _Pass2, records: dict[str, list[int]], reader: Recording
                 futures = [pool.submit(_write_window, spec, w) for w in windows]
                 try:
                     for f in futures:
-                        h, w_, s_ = f.result()
+                        h, w_, s_, d_ = f.result()
                         writer.hashes.update(h)
-                        written, skipped = written + w_, skipped + s_
+                        written, skipped, dropped = written + w_, skipped + s_, dropped + d_
                         if bar is not None:
                             bar.update(w_ + s_)
                 except BaseException:
@@ -535,13 +537,13 @@ def _write_frames(spec: _Pass2, records: dict[str, list[int]], reader: Recording
                         f.cancel()
                     raise
         else:
-            h, written, skipped = _write_window(spec, _Window(None, None, {s: 0 for s in spec.index_of}), reader,
+            h, written, skipped, dropped = _write_window(spec, _Window(None, None, {s: 0 for s in spec.index_of}), reader,
                                                 tick=(lambda: bar.update(1)) if bar is not None else None)
             writer.hashes.update(h)
     finally:
         if bar is not None:
             bar.close()
-    return written, skipped
+    return written, skipped, dropped
 
 
 def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib, plan: FramePlan, gt: GroundTruth,
@@ -726,8 +728,8 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
     cfg = config or IngestConfig()
     if jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
-    if not sequence or "/" in sequence or sequence.startswith("."):
-        raise ConfigError(f"invalid sequence name {sequence!r}")
+    if (why := sequence_name_problem(sequence)) is not None:
+        raise ConfigError(f"sequence name {sequence[:40]!r}{'...' if len(sequence) > 40 else ''} {why}")
     calib = Calib.load(calib_path)
     out = Path(out)
     root = out / sequence
@@ -764,6 +766,12 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                           attitude_topic=str(topics["attitude"]), attitude_required=cfg.topics.attitude is not None)
         if gt.attitude is not None and not gt.attitude["adopted"]:
             warnings.append(str(gt.attitude["reason"]))
+        if not gt.valid.any():  # before anything is written: a sequence without ground truth benchmarks nothing
+            fix_t = [f.stamp_ns + off["gnss"] for f in sc.fixes]
+            raise GroundTruthError(
+                f"{sources[0]}: none of the {len(plan)} thermal frames got a ground-truth pose; the GNSS fixes span "
+                f"{_span(fix_t)} and the frames {_span(plan.stamps.tolist())} (do they overlap? is "
+                f"time_offsets_ns.gnss right?); {gt.fixes_valid} of {gt.fixes_total} fixes passed the gate")
         decoded = _decode_reports(reader, topics, warnings)
         table = frame_table(plan, gt)
         enhancer = Enhancer.fit(cfg.enhance, sc.hist if sc.hist.counts.any() else None) \
@@ -773,7 +781,10 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         writer = SequenceWriter(root, config=cfg.to_dict(), enu_origin=gt.origin.to_dict())
         atomic_write_json(root / PLAN_FILE, plan_key)
         spec, records = _pass_two_spec(root, sources, frame_timestamps, topics, plan, sc, enhancer, resume)
-        written, skipped = _write_frames(spec, records, reader, writer, jobs, progress, len(plan))
+        written, skipped, dropped = _write_frames(spec, records, reader, writer, jobs, progress, len(plan))
+        if dropped:
+            warnings.append(f"{topics['lidar']}: {dropped} points with a return but a NaN or infinite intensity, ring "
+                            "or per-point time were dropped")
     fusion_record: dict[str, Any] | None = None
     if method == "lidar-gnss":
         fused = _fused(root, plan, sc, calib, cfg, gt, warnings, progress, required=cfg.gnss.fusion == "lidar-gnss")
@@ -791,6 +802,12 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         log.warning("%s", w)
     return IngestResult(root, len(plan), topics, flags, matched, gnss_info, hr, written, skipped,
                         time.perf_counter() - t0, warnings)
+
+
+def _span(stamps_ns: list[int]) -> str:
+    if not stamps_ns:
+        return "nothing"
+    return f"{min(stamps_ns) / 1e9:.3f}..{max(stamps_ns) / 1e9:.3f} s"
 
 
 def _background_sha256(path: Path) -> str:
@@ -814,11 +831,4 @@ def _identity(path: Path) -> dict[str, Any]:
 
 
 def _register(out: Path, sequence: str) -> None:
-    seqs: list[str] = []
-    split: dict[str, list[str]] = {}
-    if (out / "dataset.json").exists():
-        info = read_dataset_json(out)
-        seqs, split = info.sequences, info.split
-    if sequence not in seqs:
-        seqs.append(sequence)
-    write_dataset_json(out, seqs, split)
+    register_sequences(out, [sequence])

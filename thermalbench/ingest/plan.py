@@ -27,11 +27,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from thermalbench.dataset import read_dataset_json, write_dataset_json
+from thermalbench.dataset import register_sequences
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.fileio import read_yaml
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.pipeline import IngestResult, ingest
+from thermalbench.layout import sequence_name_problem
 
 PLAN_KEYS = {"calib", "config", "drives"}
 DRIVE_KEYS = {"sequence", "recordings", "calib", "split"}
@@ -70,6 +71,9 @@ def load_plan(path: str | os.PathLike[str]) -> dict[str, Any]:
     unknown = sorted(set(data) - PLAN_KEYS)
     if unknown:
         raise ConfigError(f"{p}: unknown key '{unknown[0]}' (a plan has {', '.join(sorted(PLAN_KEYS))})")
+    for key in ("calib", "config"):
+        if data.get(key) is not None and not isinstance(data[key], str):
+            raise ConfigError(f"{p}: '{key}' must be a path, got {data[key]!r}")
     base = p.parent
     names = set()
     for k, d in enumerate(data["drives"]):
@@ -82,8 +86,8 @@ def load_plan(path: str | os.PathLike[str]) -> dict[str, Any]:
         for key in ("sequence", "recordings"):
             if key not in d:
                 raise ConfigError(f"{where}: missing key '{key}'")
-        if not isinstance(d["sequence"], str) or not d["sequence"]:
-            raise ConfigError(f"{where}: 'sequence' must be a name, got {d['sequence']!r}")
+        if (why := sequence_name_problem(d["sequence"])) is not None:
+            raise ConfigError(f"{where}: 'sequence' {str(d['sequence'])[:40]!r} {why}")
         if d["sequence"] in names:
             raise ConfigError(f"{where}: sequence {d['sequence']!r} appears twice")
         names.add(d["sequence"])
@@ -92,6 +96,8 @@ def load_plan(path: str | os.PathLike[str]) -> dict[str, Any]:
         recs = d["recordings"] if isinstance(d["recordings"], list) else [d["recordings"]]
         if not recs or not all(isinstance(r, str) for r in recs):
             raise ConfigError(f"{where}: 'recordings' must be a path or a list of paths")
+        if d.get("calib") is not None and not isinstance(d["calib"], str):
+            raise ConfigError(f"{where}: 'calib' must be a path, got {d['calib']!r}")
         if "split" in d and not isinstance(d["split"], str):
             raise ConfigError(f"{where}: 'split' must be a name (train, val, test), got {d['split']!r}")
         d["recordings"] = [str(base / r) for r in recs]
@@ -124,20 +130,11 @@ def finish_plan(plan: dict[str, Any], out: Path) -> dict[str, list[str]]:
     missing = [d["sequence"] for d in plan["drives"] if not (out / d["sequence"] / "manifest.json").exists()]
     if missing:
         raise DatasetError(f"{out}: the plan's drives {', '.join(missing)} are not ingested yet (run them with --only)")
-    seqs: list[str] = []
     split: dict[str, list[str]] = {}
-    if (out / "dataset.json").exists():
-        info = read_dataset_json(out)
-        seqs, split = list(info.sequences), {k: list(v) for k, v in info.split.items()}
     for d in plan["drives"]:
-        if d["sequence"] not in seqs:
-            seqs.append(d["sequence"])
         if d.get("split"):
-            part = split.setdefault(str(d["split"]), [])
-            if d["sequence"] not in part:
-                part.append(d["sequence"])
-    write_dataset_json(out, seqs, split)
-    return split
+            split.setdefault(str(d["split"]), []).append(d["sequence"])
+    return register_sequences(out, [d["sequence"] for d in plan["drives"]], split).split
 
 
 def ingest_plan(plan_path: str | os.PathLike[str], out: str | os.PathLike[str], *, jobs: int = 1,

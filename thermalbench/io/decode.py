@@ -100,12 +100,15 @@ def _decode_frame_file(fr: FrameFile) -> tuple[int, NDArray[Any]]:
 @dataclass(frozen=True)
 class Cloud:
     """A decoded sweep: ``points (N, 6)`` float32 [x y z intensity ring t], ``t`` in seconds after
-    the header stamp (0 when the cloud has no per-point time), and what was dropped."""
+    the header stamp (0 when the cloud has no per-point time), and what was dropped: points without a return
+    (a NaN coordinate, as organised clouds mark them) and points with a return but a NaN or infinite intensity,
+    ring or per-point time (a broken driver: ingestion warns of these)."""
 
     stamp_ns: int
     points: NDArray[np.float32]
     has_time: bool
     dropped_nan: int
+    dropped_bad: int = 0
 
 
 def decode_cloud(m: RawMessage) -> Cloud:
@@ -153,9 +156,10 @@ def decode_cloud(m: RawMessage) -> Cloud:
     tname = next((t for t in TIME_FIELDS if t in names), None)
     if tname is not None:
         out[:, 5] = _relative_seconds(pts[tname], _FIELD_TYPES[fields[tname].datatype], stamp)
-    finite = np.isfinite(out[:, 0]) & np.isfinite(out[:, 1]) & np.isfinite(out[:, 2])
+    finite = np.isfinite(out).all(axis=1)
     kept = out if finite.all() else np.compress(finite, out, axis=0)  # compress: ~4x faster than out[finite]
-    return Cloud(stamp, kept, tname is not None, int(n - finite.sum()))
+    returns = int(np.isfinite(out[:, :3]).all(axis=1).sum()) if len(kept) < n else n
+    return Cloud(stamp, kept, tname is not None, n - returns, returns - len(kept))
 
 
 def _relative_seconds(t: NDArray[Any], kind: str, stamp_ns: int) -> NDArray[np.float64]:

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from thermalbench.errors import RecordingError
-from thermalbench.fileio import read_yaml
+from thermalbench.fileio import read_text, read_yaml
 from thermalbench.geometry import parse_stamp_ns_or_s
 from thermalbench.io.base import RawMessage, RecordingReader, TopicInfo, in_window
 
@@ -66,12 +66,7 @@ class FrameFolderReader(RecordingReader):
     def _read_stamps(self, ts_path: Path, files: list[Path]) -> list[int]:
         by_name: dict[str, int] = {}
         plain: list[int] = []
-        try:
-            text = ts_path.read_text(encoding="utf-8")
-        except UnicodeDecodeError as exc:
-            raise RecordingError(f"{ts_path}: not UTF-8 text (byte {exc.start})") from exc
-        except OSError as exc:
-            raise RecordingError(f"{ts_path}: cannot read: {exc.strerror or exc}") from exc
+        text = read_text(ts_path, RecordingError)
         for lineno, line in enumerate(text.splitlines(), 1):
             s = line.strip()
             if not s or s.startswith("#"):

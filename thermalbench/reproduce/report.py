@@ -88,7 +88,7 @@ def write_outputs(out: Path, inputs: dict[str, Path], params: dict[str, Any]) ->
                           "efficiency": r.efficiency}
                for r in rows}
     own = [t for t in every if t.title.endswith(f"dataset {params['label']})")]  # the computed rows' tables
-    return {"rows": figures, "claims": claims(rows), "brief": render_tables(own, "md", []),
+    return {"rows": figures, "claims": claims(rows), "brief": render_tables(own, "md", []).split("\n", 2)[2],  # without the file marker
             "tables": {t.title: {"header": t.header, "rows": t.rows} for t in every}}
 
 
