@@ -17,7 +17,7 @@ import yaml
 
 from thermalbench.cli import main
 from thermalbench.errors import ConfigError
-from thermalbench.geometry import PoseFileError, format_stamp, read_kitti, read_tum, write_tum
+from thermalbench.geometry import PoseFileError, read_kitti, read_tum, write_tum
 
 from .test_harness import META, _expect, _sub_with, _tum_lines, make_bench
 
@@ -189,6 +189,8 @@ def test_frame_folder_stamps_in_integer_nanoseconds(tmp_path):
 
 
 def test_negative_stamps_round_trip_through_tum(tmp_path):
+    from thermalbench.geometry import format_stamp
+
     # -4.9 s was written as -5.100000000
     assert format_stamp(-4_900_000_000) == "-4.900000000" and format_stamp(-1) == "-0.000000001"
     stamps = np.array([-4_900_000_000, -1, 0, 1_000_000_001], np.int64)
