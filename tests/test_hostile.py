@@ -134,6 +134,7 @@ def test_every_format_escapes_what_a_submission_names_itself(tmp_path):
     body = [line for line in md.splitlines() if line.startswith("| x")]
     assert len(body) == 1 and body[0].count(" | ") == len(tables[0].header) - 1  # no extra cell: `|` is escaped
     assert "<script>" not in md and md_escape("**b**") == r"\*\*b\*\*"
+    assert md_escape("[l](u)") == r"[l]\(u)" and md_escape("X [synthetic-ltd/demo]") == "X [synthetic-ltd/demo]"
     cells = [r for r in csv.reader(io.StringIO(render_tables(tables, "csv", [])))]
     names = [r[1] for r in cells if r[0] != "table"]
     assert "'=HYPERLINK(\"http://x\")" in names and csv_cell("-2.000") == "-2.000" and csv_cell("@SUM(A1)") == "'@SUM(A1)"

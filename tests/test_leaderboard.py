@@ -164,7 +164,7 @@ def test_tables_are_keyed_by_benchmark_config_and_dataset_and_mixed_metric_versi
     assert paper.notes and "scored with metric version X, the others with 1.1.0" in paper.notes[0]
     out = tmp_path / "b.md"
     assert main(["leaderboard", "--db", str(db), "--reported", str(REPORTED), "--out", str(out)]) == 0
-    assert r"Rows marked \[metrics X\]" in out.read_text()  # Markdown-escaped brackets (2026-12-17: every cell is escaped)
+    assert "Rows marked [metrics X]" in out.read_text()
     # asked for one benchmark config, rows of another are an error, not a silent mix
     record(db, _result("V1", 1.0, config="ltd-v1"))
     capsys.readouterr()
