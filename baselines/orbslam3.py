@@ -275,7 +275,7 @@ class ORBSLAM3(Method):
         return [self._vocabulary] if self._vocabulary else []
 
     def _frames(self, sequence: Sequence) -> tuple[CameraModel, list[int], NDArray[np.int64]]:
-        cam = sequence.calib.rgb if self.config.camera == "rgb" else sequence.calib.thermal
+        cam = sequence.calib.require_rgb("ORB-SLAM3 on RGB")[0] if self.config.camera == "rgb" else sequence.calib.thermal
         idx = sequence.frames_with(self.kind)
         if not idx:
             raise DatasetError(f"sequence {sequence.root}: no {self.config.camera} frames ({self.kind}/): orbslam3 "
@@ -324,7 +324,7 @@ class ORBSLAM3(Method):
             source = f"live poses of the longest segment (frames {idx[a]}-{idx[b]}): no saved map kept a keyframe"
         if self.config.camera == "rgb":  # the thermal camera's path: T_w_th = R_th_rgb T_w_rgb R_rgb_th
             R = np.eye(4)
-            R[:3, :3] = sequence.calib.T_thermal_rgb[:3, :3]
+            R[:3, :3] = sequence.calib.require_rgb("ORB-SLAM3 on RGB")[1][:3, :3]
             P_rgb = R @ P_rgb @ R.T
         order = np.argsort(frames, kind="stable")
         frames, P_out = frames[order], P_rgb[order]

@@ -36,18 +36,21 @@ def _broken(tmp_path, edit):
     return path
 
 
+# 2026-12-17: T_thermal_lidar, the RGB camera and each time offset became optional (a thermal + GNSS rig has
+# neither LiDAR nor RGB; an absent offset is 0), the version message names the one version read, and a camera's
+# keys are checked as a whole (all its missing keys in one message)
 @pytest.mark.parametrize("edit, match", [
-    (lambda d: d["extrinsics"].pop("T_thermal_lidar"), r"missing key 'extrinsics.T_thermal_lidar'"),
-    (lambda d: d["cameras"]["thermal"].pop("intrinsics"), r"missing key 'cameras.thermal.intrinsics'"),
-    (lambda d: d["time_offsets_ns"].pop("gnss"), r"missing key 'time_offsets_ns.gnss'"),
+    (lambda d: d["extrinsics"].pop("T_thermal_gnss"), r"missing key 'extrinsics.T_thermal_gnss' \(the GNSS antenna"),
+    (lambda d: d["cameras"]["thermal"].pop("intrinsics"), r"missing key\(s\) cameras.thermal.intrinsics"),
+    (lambda d: d["time_offsets_ns"].__setitem__("radar", 0), r"unknown sensor\(s\) radar under 'time_offsets_ns'"),
     (lambda d: d.pop("cameras"), r"missing key 'cameras'"),
     (lambda d: d["extrinsics"].__setitem__("T_thermal_rgb", [[1, 0.1, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
      r"'extrinsics.T_thermal_rgb' rotation is not orthonormal"),
     (lambda d: d["extrinsics"].__setitem__("T_thermal_rgb", [[1, 0, 0], [0, 1, 0]]), r"must be 4x4"),
     (lambda d: d["time_offsets_ns"].__setitem__("thermal", 0.5), r"'time_offsets_ns.thermal' must be an integer"),
-    (lambda d: d.__setitem__("version", 7), r"unsupported calibration version 7"),
+    (lambda d: d.__setitem__("version", 7), r"'version' must be 1 \(the calibration version this tool reads\), got 7"),
     (lambda d: d["cameras"]["rgb"].__setitem__("distortion_model", "kb4"), r"cameras.rgb.*unknown distortion"),
-    (lambda d: d["cameras"]["rgb"].__setitem__("width", "wide"), r"'cameras.rgb' holds a non-numeric value"),
+    (lambda d: d["cameras"]["rgb"].__setitem__("width", "wide"), r"'cameras.rgb' width and height must be integers"),
 ])
 def test_calib_errors_name_the_key(tmp_path, edit, match):
     path = _broken(tmp_path, edit)

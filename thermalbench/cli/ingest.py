@@ -30,8 +30,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     v.add_argument("dataset")
     v.set_defaults(run=run_verify)
 
-    d = sub.add_parser("dump-config", help="write the default ingestion config")
-    d.add_argument("out", nargs="?", help="file to write (default: stdout)")
+    d = sub.add_parser("dump-config", help="write the default ingestion config, or a commented calibration template",
+                       description="dump-config [ingest] [FILE]: the default ingestion config; dump-config calib [FILE]: "
+                                   "a commented calib.yaml template of every key (fill in the thermal camera, the GNSS "
+                                   "lever arm and the clock offsets).")
+    d.add_argument("what", nargs="*", metavar="[ingest|calib] [FILE]",
+                   help="what to write (default: ingest) and the file to write it to (default: stdout)")
     d.set_defaults(run=run_dump)
 
 
@@ -80,9 +84,24 @@ def run_verify(args: argparse.Namespace) -> int:
 
 
 def run_dump(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from thermalbench.calib import TEMPLATE
+    from thermalbench.errors import ConfigError
+    from thermalbench.fileio import atomic_write_text
     from thermalbench.ingest import IngestConfig
 
-    text = IngestConfig().dump(args.out)
-    if args.out is None:
+    what = list(args.what)
+    kind = what.pop(0) if what and what[0] in ("ingest", "calib") else "ingest"
+    if len(what) > 1:
+        raise ConfigError(f"dump-config takes [ingest|calib] and one FILE, got {' '.join(args.what)}")
+    out = what[0] if what else None
+    if kind == "calib":
+        if out is not None:
+            atomic_write_text(Path(out), TEMPLATE)
+        text = TEMPLATE
+    else:
+        text = IngestConfig().dump(out)
+    if out is None:
         print(text, end="")
     return 0

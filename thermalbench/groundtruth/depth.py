@@ -108,9 +108,12 @@ class DepthProjector:
         self.cfg = cfg or DepthConfig()
         self.calib = calib
         self.traj = trajectory
-        self.cam: CameraModel = calib.thermal if self.cfg.camera == "thermal" else calib.rgb
+        self.T_thermal_lidar = calib.require_lidar("LiDAR depth ground truth")
+        self.cam: CameraModel = calib.thermal
         # camera frame relative to the thermal frame
-        self.T_thermal_cam = np.eye(4) if self.cfg.camera == "thermal" else calib.T_thermal_rgb
+        self.T_thermal_cam: NDArray[np.float64] = np.eye(4)
+        if self.cfg.camera != "thermal":
+            self.cam, self.T_thermal_cam = calib.require_rgb("depth ground truth in the RGB camera")
         self.scale = self.cam.width / 640.0
 
     def sweep_to_world(self, points: NDArray[np.float32], sweep_stamp_ns: int, has_time: bool = True) -> SweepWorld:
@@ -123,7 +126,7 @@ class DepthProjector:
             bins[:] = 0
         uniq, inv = np.unique(bins, return_inverse=True)
         T_wt, valid = interpolate_poses(self.traj, sweep_stamp_ns + uniq * 500_000, int(self.cfg.max_pose_gap_s * 1e9))
-        T_wl = np.ascontiguousarray(T_wt @ self.calib.T_thermal_lidar)
+        T_wl = np.ascontiguousarray(T_wt @ self.T_thermal_lidar)
         keep = ok & valid[inv]
         dropped = int(len(p) - keep.sum())
         world = K.transform_binned(p, inv.astype(np.int64), T_wl, keep)

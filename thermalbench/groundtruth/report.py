@@ -276,7 +276,7 @@ def _lidar_residuals(seq: Sequence, series: dict[str, list[float]], progress: bo
 
     odo = lidar_odometry(seq, progress=progress)
     T_wt, ok = interpolate_poses(seq.poses(), odo.stamps_ns, 250_000_000)
-    T_wl = T_wt @ seq.calib.T_thermal_lidar
+    T_wl = T_wt @ seq.calib.require_lidar("the LiDAR consistency check")
     trans, rot, t = [], [], []
     for k in range(1, len(odo.stamps_ns)):
         if not (ok[k] and ok[k - 1]):

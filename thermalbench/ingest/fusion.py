@@ -188,7 +188,7 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     """
     import gtsam
 
-    T_thermal_lidar = calib.T_thermal_lidar
+    T_thermal_lidar = calib.require_lidar("LiDAR-GNSS fusion")
     T_lidar_thermal = invert(T_thermal_lidar)
     T_body_lidar = calib.T_body_thermal @ T_thermal_lidar
     arm = (T_lidar_thermal @ calib.T_thermal_gnss)[:3, 3]  # antenna in the LiDAR frame

@@ -619,7 +619,7 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
     fc = cfg.fusion
     lid = np.where(plan.lidar_idx >= 0, plan.lidar_stamps[np.maximum(plan.lidar_idx, 0)], MISSING_INT)
     frames = sweep_frames(lid, lambda i: bool(plan.lidar_idx[i] >= 0))
-    T_body_lidar = calib.T_body_thermal @ calib.T_thermal_lidar
+    T_body_lidar = calib.T_body_thermal @ calib.require_lidar("LiDAR odometry")
     up = T_body_lidar[:3, :3].T[:, 2]
     obs: list[StructureObs] = []
 
@@ -676,7 +676,7 @@ def _fusion_pass(root: Path, frames: list[int], lid: NDArray[np.int64], prev: Fu
     from thermalbench.ingest.fusion import fuse, structure
 
     gap = int(cfg.fusion.max_gap_s * 1e9)
-    up = (calib.T_body_thermal @ calib.T_thermal_lidar)[:3, :3].T[:, 2]
+    up = (calib.T_body_thermal @ calib.require_lidar("LiDAR-GNSS fusion"))[:3, :3].T[:, 2]
     fresh: list[StructureObs] = []
 
     def sweeps() -> Iterator[tuple[int, int, NDArray[np.float32]]]:
@@ -737,6 +737,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
     warnings: list[str] = []
     with open_recording(sources, frame_timestamps=frame_timestamps) as reader:
         topics = resolve_topics(reader, cfg)
+        cfg = _fit_to_rig(cfg, calib, topics, warnings)
         # hash the sources in a thread while the first pass reads them (hashlib releases the GIL)
         hasher = ThreadPoolExecutor(1)
         hashes = [hasher.submit(_background_sha256, p) for p in reader.paths]
@@ -802,6 +803,27 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         log.warning("%s", w)
     return IngestResult(root, len(plan), topics, flags, matched, gnss_info, hr, written, skipped,
                         time.perf_counter() - t0, warnings)
+
+
+def _fit_to_rig(cfg: IngestConfig, calib: Calib, topics: dict[str, str | None], warnings: list[str]) -> IngestConfig:
+    """The config with the sensors the calibration lacks left out (a thermal + GNSS rig's calibration has no RGB
+    or LiDAR block): their topics are not written, with a warning, and the manifest records the config as used.
+
+    Raises:
+        ConfigError: ``gnss.fusion: lidar-gnss`` asked for on a rig without a LiDAR in its calibration.
+    """
+    if topics.get("rgb") and cfg.write_rgb and calib.rgb is None:
+        warnings.append(f"{topics['rgb']}: the calibration has no cameras.rgb, so RGB frames are not written")
+        cfg = dataclasses.replace(cfg, write_rgb=False)
+    if calib.T_thermal_lidar is None:
+        if cfg.gnss.fusion == "lidar-gnss":
+            raise ConfigError("gnss.fusion: lidar-gnss needs the LiDAR, and the calibration has no "
+                              "extrinsics.T_thermal_lidar")
+        if topics.get("lidar") and (cfg.write_lidar or cfg.depth_gt):
+            warnings.append(f"{topics['lidar']}: the calibration has no extrinsics.T_thermal_lidar, so the LiDAR is "
+                            "not written and there is no depth ground truth")
+            cfg = dataclasses.replace(cfg, write_lidar=False, depth_gt=False)
+    return cfg
 
 
 def _span(stamps_ns: list[int]) -> str:

@@ -1,0 +1,92 @@
+"""Bring your own rig (issue 17): a calibration written from the template in one try, a ROS camera_info
+imported, every problem of a calibration in one message, a thermal + GNSS rig without RGB or LiDAR ingested."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from thermalbench.calib import TEMPLATE, Calib
+from thermalbench.cli import main
+from thermalbench.errors import CalibError
+
+from .conftest import realdata
+
+
+def _fill_thermal(text: str, **cam: object) -> dict:
+    d = yaml.safe_load(text)
+    d["cameras"]["thermal"].update(cam or {"width": 64, "height": 48, "intrinsics": [41.0, 41.0, 31.5, 23.5]})
+    return d
+
+
+def test_the_template_with_only_the_thermal_block_filled_in_loads(tmp_path, capsys):
+    assert main(["dump-config", "calib", str(tmp_path / "calib.yaml")]) == 0
+    text = (tmp_path / "calib.yaml").read_text()
+    assert text == TEMPLATE and "# rgb:" in text and "T_thermal_gnss" in text
+    # as written, it names the three keys to fill in, all in one message
+    with pytest.raises(CalibError, match=r"calib.yaml: missing key\(s\) cameras.thermal.width, cameras.thermal.height, "
+                                         r"cameras.thermal.intrinsics"):
+        Calib.load(tmp_path / "calib.yaml")
+    (tmp_path / "calib.yaml").write_text(yaml.safe_dump(_fill_thermal(text)))
+    c = Calib.load(tmp_path / "calib.yaml")
+    assert c.thermal.width == 64 and c.rgb is None and c.T_thermal_lidar is None and c.T_thermal_rgb is None
+    assert c.time_offsets_ns == {"thermal": 0, "rgb": 0, "lidar": 0, "gnss": 0}
+    with pytest.raises(CalibError, match="needs the LiDAR, and the calibration has no extrinsics.T_thermal_lidar"):
+        c.require_lidar("LiDAR depth ground truth")
+    c.save(tmp_path / "round.yaml")
+    assert Calib.load(tmp_path / "round.yaml").to_dict() == c.to_dict() and "rgb" not in c.to_dict()["cameras"]
+    assert main(["dump-config", "calib"]) == 0 and capsys.readouterr().out == TEMPLATE
+
+
+def test_every_problem_of_a_calibration_in_one_message(tmp_path):
+    d = _fill_thermal(TEMPLATE, width="640", height=480, intrinsics=[1, 2, 3])
+    d["version"] = 2
+    d["time_offsets_ns"]["gnss"] = 1.5
+    d["extrinsics"]["T_thermal_gnss"] = [[1, 0], [0, 1]]
+    d["cameras"]["rgb"] = {"width": 640, "height": 480, "intrinsics": [1, 1, 1, 1]}
+    d["colour"] = 1
+    (tmp_path / "bad.yaml").write_text(yaml.safe_dump(d))
+    with pytest.raises(CalibError) as e:
+        Calib.load(tmp_path / "bad.yaml")
+    msg = str(e.value)
+    assert msg.startswith(f"{tmp_path / 'bad.yaml'}: 6 problems: ") and len(msg.splitlines()) == 1
+    for part in ("unknown key(s) colour", "'version' must be 1", "'cameras.thermal' width and height must be integers",
+                 "'extrinsics.T_thermal_gnss' must be 4x4", "missing key 'extrinsics.T_thermal_rgb' (cameras.rgb is given)",
+                 "'time_offsets_ns.gnss' must be an integer", "dump-config calib writes a commented template"):
+        assert part in msg, part
+
+
+@pytest.mark.realdata
+def test_a_ros_camera_info_yaml_is_imported(tmp_path):
+    # the FLIR Boson640 calibration of the Caltech aerial RGB-T dataset (camera_calibration's format)
+    import shutil
+
+    shutil.copy(realdata("caltech_rgbt_gt/thermal.yaml"), tmp_path / "boson.yaml")
+    d = yaml.safe_load(TEMPLATE)
+    d["cameras"]["thermal"] = {"camera_info": "boson.yaml"}
+    (tmp_path / "calib.yaml").write_text(yaml.safe_dump(d))
+    cam = Calib.load(tmp_path / "calib.yaml").thermal
+    assert (cam.width, cam.height) == (640, 512) and cam.distortion_model == "plumb_bob"
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (511.03573247, 508.22913692, 311.80346835, 261.56701122)
+    assert cam.distortion == (-0.43339599, 0.18974767, -0.00146426, 0.00118333, 0.0)
+    # inline, as the same mapping
+    d["cameras"]["thermal"] = yaml.safe_load((tmp_path / "boson.yaml").read_text())
+    (tmp_path / "inline.yaml").write_text(yaml.safe_dump(d))
+    assert Calib.load(tmp_path / "inline.yaml").thermal == cam
+    d["cameras"]["thermal"] = {"camera_info": "missing.yaml"}
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(d))
+    with pytest.raises(CalibError, match=r"'cameras.thermal.camera_info': .*missing.yaml: cannot read"):
+        Calib.load(tmp_path / "m.yaml")
+
+
+def test_a_thermal_and_gnss_rig_ingests_from_the_template(tmp_path):
+    from thermalbench.dataset import Dataset
+    from thermalbench.ingest import ingest
+    from thermalbench.verify import verify
+
+    from .test_ingest_inputs import write_bag
+
+    (tmp_path / "calib.yaml").write_text(yaml.safe_dump(_fill_thermal(TEMPLATE)))
+    r = ingest([write_bag(tmp_path / "d.bag", n=30)], tmp_path / "calib.yaml", tmp_path / "ds", "s")
+    assert r.frames == 30 and r.gnss["valid_poses"] > 15 and verify(tmp_path / "ds").ok
+    assert Dataset(tmp_path / "ds").sequence("s").calib.rgb is None
