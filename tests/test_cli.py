@@ -117,3 +117,57 @@ def test_importing_thermalbench_never_imports_torch():
             "print('torch' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip() == "False"
+
+
+def _verbs():
+    import argparse
+
+    from thermalbench.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return parser, sub.choices
+
+
+def test_every_option_of_every_verb_has_help_and_shows_its_default():
+    import argparse
+
+    parser, verbs = _verbs()
+    assert len(verbs) >= 18
+    for name, sp in verbs.items():
+        text = sp.format_help()
+        for a in sp._actions:
+            if isinstance(a, argparse._HelpAction):
+                continue
+            what = f"{name} {'/'.join(a.option_strings) or a.dest}"
+            assert a.help, f"{what}: no help text"
+            if a.default not in (None, False, argparse.SUPPRESS) and not isinstance(a.default, list):
+                formatter = sp._get_formatter()
+                shown = formatter._get_help_string(a) % {"default": a.default}
+                assert "default" in shown.lower(), f"{what}: its default {a.default!r} is not shown"
+                assert "default" in " ".join(text.split()).lower()
+
+
+def test_the_readme_command_block_matches_the_parser():
+    # each synopsis line `thermalbench VERB ...` of the README names a verb, and every --option it shows is an option
+    # of that verb; and every verb is in the README (the block had drifted from the CLI before)
+    import re
+
+    from .conftest import REPO
+
+    _, verbs = _verbs()
+    readme = (REPO / "README.md").read_text()
+    lines = [ln.strip() for ln in readme.splitlines() if ln.strip().startswith("thermalbench ")]
+    assert len(lines) >= 15
+    seen = set()
+    for ln in lines:
+        words = ln.split("#")[0].split()
+        if words[1].startswith("-"):
+            continue  # thermalbench --help
+        verb = words[1]
+        assert verb in verbs, f"README: {verb!r} is not a verb"
+        seen.add(verb)
+        known = {o for a in verbs[verb]._actions for o in a.option_strings}
+        for flag in re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", ln):
+            assert flag in known, f"README: {verb} has no option {flag}"
+    assert seen == set(verbs), f"verbs missing from the README: {sorted(set(verbs) - seen)}"

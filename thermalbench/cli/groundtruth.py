@@ -26,9 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     d.add_argument("sequence", help="DATASET/SEQUENCE folder")
     d.add_argument("--sweeps", type=int, default=5, help="sweeps on each side of the frame (default 5: 11 in all)")
     d.add_argument("--camera", default="thermal", help="thermal or rgb")
-    d.add_argument("--no-deskew", action="store_true")
-    d.add_argument("--no-occlusion-filter", action="store_true")
-    d.add_argument("--no-dynamic-filter", action="store_true")
+    d.add_argument("--no-deskew", action="store_true", help="project each sweep as recorded, without motion compensation")
+    d.add_argument("--no-occlusion-filter", action="store_true", help="keep LiDAR points hidden behind nearer ones in the camera")
+    d.add_argument("--no-dynamic-filter", action="store_true", help="keep points that disagree between sweeps (moving objects)")
     d.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="worker processes, each on a contiguous range of frames (default: up to 2)")
     d.set_defaults(run=run_depth)

@@ -12,15 +12,15 @@ from thermalbench.harness.config import DEFAULT_CONFIG
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     v = sub.add_parser("validate", help="check a submission (folder or .zip) against a dataset",
                        description="Strict checks of a submission; see docs/submission-format.md.")
-    v.add_argument("submission")
-    v.add_argument("--dataset", required=True)
+    v.add_argument("submission", help="submission folder or .zip (docs/submission-format.md)")
+    v.add_argument("--dataset", required=True, help="the dataset folder it is for (holds dataset.json)")
     v.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config name or YAML file (default {DEFAULT_CONFIG})")
     v.set_defaults(run=run_validate)
 
     s = sub.add_parser("score", help="validate and score a submission; record it in a results database",
                        description="Score a submission with a frozen benchmark config (docs/metrics.md).")
-    s.add_argument("submission")
-    s.add_argument("--dataset", required=True)
+    s.add_argument("submission", help="submission folder or .zip (docs/submission-format.md)")
+    s.add_argument("--dataset", required=True, help="the dataset folder it is for (holds dataset.json)")
     s.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config name or YAML file (default {DEFAULT_CONFIG})")
     s.add_argument("--db", help="results database (SQLite) to record the result in")
     s.add_argument("--json", dest="json_out", help="write the result JSON here")
@@ -29,8 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
     e = sub.add_parser("eval-traj", help="ATE / RPE / KITTI t_rel of any two pose files (like evo_ape)",
                        description="Score an estimated trajectory against a ground truth outside a dataset.")
-    e.add_argument("gt")
-    e.add_argument("est")
+    e.add_argument("gt", help="ground-truth pose file")
+    e.add_argument("est", help="estimated pose file")
     e.add_argument("--align", default="sim3", help="sim3 (default, monocular), se3 or none")
     e.add_argument("--format", dest="fmt", default="tum", help="tum (pair by stamp) or kitti (pair by frame index)")
     e.add_argument("--max-time-diff-ms", type=float, default=10.0, help="TUM pairing tolerance (default 10 ms)")
@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="folder of reported-results YAML files (default: leaderboard/reported when present)")
     b.add_argument("--format", dest="fmt", default="md", help="md, latex, csv or html")
     b.add_argument("--config", help="only results of this benchmark config (an error when others are there)")
-    b.add_argument("--out", required=True)
+    b.add_argument("--out", required=True, help="the board file to write (refused inside a dataset or over another kind of file)")
     b.add_argument("--overwrite", action="store_true", help="replace an existing file that is not this verb's own output, or write inside a dataset")
     b.set_defaults(run=run_leaderboard)
 
@@ -53,8 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                         description="traj GT EST... | pr SCORE.json... | depth-range SCORE.json... (PNG, PDF or SVG by --out's suffix)")
     pl.add_argument("kind", help="traj, pr or depth-range")
     pl.add_argument("inputs", nargs="+", help="traj: GT then EST files; pr / depth-range: score JSON files")
-    pl.add_argument("--out", required=True)
-    pl.add_argument("--align", default="sim3")
+    pl.add_argument("--out", required=True, help="the figure to write: .png, .pdf or .svg")
+    pl.add_argument("--align", default="sim3", help="traj: sim3, se3 or none")
     pl.add_argument("--format", dest="fmt", default="tum", help="pose files: tum or kitti")
     pl.set_defaults(run=run_plot)
 

@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.set_defaults(run=run_ingest)
 
     v = sub.add_parser("verify", help="re-check a dataset's checksums and consistency")
-    v.add_argument("dataset")
+    v.add_argument("dataset", help="the dataset folder (holds dataset.json)")
     v.set_defaults(run=run_verify)
 
     d = sub.add_parser("dump-config", help="write the default ingestion config, or a commented calibration template",

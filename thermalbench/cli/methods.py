@@ -25,8 +25,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
     t = sub.add_parser("train", help="train a method on a dataset's train split (thermalbench methods lists them)",
                        description="Writes config.json, checkpoints and logs into --out.")
-    t.add_argument("method")
-    t.add_argument("--dataset", required=True)
+    t.add_argument("method", help="a registered method (thermalbench methods lists them)")
+    t.add_argument("--dataset", required=True, help="the dataset to train on (its train split)")
     t.add_argument("--out", required=True, help="run folder")
     _settings(t)
     t.add_argument("--max-steps", type=int, default=None, help="stop after N steps (the config keeps its schedule)")
@@ -36,8 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
     r = sub.add_parser("run", help="run a method on dataset sequences and write one submission",
                        description="Runs the method on --sequence (repeatable) or every sequence of --split.")
-    r.add_argument("method")
-    r.add_argument("--dataset", required=True)
+    r.add_argument("method", help="a registered method (thermalbench methods lists them)")
+    r.add_argument("--dataset", required=True, help="the dataset whose sequences it runs on")
     which = r.add_mutually_exclusive_group(required=True)
     which.add_argument("--sequence", action="append", default=[], help="a sequence (repeatable)")
     which.add_argument("--split", help="every sequence of this split (e.g. test)")
@@ -50,8 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     c = sub.add_parser("calibrate-loops", help="calibrate a loop detector's threshold on sequences with ground truth",
                        description="The lowest similarity threshold with no false loop on the given (non-test) "
                                    "sequences; --out writes it as a config file that `run --config` takes.")
-    c.add_argument("method")
-    c.add_argument("--dataset", required=True)
+    c.add_argument("method", help="a registered loop detector (thermalbench methods lists them)")
+    c.add_argument("--dataset", required=True, help="the dataset holding the calibration sequences")
     c.add_argument("--sequence", action="append", required=True, help="a calibration sequence (repeatable)")
     c.add_argument("--weights", help="the run folder (or checkpoint) of the loop detector")
     c.add_argument("--device", help="cpu or cuda")

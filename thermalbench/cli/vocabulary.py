@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--features", type=int, default=1000, help="ORB features per frame (default 1000)")
     p.add_argument("--frame-step", type=int, default=5, help="every N-th frame (default 5)")
     p.add_argument("--max-descriptors", type=int, default=300_000, help="a random subset beyond this many")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the k-means clustering")
     p.set_defaults(run=run_build_vocabulary)
 
 
