@@ -341,12 +341,12 @@ def _report(k):
 
     t = TrajectoryScore(*[float(k)] * 8, None, None, 1.0, 1.0, 10, "sim3")
     return ScoreReport("ltd-v2", "x", "x", "d", "now", SubmissionMeta.from_mapping(dict(META, method=f"m{k}"), "meta"),
-                       "0" * 64, {}, ["trajectory"], [], {"s": t}, average={"trajectory": {"ate_rmse_m": float(k)}})
+                       f"{k:064d}", {}, ["trajectory"], [], {"s": t}, average={"trajectory": {"ate_rmse_m": float(k)}})
 
 
 def _record_one(args):
     db, k = args
-    return record(db, _report(k))
+    return record(db, _report(k)).id
 
 
 def test_concurrent_scorers_lose_nothing(tmp_path):

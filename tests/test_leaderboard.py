@@ -53,7 +53,10 @@ def _result(method, ate, config="ltd-v2", dataset="Largescale Thermal Dataset", 
     traj = TrajectoryScore(ate, ate, ate, ate, 0.1, 0.1, 0.1, 0.1, None, None, 1.0, 1.0, 50, "sim3", track=track)
     loops = LoopMetrics(2, 2, 0, 2, 1.0, 1.0, 1.0, 0.5, 1.0, 2,
                         {"threshold": [0.9, 0.5], "precision": [1.0, 0.5], "recall": [0.5, 0.5]})
-    return ScoreReport(config, metric_version, "1", dataset, "now", meta, "0" * 64, {}, ["trajectory", "loops"], [],
+    import hashlib
+
+    sha = hashlib.sha256(f"{method} {config} {dataset} {metric_version}".encode()).hexdigest()  # one per submission
+    return ScoreReport(config, metric_version, "1", dataset, "now", meta, sha, {}, ["trajectory", "loops"], [],
                        {"Trajectory1": traj}, {}, {"Trajectory1": loops}, {},
                        Efficiency(20.0, 900, "cpu", "96x64", "float32", "declared"))
 
@@ -221,3 +224,41 @@ def test_each_computed_run_stands_beside_the_reported_row_it_is_for(tmp_path):
     assert "| Voedisch et al. (reported) | Voedisch et al. | reported: Largescale Thermal Dataset | 5 sequences | 6 / 11 " \
            "| 54.5 % |\n| Voedisch et al. on the darkslam PoseNet 1 | Voedisch et al. | computed: drive | Trajectory1 | 2 / 2 " \
            "| 100.0 % |" in loops
+
+
+def test_scoring_twice_leaves_one_row_and_db_lists_and_removes(tmp_path, capsys):
+    from thermalbench.harness.db import submissions
+
+    db = tmp_path / "r.sqlite"
+    first = record(db, _result("Twice", 3.0))
+    again = record(db, _result("Twice", 3.0))
+    assert (first.status, again.status, again.id) == ("added", "kept", first.id) and len(submissions(db)) == 1
+    other = record(db, _result("Twice", 3.0, config="ltd-v1"))  # another config: another row
+    replaced = record(db, _result("Twice", 3.0), replace=True)
+    assert other.status == "added" and replaced.status == "replaced" and replaced.replaced_id == first.id
+    assert sorted(s.id for s in submissions(db)) == sorted([other.id, replaced.id])
+    assert main(["db", "list", str(db)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and out[0].split("\t")[1:4] == ["Twice", "1", "ltd-v1"]
+    assert main(["db", "remove", str(db), str(other.id), "999"]) == 2
+    assert "no submission 999" in capsys.readouterr().err and len(submissions(db)) == 2  # nothing removed
+    assert main(["db", "remove", str(db), str(other.id)]) == 0
+    assert [s.id for s in submissions(db)] == [replaced.id]
+
+
+def test_latex_is_booktabs_with_figures_right_aligned_and_labels(tmp_path):
+    import shutil
+    import subprocess
+
+    db = tmp_path / "r.sqlite"
+    record(db, _result("MyMethod", 12.5))
+    tex = write_leaderboard(tmp_path / "b.tex", "latex", db=db, reported=REPORTED).path.read_text()
+    assert r"\toprule" in tex and r"\midrule" in tex and r"\bottomrule" in tex and r"\hline" not in tex
+    assert r"\label{tab:trajectory-ate-m-sim3-1}" in tex
+    assert r"\begin{tabular}{lrrrrrrrrrrrr}" in tex  # the method's name left, every figure right
+    if shutil.which("pdflatex") is None:
+        pytest.skip("no TeX here (pdflatex): the compile check needs one")
+    doc = "\\documentclass{article}\\usepackage{booktabs}\\usepackage[margin=5mm,landscape]{geometry}\\begin{document}\n"
+    (tmp_path / "doc.tex").write_text(doc + tex + "\\end{document}\n")
+    r = subprocess.run(["pdflatex", "-interaction=nonstopmode", "doc.tex"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-2000:]

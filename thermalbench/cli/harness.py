@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from thermalbench.errors import ConfigError
@@ -24,6 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     s.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config name or YAML file (default {DEFAULT_CONFIG})")
     s.add_argument("--db", help="results database (SQLite) to record the result in")
     s.add_argument("--json", dest="json_out", help="write the result JSON here")
+    s.add_argument("--replace", action="store_true",
+                   help="with --db: replace the row of an earlier score of the same submission, config and metric version "
+                        "(otherwise that row is kept and nothing is added)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing file that is not this verb's own output, or write inside a dataset")
     s.set_defaults(run=run_score)
 
@@ -48,6 +52,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     b.add_argument("--out", required=True, help="the board file to write (refused inside a dataset or over another kind of file)")
     b.add_argument("--overwrite", action="store_true", help="replace an existing file that is not this verb's own output, or write inside a dataset")
     b.set_defaults(run=run_leaderboard)
+
+    d = sub.add_parser("db", help="list or remove the submissions of a results database",
+                       description="db list DB: one line per submission (id, method, version, config, metric version, "
+                                   "dataset, scored at, sha256); db remove DB ID...: remove those submissions and their "
+                                   "metrics.")
+    d.add_argument("action", choices=("list", "remove"), help="list the submissions, or remove some")
+    d.add_argument("db", help="the results database (SQLite)")
+    d.add_argument("ids", nargs="*", type=int, help="remove: the submission ids (db list shows them)")
+    d.set_defaults(run=run_db)
 
     pl = sub.add_parser("plot", help="trajectory overlays, loop PR curves, depth error by range",
                         description="traj GT EST... | pr SCORE.json... | depth-range SCORE.json... (PNG, PDF or SVG by --out's suffix)")
@@ -77,7 +90,7 @@ def run_score(args: argparse.Namespace) -> int:
     from thermalbench.harness.score import score_submission
 
     res = score_submission(args.submission, args.dataset, args.config, db=args.db, json_out=args.json_out,
-                           overwrite=args.overwrite)
+                           overwrite=args.overwrite, replace=args.replace)
     if not args.quiet:
         print(res.summary())
     return 0
@@ -98,6 +111,28 @@ def run_plot(args: argparse.Namespace) -> int:
         raise ConfigError(f"plot kind must be traj, pr or depth-range, got {args.kind!r}")
     if not args.quiet:
         print(res.summary())
+    return 0
+
+
+def run_db(args: argparse.Namespace) -> int:
+    from thermalbench.harness.db import remove, submissions
+
+    if args.action == "list":
+        if args.ids:
+            raise ConfigError("db list takes no ids")
+        rows = submissions(args.db)
+        for s in rows:
+            r = s.report
+            print(f"{s.id}\t{r.meta.method}\t{r.meta.version}\t{r.benchmark_config}\t{r.metric_version}\t{r.dataset}\t"
+                  f"{r.scored_at}\t{r.sha256[:12]}")
+        if not args.quiet:
+            print(f"{len(rows)} submissions in {args.db}", file=sys.stderr)
+        return 0
+    if not args.ids:
+        raise ConfigError("db remove needs the ids of the submissions to remove (db list shows them)")
+    gone = remove(args.db, list(dict.fromkeys(args.ids)))
+    if not args.quiet:
+        print(f"removed submission(s) {', '.join(map(str, gone))} from {args.db}")
     return 0
 
 

@@ -166,14 +166,35 @@ class Stored:
     report: ScoreReport
 
 
+@dataclass(frozen=True)
+class Recorded:
+    """What :func:`record` did: the submission's id, and ``added``, ``replaced`` (an earlier row of the same
+    submission, config and metric version removed) or ``kept`` (that earlier row kept, nothing added)."""
+
+    id: int
+    status: str
+    replaced_id: int | None = None
+
+
 def record(path: str | Path, report: ScoreReport, *, reported: bool = False, citation: str | None = None,
-           timeout_s: float = 60.0) -> int:
-    """Insert one scored submission and all its metrics in one transaction; returns its id."""
+           timeout_s: float = 60.0, replace: bool = False) -> Recorded:
+    """Insert one scored submission and all its metrics in one transaction. A submission is recorded once per
+    (submission sha256, benchmark config, metric version, dataset): scoring it again keeps the earlier row and adds
+    nothing, unless ``replace``, which removes the earlier row in the same transaction."""
     result = report.to_json()
     meta = result["submission"]["meta"]
+    key = (report.sha256, report.benchmark_config, report.metric_version, result["dataset"])
     with connect(path, timeout_s) as con:
         try:
             con.execute("BEGIN IMMEDIATE")
+            row = con.execute("SELECT id FROM submissions WHERE sha256=? AND benchmark_config=? AND metric_version=? "
+                              "AND dataset=? ORDER BY id LIMIT 1", key).fetchone()
+            if row is not None and not replace:
+                con.execute("ROLLBACK")
+                return Recorded(int(row[0]), "kept")
+            if row is not None:
+                con.execute("DELETE FROM metrics WHERE submission_id=?", (row[0],))
+                con.execute("DELETE FROM submissions WHERE id=?", (row[0],))
             cur = con.execute(
                 "INSERT INTO submissions (method, version, authors, inputs, meta, sha256, benchmark_config, metric_version,"
                 " tool_version, dataset, scored_at, result, reported, citation) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
@@ -185,9 +206,32 @@ def record(path: str | Path, report: ScoreReport, *, reported: bool = False, cit
             con.executemany("INSERT INTO metrics VALUES (?,?,?,?,?)", [(sid, *r) for r in _flatten(report)])
             con.execute("COMMIT")
         except BaseException:
-            con.execute("ROLLBACK")
+            if con.in_transaction:
+                con.execute("ROLLBACK")
             raise
-    return sid
+    return Recorded(sid, "replaced" if row is not None else "added", int(row[0]) if row is not None else None)
+
+
+def remove(path: str | Path, ids: list[int], timeout_s: float = 60.0) -> list[int]:
+    """Remove the submissions ``ids`` and their metrics in one transaction; returns the ids removed.
+
+    Raises:
+        ResultsDbError: an id that is not in the database (nothing is removed then).
+    """
+    if not Path(path).is_file():
+        raise ResultsDbError(f"{path}: no such results database")
+    with connect(path, timeout_s) as con:
+        con.execute("BEGIN IMMEDIATE")
+        have = {int(r[0]) for r in con.execute("SELECT id FROM submissions")}
+        missing = [i for i in ids if i not in have]
+        if missing:
+            con.execute("ROLLBACK")
+            raise ResultsDbError(f"{path}: no submission {', '.join(map(str, missing))} (thermalbench db list shows them)")
+        for i in ids:
+            con.execute("DELETE FROM metrics WHERE submission_id=?", (i,))
+            con.execute("DELETE FROM submissions WHERE id=?", (i,))
+        con.execute("COMMIT")
+    return list(ids)
 
 
 def submissions(path: str | Path) -> list[Stored]:
@@ -216,4 +260,5 @@ def submissions(path: str | Path) -> list[Stored]:
     return out
 
 
-__all__ = ["ResultsDbError", "SCHEMA_VERSION", "Stored", "check_results_db", "connect", "record", "submissions"]
+__all__ = ["Recorded", "ResultsDbError", "SCHEMA_VERSION", "Stored", "check_results_db", "connect", "record", "remove",
+           "submissions"]

@@ -17,6 +17,7 @@ import csv
 import dataclasses
 import html
 import io
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -441,15 +442,28 @@ def latex_escape(s: str) -> str:
     return "".join(_LATEX.get(c, c) for c in _plain(s))
 
 
+def _numeric_column(t: Table, j: int) -> bool:
+    """Whether column ``j`` holds figures (each cell a number, ``-``, ``a / b`` or a percentage)."""
+    cells = [r[j] for r in t.rows if j < len(r)]
+    return bool(cells) and all(re.fullmatch(r"-|[-+]?\d+(\.\d+)?( %)?|\d+ / \d+", c.strip()) for c in cells)
+
+
+def _latex_label(title: str, k: int) -> str:
+    words = re.findall(r"[a-z0-9]+", title.lower())[:4]
+    return "tab:" + "-".join(words + [str(k + 1)])
+
+
 def _latex(tables: list[Table], cites: list[str]) -> str:
-    out = [f"% {MARKER}"]
-    for t in tables:
+    """booktabs tables (``\\usepackage{booktabs}``): names left-aligned, figures right-aligned, a ``\\label`` each."""
+    out = [f"% {MARKER}", r"% needs \usepackage{booktabs}"]
+    for k, t in enumerate(tables):
+        align = "".join("r" if j > 0 and _numeric_column(t, j) else "l" for j in range(len(t.header)))
         out += [r"\begin{table}[t]", r"\centering", f"\\caption{{{latex_escape(t.title)}}}",
-                r"\begin{tabular}{" + "l" * len(t.header) + "}", r"\hline",
-                " & ".join(latex_escape(h) for h in t.header) + r" \\", r"\hline"]
+                f"\\label{{{_latex_label(t.title, k)}}}", r"\begin{tabular}{" + align + "}", r"\toprule",
+                " & ".join(latex_escape(h) for h in t.header) + r" \\", r"\midrule"]
         for r, b in zip(t.rows, t.bold):
             out.append(" & ".join(f"\\textbf{{{latex_escape(c)}}}" if bb else latex_escape(c) for c, bb in zip(r, b)) + r" \\")
-        out += [r"\hline", r"\end{tabular}"] + [f"\\par {latex_escape(n)}" for n in t.notes] + [r"\end{table}", ""]
+        out += [r"\bottomrule", r"\end{tabular}"] + [f"\\par {latex_escape(n)}" for n in t.notes] + [r"\end{table}", ""]
     out += [f"% reported: {_plain(c)}" for c in cites]
     return "\n".join(out) + "\n"
 

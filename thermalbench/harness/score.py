@@ -49,6 +49,7 @@ SUM_KEYS = {"gt_events", "detected_events", "false_detections", "detections", "g
 class ScoreResult:
     report: ScoreReport
     submission_id: int | None
+    recorded: str | None = None  # added, replaced or kept (already recorded: nothing added)
 
     @property
     def result(self) -> dict[str, Any]:
@@ -71,8 +72,12 @@ class ScoreResult:
         for seq, lm in r.loops.items():
             lines.append(f"  loops {seq}: {lm.detected_events}/{lm.gt_events} events, {lm.false_detections} false, "
                          f"precision {lm.precision:.3f}, recall {lm.recall:.3f}")
-        if self.submission_id is not None:
-            lines.append(f"  recorded as submission {self.submission_id}")
+        if self.submission_id is not None and self.recorded == "kept":
+            lines.append(f"  already recorded as submission {self.submission_id} (the same submission, config and "
+                         "metric version): nothing added; --replace replaces it")
+        elif self.submission_id is not None:
+            lines.append(f"  recorded as submission {self.submission_id}"
+                         + (" (replacing the earlier row)" if self.recorded == "replaced" else ""))
         return "\n".join(lines)
 
 
@@ -167,7 +172,7 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
 
 def score_submission(submission: str | Path, dataset_root: str | Path, config: str = DEFAULT_CONFIG, *,
                      db: str | Path | None = None, json_out: str | Path | None = None,
-                     overwrite: bool = False) -> ScoreResult:
+                     overwrite: bool = False, replace: bool = False) -> ScoreResult:
     """Validate and score a submission (folder or ``.zip``) against a dataset; optionally record it in
     the results database and write the JSON.
 
@@ -194,14 +199,15 @@ def score_submission(submission: str | Path, dataset_root: str | Path, config: s
         _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), sub.meta, sha256_tree(Path(submission)),
         cfg.to_dict(), sub.tasks, sub.warnings, metrics["trajectory"], metrics["depth"], metrics["loops"],
         metrics["average"], Efficiency.of(sub.meta), metrics["untracked"])
-    sid = None
+    sid, status = None, None
     if db is not None:
         from thermalbench.harness.db import record
 
-        sid = record(db, report)
+        rec = record(db, report, replace=replace)
+        sid, status = rec.id, rec.status
     if json_out is not None:
         atomic_write_json(Path(json_out), report.to_json())
-    return ScoreResult(report, sid)
+    return ScoreResult(report, sid, status)
 
 
 @dataclass
