@@ -90,3 +90,19 @@ def test_a_thermal_and_gnss_rig_ingests_from_the_template(tmp_path):
     r = ingest([write_bag(tmp_path / "d.bag", n=30)], tmp_path / "calib.yaml", tmp_path / "ds", "s")
     assert r.frames == 30 and r.gnss["valid_poses"] > 15 and verify(tmp_path / "ds").ok
     assert Dataset(tmp_path / "ds").sequence("s").calib.rgb is None
+
+
+def test_the_gnss_gate_says_which_setting_to_change():
+    import numpy as np
+
+    from thermalbench.ingest.config import GnssConfig
+    from thermalbench.ingest.gnss import GroundTruthError, _usable_fixes
+    from thermalbench.io.decode import Fix
+
+    cov = np.diag([1.0, 1.0, 4.0]).reshape(-1)  # 1 m horizontal std, as a consumer receiver's
+    fixes = [Fix(k * 10**8, 0, 28.2, 113.0 + k * 1e-6, 40.0, cov, 2) for k in range(20)]
+    with pytest.raises(GroundTruthError, match=r"20 fixes have a horizontal std above gnss.max_horizontal_std_m "
+                                               r"\(0.25 m; theirs: median 1.00 m\): raise it in an ingest config"):
+        _usable_fixes(fixes, GnssConfig(), 0)
+    good, *_ = _usable_fixes(fixes, GnssConfig(max_horizontal_std_m=1.5), 0)
+    assert len(good) == 20

@@ -86,8 +86,21 @@ def _usable_fixes(fixes: list[Fix], cfg: GnssConfig, gnss_offset_ns: int
     """
     ok, reasons = gate(fixes, cfg)
     if not ok.any():
+        advice = []
+        if reasons["std"]:
+            stds = sorted(np.sqrt(max(f.cov[0], f.cov[4])) for f in fixes if f.cov_type > 0 and np.isfinite(f.cov[0]))
+            med = stds[len(stds) // 2] if stds else float("nan")
+            advice.append(f"{reasons['std']} fixes have a horizontal std above gnss.max_horizontal_std_m "
+                          f"({cfg.max_horizontal_std_m:g} m; theirs: median {med:.2f} m): raise it in an ingest config "
+                          "(thermalbench dump-config), knowing the ground truth is then that coarse")
+        if reasons["status"]:
+            advice.append(f"{reasons['status']} fixes have a status below gnss.min_status ({cfg.min_status}; -1 is no "
+                          "fix): lower it only for a receiver that reports no status")
+        if reasons["non_finite"]:
+            advice.append(f"{reasons['non_finite']} fixes are NaN or off the Earth (check the GNSS topic)")
         raise GroundTruthError(f"no usable GNSS fix among {len(fixes)} (rejected: "
-                               + ", ".join(f"{k} {v}" for k, v in reasons.items()) + ")")
+                               + ", ".join(f"{k} {v}" for k, v in reasons.items()) + ")"
+                               + (": " + "; ".join(advice) if advice else ""))
     good = [f for f, g in zip(fixes, ok) if g]
     t_fix = np.array([f.stamp_ns + gnss_offset_ns for f in good], np.int64)
     order = np.argsort(t_fix, kind="stable")
