@@ -106,3 +106,48 @@ def test_the_gnss_gate_says_which_setting_to_change():
         _usable_fixes(fixes, GnssConfig(), 0)
     good, *_ = _usable_fixes(fixes, GnssConfig(max_horizontal_std_m=1.5), 0)
     assert len(good) == 20
+
+
+@pytest.mark.realdata
+def test_eval_traj_detects_each_format_and_pairs_kitti_with_tum_by_times(tmp_path, capsys):
+    import json
+
+    import numpy as np
+
+    from thermalbench.geometry import read_kitti, write_tum
+
+    root = realdata("kitti_odom_eval")
+    gt, est = root / "gt" / "09.txt", root / "example_0" / "09.txt"
+    # 12 columns against 13: both detected as KITTI, no --format needed (kitti-odom-eval's ATE, as with --format kitti)
+    assert main(["eval-traj", str(gt), str(est), "--json", str(tmp_path / "a.json")]) == 0
+    assert json.loads((tmp_path / "a.json").read_text())["ate_rmse_m"] == pytest.approx(8.3866, abs=1e-4)
+    # the estimate as TUM, with stamps from a times file: mixed formats pair by stamp
+    keys, poses = read_kitti(est)
+    stamps = keys.astype(np.int64) * 100_000_000 + 1_000_000_000
+    write_tum(tmp_path / "est.tum", stamps, poses)
+    n = len(read_kitti(gt)[0])
+    (tmp_path / "times.txt").write_text("".join(f"{(1_000_000_000 + k * 100_000_000) / 1e9:.1f}\n" for k in range(n)))
+    assert main(["eval-traj", str(gt), str(tmp_path / "est.tum"), "--gt-times", str(tmp_path / "times.txt"),
+                 "--json", str(tmp_path / "b.json")]) == 0
+    assert json.loads((tmp_path / "b.json").read_text())["ate_rmse_m"] == pytest.approx(8.3866, abs=1e-4)
+    capsys.readouterr()
+    assert main(["eval-traj", str(gt), str(tmp_path / "est.tum")]) == 2
+    assert "--gt-times times.txt" in capsys.readouterr().err
+    (tmp_path / "odd.txt").write_text("1 2 3 4 5\n")
+    assert main(["eval-traj", str(gt), str(tmp_path / "odd.txt")]) == 2
+    assert "odd.txt:1: 5 columns: neither TUM (8" in capsys.readouterr().err
+
+
+def test_plot_labels_and_gaps(tmp_path):
+    import numpy as np
+
+    from thermalbench.harness.plot import gaps_as_breaks, label_of
+
+    (tmp_path / "sub" / "trajectories").mkdir(parents=True)
+    (tmp_path / "sub" / "meta.yaml").write_text("method: DarkSLAM\nversion: '2'\n")
+    assert label_of(tmp_path / "sub" / "trajectories" / "09.tum") == "DarkSLAM 2"
+    assert label_of(tmp_path / "run1" / "09.txt") == "run1/09"
+    stamps = np.array([0, 1, 2, 3, 10, 11, 12], np.int64) * 10**8
+    xy = np.arange(14, dtype=float).reshape(7, 2)
+    out = gaps_as_breaks(stamps, xy)
+    assert out.shape == (8, 2) and np.isnan(out[4]).all() and (out[[0, 1, 2, 3, 5, 6, 7]] == xy).all()

@@ -419,6 +419,48 @@ def read_kitti(path: str | os.PathLike[str], times: str | os.PathLike[str] | Non
     return out_keys, poses
 
 
+POSE_FORMATS = ("auto", "tum", "kitti")
+
+
+def detect_pose_format(path: str | os.PathLike[str]) -> str:
+    """``tum`` or ``kitti`` from the first data line's column count (8: TUM; 12 or 13: KITTI).
+
+    Raises:
+        PoseFileError: no data line, or another column count (naming both formats' counts).
+    """
+    p = Path(path)
+    for lineno, line in enumerate(_read_pose_text(p).splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        n = len(s.replace(",", " ").split())
+        if n == 8:
+            return "tum"
+        if n in (12, 13):
+            return "kitti"
+        raise PoseFileError(f"{p}:{lineno}: {n} columns: neither TUM (8: t tx ty tz qx qy qz qw) nor KITTI (12: a 3x4 "
+                            "pose, or 13 with the frame index first)")
+    raise PoseFileError(f"{p}: no pose in the file")
+
+
+def read_pose_file(path: str | os.PathLike[str], fmt: str = "auto", times: str | os.PathLike[str] | None = None
+                   ) -> tuple[Trajectory, str]:
+    """A TUM or KITTI pose file (``fmt`` ``auto`` detects it by column count) and how its poses are keyed:
+    ``stamp`` (TUM, or KITTI with a ``times`` file of stamps) or ``index`` (KITTI: the frame index).
+
+    Raises:
+        PoseFileError: an unknown format, or the file's own errors (file and line named).
+    """
+    if fmt not in POSE_FORMATS:
+        raise PoseFileError(f"pose format must be one of {', '.join(POSE_FORMATS)}, got {fmt!r}")
+    kind = detect_pose_format(path) if fmt == "auto" else fmt
+    if kind == "tum":
+        if times is not None:
+            raise PoseFileError(f"{path}: a TUM file holds its own stamps; a times file goes with KITTI poses")
+        return read_tum(path), "stamp"
+    return Trajectory(*read_kitti(path, times)), "stamp" if times is not None else "index"
+
+
 def rotation_angle(R: ArrayLike) -> FloatArray:
     """Angle (rad) of rotations ``(..., 3, 3)``: ``atan2(sin, cos)`` of the axis-angle, exact near 0
     and pi, unlike ``arccos((tr R - 1) / 2)`` (which it equals mathematically)."""

@@ -36,7 +36,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     e.add_argument("gt", help="ground-truth pose file")
     e.add_argument("est", help="estimated pose file")
     e.add_argument("--align", default="sim3", help="sim3 (default, monocular), se3 or none")
-    e.add_argument("--format", dest="fmt", default="tum", help="tum (pair by stamp) or kitti (pair by frame index)")
+    e.add_argument("--format", dest="fmt", default="auto", choices=("auto", "tum", "kitti"),
+                   help="both files' format: tum (8 columns, paired by stamp), kitti (12 or 13, paired by frame index) "
+                        "or auto (each detected by its column count)")
+    e.add_argument("--gt-format", choices=("auto", "tum", "kitti"), help="the ground truth's format (default: --format)")
+    e.add_argument("--est-format", choices=("auto", "tum", "kitti"), help="the estimate's format (default: --format)")
+    e.add_argument("--gt-times", help="KITTI ground truth: its times.txt (seconds per line), to pair by stamp")
+    e.add_argument("--est-times", help="KITTI estimate: its times.txt, to pair by stamp")
     e.add_argument("--max-time-diff-ms", type=float, default=10.0, help="TUM pairing tolerance (default 10 ms)")
     e.add_argument("--json", dest="json_out", help="write the metrics JSON here")
     e.add_argument("--overwrite", action="store_true", help="replace an existing file that is not this verb's own output, or write inside a dataset")
@@ -68,7 +74,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     pl.add_argument("inputs", nargs="+", help="traj: GT then EST files; pr / depth-range: score JSON files")
     pl.add_argument("--out", required=True, help="the figure to write: .png, .pdf or .svg")
     pl.add_argument("--align", default="sim3", help="traj: sim3, se3 or none")
-    pl.add_argument("--format", dest="fmt", default="tum", help="pose files: tum or kitti")
+    pl.add_argument("--format", dest="fmt", default="auto", choices=("auto", "tum", "kitti"),
+                   help="traj: the pose files' format (auto: each detected by its column count)")
+    pl.add_argument("--label", action="append", help="traj: the legend of each EST in order (repeat it; default: the "
+                                                     "submission's method and version, or the file's folder and name)")
     pl.set_defaults(run=run_plot)
 
 
@@ -102,7 +111,8 @@ def run_plot(args: argparse.Namespace) -> int:
     if args.kind == "traj":
         if len(args.inputs) < 2:
             raise ConfigError("plot traj needs GT and at least one EST file")
-        res = plot.plot_trajectory(args.inputs[0], args.inputs[1:], args.out, align=args.align, fmt=args.fmt)
+        res = plot.plot_trajectory(args.inputs[0], args.inputs[1:], args.out, align=args.align, fmt=args.fmt,
+                                   labels=args.label)
     elif args.kind == "pr":
         res = plot.plot_pr(args.inputs, args.out)
     elif args.kind == "depth-range":
@@ -149,7 +159,8 @@ def run_eval_traj(args: argparse.Namespace) -> int:
     from thermalbench.harness.score import eval_traj
 
     res = eval_traj(args.gt, args.est, align=args.align, fmt=args.fmt, max_time_diff_ms=args.max_time_diff_ms,
-                    json_out=args.json_out, overwrite=args.overwrite)
+                    json_out=args.json_out, overwrite=args.overwrite, gt_format=args.gt_format,
+                    est_format=args.est_format, gt_times=args.gt_times, est_times=args.est_times)
     if not args.quiet:
         print(res.summary())
     return 0

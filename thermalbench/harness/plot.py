@@ -11,10 +11,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from thermalbench.errors import ConfigError
 from thermalbench.fileio import atomic_write_with
-from thermalbench.geometry import Trajectory, read_kitti, read_tum
+from thermalbench.geometry import read_pose_file
 from thermalbench.harness.report import ScoreReport
 from thermalbench.metrics.trajectory import align_poses, associate
 
@@ -41,26 +42,60 @@ def _save(fig: Any, out: Path) -> None:
     atomic_write_with(out, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight", format=out.suffix[1:] or "png"))
 
 
-def plot_trajectory(gt_path: str | Path, est_paths: list[str | Path], out: str | Path, *, align: str = "sim3",
-                    fmt: str = "tum", labels: list[str] | None = None) -> PlotResult:
-    """Top view of estimates aligned onto the ground truth, like the paper's trajectory figure: the plane
-    of the ground truth's two widest axes (x-y for ENU poses, x-z for KITTI camera poses)."""
-    def load(p: str | Path) -> Trajectory:
-        return read_tum(p) if fmt == "tum" else Trajectory(*read_kitti(p))
+def label_of(path: str | Path) -> str:
+    """A trajectory's legend label: the submission's ``method version`` from its ``meta.yaml`` (a file in a
+    submission's ``trajectories/``), else the file's parent folder and name (``run1/09`` rather than ``09``)."""
+    p = Path(path)
+    meta = p.parent.parent / "meta.yaml" if p.parent.name == "trajectories" else None
+    if meta is not None and meta.is_file():
+        from thermalbench.fileio import read_yaml
 
-    gt = load(gt_path)
+        try:
+            m = read_yaml(meta, ConfigError)
+            if isinstance(m, dict) and m.get("method"):
+                return f"{m['method']} {m.get('version', '')}".strip()
+        except ConfigError:
+            pass
+    return f"{p.parent.name}/{p.stem}" if p.parent.name else p.stem
+
+
+def gaps_as_breaks(stamps_ns: NDArray[np.int64], xy: NDArray[np.float64], factor: float = 3.0) -> NDArray[np.float64]:
+    """``xy (N, 2)`` with a NaN row where consecutive stamps are more than ``factor`` median periods apart, so a
+    line plot stops at a gap (a GNSS outage) instead of drawing a chord across it."""
+    if len(stamps_ns) < 3:
+        return xy
+    dt = np.diff(stamps_ns.astype(np.float64))
+    cut = np.flatnonzero(dt > factor * np.median(dt)) + 1
+    return np.insert(xy.astype(np.float64), cut, np.nan, axis=0)
+
+
+def plot_trajectory(gt_path: str | Path, est_paths: list[str | Path], out: str | Path, *, align: str = "sim3",
+                    fmt: str = "auto", labels: list[str] | None = None) -> PlotResult:
+    """Top view of estimates aligned onto the ground truth, like the paper's trajectory figure: the plane
+    of the ground truth's two widest axes (x-y for ENU poses, x-z for KITTI camera poses). Each file's format is
+    ``fmt`` (``auto``: detected by its column count); legends are ``labels``, else each estimate's submission
+    name (:func:`label_of`), with its ATE; lines break at the ground truth's gaps."""
+    from thermalbench.metrics.trajectory import TrajectoryConfig, evaluate_trajectory
+
+    gt, gt_key = read_pose_file(gt_path, fmt)
     a, b = sorted(np.argsort(np.ptp(gt.positions, axis=0))[-2:])
     plt = _figure()
     fig, ax = plt.subplots(figsize=(7, 7))
-    ax.plot(gt.positions[:, a], gt.positions[:, b], "k-", lw=2, label="ground truth")
+    g = gaps_as_breaks(gt.stamps_ns, gt.positions[:, [a, b]])
+    ax.plot(g[:, 0], g[:, 1], "k-", lw=2, label="ground truth")
     for k, p in enumerate(est_paths):
-        est = load(p)
-        gi, ei = associate(gt.stamps_ns, est.stamps_ns, 10_000_000 if fmt == "tum" else 0)
+        est, key = read_pose_file(p, fmt)
+        if key != gt_key:
+            raise ConfigError(f"{p}: keyed by {key} and the ground truth by {gt_key}: give both in one format")
+        tol = 10_000_000 if key == "stamp" else 0
+        gi, ei = associate(gt.stamps_ns, est.stamps_ns, tol)
         if len(gi) < 3:
             raise ConfigError(f"{p}: fewer than 3 poses pair with the ground truth")
         A, s = align_poses(gt.poses[gi], est.poses[ei], align)
-        name = labels[k] if labels and k < len(labels) else Path(p).stem
-        ax.plot(A[:, a, 3], A[:, b, 3], "-", lw=1.2, label=f"{name} ({align}, scale {s:.3g})")
+        ate = evaluate_trajectory(gt, est, TrajectoryConfig(align=align, max_time_diff_ns=tol)).ate_rmse_m
+        name = labels[k] if labels and k < len(labels) else label_of(p)
+        e = gaps_as_breaks(gt.stamps_ns[gi], A[:, [a, b], 3])
+        ax.plot(e[:, 0], e[:, 1], "-", lw=1.2, label=f"{name}: ATE {ate:.2f} m ({align}, scale {s:.3g})")
     ax.set_aspect("equal")
     ax.set_xlabel(f"{'xyz'[a]} (m)")
     ax.set_ylabel(f"{'xyz'[b]} (m)")

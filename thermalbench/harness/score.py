@@ -30,7 +30,7 @@ from thermalbench import __version__
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError, DatasetError, SubmissionError
 from thermalbench.fileio import atomic_write_json, guard_output, json_with_keys, sha256_tree
-from thermalbench.geometry import Trajectory, read_kitti, read_tum
+from thermalbench.geometry import Trajectory, read_pose_file
 from thermalbench.harness.config import DEFAULT_CONFIG, BenchmarkConfig, load_benchmark_config
 from thermalbench.harness.report import DepthScore, Efficiency, ScoreReport, TrajectoryScore, UntrackedTrajectory
 from thermalbench.harness.submission import Submission, open_submission, read_depth, validate_submission
@@ -224,27 +224,30 @@ class EvalTrajResult:
                 + (f"; {m['repeated_rows']} repeated rows kept once" if m["repeated_rows"] else ""))
 
 
-def eval_traj(gt_path: str | Path, est_path: str | Path, *, align: str = "sim3", fmt: str = "tum",
-              max_time_diff_ms: float = 10.0, json_out: str | Path | None = None, overwrite: bool = False
-              ) -> EvalTrajResult:
+def eval_traj(gt_path: str | Path, est_path: str | Path, *, align: str = "sim3", fmt: str = "auto",
+              max_time_diff_ms: float = 10.0, json_out: str | Path | None = None, overwrite: bool = False,
+              gt_format: str | None = None, est_format: str | None = None, gt_times: str | Path | None = None,
+              est_times: str | Path | None = None) -> EvalTrajResult:
     """``thermalbench eval-traj``: any two pose files, like ``evo_ape`` (the keys of ``trajectory.<seq>``).
 
-    ``fmt="kitti"``: 12 or 13 values per line, paired by frame index (the line number or the leading
-    index); ``"tum"``: paired by nearest stamp within ``max_time_diff_ms``.
+    Each file is TUM (8 columns) or KITTI (12, or 13 with the frame index first): ``gt_format`` / ``est_format``
+    (default ``fmt``, whose default ``auto`` detects each by its column count). TUM poses pair by nearest stamp
+    within ``max_time_diff_ms``; KITTI poses by frame index, or by stamp with a ``times`` file (KITTI's
+    ``times.txt``), which lets a KITTI file pair with a TUM one.
 
     Raises:
-        PoseFileError, MetricError, ConfigError: naming the file and line or the problem.
+        PoseFileError, MetricError, ConfigError: naming the file and line or the problem (a KITTI file without
+            times paired with a TUM file, say).
     """
-    if fmt not in ("tum", "kitti"):
-        raise ConfigError(f"format must be tum or kitti, got {fmt!r}")
     if json_out is not None:
         guard_output(json_out, "metrics JSON", json_with_keys("ate_rmse_m", "metric_version"), overwrite)
-    if fmt == "tum":
-        gt, est = read_tum(gt_path), read_tum(est_path)
-        cfg = TrajectoryConfig(align=align, max_time_diff_ns=int(max_time_diff_ms * 1e6))
-    else:
-        gt, est = (Trajectory(*read_kitti(p)) for p in (gt_path, est_path))
-        cfg = TrajectoryConfig(align=align, max_time_diff_ns=0)
+    gt, gt_key = read_pose_file(gt_path, gt_format or fmt, gt_times)
+    est, est_key = read_pose_file(est_path, est_format or fmt, est_times)
+    if gt_key != est_key:
+        kitti = gt_path if gt_key == "index" else est_path
+        raise ConfigError(f"{kitti}: KITTI poses are keyed by frame index and the other file by stamp; give the KITTI "
+                          f"file's times (--{'gt' if gt_key == 'index' else 'est'}-times times.txt) to pair them by stamp")
+    cfg = TrajectoryConfig(align=align, max_time_diff_ns=int(max_time_diff_ms * 1e6) if gt_key == "stamp" else 0)
     m = evaluate_trajectory(gt, est, cfg).to_dict()
     m["metric_version"] = METRIC_VERSION
     if json_out is not None:
