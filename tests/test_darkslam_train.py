@@ -225,7 +225,11 @@ def test_run_rejects_other_architectures_short_sequences_and_logs_a_resize(tiny,
     # a sequence shorter than one keyframe interval
     src = tmp_path / "short_src"
     synthesize(src, SynthConfig(duration_s=1.0, width=128, height=96, seed=5))
-    ingest([src / "recording.bag"], src / "calib.yaml", tmp_path / "short", "s", IngestConfig(write_rgb=False))
+    # no edge margin: a 1 s drive keeps poses (an ingest without one pose has been an error since 2026-12-17)
+    from thermalbench.ingest.config import GnssConfig
+
+    ingest([src / "recording.bag"], src / "calib.yaml", tmp_path / "short", "s",
+           IngestConfig(write_rgb=False, gnss=GnssConfig(edge_margin_s=0.0)))
     assert main(["run", "darkslam", "--dataset", str(tmp_path / "short"), "--sequence", "s", "--preset", "odometry",
                  "--weights", str(run / "checkpoint.pt"), "--out", str(tmp_path / "e")]) == 2
     assert "fewer than one keyframe interval (15 frames)" in capsys.readouterr().err
