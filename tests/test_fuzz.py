@@ -152,7 +152,9 @@ def _fuzz(root: str, n: int, seed: int, queue: mp.Queue) -> None:
 
 @pytest.mark.slow
 def test_500_mutations_end_in_success_or_one_line(tmp_path):
-    ctx = mp.get_context("fork")
+    # spawn, not fork: a fork of a process with threads (earlier tests leave torch's and executors' threads) can
+    # inherit a held lock and hang (it did in the full suite: one thread asleep on a futex)
+    ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     proc = ctx.Process(target=_fuzz, args=(str(tmp_path), 500, 16, queue))
     proc.start()
