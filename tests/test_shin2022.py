@@ -128,7 +128,9 @@ def test_config_choices_are_checked():
         resolve_config("cpu-small", {"loss_image": "jet"})
     with pytest.raises(ConfigError, match="train: pose_encoder must be own or shared"):
         resolve_config("cpu-small", {"pose_encoder": "x"})
-    for bad in (-1, "x", True):
-        with pytest.raises(ConfigError, match="train: auto_mask_after must be >= 0 or null"):
+    with pytest.raises(ConfigError, match="train: auto_mask_after must be >= 0 or null"):
+        resolve_config("cpu-small", {"auto_mask_after": -1})
+    for bad in ("x", True):  # the typed config parser names the type first (2026-12-17)
+        with pytest.raises(ConfigError, match="train preset cpu-small: auto_mask_after must be an integer or null"):
             resolve_config("cpu-small", {"auto_mask_after": bad})
     assert resolve_config("cpu-small").auto_mask_after is None and resolve_config("paper").auto_mask_after == 0
