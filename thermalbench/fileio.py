@@ -7,12 +7,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+log = logging.getLogger(__name__)
 
 
 @contextmanager
@@ -168,14 +171,14 @@ def sha256_cached(path: Path) -> str:
             row = con.execute("SELECT digest FROM sha256 WHERE path=? AND size=? AND mtime_ns=? AND ino=?", key).fetchone()
             if row is not None:
                 return str(row[0])
-        except sqlite3.Error:
-            pass
+        except sqlite3.Error as exc:  # the cache is an optimisation: a broken one means hashing again
+            log.debug("checksum cache unreadable (%s); hashing %s", exc, p)
     digest = sha256_file(p)
     if con is not None:
         try:
             con.execute("INSERT OR REPLACE INTO sha256 VALUES (?,?,?,?,?)", (*key, digest))
-        except sqlite3.Error:
-            pass
+        except sqlite3.Error as exc:
+            log.debug("checksum cache not written (%s): %s", exc, p)
     return digest
 
 

@@ -6,6 +6,7 @@ Figures are drawn with matplotlib's Agg backend (no screen needed) and written a
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,8 @@ from thermalbench.fileio import atomic_write_with
 from thermalbench.geometry import read_pose_file
 from thermalbench.harness.report import ScoreReport
 from thermalbench.metrics.trajectory import align_poses, associate
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -54,8 +57,8 @@ def label_of(path: str | Path) -> str:
             m = read_yaml(meta, ConfigError)
             if isinstance(m, dict) and m.get("method"):
                 return f"{m['method']} {m.get('version', '')}".strip()
-        except ConfigError:
-            pass
+        except ConfigError as exc:  # an unreadable meta.yaml: the label falls back to the file's name
+            log.debug("%s: no label from it (%s)", meta, exc)
     return f"{p.parent.name}/{p.stem}" if p.parent.name else p.stem
 
 
