@@ -362,6 +362,21 @@ def test_concurrent_scorers_lose_nothing(tmp_path):
     assert con.execute("SELECT COUNT(*) FROM metrics").fetchone()[0] == 16 * len(_flatten(_report(0)))
 
 
+def test_a_database_another_scorer_is_creating_is_not_refused(tmp_path):
+    # the race CI hit: one scorer has made the file (WAL header written) but not yet committed the schema;
+    # a second scorer must wait for the lock and use it, not call it another application's database
+    from thermalbench.harness.db import check_results_db, connect
+
+    db = tmp_path / "fresh.sqlite"
+    con = sqlite3.connect(db, isolation_level=None)
+    con.execute("PRAGMA journal_mode=WAL")
+    con.close()
+    assert db.stat().st_size > 0
+    check_results_db(db)
+    with connect(db) as c:
+        assert c.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone() is not None
+
+
 def test_a_database_locked_past_the_timeout_says_so(tmp_path):
     from thermalbench.harness.db import ResultsDbError, connect
 

@@ -50,9 +50,16 @@ def _locked(path: str | Path, timeout_s: float) -> ResultsDbError:
     return ResultsDbError(f"{path}: the results database stayed locked by another writer for {timeout_s:g} s")
 
 
+_FRESH = ""
+
+
 def _marker(con: sqlite3.Connection) -> str | None:
-    """The schema version a thermalbench results database records (None: the file is not one)."""
+    """The schema version a thermalbench results database records: ``_FRESH`` for a SQLite file without any
+    table yet (one another scorer is creating: its schema lands in one transaction), None for a file that is
+    not one."""
     tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    if not tables:
+        return _FRESH
     if not {"meta", "submissions", "metrics"} <= tables:
         return None
     row = con.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
@@ -82,6 +89,8 @@ def check_results_db(path: str | Path, timeout_s: float = 60.0) -> None:
             con.close()
     except sqlite3.Error as exc:
         raise ResultsDbError(f"{p}: cannot read the results database: {exc}") from exc
+    if version == _FRESH:
+        return
     if version is None:
         raise ResultsDbError(f"{p}: a SQLite database without thermalbench's schema marker (another application's?); "
                              "not written")
@@ -122,6 +131,10 @@ def connect(path: str | Path, timeout_s: float = 60.0) -> Iterator[sqlite3.Conne
     try:
         con.execute("PRAGMA foreign_keys=ON")
         con.execute("BEGIN IMMEDIATE")
+        # checked again under the write lock: the file may have changed since check_results_db looked
+        if _marker(con) is None:
+            raise ResultsDbError(f"{path}: a SQLite database without thermalbench's schema marker (another "
+                                 "application's?); not written")
         for stmt in filter(None, (s.strip() for s in _SCHEMA.split(";"))):
             con.execute(stmt)
         row = con.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
