@@ -26,6 +26,7 @@ from thermalbench.errors import ConfigError
 from thermalbench.fileio import sha256_file
 from thermalbench.harness.meta import INPUT_KINDS, SubmissionMeta
 from thermalbench.harness.writer import SubmissionWriter
+from thermalbench.progress import Progress
 
 log = logging.getLogger(__name__)
 
@@ -70,9 +71,20 @@ def run_method(method: Method, dataset: str | Path | Dataset, out: str | Path, *
         seconds: dict[str, float] = {}
         for name in names:
             seq = ds.sequence(name)
+            progress = Progress(f"run {method.name} on {name}", len(seq), "frame")
+            furthest = [0]
+
+            def on_frame(index: int, progress: Progress = progress, furthest: list[int] = furthest) -> None:
+                furthest[0] = max(furthest[0], index + 1)  # frames read ahead or twice count once
+                if furthest[0] < progress.total:
+                    progress.update(furthest[0])
+
+            seq.watch(on_frame)
             t0 = time.perf_counter()
             method.run(seq, writer.sequence(name, len(seq)))
             seconds[name] = time.perf_counter() - t0
+            seq.watch(None)
+            progress.update(len(seq))
             frames[name] = len(seq)
             log.info("%s on %s: %d frames in %.1f s", method.name, name, len(seq), seconds[name])
         total_s = sum(seconds.values())

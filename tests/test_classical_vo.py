@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
 
 from baselines.classical_vo import relative_pose, relative_scale, triangulate
 from thermalbench.cli import main
+from thermalbench.dataset import Dataset
 from thermalbench.geometry import make_transform, rot_y
 
 
@@ -46,7 +48,13 @@ def test_classical_vo_runs_through_the_cli_and_is_scored(tiny_dataset, tmp_path,
     ds, seq = tiny_dataset
     sub = tmp_path / "vo"
     assert main(["run", "classical-vo", "--dataset", str(ds), "--sequence", seq, "--out", str(sub)]) == 0
-    assert "frames kept the previous motion" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "frames kept the previous motion" in printed.out
+    n = len(Dataset(ds).sequence(seq))  # the run's progress: frames read, rate, and the time it took
+    assert re.search(rf"^run classical-vo on {seq}: frame {n}/{n} \(100%\), [0-9.]+ frames/s, done in \d+s$",
+                     printed.err, re.M), printed.err
+    assert main(["-q", "run", "classical-vo", "--dataset", str(ds), "--sequence", seq, "--out", str(tmp_path / "q")]) == 0
+    assert capsys.readouterr().err == ""  # --quiet: no progress
     assert main(["score", str(sub), "--dataset", str(ds), "--json", str(tmp_path / "r.json")]) == 0
     t = json.loads((tmp_path / "r.json").read_text())["trajectory"][seq]
     assert t["completeness"] == 1.0 and np.isfinite(t["ate_rmse_m"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -38,12 +39,16 @@ def meta_frames(ds):
     return len(Dataset(ds).sequence("s"))
 
 
-def test_train_writes_config_checkpoint_and_log_and_resumes(tiny, tmp_path, capsys):
+def test_train_writes_config_checkpoint_and_log_and_resumes(tiny, tmp_path, capsys, monkeypatch):
     cfg = tmp_path / "small.yaml"
     cfg.write_text(yaml.safe_dump(SMALL))
     run = tmp_path / "run"
     assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "3", "--config", str(cfg)]) == 0
-    assert "trained 3 steps" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "trained 3 steps" in printed.out
+    # the progress line: the last step always, with its losses, rate and the time it took
+    assert re.search(r"^train darkslam: step 3/3 \(100%\), loss [0-9.]+, photo [0-9.]+, val abs rel [0-9.]+, "
+                     r"[0-9.]+ steps/s, done in \d+s$", printed.err, re.M), printed.err
     conf = json.loads((run / "config.json").read_text())
     assert conf["preset"] == "cpu-small" and conf["config"]["depth_encoder"] == "resnet18" and conf["config"]["eca"]
     state = torch.load(run / "checkpoint.pt", weights_only=False)
@@ -57,6 +62,13 @@ def test_train_writes_config_checkpoint_and_log_and_resumes(tiny, tmp_path, caps
     assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "5", "--config", str(cfg),
                  "--resume"]) == 0
     assert torch.load(run / "checkpoint.pt", weights_only=False)["step"] == 5
+    assert "train darkslam: step 5/5 (100%)" in capsys.readouterr().err
+    # under torchrun only rank 0 reports: another rank prints neither progress nor its summary
+    monkeypatch.setenv("RANK", "1")
+    assert main(["train", "darkslam", "--dataset", str(tiny), "--out", str(run), "--max-steps", "6", "--config", str(cfg),
+                 "--resume"]) == 0
+    printed = capsys.readouterr()
+    assert "trained" not in printed.out and "train darkslam" not in printed.err
     assert [int(r["step"]) for r in csv.DictReader(open(run / "log.csv"))] == [1, 2, 3, 4, 5]
 
 

@@ -257,3 +257,17 @@ def test_the_summary_names_the_failures_and_counts_what_they_skipped(tmp_path: P
     assert "4 stages in" in text and "1 done, 1 failed, 2 skipped" in text
     assert "  a failed: a: asked to fail (a)" in text
     assert "  2 skipped because they need a stage that failed: b, d (summary.json lists them all)" in text
+
+
+def test_the_time_left_scales_each_kind_only_by_its_own_stages():
+    # a synthesis that took 5x its estimate says nothing about the trainings still to run: they keep theirs (the
+    # first ETA of a cpu-small run once read 518 min when every kind was scaled by the first stages' ratio)
+    from thermalbench.reproduce.graph import StageOutcome, _eta
+
+    stages = {s.name: s for s in [Stage("synth.a", "m:f", kind="synthesise", estimate_s=10.0),
+                                  Stage("synth.b", "m:f", kind="synthesise", estimate_s=10.0),
+                                  Stage("train.x", "m:f", kind="train", estimate_s=600.0)]}
+    outcomes = {"synth.a": StageOutcome("synth.a", "synthesise", "k", "done", seconds=49.0)}
+    line = _eta(stages, outcomes, ["synth.b", "train.x"], {}, {}, jobs=1)
+    # synth.b at the ratio of its kind, (49 + 1) / (10 + 1) = 4.5x: 45 s; train.x at its own 600 s
+    assert line == "1 done, 2 to go, about 11 min left"

@@ -14,7 +14,7 @@ import csv
 import io
 import logging
 import os
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from collections.abc import Sequence as Sequence_
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -257,6 +257,12 @@ class Sequence:
             self._listed = Manifest.read(path).files
         self.frames = FrameTable.read(self._checked(SequenceLayout.FRAMES))
         self._calib: Calib | None = None
+        self._on_frame: Callable[[int], None] | None = None
+
+    def watch(self, on_frame: Callable[[int], None] | None) -> None:
+        """Call ``on_frame(index)`` whenever a camera frame (thermal raw or enhanced, RGB) is read: how a
+        method's run shows progress without the method saying so (None: stop)."""
+        self._on_frame = on_frame
 
     def _checked(self, rel: str) -> Path:
         """``root/rel``, after checking it against the manifest when the sequence is ``verified``."""
@@ -299,6 +305,10 @@ class Sequence:
         except PoseFileError as exc:
             raise DatasetError(str(exc)) from exc
 
+    def _read(self, index: int) -> None:
+        if self._on_frame is not None and 0 <= index < len(self):
+            self._on_frame(index)
+
     def _path(self, kind: str, index: int) -> Path:
         if not 0 <= index < len(self):
             raise DatasetError(f"{self.name}: frame index {index} out of range [0, {len(self)})")
@@ -321,15 +331,18 @@ class Sequence:
 
     def thermal_raw(self, index: int) -> NDArray[np.uint16]:
         """``(H, W)`` uint16 raw counts of frame ``index``."""
+        self._read(index)
         return self._read_png(self._path("thermal/raw", index), cv2.IMREAD_UNCHANGED)
 
     def thermal_enhanced(self, index: int) -> NDArray[np.uint8]:
         """``(H, W)`` uint8 enhanced frame ``index``."""
+        self._read(index)
         return self._read_png(self._path("thermal/enhanced", index), cv2.IMREAD_UNCHANGED)
 
     def rgb(self, index: int) -> NDArray[np.uint8] | None:
         """``(H, W, 3)`` RGB image matched to frame ``index``, or None when none matched."""
         path = self._path("rgb", index)
+        self._read(index)
         if not path.exists():
             return None
         return np.asarray(cv2.cvtColor(self._read_png(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB), dtype=np.uint8)

@@ -35,6 +35,7 @@ from baselines.nn.warp import inverse_warp, pose_vec_to_mat
 from thermalbench import __version__
 from thermalbench.dataset import Dataset, train_sequences
 from thermalbench.errors import ConfigError, DatasetError
+from thermalbench.progress import Progress
 
 log = logging.getLogger(__name__)
 
@@ -356,6 +357,8 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
     new_log = not (out / "log.csv").exists()
     photos: list[float] = []
     validation: dict[str, float] = {}
+    # one line per 10 s from the lead process (torchrun's other ranks print nothing)
+    progress = Progress(f"train {method}", total, "step", enabled=dist.lead)
     with open(out / "log.csv" if dist.lead else os.devnull, "a", newline="") as fh:
         w = csv.writer(fh)
         if new_log:
@@ -378,6 +381,8 @@ def train_darkslam(dataset: str | Path | Dataset, cfg: TrainConfig, out: str | P
             w.writerow(row)
             fh.flush()  # the log follows the run (tail -f)
             _to_board(board, losses, validation if row[-2] else {}, step)
+            progress.update(step, loss=float(losses["loss"].detach()), photo=photos[-1],
+                            **({"val_abs_rel": validation["abs_rel"]} if row[-2] and "abs_rel" in validation else {}))
             if dist.lead and (step % cfg.checkpoint_every == 0 or step == total):
                 _checkpoint(ckpt_path, step, depth_net, pose_net, opt, cfg, frame_size, method)
     if board is not None:

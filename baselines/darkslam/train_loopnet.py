@@ -33,6 +33,7 @@ from baselines.method import InputSpec
 from baselines.nn.losses import contrastive_loss
 from thermalbench.dataset import Dataset, train_sequences
 from thermalbench.errors import DatasetError
+from thermalbench.progress import Progress
 
 
 def _pairs(positions: np.ndarray, cfg: LoopTrainConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -86,6 +87,7 @@ def train_loopnet(dataset: str | Path | Dataset, cfg: LoopTrainConfig, out: str 
     steps = min(cfg.steps, max_steps) if max_steps is not None else cfg.steps
     losses: list[float] = []
     t0 = time.perf_counter()
+    progress = Progress("train loopnet", steps, "step")
     with open(out / "log.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["step", "loss", "seconds"])
@@ -117,6 +119,7 @@ def train_loopnet(dataset: str | Path | Dataset, cfg: LoopTrainConfig, out: str 
             opt.step()
             losses.append(float(loss.detach()))
             w.writerow([step, f"{losses[-1]:.6f}", f"{time.perf_counter() - t0:.1f}"])
+            progress.update(step, loss=losses[-1])
     # what DarkSLAM's SLAM run and ``run loopnet`` check: the method, and the frames it was trained on
     spec = InputSpec(cfg.width, cfg.height, 1, 0.0, 1.0, img_cfg.undistort, {"loopnet": "resnet18", "dim": 256})
     tmp = out / f".loopnet.{os.getpid()}.partial"

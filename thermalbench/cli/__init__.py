@@ -22,6 +22,7 @@ from thermalbench.cli import reproduce as reproduce_cli
 from thermalbench.cli import synth as synth_cli
 from thermalbench.cli import vocabulary as vocabulary_cli
 from thermalbench.errors import ThermalBenchError
+from thermalbench.progress import attach_cli_handler
 
 EXIT_USAGE = 2
 VERBS = (synth_cli, ingest_cli, groundtruth_cli, vocabulary_cli, harness_cli, methods_cli, reproduce_cli)
@@ -71,6 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     level = logging.ERROR if args.quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    attach_cli_handler(args.quiet)  # progress lines of long verbs (train, run), unless --quiet
     # SIGTERM (a batch scheduler's, a kill) unwinds like Ctrl-C, so every temporary folder and partial file
     # is removed on the way out (kill -9 cannot be caught: stale work folders are removed on the next start)
     previous = signal.signal(signal.SIGTERM, _terminate) if threading.current_thread() is threading.main_thread() else None

@@ -7,6 +7,7 @@ import argparse
 import os
 
 from thermalbench.harness.config import DEFAULT_CONFIG
+from thermalbench.progress import plural
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -62,8 +63,9 @@ def run_loops(args: argparse.Namespace) -> int:
     labels = label_sequence(args.sequence, dataclasses.replace(protocol, **given))
     if not args.quiet:
         s = labels.summary()
-        print(f"{args.sequence}: {s['keyframes']} keyframes, {s['pairs']} loop pairs, {s['events']} events "
-              f"({s['events_same']} same direction, {s['events_opposite']} opposite)")
+        print(f"{args.sequence}: {plural(s['keyframes'], 'keyframe')}, {plural(s['pairs'], 'loop pair')}, "
+              f"{plural(s['events'], 'loop event')} ({s['events_same']} same direction, {s['events_opposite']} "
+              "opposite)")
     return 0
 
 

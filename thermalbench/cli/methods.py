@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -131,6 +132,14 @@ def run_methods(args: argparse.Namespace) -> int:
     return 0
 
 
+def _lead_process() -> bool:
+    """False in torchrun's processes other than rank 0 (they train too, but only rank 0 reports)."""
+    try:
+        return int(os.environ.get("RANK", "0")) == 0
+    except ValueError:
+        return True
+
+
 def run_train(args: argparse.Namespace) -> int:
     from baselines import registry
     from baselines.method import TrainOptions, resolve
@@ -143,7 +152,7 @@ def run_train(args: argparse.Namespace) -> int:
     config = resolve(cls.TrainConfig, cls.train_presets, args.preset, _overrides(args, {}), f"train {cls.name}")
     report = train_method(cls, args.dataset, args.out, config,
                           TrainOptions(max_steps=args.max_steps, device=args.device, resume=args.resume))
-    if not args.quiet:
+    if not args.quiet and _lead_process():
         print(report.summary())
     return 0
 

@@ -65,6 +65,17 @@ log = logging.getLogger(__name__)
 PLAN_FILE = ".ingest-plan.json"
 
 
+# what each count of IngestResult.flags means, as its summary says it
+FLAG_MEANINGS = {
+    "frozen": "frozen (the image repeats the previous one)",
+    "duplicate": "duplicate (carried twice; one copy kept)",
+    "gap_before": "gap_before (frames missing before them)",
+    "blank": "blank (a constant image)",
+    "pose_invalid": "without a ground-truth pose (pose_valid 0: no trustworthy GNSS fix close enough to their stamp)",
+    "reordered": "reordered (recorded out of order, sorted by stamp)",
+}
+
+
 @dataclass
 class IngestResult:
     """What :func:`ingest` wrote, with the figures a maintainer checks."""
@@ -86,9 +97,11 @@ class IngestResult:
         return self.frames / self.elapsed_s if self.elapsed_s > 0 else 0.0
 
     def summary(self) -> str:
-        lines = [f"wrote {self.sequence_dir} ({self.frames} frames, {self.elapsed_s:.1f} s, {self.fps:.1f} frames/s)"]
+        lines = [f"wrote {self.sequence_dir}: {self.frames} frames, ingested in {self.elapsed_s:.1f} s wall "
+                 f"({self.fps:.1f} frames/s)"]
         lines.append("  topics: " + ", ".join(f"{k} {v}" for k, v in self.topics.items() if v))
-        lines.append("  flags: " + ", ".join(f"{k} {v}" for k, v in self.flags.items()))
+        flagged = [f"{v} {FLAG_MEANINGS.get(k, k)}" for k, v in self.flags.items() if v]
+        lines.append("  frames flagged (frames.csv, docs/dataset-format.md): " + ("; ".join(flagged) or "none"))
         lines.append("  matched: " + ", ".join(f"{k} {v}/{self.frames}" for k, v in self.matched.items()))
         g = self.gnss
         lines.append(f"  ground truth: {g['valid_poses']}/{self.frames} poses valid, fixes {g['fixes_valid']}/"

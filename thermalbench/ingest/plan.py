@@ -33,6 +33,7 @@ from thermalbench.fileio import read_yaml
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.pipeline import IngestResult, ingest
 from thermalbench.layout import sequence_name_problem
+from thermalbench.progress import plural
 
 PLAN_KEYS = {"calib", "config", "drives"}
 DRIVE_KEYS = {"sequence", "recordings", "calib", "split"}
@@ -53,7 +54,7 @@ class PlanResult:
         else:
             head = f"dataset {self.dataset}: {len(self.results)} sequence ingested (dataset.json not written: --finish)"
         lines = [head] + [r.summary() for r in self.results]
-        lines += [f"{seq}: {n} loop events labelled" for seq, n in self.loops.items()]
+        lines += [f"{seq}: {plural(n, 'loop event')} labelled" for seq, n in self.loops.items()]
         return "\n".join(lines)
 
 

@@ -385,14 +385,15 @@ def _eta(stages: dict[str, Stage], outcomes: dict[str, StageOutcome], todo: list
          started: dict[str, float], jobs: int) -> str:
     """``N done, M to go, about T left`` from each stage's estimate (spread over ``jobs``)."""
     now = time.perf_counter()
-    # the estimates scaled by how the stages that ran so far compared with theirs, per kind where known
+    # the estimates scaled by how the stages of the same kind that ran so far compared with theirs; a kind none
+    # of whose stages ran keeps its own estimate (a slow synthesis says nothing about training: scaling every
+    # kind by the first stages' ratio made the first ETA of a cpu-small run 518 min)
     ran = [o for o in outcomes.values() if o.status == "done" and o.seconds is not None]
-    overall = (sum(o.seconds or 0.0 for o in ran) + 1.0) / (sum(stages[o.name].estimate_s for o in ran) + 1.0)
 
     def scale(kind: str) -> float:
         same = [o for o in ran if o.kind == kind]
         if not same:
-            return overall
+            return 1.0
         return (sum(o.seconds or 0.0 for o in same) + 1.0) / (sum(stages[o.name].estimate_s for o in same) + 1.0)
 
     left = sum(stages[n].estimate_s * scale(stages[n].kind) for n in todo)

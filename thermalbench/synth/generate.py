@@ -23,6 +23,7 @@ from thermalbench.errors import SynthError
 from thermalbench.fileio import atomic_write_json
 from thermalbench.geodesy import EnuOrigin, enu_to_geodetic
 from thermalbench.geometry import rot_to_quat, rot_x, rot_y, rot_z, write_tum
+from thermalbench.progress import plural
 from thermalbench.synth.config import (
     FRAME_IDS,
     TOPIC_ATTITUDE,
@@ -75,7 +76,9 @@ class SynthResult:
         lines.append(f"  {'topic':<26} {'type':<28} {'count':>7} {'rate Hz':>8}")
         for t in self.topics:
             lines.append(f"  {t.topic:<26} {t.msgtype:<28} {t.count:>7} {t.rate_hz:>8.2f}")
-        lines.append(f"  truth: {self.truth_depth_frames} depth maps, revisit events {self.revisits}")
+        revisits = ", ".join(f"{n} {k}-direction" for k, n in self.revisits.items())
+        lines.append(f"  truth: {plural(self.truth_depth_frames, 'depth map')}, "
+                     f"{plural(sum(self.revisits.values()), 'revisit event')} ({revisits})")
         cost = ", ".join(f"{k} {v:.1f} s" for k, v in self.sensor_seconds.items())
         lines.append(f"  took {self.elapsed_s:.1f} s wall; work per sensor, summed over workers: {cost}")
         return "\n".join(lines)
