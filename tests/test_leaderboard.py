@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import html
+import json
+import re
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -135,9 +138,38 @@ def test_html_renders_in_headless_chromium(tmp_path):
     d = Dom()
     d.feed(dom)
     # rendered by the browser: 4 tables (trajectory, depth, loops, efficiency) and the reported-beside-computed
-    # trajectory and loop tables (2026-12-16: 4 before those); the plots' SVGs
+    # trajectory and loop tables (2026-12-16: 4 before those); the plots' SVGs (2026-12-17: the reported rows'
+    # empty PR panels left out, so one trajectory and one PR curve of the computed row)
     assert d.tags.get("table") == 6 and d.tags.get("polyline", 0) == 3 and d.tags.get("svg", 0) == 2
     assert "MyMethod 1" in d.cells and "DarkSLAM (reported)" in d.cells and "44.930" in d.cells and "20.0" in d.cells
+
+    # the layout at 1400 px: every column of the five-trajectory table on screen (no table and not the page
+    # scrolls sideways), and no method name wraps
+    probe = """<script>
+    var root = document.documentElement, res = {viewport: root.clientWidth, page: root.scrollWidth, wide: [], wrapped: []};
+    document.querySelectorAll('div.wide').forEach(function (d) {
+      res.wide.push([d.scrollWidth, d.clientWidth, Math.round(d.querySelector('table').getBoundingClientRect().right)]);
+    });
+    document.querySelectorAll('table.board td:first-child').forEach(function (td) {
+      var r = document.createRange(); r.selectNodeContents(td);
+      var tops = new Set(Array.from(r.getClientRects()).map(function (b) { return Math.round(b.top); }));
+      if (tops.size > 1) res.wrapped.push(td.textContent);
+    });
+    document.body.setAttribute('data-layout', JSON.stringify(res));
+    </script></body>"""
+    record(db, _result("MyMethod with a long descriptive name", 3.5))
+    write_leaderboard(out, "html", db=db, reported=REPORTED)
+    probed = tmp_path / "probed.html"
+    probed.write_text(out.read_text().replace("</body>", probe))
+    dom = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+                          "--window-size=1400,900", "--dump-dom", probed.as_uri()],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    found = re.search(r'data-layout="([^"]*)"', dom)
+    assert found, dom[-2000:]
+    layout = json.loads(html.unescape(found.group(1)))
+    assert layout["viewport"] <= 1400 and layout["page"] <= layout["viewport"], layout
+    assert len(layout["wide"]) == 6 and all(sw <= cw and right <= layout["viewport"] for sw, cw, right in layout["wide"]), layout
+    assert layout["wrapped"] == [], layout
 
 
 def test_averages_are_bolded_only_among_rows_over_the_same_sequences(tmp_path):

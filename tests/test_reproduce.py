@@ -85,9 +85,10 @@ def test_tiny_writes_every_format_the_report_and_the_database(tiny: Path) -> Non
     assert (tiny / "tables" / "table2.csv").read_text().startswith("table,method,sequence,Abs Rel")
     report = (tiny / "report.html").read_text()
     for seq in TEST_TRAJECTORIES:
-        assert f"<figcaption>{seq} (the square is " in report
-    # the loop detectors' PR curves, or where none detected anything, a sentence saying so
-    assert "recall (x) against precision (y)" in report or "no loop detector made a detection" in report
+        assert f"<figcaption>{seq} (straight segments of the ground truth" in report
+    # plots with axes (2026-12-17: axis labels replaced "the square is N m across" and "recall (x) against
+    # precision (y)"); the loop detectors' PR curves, or a panel saying why one has none
+    assert report.count(">x (m)</text>") == len(TEST_TRAJECTORIES) and report.count(">precision</text>") >= 1
     assert "AbsRel 0-20 m" in report  # depth error by range
     assert report.count("loss ") >= 6  # a training curve per trained network
     con = sqlite3.connect(tiny / "results.sqlite")

@@ -26,6 +26,7 @@ import numpy as np
 
 from thermalbench.errors import ConfigError
 from thermalbench.fileio import atomic_write_text, guard_output, read_yaml
+from thermalbench.harness.svgplot import svg_plot
 
 FORMATS = ("md", "latex", "csv", "html")
 TRAJ_COLS = (("ate_rmse_m", "ATE (m)", "min"), ("rpe_rot_deg_rmse", "RPE (deg)", "min"))
@@ -54,19 +55,32 @@ class Row:
 
     @property
     def plots(self) -> list[tuple[str, str]]:
-        """``(title, svg)`` per sequence: the aligned trajectory on the ground truth, the loop PR curve."""
-        out = []
+        """``(title, svg)`` per sequence: the aligned trajectory on the ground truth (its ATE in the title), the
+        loop PR curve (a panel saying why when there is none). Reported rows have none: a paper's figures come
+        without their tracks or curves."""
+        out: list[tuple[str, str]] = []
+        if self.reported:
+            return out
         for seq, m in self.trajectory.items():
             tr = m.get("track") if isinstance(m, dict) else None
             if tr and tr.get("gt"):
-                out.append((f"{seq}: trajectory", svg_lines(
-                    [(np.asarray(tr["gt"])[:, :2], "#000"), (np.asarray(tr["est"])[:, :2], "#d62728")], equal=True)))
+                ate = m.get("ate_rmse_m")
+                align = f"{m['align']} aligned" if m.get("align") else "aligned"
+                out.append((f"{seq}: trajectory" + (f", ATE {ate:.2f} m" if isinstance(ate, (int, float)) else ""),
+                            svg_plot([(np.asarray(tr["gt"])[:, :2], "#000", "ground truth"),
+                                      (np.asarray(tr["est"])[:, :2], "#d62728", f"estimate ({align})")],
+                                     equal=True, xlabel="x (m)", ylabel="y (m)")))
         for seq, m in self.loops.items():
-            c = m.get("pr_curve") if isinstance(m, dict) else None
-            if c and c.get("recall"):
-                pts = np.stack([c["recall"], c["precision"]], 1)
-                out.append((f"{seq}: loop PR curve (AP {m.get('auc', 0):.2f})",
-                            svg_lines([(pts, "#1f77b4")], equal=False, box=((0, 0), (1, 1)))))
+            if not isinstance(m, dict):
+                continue
+            c = m.get("pr_curve")
+            curve = [(np.stack([c["recall"], c["precision"]], 1), "#1f77b4", None)] if c and c.get("recall") else []
+            why = ("no ground-truth loop events in this sequence" if m.get("gt_events") == 0 else
+                   "no loop detections were submitted for this sequence" if m.get("detections") == 0 else
+                   "no PR curve was recorded for this sequence")
+            out.append((f"{seq}: loop PR curve" + (f" (AP {m.get('auc', 0):.2f})" if curve else ""),
+                        svg_plot(curve, equal=False, box=((0, 0), (1, 1)), xlabel="recall", ylabel="precision",
+                                 empty=why)))
         return out
 
     @property
@@ -112,25 +126,6 @@ def rows_from_db(db: str | Path) -> list[Row]:
                        {k: v for k, v in dataclasses.asdict(r.efficiency).items() if v is not None}, dict(r.meta.inputs),
                        r.meta.method))
     return out
-
-
-def svg_lines(lines: list[tuple[Any, str]], equal: bool, box: tuple[tuple[float, float], tuple[float, float]] | None = None,
-               size: int = 260) -> str:
-    """An inline SVG of polylines ``(points (N, 2), colour)`` scaled into a square (y up)."""
-    allp = np.concatenate([p for p, _ in lines])
-    lo, hi = (np.asarray(box[0], float), np.asarray(box[1], float)) if box else (allp.min(0), allp.max(0))
-    span = np.maximum(hi - lo, 1e-9)
-    if equal:
-        span[:] = span.max()
-    pad = 10
-    parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{size}' height='{size}' class='plot'>"
-             f"<rect width='{size}' height='{size}' fill='#fff' stroke='#ccc'/>"]
-    for pts, colour in lines:
-        xy = (np.asarray(pts, float) - lo) / span * (size - 2 * pad) + pad
-        path = " ".join(f"{x:.1f},{size - y:.1f}" for x, y in xy)
-        parts.append(f"<polyline fill='none' stroke='{colour}' stroke-width='1.5' points='{path}'/>")
-    parts.append("</svg>")
-    return "".join(parts)
 
 
 @dataclass
@@ -490,12 +485,12 @@ def _csv(tables: list[Table]) -> str:
 
 
 _SORT_JS = """
-document.querySelectorAll('table.board th').forEach(function (th, col) {
+document.querySelectorAll('table.board th[data-col]').forEach(function (th) {
   th.addEventListener('click', function () {
     var table = th.closest('table'), body = table.tBodies[0];
     var rows = Array.from(body.rows), asc = th.dataset.asc !== '1';
     th.dataset.asc = asc ? '1' : '0';
-    var idx = Array.from(th.parentNode.children).indexOf(th);
+    var idx = parseInt(th.dataset.col, 10);
     rows.sort(function (a, b) {
       var x = a.cells[idx].textContent, y = b.cells[idx].textContent;
       var nx = parseFloat(x), ny = parseFloat(y);
@@ -508,27 +503,78 @@ document.querySelectorAll('table.board th').forEach(function (th, col) {
 """
 
 
+_CSS = ("body{font-family:sans-serif;margin:1.5em;max-width:1400px}"
+        ".wide{overflow-x:auto;margin-bottom:1.5em}"  # a narrow window scrolls the table, not the page
+        "table{border-collapse:collapse;font-variant-numeric:tabular-nums}"
+        "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}"
+        "th{cursor:pointer;background:#eee;font-weight:600}th.group{text-align:center;cursor:default}"
+        "td:first-child,th:first-child{text-align:left;white-space:nowrap}"  # method names on one line
+        "td{white-space:nowrap}"
+        ".reported{color:#555;font-style:italic}.legend{color:#333;max-width:75em}"
+        ".plots{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}figcaption{font-size:90%;max-width:260px}")
+
+BOLD_RULE = ("Bold: the best figure of its column (the lowest error; the highest a1-a3 and success rate), "
+             "compared only among rows scored on the same sequences, so an average is bolded only among rows "
+             "averaged over the same sequences. Italic grey rows are figures reported in a paper (their citation "
+             "is at the foot); the others were computed here by thermalbench score. Click a column's header to "
+             "sort by it.")
+
+
+def _header_groups(header: list[str]) -> list[tuple[str, int]] | None:
+    """``[(group, span)]`` when the header reads as ``<sequence> <figure>`` pairs (``Trajectory1 ATE (m)``,
+    ``Trajectory1 RPE (deg)``, ...): the HTML table then shows the sequence once over its figures and the
+    figures' names in a second row, so five trajectories fit the page. None: one header row."""
+    words = [h.split(" ", 1) for h in header]
+    groups: list[tuple[str, int]] = []
+    for w in words[1:]:
+        g = w[0] if len(w) == 2 else ""
+        if groups and groups[-1][0] == g and g:
+            groups[-1] = (g, groups[-1][1] + 1)
+        else:
+            groups.append((g, 1))
+    return groups if any(n > 1 for _, n in groups) else None
+
+
+def _html_head(t: Table) -> str:
+    """The header rows; each column's own ``<th>`` carries ``data-col`` (the column it sorts)."""
+    def th(j: int, text: str, extra: str = "") -> str:
+        return f"<th data-col='{j}'{extra}>{html.escape(text)}</th>"
+
+    groups = _header_groups(t.header)
+    if groups is None:
+        return "<tr>" + "".join(th(j, h) for j, h in enumerate(t.header)) + "</tr>"
+    top, sub = [th(0, t.header[0], " rowspan='2'")], []
+    j = 1
+    for g, n in groups:
+        if n > 1:
+            top.append(f"<th colspan='{n}' class='group'>{html.escape(g)}</th>")
+            sub += [th(k, t.header[k].split(" ", 1)[1]) for k in range(j, j + n)]
+        else:
+            top.append(th(j, t.header[j], " rowspan='2'"))
+        j += n
+    return "<tr>" + "".join(top) + "</tr><tr>" + "".join(sub) + "</tr>"
+
+
 def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) -> str:
     parts = ["<!DOCTYPE html>", f"<!-- {MARKER} -->", "<html><head><meta charset='utf-8'><title>thermalbench leaderboard</title>",
-             "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse;margin-bottom:2em}"
-             "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}th{cursor:pointer;background:#eee}"
-             "td:first-child{text-align:left}.reported{color:#555;font-style:italic}"
-             ".plots{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}</style></head><body>",
-             "<h1>thermalbench leaderboard</h1>"]
+             f"<meta name='viewport' content='width=device-width'><style>{_CSS}</style></head><body>",
+             "<h1>thermalbench leaderboard</h1>", f"<p class='legend'>{html.escape(BOLD_RULE)}</p>"]
     for t in tables:
-        parts.append(f"<h2>{html.escape(t.title)}</h2><table class='board'><thead><tr>"
-                     + "".join(f"<th>{html.escape(h)}</th>" for h in t.header) + "</tr></thead><tbody>")
+        parts.append(f"<h2>{html.escape(t.title)}</h2><div class='wide'><table class='board'><thead>{_html_head(t)}"
+                     "</thead><tbody>")
         for i, (r, b) in enumerate(zip(t.rows, t.bold)):
             cls = " class='reported'" if t.is_reported(i) else ""
             parts.append(f"<tr{cls}>" + "".join(f"<td>{'<b>' if bb else ''}{html.escape(c)}{'</b>' if bb else ''}</td>"
                                                 for c, bb in zip(r, b)) + "</tr>")
-        parts.append("</tbody></table>")
+        parts.append("</tbody></table></div>")
         parts += [f"<p class='note'>{html.escape(n)}</p>" for n in t.notes]
     parts += [f"<p class='reported'>Reported: {html.escape(c)}</p>" for c in cites]
     plotted = [r for r in rows or [] if r.plots]
     if plotted:
-        parts.append("<h2>Per-method plots</h2><p>Trajectories: ground truth in black, the estimate after the "
-                     "benchmark's alignment in red (top view).</p>")
+        parts.append("<h2>Per-method plots</h2><p>Trajectories: top view in metres, the ground truth in black and "
+                     "the estimate after the benchmark's alignment in red, its ATE in the caption. Loop PR curves: "
+                     "the precision of the detections against the recall of ground-truth revisit keyframes, the "
+                     "score threshold swept.</p>")
     for row in plotted:
         parts.append(f"<h3>{html.escape(row.label)}</h3><div class='plots'>")
         parts += [f"<figure>{svg}<figcaption>{html.escape(title)}</figcaption></figure>" for title, svg in row.plots]
@@ -586,4 +632,4 @@ def write_leaderboard(out: str | Path, fmt: str, db: str | Path | None = None, r
 
 
 __all__ = ["FORMATS", "LeaderboardResult", "Row", "Table", "build_tables", "load_reported", "mean_of", "paper_row_of",
-           "render_tables", "rows_from_db", "svg_lines", "write_leaderboard"]
+           "render_tables", "rows_from_db", "write_leaderboard"]

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from thermalbench.fileio import atomic_write_text
-from thermalbench.harness.leaderboard import Row, Table, build_tables, load_reported, mean_of, render_tables, svg_lines
+from thermalbench.harness.leaderboard import Row, Table, build_tables, load_reported, mean_of, render_tables
+from thermalbench.harness.svgplot import Line, svg_plot
 
 TABLES = {"table1": "Trajectory", "table2": "Depth", "loops": "Loop closure", "efficiency": "Efficiency"}
 EXTENSIONS = {"md": "md", "latex": "tex", "csv": "csv", "html": "html"}
@@ -166,36 +167,36 @@ def _report_html(rows: list[Row], scores: dict[str, dict[str, dict[str, Any]]], 
              "<h2>Trajectories against the ground truth</h2><p>Top view, metres; each estimate after the benchmark's "
              "alignment; ground truth in black.</p>"]
     for seq in params["trajectories"]:
-        lines, legend = [], [("ground truth", "#000")]
+        # eleven methods: the legend goes under the plot, not over its lines
+        lines: list[Line] = []
+        legend = [("ground truth", "#000")]
         gt = None
         for r in rows:
             tr = r.trajectory.get(seq, {}).get("track")
             if tr and tr.get("gt"):
                 gt = np.asarray(tr["gt"])[:, :2]
-                lines.append((np.asarray(tr["est"])[:, :2], colour[r.method]))
-                legend.append((f"{r.name} ({r.trajectory[seq]['ate_rmse_m']:.2f} m)", colour[r.method]))
+                lines.append((np.asarray(tr["est"])[:, :2], colour[r.method], None))
+                legend.append((f"{r.name} (ATE {r.trajectory[seq]['ate_rmse_m']:.2f} m)", colour[r.method]))
         if gt is None:
             continue
-        every = np.concatenate([gt, *(p for p, _ in lines)])
-        across = float(np.max(every.max(0) - every.min(0)))
-        parts.append(f"<figure>{svg_lines([(gt, '#000'), *lines], equal=True, size=420)}<figcaption>{html.escape(seq)}"
-                     f" (the square is {across:.0f} m across; straight segments of the ground truth bridge GNSS gaps)"
-                     f"{_legend(legend)}</figcaption></figure>")
+        plot = svg_plot([(gt, "#000", None), *lines], equal=True, size=460, xlabel="x (m)", ylabel="y (m)")
+        parts.append(f"<figure>{plot}<figcaption>{html.escape(seq)} (straight segments of the ground truth bridge "
+                     f"GNSS gaps){_legend(legend)}</figcaption></figure>")
     parts.append("<h2>Loop detectors: precision-recall</h2><p>Recall of ground-truth revisit keyframes against the "
                  "precision of the detections, the score threshold swept.</p>")
     for seq in params["trajectories"]:
-        curves, legend = [], []
+        curves: list[Line] = []
+        pr_legend: list[tuple[str, str]] = []
         for r in rows:
             c = r.loops.get(seq, {}).get("pr_curve")
             if c and c.get("recall"):
-                curves.append((np.stack([c["recall"], c["precision"]], 1), colour[r.method]))
-                legend.append((f"{r.name} (AP {r.loops[seq].get('auc', 0):.2f})", colour[r.method]))
-        if curves:
-            parts.append(f"<figure>{svg_lines(curves, equal=False, box=((0, 0), (1, 1)), size=300)}<figcaption>"
-                         f"{html.escape(seq)}: recall (x) against precision (y){_legend(legend)}</figcaption></figure>")
-        elif any(seq in r.loops for r in rows):
-            parts.append(f"<p>{html.escape(seq)}: no loop detector made a detection, so there is no curve to draw "
-                         "(the loop table counts 0 detected events).</p>")
+                curves.append((np.stack([c["recall"], c["precision"]], 1), colour[r.method], None))
+                pr_legend.append((f"{r.name} (AP {r.loops[seq].get('auc', 0):.2f})", colour[r.method]))
+        if curves or any(seq in r.loops for r in rows):
+            empty = "no loop detector made a detection on this sequence (the loop table counts 0 detected events)"
+            plot = svg_plot(curves, equal=False, box=((0, 0), (1, 1)), size=320, xlabel="recall", ylabel="precision",
+                            empty=empty)
+            parts.append(f"<figure>{plot}<figcaption>{html.escape(seq)}{_legend(pr_legend)}</figcaption></figure>")
     parts.append("<h2>Depth error by range</h2>")
     bins: list[str] = []
     for r in rows:
@@ -219,7 +220,8 @@ def _report_html(rows: list[Row], scores: dict[str, dict[str, dict[str, Any]]], 
             if len(data) > 1:
                 pts = np.array(data)
                 pts[:, 1] = np.log10(np.maximum(pts[:, 1], 1e-9))
-                parts.append(f"<figure>{svg_lines([(pts, '#1f77b4')], equal=False, size=260)}<figcaption>"
+                plot = svg_plot([(pts, '#1f77b4', None)], equal=False, size=280, xlabel="step", ylabel="log10 loss")
+                parts.append(f"<figure>{plot}<figcaption>"
                              f"{html.escape(name[len('train.'):])}: steps {int(pts[0, 0])}-{int(pts[-1, 0])}, loss "
                              f"{data[0][1]:.3g} to {data[-1][1]:.3g}</figcaption></figure>")
     parts.append("</body></html>")
