@@ -11,8 +11,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev,learn,ray]'
-	@# Debian's chromium renders the leaderboard page in a test (which skips, saying so, without it)
-	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+	@# Debian's chromium renders the leaderboard page in a test (which skips, saying so, without it);
+	@# NO_APT=1 leaves the system alone
+	@command -v chromium >/dev/null 2>&1 || [ -n "$(NO_APT)" ] || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
 		{ apt-get install -y -qq --no-install-recommends chromium >/dev/null 2>&1 || \
 		  { apt-get update -qq && apt-get install -y -qq --no-install-recommends chromium >/dev/null; }; }; } || \
 		echo "chromium not installed: the leaderboard rendering test will skip"

@@ -171,3 +171,22 @@ def test_the_readme_command_block_matches_the_parser():
         for flag in re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", ln):
             assert flag in known, f"README: {verb} has no option {flag}"
     assert seen == set(verbs), f"verbs missing from the README: {sorted(set(verbs) - seen)}"
+
+
+def test_the_quickstart_commands_parse():
+    # docs/quickstart.md's commands are copied by new users as they stand: each must parse (verb, options, values)
+    import shlex
+
+    from thermalbench.cli import build_parser
+
+    from .conftest import REPO
+
+    parser = build_parser()
+    text = (REPO / "docs" / "quickstart.md").read_text()
+    commands = [ln.strip() for ln in text.splitlines() if ln.startswith("    thermalbench ")]
+    assert len(commands) >= 12
+    for cmd in commands:
+        try:
+            parser.parse_args(shlex.split(cmd)[1:])
+        except SystemExit as exc:  # argparse's way of refusing
+            raise AssertionError(f"docs/quickstart.md: {cmd!r} does not parse") from exc

@@ -92,6 +92,27 @@ def test_a_thermal_and_gnss_rig_ingests_from_the_template(tmp_path):
     assert Dataset(tmp_path / "ds").sequence("s").calib.rgb is None
 
 
+def test_topics_lists_every_topic_and_what_ingest_reads_it_as(tmp_path, capsys):
+    from .test_ingest_inputs import write_bag
+
+    bag = write_bag(tmp_path / "d.bag", n=5)
+    assert main(["topics", str(bag)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split() == ["topic", "type", "count", "ingest", "reads", "it", "as"]
+    assert out[1].split() == ["/fix", "sensor_msgs/msg/NavSatFix", "5", "gnss"]
+    assert out[2].split() == ["/thermal", "sensor_msgs/msg/Image", "5", "thermal"]
+    assert out[3] == "none for: rgb, lidar, attitude (ingest goes on without them)"
+    # a config naming a topic the recording lacks: the listing, then the one-line error and exit 2
+    (tmp_path / "topics.yaml").write_text("topics:\n  thermal: /magnity/image_raw\n")
+    assert main(["topics", str(bag), "--config", str(tmp_path / "topics.yaml")]) == 2
+    printed = capsys.readouterr()
+    assert "/thermal" in printed.out
+    assert printed.err.strip() == "thermalbench: error: ingest cannot choose: thermal topic /magnity/image_raw is not in " \
+                                  "the recording"
+    assert main(["topics", str(tmp_path / "missing.bag")]) == 2
+    assert "missing.bag: no such file or folder" in capsys.readouterr().err
+
+
 def test_the_gnss_gate_says_which_setting_to_change():
     import numpy as np
 

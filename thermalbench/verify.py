@@ -10,6 +10,7 @@ from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ThermalBenchError
 from thermalbench.fileio import sha256_file
 from thermalbench.layout import SequenceLayout
+from thermalbench.progress import plural
 
 
 @dataclass
@@ -26,8 +27,8 @@ class VerifyResult:
         return not self.problems
 
     def summary(self) -> str:
-        head = (f"{self.root}: OK ({len(self.sequences)} sequences, {self.files_checked} files checked)" if self.ok
-                else f"{self.root}: {len(self.problems)} problem(s)")
+        head = (f"{self.root}: OK ({plural(len(self.sequences), 'sequence')}, {plural(self.files_checked, 'file')} "
+                "checked)" if self.ok else f"{self.root}: {plural(len(self.problems), 'problem')}")
         return "\n".join([head] + [f"  {p}" for p in self.problems[:200]])
 
 

@@ -126,17 +126,20 @@ def run_plot(args: argparse.Namespace) -> int:
 
 def run_db(args: argparse.Namespace) -> int:
     from thermalbench.harness.db import remove, submissions
+    from thermalbench.progress import plural
 
     if args.action == "list":
         if args.ids:
             raise ConfigError("db list takes no ids")
         rows = submissions(args.db)
+        if rows and not args.quiet:
+            print("id\tmethod\tversion\tconfig\tmetrics\tdataset\tscored at\tsha256", file=sys.stderr)
         for s in rows:
             r = s.report
             print(f"{s.id}\t{r.meta.method}\t{r.meta.version}\t{r.benchmark_config}\t{r.metric_version}\t{r.dataset}\t"
                   f"{r.scored_at}\t{r.sha256[:12]}")
         if not args.quiet:
-            print(f"{len(rows)} submissions in {args.db}", file=sys.stderr)
+            print(f"{plural(len(rows), 'submission')} in {args.db}", file=sys.stderr)
         return 0
     if not args.ids:
         raise ConfigError("db remove needs the ids of the submissions to remove (db list shows them)")

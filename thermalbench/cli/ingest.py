@@ -1,4 +1,4 @@
-"""``thermalbench ingest``, ``verify`` and ``dump-config``."""
+"""``thermalbench ingest``, ``topics``, ``verify`` and ``dump-config``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,15 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="with --plan: write dataset.json from the drives ingested with --only")
     p.add_argument("--ray", metavar="auto|ADDRESS", help="with --plan: one Ray task per drive on this cluster")
     p.set_defaults(run=run_ingest)
+
+    t = sub.add_parser("topics", help="list a recording's topics and the sensor ingest would read each as",
+                       description="Every topic of a drive's recordings with its message type and count, and which "
+                                   "of thermal, rgb, lidar, gnss and attitude ingest takes it for (with --config, "
+                                   "as that config's topics say). Exit 2 when ingest could not choose.")
+    t.add_argument("recordings", nargs="+", help="recording files or folders of one drive")
+    t.add_argument("--config", help="ingestion config YAML whose topics: section to apply (see dump-config)")
+    t.add_argument("--frame-timestamps", help="timestamps file for a frame folder")
+    t.set_defaults(run=run_topics)
 
     v = sub.add_parser("verify", help="re-check a dataset's checksums and consistency")
     v.add_argument("dataset", help="the dataset folder (holds dataset.json)")
@@ -72,6 +81,18 @@ def run_ingest(args: argparse.Namespace) -> int:
                  jobs=args.jobs, resume=args.resume, progress=not args.quiet, frame_timestamps=args.frame_timestamps)
     if not args.quiet:
         print(res.summary())
+    return 0
+
+
+def run_topics(args: argparse.Namespace) -> int:
+    from thermalbench.errors import RecordingError
+    from thermalbench.ingest import IngestConfig
+    from thermalbench.ingest.pipeline import inspect_topics
+
+    res = inspect_topics(args.recordings, IngestConfig.load(args.config), args.frame_timestamps)
+    print(res.summary() if res.problem is None else res.summary().rsplit("\n", 1)[0])
+    if res.problem:
+        raise RecordingError(f"ingest cannot choose: {res.problem}")
     return 0
 
 

@@ -19,6 +19,7 @@ from thermalbench.fileio import atomic_write_with
 from thermalbench.geometry import read_pose_file
 from thermalbench.harness.report import ScoreReport
 from thermalbench.metrics.trajectory import align_poses, associate
+from thermalbench.progress import plural
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +106,7 @@ def plot_trajectory(gt_path: str | Path, est_paths: list[str | Path], out: str |
     ax.legend(loc="best")
     _save(fig, Path(out))
     plt.close(fig)
-    return PlotResult(Path(out), f"{len(est_paths)} trajectories against the ground truth")
+    return PlotResult(Path(out), f"{plural(len(est_paths), 'trajectory', 'trajectories')} against the ground truth")
 
 
 def _load_result(path: str | Path) -> ScoreReport:
@@ -138,7 +139,7 @@ def plot_pr(result_paths: list[str | Path], out: str | Path) -> PlotResult:
     ax.legend(loc="lower left", fontsize=8)
     _save(fig, Path(out))
     plt.close(fig)
-    return PlotResult(Path(out), f"{n} PR curves")
+    return PlotResult(Path(out), plural(n, "PR curve"))
 
 
 def plot_depth_by_range(result_paths: list[str | Path], out: str | Path, metric: str = "abs_rel") -> PlotResult:
@@ -161,7 +162,7 @@ def plot_depth_by_range(result_paths: list[str | Path], out: str | Path, metric:
     ax.legend(fontsize=8)
     _save(fig, Path(out))
     plt.close(fig)
-    return PlotResult(Path(out), f"{metric} in {len(bins)} range bins for {len(series)} series")
+    return PlotResult(Path(out), f"{metric} in {plural(len(bins), 'range bin')} for {len(series)} series")
 
 
 __all__ = ["PlotResult", "plot_depth_by_range", "plot_pr", "plot_trajectory"]

@@ -33,6 +33,7 @@ from thermalbench.geometry import Trajectory, format_stamp, nearest_stamps, read
 from thermalbench.harness.config import SubmissionLimits
 from thermalbench.harness.meta import INPUT_KINDS, SubmissionMeta
 from thermalbench.layout import DEPTH_SCALE, SubmissionLayout
+from thermalbench.progress import plural
 
 # run.json: what the run that wrote it recorded (config, weight digests, speed); not read when scoring
 TOP_LEVEL = SubmissionLayout.TOP_LEVEL
@@ -198,8 +199,9 @@ class Submission:
 
     def summary(self) -> str:
         parts = [f"{self.meta.method} {self.meta.version}: "
-                 f"{len(self.trajectories)} trajectories, {sum(len(p.depth) for p in self.sequences.values())} depth maps, "
-                 f"{len(self.loops)} loop files"]
+                 f"{plural(len(self.trajectories), 'trajectory', 'trajectories')}, "
+                 f"{plural(sum(len(p.depth) for p in self.sequences.values()), 'depth map')}, "
+                 f"{plural(len(self.loops), 'loop file')}"]
         parts += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(parts)
 

@@ -47,6 +47,7 @@ from thermalbench.ingest.enhance import Enhancer, Histogram
 from thermalbench.ingest.fusion import FusionResult, StructureObs
 from thermalbench.ingest.gnss import GroundTruth, GroundTruthError, ground_truth
 from thermalbench.io import RecordingReader, open_recording
+from thermalbench.io.base import TopicInfo
 from thermalbench.io.decode import (
     ATTITUDE_TYPES,
     CLOUD,
@@ -102,7 +103,8 @@ class IngestResult:
         lines.append("  topics: " + ", ".join(f"{k} {v}" for k, v in self.topics.items() if v))
         flagged = [f"{v} {FLAG_MEANINGS.get(k, k)}" for k, v in self.flags.items() if v]
         lines.append("  frames flagged (frames.csv, docs/dataset-format.md): " + ("; ".join(flagged) or "none"))
-        lines.append("  matched: " + ", ".join(f"{k} {v}/{self.frames}" for k, v in self.matched.items()))
+        matched = [f"{k} {v}/{self.frames}" for k, v in self.matched.items() if self.topics.get(k)]
+        lines.append("  frames matched to: " + (", ".join(matched) or "nothing (the recording has no RGB or LiDAR)"))
         g = self.gnss
         lines.append(f"  ground truth: {g['valid_poses']}/{self.frames} poses valid, fixes {g['fixes_valid']}/"
                      f"{g['fixes_total']} pass the gate")
@@ -113,6 +115,51 @@ class IngestResult:
 
 
 # ------------------------------------------------------------------ topics
+@dataclass
+class TopicsResult:
+    """What ``thermalbench topics`` found: every topic (name, type, count) and the sensor ingest would read
+    each as, or the problem that stops ingest choosing (an ambiguous or missing sensor topic)."""
+
+    recordings: list[str]
+    topics: list[TopicInfo]
+    chosen: dict[str, str | None]  # sensor -> topic (None: the recording has none)
+    problem: str | None = None
+
+    def summary(self) -> str:
+        role = {t: s for s, t in self.chosen.items() if t}
+        width = max([len(t.name) for t in self.topics] + [5])
+        twidth = max([len(t.msgtype) for t in self.topics] + [4])
+        lines = [f"{'topic':<{width}}  {'type':<{twidth}}  {'count':>7}  ingest reads it as"]
+        lines += [f"{t.name:<{width}}  {t.msgtype:<{twidth}}  {t.count:>7}  {role.get(t.name, '-')}" for t in self.topics]
+        if self.problem:
+            lines.append(f"ingest cannot choose: {self.problem}")
+        else:
+            absent = [s for s, t in self.chosen.items() if t is None]
+            if absent:
+                lines.append(f"none for: {', '.join(absent)} (ingest goes on without them)")
+        return "\n".join(lines)
+
+
+def inspect_topics(recordings: Sequence[str | Path], cfg: IngestConfig | None = None,
+                   frame_timestamps: str | Path | None = None) -> TopicsResult:
+    """The topics of a drive's ``recordings`` and the sensor ``ingest`` with ``cfg`` would read each as.
+
+    A choice ingest cannot make (a configured topic absent, two thermal candidates) is the result's ``problem``,
+    not an error, so the listing still shows what is there.
+
+    Raises:
+        RecordingError: a recording that cannot be opened.
+    """
+    cfg = cfg or IngestConfig()
+    with open_recording(list(recordings), frame_timestamps) as reader:
+        topics = reader.topics()
+        try:
+            chosen, problem = resolve_topics(reader, cfg), None
+        except RecordingError as exc:
+            chosen, problem = {}, str(exc).split("; present:")[0]
+    return TopicsResult([str(r) for r in recordings], topics, chosen, problem)
+
+
 def resolve_topics(reader: RecordingReader, cfg: IngestConfig) -> dict[str, str | None]:
     """Pick each sensor's topic from the config, or by message type.
 
