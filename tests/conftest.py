@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -10,8 +12,11 @@ import pytest
 
 from thermalbench.synth import SynthConfig, synthesize
 
-# the checksum cache of scoring's ground-truth checks: one per test run, not the user's
-os.environ.setdefault("THERMALBENCH_CACHE", tempfile.mkdtemp(prefix="tb-cache-"))
+# the checksum cache of scoring's ground-truth checks: one per test run, not the user's, removed when the run ends
+# (they were left behind, one per run, before 2026-12-17)
+if "THERMALBENCH_CACHE" not in os.environ:
+    os.environ["THERMALBENCH_CACHE"] = tempfile.mkdtemp(prefix="tb-cache-")
+    atexit.register(shutil.rmtree, os.environ["THERMALBENCH_CACHE"], True)
 REPO = Path(__file__).resolve().parents[1]
 REALDATA = REPO.parent / "shared" / "realdata"
 
