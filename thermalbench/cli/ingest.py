@@ -90,7 +90,7 @@ def run_topics(args: argparse.Namespace) -> int:
     from thermalbench.ingest.pipeline import inspect_topics
 
     res = inspect_topics(args.recordings, IngestConfig.load(args.config), args.frame_timestamps)
-    print(res.summary() if res.problem is None else res.summary().rsplit("\n", 1)[0])
+    print(res.listing())  # the problem, if any, is the error line on stderr
     if res.problem:
         raise RecordingError(f"ingest cannot choose: {res.problem}")
     return 0

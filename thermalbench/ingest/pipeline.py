@@ -125,19 +125,20 @@ class TopicsResult:
     chosen: dict[str, str | None]  # sensor -> topic (None: the recording has none)
     problem: str | None = None
 
-    def summary(self) -> str:
+    def listing(self) -> str:
+        """The topic table, and which sensors the recording lacks (without the problem line)."""
         role = {t: s for s, t in self.chosen.items() if t}
         width = max([len(t.name) for t in self.topics] + [5])
         twidth = max([len(t.msgtype) for t in self.topics] + [4])
         lines = [f"{'topic':<{width}}  {'type':<{twidth}}  {'count':>7}  ingest reads it as"]
         lines += [f"{t.name:<{width}}  {t.msgtype:<{twidth}}  {t.count:>7}  {role.get(t.name, '-')}" for t in self.topics]
-        if self.problem:
-            lines.append(f"ingest cannot choose: {self.problem}")
-        else:
-            absent = [s for s, t in self.chosen.items() if t is None]
-            if absent:
-                lines.append(f"none for: {', '.join(absent)} (ingest goes on without them)")
+        absent = [s for s, t in self.chosen.items() if t is None]
+        if absent and not self.problem:
+            lines.append(f"none for: {', '.join(absent)} (ingest goes on without them)")
         return "\n".join(lines)
+
+    def summary(self) -> str:
+        return self.listing() + (f"\ningest cannot choose: {self.problem}" if self.problem else "")
 
 
 def inspect_topics(recordings: Sequence[str | Path], cfg: IngestConfig | None = None,
