@@ -59,6 +59,28 @@ class TrainOptions:
 
 
 @dataclass(frozen=True)
+class ExportOptions:
+    """What an export takes beyond the weights: a second network's weights (LoopNet for DarkSLAM), the dataset
+    whose train split calibrates int8, and how many of its frames."""
+
+    loop_weights: str | None = None
+    dataset: str | None = None
+    calibration_frames: int = 32
+
+    def __post_init__(self) -> None:
+        if self.calibration_frames < 1:
+            raise ConfigError(f"calibration frames must be >= 1, got {self.calibration_frames}")
+
+
+class ExportReport(Protocol):
+    """What an export returns: its model folder and a one-line summary."""
+
+    out: Path
+
+    def summary(self) -> str: ...
+
+
+@dataclass(frozen=True)
 class InputSpec:
     """What a network was trained on, recorded in its checkpoint: ``width x height`` frames of ``channels``
     channels, normalised as ``(x - mean) / std`` from [0, 1], undistorted or not, and its architecture."""
@@ -86,6 +108,25 @@ class InputSpec:
     def describe(self) -> str:
         norm = f"(x - {self.mean:g}) / {self.std:g}" if (self.mean, self.std) != (0.0, 1.0) else "[0, 1]"
         return f"{self.width}x{self.height}x{self.channels} {norm}{', undistorted' if self.undistort else ''}"
+
+
+BACKENDS = ("torch", "onnxruntime", "openvino")  # how a method's networks run (baselines.nn.engines)
+PRECISIONS = ("fp32", "bf16", "int8")
+
+
+def check_backend(backend: str, precision: str) -> None:
+    """Refuse an unknown inference backend or precision, and int8 on torch.
+
+    Raises:
+        ConfigError: naming the choices.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if backend == "torch" and precision == "int8":
+        raise ConfigError("precision int8 runs on backend onnxruntime or openvino (thermalbench export writes the "
+                          "calibrated model), not on torch")
 
 
 def check_checkpoint(state: object, method: str, where: str) -> None:
@@ -181,6 +222,15 @@ class Method(ABC):
         """Train into ``run_dir`` (config.json, checkpoints, logs) from the dataset's train split only."""
         raise ConfigError(f"{cls.name} is not trainable")
 
+    @classmethod
+    def exportable(cls) -> bool:
+        return cls.export.__func__ is not Method.export.__func__  # type: ignore[attr-defined]
+
+    @classmethod
+    def export(cls, weights: str, out: Path, options: ExportOptions) -> ExportReport:
+        """Write the networks of a training run as ONNX models into ``out`` (``thermalbench export``)."""
+        raise ConfigError(f"{cls.name} has no networks to export")
+
 
 # ------------------------------------------------------------------ configs
 def _coerce(current: Any, value: Any, key: str, what: str) -> Any:
@@ -260,5 +310,5 @@ def check_declaration(cls: type[Method]) -> None:
                 raise ConfigError(f"method {cls.name}: preset {k} is not a {config_type.__name__}")
 
 
-__all__ = ["InputSpec", "Method", "Preset", "TrainOptions", "TrainReport", "check_checkpoint", "check_declaration",
+__all__ = ["BACKENDS", "PRECISIONS", "ExportOptions", "ExportReport", "InputSpec", "Method", "Preset", "TrainOptions", "TrainReport", "check_backend", "check_checkpoint", "check_declaration",
            "describe_method", "resolve"]

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from baselines.method import Method, TrainOptions, TrainReport
+from baselines.method import ExportOptions, ExportReport, Method, TrainOptions, TrainReport
 from thermalbench import __version__
 from thermalbench.dataset import Dataset, select_sequences
 from thermalbench.errors import ConfigError
@@ -125,4 +125,15 @@ def train_method(cls: type[Method], dataset: str | Path | Dataset, run_dir: str 
     return cls.train(ds, Path(run_dir), config, options)
 
 
-__all__ = ["RunReport", "run_method", "train_method"]
+def export_method(cls: type[Method], weights: str | Path, out: str | Path, options: ExportOptions) -> ExportReport:
+    """Export the networks of ``cls``'s training run ``weights`` into the model folder ``out``.
+
+    Raises:
+        ConfigError: the method has no networks to export; the method's own errors.
+    """
+    if not cls.exportable():
+        raise ConfigError(f"{cls.name} has no networks to export")
+    return cls.export(str(weights), Path(out), options)
+
+
+__all__ = ["RunReport", "export_method", "run_method", "train_method"]

@@ -9,7 +9,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from baselines.method import InputSpec
+from baselines.method import InputSpec, check_backend
 from thermalbench.config import from_mapping
 from thermalbench.errors import ConfigError
 
@@ -218,10 +218,19 @@ class SlamConfig:
     depth_every: int = 1  # depth for every N-th frame (0: none)
     map: str | None = None  # write the TSDF map of the keyframes here (PLY)
     device: str = "cpu"
+    # how the networks run (baselines.nn.engines): torch (eager), onnxruntime or openvino, at fp32, bf16 or int8;
+    # the last two run the exported models in `models` (a `thermalbench export` folder of these weights)
+    backend: str = "torch"
+    precision: str = "fp32"
+    models: str | None = None
 
     def __post_init__(self) -> None:
         if self.depth_every < 0:
             raise ConfigError(f"depth_every must be >= 0 (0: no depth), got {self.depth_every}")
+        check_backend(self.backend, self.precision)
+        if self.backend != "torch" and self.models is None:
+            raise ConfigError(f"backend {self.backend} runs exported models: set models to a `thermalbench export` "
+                              "folder of these weights")
 
 
 SLAM_PRESETS = {"slam": SlamConfig(), "odometry": SlamConfig(loop_closure=False)}

@@ -29,7 +29,7 @@ from baselines.darkslam.config import (
     SlamConfig,
     TrainConfig,
 )
-from baselines.method import Method, Preset, TrainOptions, TrainReport
+from baselines.method import ExportOptions, ExportReport, Method, Preset, TrainOptions, TrainReport
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError
 from thermalbench.harness.writer import SubmissionSequence
@@ -103,17 +103,27 @@ class DarkSLAM(Method):
         return list(self._runner.files) if self._runner is not None else []
 
     def hardware(self) -> str:
-        return _hardware(self.config.device)
+        return self._runner.hardware() if self._runner is not None else _hardware(self.config.device)
 
     def input_resolution(self) -> str | None:
         return f"{self._runner.train_cfg.width}x{self._runner.train_cfg.height}" if self._runner is not None else None
 
     def precision(self) -> str:
-        return "float32"  # the SLAM run does not use mixed precision
+        # what ran, after any fallback (bf16 on a CPU without it runs fp32)
+        return self._runner.precision() if self._runner is not None else "float32"
 
     def describe(self) -> str:
         preset = self._runner.train_cfg.name if self._runner is not None else "?"
-        return f"loop closure {'on' if self.config.loop_closure else 'off'}; preset {preset}"
+        backend = f"; {self.config.backend} {self.config.precision}" if self.config.backend != "torch" \
+            or self.config.precision != "fp32" else ""
+        return f"loop closure {'on' if self.config.loop_closure else 'off'}; preset {preset}{backend}"
+
+    @classmethod
+    def export(cls, weights: str, out: Path, options: ExportOptions) -> ExportReport:
+        from baselines.darkslam.export import export_darkslam
+
+        return export_darkslam(weights, out, loop_weights=options.loop_weights, dataset=options.dataset,
+                               calibration_frames=options.calibration_frames, method=cls.name)
 
     def notes(self) -> list[str]:
         if self._runner is None:

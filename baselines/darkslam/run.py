@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import logging
 import pickle
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,10 +29,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from baselines.darkslam.config import SlamConfig, resolve_config
+from baselines.darkslam.config import SlamConfig, input_spec, resolve_config
+from baselines.darkslam.export import FullDisparity, open_export
 from baselines.darkslam.frames import Triplets
 from baselines.darkslam.models import DepthNet, LoopNet, make_networks
 from baselines.method import InputSpec, check_checkpoint
+from baselines.nn.engines import Engine, backend_version, make_engine
 from baselines.nn.warp import pose_vec_to_mat
 from baselines.slam.loopsearch import LoopDetector, LoopSearchConfig
 from baselines.slam.posegraph import PoseGraphConfig, optimize
@@ -149,10 +153,20 @@ class SlamState:
 class SlamRunner:
     """DarkSLAM's networks loaded once (:meth:`run` per sequence), configured by a :class:`SlamConfig`.
 
+    The networks run behind :mod:`baselines.nn.engines` (``cfg.backend`` at ``cfg.precision``; the exported
+    models of ``cfg.models`` for backends other than torch). While the networks work on frame ``i``, a reader
+    thread reads and resamples the next frames; LoopNet embeds each keyframe on a thread of its own, and the
+    search takes the embeddings in keyframe order as they come, so the pose chain does not wait for it. The
+    relative pose of a detected loop is asked of PoseNet after the chain (the same pair, the same value). The
+    depth decoder runs only on the frames whose depth is written or mapped.
+
     Raises:
         ConfigError: unreadable weights, loop closure without LoopNet weights, LoopNet weights trained on
-            another input than DarkSLAM's networks take.
+            another input than DarkSLAM's networks take; an export of other weights or another input spec;
+            a backend that is not installed.
     """
+
+    PREFETCH = 3  # frames read ahead of the networks
 
     def __init__(self, cfg: SlamConfig, method: str = "darkslam", loops: LoopClosure | None = None) -> None:
         """``loops``: another loop closure than LoopNet's (``cfg.loop_closure`` then has no say)."""
@@ -163,32 +177,61 @@ class SlamRunner:
         self.cfg, dev = cfg, cfg.device
         self.files = [checkpoint_file(cfg.weights, "checkpoint.pt")]
         self.pose_net, self.depth_net, self.train_cfg, self.trained = load_networks(self.files[0], dev, method)
+        own_loopnet = loops is None and cfg.loop_closure and cfg.loop_weights is not None
+        loop_file = checkpoint_file(cfg.loop_weights, "loopnet.pt") if own_loopnet and cfg.loop_weights else None
+        self.export = None
+        if cfg.backend != "torch" and cfg.models is not None:
+            self.export = open_export(cfg.models, input_spec(self.train_cfg), self.files[0], loop_file)
+        folder = self.export.folder if self.export is not None else None
+        self.pose: Engine = make_engine(self.pose_net, "posenet", cfg.backend, cfg.precision, folder, dev)
+        self._depth: Engine | None = None
         self.loops = loops
-        if loops is None and cfg.loop_closure and cfg.loop_weights is not None:
-            self.loops = self._loopnet(cfg.loop_weights, cfg)
+        if loop_file is not None:
+            self.loops = self._loopnet(loop_file, cfg, folder)
         if self.loops is not None:
             self.files += self.loops.files
         self.search = self.loops.search if self.loops is not None else LoopSearchConfig.for_benchmark(cfg.threshold)
         self.loops_found = 0
         self.map_points: dict[str, int] = {}
 
-    def _loopnet(self, weights: str, cfg: SlamConfig) -> LoopClosure:
+    @property
+    def depth(self) -> Engine:
+        """DepthNet's engine (full-resolution disparity), made when depth is first asked for."""
+        if self._depth is None:
+            folder = self.export.folder if self.export is not None else None
+            self._depth = make_engine(FullDisparity(self.depth_net), "depthnet", self.cfg.backend, self.cfg.precision,
+                                      folder, self.cfg.device)
+        return self._depth
+
+    def precision(self) -> str:
+        """The arithmetic that ran, after any fallback: ``float32``, ``bfloat16``, ``int8``."""
+        engines = [self.pose, *([self._depth] if self._depth is not None else [])]
+        names = {"fp32": "float32", "bf16": "bfloat16", "int8": "int8"}
+        return "/".join(names[p] for p in sorted({e.precision for e in engines}))
+
+    def hardware(self) -> str:
+        """The device and the runtime the networks ran on: ``cpu (onnxruntime 1.32.0)``."""
+        return f"{self.cfg.device} ({backend_version(self.cfg.backend)})"
+
+    def _loopnet(self, path: Path, cfg: SlamConfig, folder: Path | None) -> LoopClosure:
         """DarkSLAM's: LoopNet embeddings, the benchmark protocol's search at ``cfg.threshold``, the Sim(3) graph."""
-        path = checkpoint_file(weights, "loopnet.pt")
         net, spec = load_loopnet(path, cfg.device)
         own = (self.train_cfg.width, self.train_cfg.height)
         if spec is not None and ((spec.width, spec.height) != own or (spec.mean, spec.std) != (0.0, 1.0)):
             raise ConfigError(f"{path}: LoopNet was trained on {spec.describe()} frames; DarkSLAM's "
                               f"frames are {own[0]}x{own[1]}x1 [0, 1]")
+        engine = make_engine(net, "loopnet", cfg.backend, cfg.precision, folder, cfg.device)
 
         def embed(raw: np.ndarray) -> np.ndarray:
-            return net(torch.from_numpy(raw)[None].to(cfg.device))[0].cpu().numpy()
+            return engine(raw[None])[0]
 
         return LoopClosure(embed, LoopSearchConfig.for_benchmark(cfg.threshold), PoseGraphConfig(mode="sim3"), [path])
 
-    def _relative(self, earlier: torch.Tensor, later: torch.Tensor) -> np.ndarray:
-        """``T_earlier_later`` (4, 4): PoseNet is queried in time order, as in training."""
-        T_later_earlier = pose_vec_to_mat(self.pose_net(earlier, later).double())[0].cpu().numpy()
+    def _relative(self, earlier: np.ndarray, later: np.ndarray) -> np.ndarray:
+        """``T_earlier_later`` (4, 4) of two normalised frames ``(1, H, W)``: PoseNet is queried in time order,
+        as in training."""
+        v = self.pose(earlier[None], later[None])
+        T_later_earlier = pose_vec_to_mat(torch.from_numpy(v).double())[0].numpy()
         return invert(T_later_earlier)
 
     def frames(self, seq: Sequence) -> Triplets:
@@ -202,38 +245,58 @@ class SlamRunner:
                         self.trained[0], self.trained[1], cfg.width, cfg.height)
         return Triplets(seq, cfg)
 
-    def _step(self, i: int, frames: Triplets, prev: torch.Tensor | None, st: SlamState,
-              detector: LoopDetector, writer: SubmissionSequence) -> torch.Tensor:
-        """Frame ``i``: chain its pose, write its depth, search it for a loop (keyframes); returns its tensor."""
-        dev, every, k = self.cfg.device, self.cfg.depth_every, self.search.keyframe_every
-        raw = frames.frame(i)  # read and resampled once: LoopNet takes it as is, the others normalised
-        cur = torch.from_numpy(frames.normalise(raw))[None].to(dev)
-        if prev is not None:
-            st.poses[i] = st.poses[i - 1] @ self._relative(prev, cur)
-        want_map = self.cfg.map is not None and i % k == 0
-        if every and i % every == 0 or want_map:
-            d = (1.0 / self.depth_net(cur)[0][0, 0].cpu().numpy()).astype(np.float32)  # the network's input grid
-            if every and i % every == 0:
-                writer.depth(i, frames.depth_to_sensor(d))  # the sensor's pixels
-            if want_map:
-                st.keyframe_depth.append((i, d))
-        if self.loops is not None and i % k == 0:
-            det = detector.add(i, self.loops.embed(raw))
+    def _read_ahead(self, frames: Triplets, pool: ThreadPoolExecutor) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """Each frame once, in order: the raw network input in [0, 1] (LoopNet's) and it normalised (PoseNet's
+        and DepthNet's), ``(1, H, W)`` each, read up to :attr:`PREFETCH` frames ahead on ``pool``."""
+
+        def read(i: int) -> tuple[np.ndarray, np.ndarray]:
+            raw = frames.frame(i)
+            return raw, frames.normalise(raw)
+
+        n = len(frames.seq)
+        ahead: deque[Future[tuple[np.ndarray, np.ndarray]]] = deque(
+            pool.submit(read, i) for i in range(min(self.PREFETCH, n)))
+        for i in range(n):
+            got = ahead.popleft().result()
+            if i + self.PREFETCH < n:
+                ahead.append(pool.submit(read, i + self.PREFETCH))
+            yield got
+
+    def _searched(self, pending: deque[tuple[int, Future[np.ndarray]]], detector: LoopDetector, st: SlamState,
+                  wait: bool) -> None:
+        """Feed the keyframe embeddings that are ready (all of them when ``wait``) to the search, in order."""
+        while pending and (wait or pending[0][1].done()):
+            i, fut = pending.popleft()
+            det = detector.add(i, fut.result())
             if det is not None:
-                match = torch.from_numpy(frames.image(det.match))[None].to(dev)
-                st.loops.append((det.match, det.query, self._relative(match, cur)))  # T_match_query
                 st.detections.append((det.query, det.match, det.score))
-        return cur
 
     def run(self, seq: Sequence, writer: SubmissionSequence) -> None:
         """Odometry, depth and loop search over the frames, the pose graph, then the trajectory, loops and map."""
         frames = self.frames(seq)
         st = SlamState(np.broadcast_to(np.eye(4), (len(seq), 4, 4)).copy())
         detector = LoopDetector(self.search)
-        with torch.no_grad():
+        every, k = self.cfg.depth_every, self.search.keyframe_every
+        pending: deque[tuple[int, Future[np.ndarray]]] = deque()
+        with ThreadPoolExecutor(1, "slam-read") as reader, ThreadPoolExecutor(1, "slam-loops") as embedder:
             prev = None
-            for i in range(len(seq)):
-                prev = self._step(i, frames, prev, st, detector, writer)
+            for i, (raw, cur) in enumerate(self._read_ahead(frames, reader)):
+                if prev is not None:
+                    st.poses[i] = st.poses[i - 1] @ self._relative(prev, cur)
+                want_map = self.cfg.map is not None and i % k == 0
+                if every and i % every == 0 or want_map:
+                    d = (1.0 / self.depth(cur[None])[0, 0]).astype(np.float32)  # the network's input grid
+                    if every and i % every == 0:
+                        writer.depth(i, frames.depth_to_sensor(d))  # the sensor's pixels
+                    if want_map:
+                        st.keyframe_depth.append((i, d))
+                if self.loops is not None and i % k == 0:
+                    pending.append((i, embedder.submit(self.loops.embed, raw)))
+                self._searched(pending, detector, st, wait=False)
+                prev = cur
+            self._searched(pending, detector, st, wait=True)
+        for query, match, _ in st.detections:  # T_match_query of each loop, PoseNet in time order
+            st.loops.append((match, query, self._relative(frames.image(match), frames.image(query))))
         if st.loops and self.loops is not None:
             st.poses = optimize(st.poses, st.loops, self.loops.graph)
         writer.trajectory(seq.stamps_ns, st.poses)

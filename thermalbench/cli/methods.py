@@ -1,4 +1,4 @@
-"""``thermalbench methods``, ``train``, ``run`` and ``calibrate-loops``: generic verbs over the registered
+"""``thermalbench methods``, ``train``, ``run``, ``export`` and ``calibrate-loops``: generic verbs over the registered
 methods (``baselines.registry``; no method is named here). A method's settings come from a preset
 (``--preset``), a YAML file of its config keys (``--config``) and ``--set KEY=VALUE`` (in that order);
 ``--weights`` and ``--device`` set the config keys of those names, so a method whose config has no such
@@ -47,6 +47,19 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     r.add_argument("--device", help="cpu or cuda (methods with a device key)")
     _settings(r)
     r.set_defaults(run=run_run)
+
+    e = sub.add_parser("export", help="export a trained method's networks as ONNX models (the onnxruntime and openvino "
+                                      "backends run them)",
+                       description="Writes NAME.onnx per network, NAME.int8.onnx calibrated on --dataset's train split, "
+                                   "and model.json (the input spec, the checkpoints' sha256) into --out; a run takes "
+                                   "the folder as its models key with backend onnxruntime or openvino.")
+    e.add_argument("method", help="an exportable method (darkslam and its ablations)")
+    e.add_argument("--weights", required=True, help="the run folder (or checkpoint) of `thermalbench train METHOD`")
+    e.add_argument("--loop-weights", help="a `thermalbench train loopnet` run folder: LoopNet is exported too")
+    e.add_argument("--dataset", help="calibrate int8 models on frames of this dataset's train split")
+    e.add_argument("--calibration-frames", type=int, default=32, help="frames int8 is calibrated on (default: 32)")
+    e.add_argument("--out", required=True, help="the model folder (absent or empty)")
+    e.set_defaults(run=run_export)
 
     c = sub.add_parser("calibrate-loops", help="calibrate a loop detector's threshold on sequences with ground truth",
                        description="The lowest similarity threshold with no false loop on the given (non-test) "
@@ -163,6 +176,18 @@ def run_run(args: argparse.Namespace) -> int:
     cls, config = _method(args, ("--weights", "--device"))
     report = run_method(cls(config), args.dataset, args.out, sequences=args.sequence, split=args.split,
                         preset=args.preset)
+    if not args.quiet:
+        print(report.summary())
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from baselines import registry
+    from baselines.method import ExportOptions
+    from baselines.runner import export_method
+
+    report = export_method(registry.get(args.method), args.weights, args.out,
+                           ExportOptions(args.loop_weights, args.dataset, args.calibration_frames))
     if not args.quiet:
         print(report.summary())
     return 0
