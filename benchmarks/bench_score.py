@@ -1,15 +1,21 @@
 """Benchmark: trajectory scoring of 20,495 poses (the test split's size) against evo on the same files in
 the same run (the values must be identical), and depth scoring against the floor of decoding the PNGs.
 
-Usage: ``python benchmarks/bench_score.py [--poses 20495] [--depth-images 500]``. The trajectory is a
-synthetic drive (a 10 Hz car on a winding road) and an estimate with drift and noise; the depth pairs
+Usage: ``python benchmarks/bench_score.py [--poses 20495] [--depth-images 500] [--json OUT]``. The trajectory
+is a synthetic drive (a 10 Hz car on a winding road) and an estimate with drift and noise; the depth pairs
 are 640x480 sparse ground-truth PNGs and dense predictions, written to a temporary folder.
+
+The two ratios: evo's time over thermalbench's for the same TUM files (reading them included; the bar is 10x), and
+depth scoring's time over the floor's, decoding the same PNGs (the bar is 1.2x). The depth kernels are compiled
+(or loaded from numba's cache) before the timing: a one-off cost per process, printed on its own.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import tempfile
+import time
 from pathlib import Path
 
 import cv2
@@ -38,7 +44,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--poses", type=int, default=20495)
     ap.add_argument("--depth-images", type=int, default=500)
+    ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args()
+    doc: dict = {"machine": describe(), "trajectory": {}, "depth": {}}
     from evo.core import metrics, sync
     from evo.tools import file_interface
 
@@ -65,6 +73,10 @@ def main() -> None:
             rmse = metrics.StatisticsType.rmse
             diffs = (abs(m.ate_rmse_m - ape.get_statistic(rmse)), abs(m.rpe_trans_m_rmse - rpe.get_statistic(rmse)),
                      abs(m.rpe_rot_deg_rmse - rpe_r.get_statistic(rmse)))
+            doc["trajectory"][align] = {"poses": args.poses, "thermalbench_s": ours.span.wall_s, "evo_s": theirs.span.wall_s,
+                                        "speed_ratio": theirs.span.wall_s / ours.span.wall_s,
+                                        "max_abs_difference": max(diffs), "steal_pct": max(ours.span.steal_pct,
+                                                                                          theirs.span.steal_pct)}
             print(f"trajectory {args.poses} poses, align {align}: thermalbench {ours.span} (ATE, RPE, KITTI t_rel, "
                   f"RPE at 3 distances) vs evo {theirs.span} (ATE and RPE only): {theirs.span.wall_s / ours.span.wall_s:.2f}x "
                   f"evo's speed; ATE {m.ate_rmse_m:.6f} m, largest difference from evo {max(diffs):.1e}")
@@ -80,18 +92,27 @@ def main() -> None:
             cv2.imwrite(str(t / "pred" / f"{i:06d}.png"), np.rint(p * 256).astype(np.uint16))
         names = [f"{i:06d}.png" for i in range(args.depth_images)]
 
-        def decode(name):
-            return (cv2.imread(str(t / "pred" / name), cv2.IMREAD_UNCHANGED) / 256.0,
-                    cv2.imread(str(t / "gt" / name), cv2.IMREAD_UNCHANGED) / 256.0)
+        def decode(name):  # as the harness decodes a submitted PNG and the ground truth: float32 metres
+            return (cv2.imread(str(t / "pred" / name), cv2.IMREAD_UNCHANGED).astype(np.float32) / np.float32(256),
+                    cv2.imread(str(t / "gt" / name), cv2.IMREAD_UNCHANGED).astype(np.float32) / np.float32(256))
 
+        t0 = time.perf_counter()
+        evaluate_depth([decode(names[0])], DepthConfig())  # the kernels' compilation (numba's cache: loading)
+        first = time.perf_counter() - t0
         with Meter() as floor:
             for name in names:
                 decode(name)
         with Meter() as ours:
             d = evaluate_depth((decode(name) for name in names), DepthConfig())
+        ratio = ours.span.wall_s / floor.span.wall_s
+        doc["depth"] = {"images": args.depth_images, "scoring_s": ours.span.wall_s, "floor_s": floor.span.wall_s,
+                        "time_ratio_to_floor": ratio, "first_call_s": first, "abs_rel": d.abs_rel,
+                        "steal_pct": max(ours.span.steal_pct, floor.span.steal_pct)}
         print(f"depth {args.depth_images} images 640x480: scoring {ours.span} vs the PNG-decode floor {floor.span}: "
-              f"{floor.span.wall_s / ours.span.wall_s:.2f}x the floor ({args.depth_images / ours.span.wall_s:.0f} images/s); "
-              f"AbsRel {d.abs_rel:.4f}")
+              f"{ratio:.2f}x the floor's time ({args.depth_images / ours.span.wall_s:.0f} images/s; the kernels' first "
+              f"call before it {first:.2f} s); AbsRel {d.abs_rel:.4f}")
+    if args.json:
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
 
 
 if __name__ == "__main__":

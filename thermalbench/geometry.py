@@ -317,8 +317,21 @@ def _check_coords(path: Path, lineno: int, xyz: list[float]) -> None:
                             f"±{MAX_COORD_M:g} m")
 
 
+def _fast_stamp_ns(text: str) -> int | None:
+    """Plain ``SECONDS[.FRACTION]`` (ASCII digits, at most 9 decimals) as int64 nanoseconds, exactly, or None
+    for any other form (signs, exponents, more decimals: :func:`parse_stamp_ns` reads those)."""
+    sec, dot, frac = text.partition(".")
+    if not (sec.isascii() and sec.isdigit()) or len(frac) > 9 or (dot and not (frac.isascii() and frac.isdigit())):
+        return None
+    ns = int(sec) * 1_000_000_000 + (int(frac.ljust(9, "0")) if frac else 0)
+    return ns if ns <= STAMP_NS_MAX else None
+
+
 def read_tum(path: str | os.PathLike[str]) -> Trajectory:
     """Read a TUM file (``t tx ty tz qx qy qz qw``; ``#`` comments allowed).
+
+    A well-formed file is read in one vectorised pass; a file that fails any check is read again line by line
+    (:func:`_read_tum_lines`), which names the first offending line.
 
     Raises:
         PoseFileError: naming the file and line on a malformed row, a non-finite value,
@@ -326,6 +339,40 @@ def read_tum(path: str | os.PathLike[str]) -> Trajectory:
     """
     path = Path(path)
     text = _read_pose_text(path)
+    stamps: list[int] = []
+    rows: list[list[str]] = []
+    for line in text.splitlines():
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        parts = s.replace(",", " ").split()
+        ns = _fast_stamp_ns(parts[0]) if len(parts) == 8 else None
+        if ns is None:
+            return _read_tum_lines(path, text)
+        stamps.append(ns)
+        rows.append(parts[1:])
+    try:
+        arr = np.array(rows, dtype=np.float64).reshape(-1, 7)
+    except ValueError:
+        return _read_tum_lines(path, text)
+    t = np.asarray(stamps, dtype=np.int64)
+    q = arr[:, 3:]
+    repeat = np.zeros(len(t), bool)
+    repeat[1:] = (t[1:] == t[:-1]) & (arr[1:] == arr[:-1]).all(1)  # exactly repeated rows: kept once, as evo does
+    kept = t[~repeat]
+    if (not np.isfinite(arr).all() or (np.abs(arr[:, :3]) > MAX_COORD_M).any()
+            or (np.linalg.norm(q, axis=1) < 1e-9).any() or (np.abs(q) > 1e3).any() or (np.diff(kept) <= 0).any()):
+        return _read_tum_lines(path, text)
+    repeated = int(repeat.sum())
+    if repeated:
+        log.warning("%s: %d exactly repeated rows, each kept once", path, repeated)
+    arr = arr[~repeat]
+    poses = make_transform(quat_to_rot(arr[:, 3:]) if len(arr) else np.zeros((0, 3, 3)), arr[:, :3])
+    return Trajectory(kept, poses, repeated)
+
+
+def _read_tum_lines(path: Path, text: str) -> Trajectory:
+    """:func:`read_tum` line by line: the first offending line raises, naming itself."""
     stamps: list[int] = []
     rows: list[list[float]] = []
     repeated = 0

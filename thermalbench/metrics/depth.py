@@ -67,16 +67,6 @@ def resize_depth(pred: NDArray[np.floating], shape: tuple[int, int]) -> NDArray[
     return np.where(disp > 0, 1.0 / np.where(disp > 0, disp, 1.0), 0.0)
 
 
-def _errors(p: NDArray[np.float64], g: NDArray[np.float64]) -> dict[str, float]:
-    thresh = np.maximum(p / g, g / p)
-    d = p - g
-    return {"abs_rel": float(np.mean(np.abs(d) / g)), "sq_rel": float(np.mean(d**2 / g)),
-            "sq_rel_kitti": float(np.mean(d**2 / g**2)), "rmse": float(np.sqrt(np.mean(d**2))),
-            "rmse_log": float(np.sqrt(np.mean((np.log(p) - np.log(g)) ** 2))),
-            "a1": float(np.mean(thresh < 1.25)), "a2": float(np.mean(thresh < 1.25**2)),
-            "a3": float(np.mean(thresh < 1.25**3))}
-
-
 def image_errors(pred: NDArray[np.floating], gt: NDArray[np.floating], cfg: DepthConfig
                  ) -> tuple[dict[str, float], float, dict[str, dict[str, float]]] | None:
     """Metrics of one image: ``(errors, ratio, errors per range bin)``, or None without valid pixels.
@@ -84,23 +74,31 @@ def image_errors(pred: NDArray[np.floating], gt: NDArray[np.floating], cfg: Dept
     Raises:
         MetricError: ``pred`` is not 2-D.
     """
-    g = np.asarray(gt, np.float64)
+    from thermalbench.metrics import _depth_kernels as k
+
+    g = np.ascontiguousarray(gt)
     if np.ndim(pred) != 2:
         raise MetricError(f"a depth prediction must be (H, W), got shape {np.shape(pred)}")
-    p = resize_depth(pred, g.shape)
-    valid = (g > cfg.min_depth_m) & (g < cfg.max_depth_m)
-    if not valid.any():
+    p = np.ascontiguousarray(pred) if np.shape(pred) == g.shape else resize_depth(pred, g.shape)
+    # one pass gathers the valid pixels (a sparse LiDAR map has about 6 % of them), one more sums every error
+    # of the image and of its range bins (numba), without a temporary array per metric
+    gv, pv = k.valid_pixels(g.ravel(), p.ravel(), cfg.min_depth_m, cfg.max_depth_m, cfg.min_depth_m)
+    if gv.size == 0:
         return None
-    gv = g[valid]
-    pv = np.where(np.isfinite(p[valid]) & (p[valid] > 0), p[valid], cfg.min_depth_m)
     ratio = float(np.median(gv) / np.median(pv)) if cfg.scaling == "median" else 1.0
-    pv = np.clip(pv * ratio, cfg.min_depth_m, cfg.max_depth_m)
-    bins = {}
-    for lo, hi in cfg.range_bins_m:
-        m = (gv >= lo) & (gv < hi)
-        if m.any():
-            bins[f"{lo:g}-{hi:g}"] = _errors(pv[m], gv[m])
-    return _errors(pv, gv), ratio, bins
+    bins = np.asarray(cfg.range_bins_m, np.float64).reshape(-1, 2)
+    sums = k.error_sums(pv, gv, ratio, cfg.min_depth_m, cfg.max_depth_m, bins)
+    per_bin = {f"{lo:g}-{hi:g}": _from_sums(sums[1 + b]) for b, (lo, hi) in enumerate(cfg.range_bins_m)
+               if sums[1 + b, 8] > 0}
+    return _from_sums(sums[0]), ratio, per_bin
+
+
+def _from_sums(s: NDArray[np.float64]) -> dict[str, float]:
+    """The metrics of one row of :func:`~thermalbench.metrics._depth_kernels.error_sums`."""
+    n = s[8]
+    return {"abs_rel": float(s[0] / n), "sq_rel": float(s[1] / n), "sq_rel_kitti": float(s[2] / n),
+            "rmse": float(np.sqrt(s[3] / n)), "rmse_log": float(np.sqrt(s[4] / n)), "a1": float(s[5] / n),
+            "a2": float(s[6] / n), "a3": float(s[7] / n)}
 
 
 @dataclass

@@ -197,22 +197,26 @@ def kitti_relative(gt: NDArray[np.float64], est: NDArray[np.float64], present: N
     frames, valid where ``present``. ``(None, None, 0)`` when no segment fits."""
     dist = path_length(gt[:, :3, 3])
     n = len(gt)
-    t_err: list[float] = []
-    r_err: list[float] = []
-    for first in range(0, n, step):
-        if not present[first]:
-            continue
-        for length in lengths:
-            last = int(np.searchsorted(dist, dist[first] + length, side="right"))
-            if last >= n or not present[last]:
-                continue
-            dg = invert(gt[first]) @ gt[last]
-            de = invert(est[first]) @ est[last]
-            E = invert(de) @ dg
-            t_err.append(float(np.linalg.norm(E[:3, 3])) / length)
-            r_err.append(float(rotation_angle(E[:3, :3])) / length)
-    if not t_err:
+    firsts = np.arange(0, n, step)
+    firsts = firsts[present[firsts]]
+    f_parts, l_parts, k_parts = [], [], []
+    for k, length in enumerate(lengths):  # every segment at once per length, then in (first, length) order
+        last = np.searchsorted(dist, dist[firsts] + length, side="right")
+        ok = last < n
+        ok[ok] = present[last[ok]]
+        f_parts.append(firsts[ok])
+        l_parts.append(last[ok])
+        k_parts.append(np.full(int(ok.sum()), k))
+    f, last, kk = (np.concatenate(x) if x else np.zeros(0, np.int64) for x in (f_parts, l_parts, k_parts))
+    if len(f) == 0:
         return None, None, 0
+    order = np.lexsort((kk, f))
+    f, last, seg = f[order], last[order], np.asarray(lengths, np.float64)[kk[order]]
+    dg = invert(gt[f]) @ gt[last]
+    de = invert(est[f]) @ est[last]
+    E = invert(de) @ dg
+    t_err = np.linalg.norm(E[:, :3, 3], axis=1) / seg
+    r_err = rotation_angle(E[:, :3, :3]) / seg
     return 100.0 * float(np.mean(t_err)), float(np.degrees(np.mean(r_err))) * 100.0, len(t_err)
 
 
