@@ -167,6 +167,23 @@ def test_a_backend_that_is_not_installed_fails_naming_its_extra(exported, tmp_pa
     assert not (tmp_path / "sub").exists() and not (tmp_path / "m").exists()
 
 
+def test_small_grouped_convolutions_are_exported_dense_with_the_same_function():
+    from baselines.nn.attention import SelectiveKernel
+    from baselines.nn.engines import dense_grouped_convs
+
+    torch.manual_seed(0)
+    sk = SelectiveKernel(16, groups=8).eval()
+    dense = dense_grouped_convs(sk)
+    convs = [m for m in dense.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == 2 and all(c.groups == 1 for c in convs)
+    assert all(m.groups == 8 for m in sk.modules() if isinstance(m, torch.nn.Conv2d))  # the original is left alone
+    x = torch.randn(1, 16, 24, 32)
+    with torch.no_grad():
+        assert torch.allclose(dense(x), sk(x), atol=1e-5, rtol=1e-5)
+    wide = SelectiveKernel(256, groups=8).eval()  # 32 channels per group: left grouped
+    assert all(m.groups == 8 for m in dense_grouped_convs(wide).modules() if isinstance(m, torch.nn.Conv2d))
+
+
 def test_config_and_export_errors(exported, tmp_path):
     with pytest.raises(ConfigError, match="precision int8 runs on backend onnxruntime or openvino"):
         SlamConfig(weights="w", precision="int8")

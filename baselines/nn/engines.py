@@ -225,11 +225,39 @@ def make_engine(module: torch.nn.Module, name: str, backend: str, precision: str
     return OrtEngine(f, precision, name) if backend == "onnxruntime" else OpenVinoEngine(f, precision, name)
 
 
+def dense_grouped_convs(module: torch.nn.Module, max_group_channels: int = 8) -> torch.nn.Module:
+    """A copy of ``module`` whose grouped convolutions of at most ``max_group_channels`` input channels per group
+    are dense convolutions with block-diagonal weights: the same function (the other weights are zeros), which the
+    CPU backends run faster than the grouped form (DepthNet's Selective Kernel branches at 640x480: OpenVINO int8
+    2.11 frames/s against 1.42, ONNX Runtime int8 1.28 against 1.03, on 2 AVX2 cores)."""
+    import copy
+
+    from torch import nn
+
+    out = copy.deepcopy(module)
+    for parent in list(out.modules()):
+        for name, c in list(parent.named_children()):
+            if not isinstance(c, nn.Conv2d) or c.groups == 1 or c.in_channels // c.groups > max_group_channels:
+                continue
+            d = nn.Conv2d(c.in_channels, c.out_channels, c.kernel_size, c.stride, c.padding, c.dilation, 1,  # type: ignore[arg-type]
+                          c.bias is not None, c.padding_mode)
+            w = torch.zeros_like(d.weight)
+            ci, co = c.in_channels // c.groups, c.out_channels // c.groups
+            for k in range(c.groups):
+                w[k * co:(k + 1) * co, k * ci:(k + 1) * ci] = c.weight.detach()[k * co:(k + 1) * co]
+            d.weight.data = w
+            if c.bias is not None and d.bias is not None:
+                d.bias.data = c.bias.detach().clone()
+            setattr(parent, name, d)
+    return out.eval()
+
+
 def export_onnx(module: torch.nn.Module, example: Sequence[torch.Tensor], names: Sequence[str], out: Path) -> None:
-    """``module`` traced at ``example``'s shapes to ONNX (opset 17, fixed shapes), written to ``out`` atomically."""
+    """``module`` traced at ``example``'s shapes to ONNX (opset 17, fixed shapes), written to ``out`` atomically;
+    its small grouped convolutions are exported dense (:func:`dense_grouped_convs`)."""
     from thermalbench.fileio import atomic_path
 
-    module = module.eval()
+    module = dense_grouped_convs(module.eval())
     with atomic_path(out) as tmp, warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # the TorchScript exporter warns of itself and of traced shape checks
         torch.onnx.export(module, tuple(example), str(tmp), dynamo=False, input_names=list(names),
@@ -275,5 +303,5 @@ def relative_difference(y: np.ndarray, ref: np.ndarray) -> float:
 
 
 __all__ = ["BACKENDS", "EXTRAS", "PRECISIONS", "TOLERANCE", "Engine", "OpenVinoEngine", "OrtEngine",
-           "TorchEngine", "backend_version", "cpu_has_bf16", "cpu_isa", "export_onnx", "make_engine", "model_file",
+           "TorchEngine", "backend_version", "cpu_has_bf16", "cpu_isa", "dense_grouped_convs", "export_onnx", "make_engine", "model_file",
            "quantize_int8", "relative_difference", "require"]
