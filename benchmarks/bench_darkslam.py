@@ -107,6 +107,7 @@ def _prepare(width: int, height: int, work: Path, exported: bool) -> str:
     import numpy as np
     import torch
 
+    from baselines.darkslam.export import INT8_SCOPE
     from baselines.nn.engines import export_onnx, quantize_int8
 
     nets = _networks(width, height)
@@ -119,7 +120,7 @@ def _prepare(width: int, height: int, work: Path, exported: bool) -> str:
             shape = (1, 1, height, width)
             export_onnx(net, [torch.zeros(shape) for _ in inputs], inputs, work / f"{name}.onnx")
             cal = [{k: rng.random(shape, dtype=np.float32) for k in inputs} for _ in range(4)]
-            quantize_int8(work / f"{name}.onnx", work / f"{name}.int8.onnx", cal)
+            quantize_int8(work / f"{name}.onnx", work / f"{name}.int8.onnx", cal, INT8_SCOPE.get(name))
     return preset
 
 

@@ -8,7 +8,8 @@ A model folder holds:
   ``(1, 1, H, W)`` only), ``loopnet.onnx`` when LoopNet weights are given (input ``image`` in [0, 1]; output
   the ``(1, 256)`` embedding);
 - ``NAME.int8.onnx`` of each, with ``--dataset``: static QDQ quantisation calibrated on frames of the
-  dataset's train split (never a test sequence), read as the SLAM run reads them;
+  dataset's train split (never a test sequence), read as the SLAM run reads them (DepthNet: its encoder, the
+  decoder stays fp32, :data:`INT8_SCOPE`);
 - ``model.json``: the format, the input spec (:class:`~baselines.method.InputSpec`) of the checkpoint, the
   sha256 of each checkpoint exported, each network's inputs and files, the calibration frames, and the code
   versions. A run refuses a folder whose spec or checkpoint differs from the weights it is given.
@@ -46,6 +47,10 @@ FORMAT = "thermalbench-export/1"
 MODEL_JSON = "model.json"
 # network -> its ONNX input names
 INPUTS = {"posenet": ("tgt", "src"), "depthnet": ("image",), "loopnet": ("image",)}
+# the part of a network its int8 model quantises (the rest stays fp32): DepthNet's encoder only. Its decoder in
+# int8 was no faster on 2 AVX2 cores (the Selective Kernel fusions 455 ms per 640x480 frame in int8, 426 ms in
+# fp32: benchmarks/README.md) and moved the depth 7x further from fp32 (1.1 % against 0.17 %, quantize_int8)
+INT8_SCOPE = {"depthnet": "/depth/encoder/"}
 
 
 class FullDisparity(nn.Module):
@@ -162,7 +167,7 @@ def export_darkslam(weights: str | Path, out: str | Path, *, loop_weights: str |
             export_onnx(net, [torch.zeros(shape) for _ in INPUTS[name]], INPUTS[name], tmp / files["fp32"])
             if picks:
                 files["int8"] = f"{name}.int8.onnx"
-                quantize_int8(tmp / files["fp32"], tmp / files["int8"], _calibration(name, picks))
+                quantize_int8(tmp / files["fp32"], tmp / files["int8"], _calibration(name, picks), INT8_SCOPE.get(name))
             log.info("%s: %s", name, ", ".join(files.values()))
             networks[name] = {"inputs": list(INPUTS[name]), "shape": list(shape), "files": files}
             result.networks[name] = list(files.values())
@@ -209,4 +214,4 @@ def open_export(folder: str | Path, spec: InputSpec, checkpoint: Path, loop_chec
     return ExportedModels(folder, meta)
 
 
-__all__ = ["FORMAT", "ExportResult", "ExportedModels", "FullDisparity", "export_darkslam", "open_export"]
+__all__ = ["FORMAT", "INT8_SCOPE", "ExportResult", "ExportedModels", "FullDisparity", "export_darkslam", "open_export"]

@@ -264,9 +264,15 @@ def export_onnx(module: torch.nn.Module, example: Sequence[torch.Tensor], names:
                           output_names=["output"], opset_version=OPSET, do_constant_folding=True)
 
 
-def quantize_int8(model: Path, out: Path, batches: Iterable[dict[str, np.ndarray]]) -> None:
+def quantize_int8(model: Path, out: Path, batches: Iterable[dict[str, np.ndarray]], only: str | None = None) -> None:
     """A static int8 QDQ model of ``model`` (activations uint8, weights int8 per channel) calibrated on
-    ``batches`` (input name -> float32 array), written to ``out`` atomically.
+    ``batches`` (input name -> float32 array), written to ``out`` atomically; with ``only``, the nodes whose
+    names start with it are quantised and the others stay fp32.
+
+    The weights use 7 of their 8 bits (``reduce_range``): ONNX Runtime's u8s8 kernels on CPUs without VNNI
+    (AVX2, AVX-512F) can saturate their 16-bit intermediate sums with full-range weights. Measured on DepthNet
+    of a cpu-small checkpoint, the mean relative depth difference from fp32 over 60 frames: 2.6 % full range,
+    1.1 % reduced (onnxruntime; openvino 1.7 % and 0.9 %), 0.17 % reduced with the encoder alone quantised.
 
     Raises:
         ConfigError: onnxruntime (its quantisation tool) is not installed, or no calibration batch.
@@ -291,8 +297,14 @@ def quantize_int8(model: Path, out: Path, batches: Iterable[dict[str, np.ndarray
     with tempfile.TemporaryDirectory(prefix=".quant-", dir=out.parent) as work, atomic_path(out) as tmp:
         pre = Path(work) / "pre.onnx"  # shape-inferred and folded, what the quantiser takes
         quant_pre_process(str(model), str(pre), skip_symbolic_shape=True)
+        exclude = []
+        if only is not None:
+            import onnx
+
+            exclude = [n.name for n in onnx.load(str(pre)).graph.node if not n.name.startswith(only)]
         quantize_static(str(pre), str(tmp), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
-                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+                        reduce_range=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                        nodes_to_exclude=exclude)
 
 
 def relative_difference(y: np.ndarray, ref: np.ndarray) -> float:
