@@ -360,8 +360,10 @@ def read_tum(path: str | os.PathLike[str]) -> Trajectory:
     repeat = np.zeros(len(t), bool)
     repeat[1:] = (t[1:] == t[:-1]) & (arr[1:] == arr[:-1]).all(1)  # exactly repeated rows: kept once, as evo does
     kept = t[~repeat]
-    if (not np.isfinite(arr).all() or (np.abs(arr[:, :3]) > MAX_COORD_M).any()
-            or (np.linalg.norm(q, axis=1) < 1e-9).any() or (np.abs(q) > 1e3).any() or (np.diff(kept) <= 0).any()):
+    with np.errstate(over="ignore"):  # a huge component overflows the norm: the line-by-line reading names it
+        bad = (not np.isfinite(arr).all() or (np.abs(arr[:, :3]) > MAX_COORD_M).any()
+               or (np.linalg.norm(q, axis=1) < 1e-9).any() or (np.abs(q) > 1e3).any() or (np.diff(kept) <= 0).any())
+    if bad:
         return _read_tum_lines(path, text)
     repeated = int(repeat.sum())
     if repeated:
@@ -391,7 +393,9 @@ def _read_tum_lines(path: Path, text: str) -> Trajectory:
         if not all(np.isfinite(vals)):
             raise PoseFileError(f"{path}:{lineno}: non-finite value")
         _check_coords(path, lineno, vals[:3])
-        if np.linalg.norm(vals[3:]) < 1e-9:
+        with np.errstate(over="ignore"):  # a component of 1e300 overflows the norm; the next check names it
+            zero = np.linalg.norm(vals[3:]) < 1e-9
+        if zero:
             raise PoseFileError(f"{path}:{lineno}: zero quaternion")
         if max(abs(v) for v in vals[3:]) > 1e3:
             raise PoseFileError(f"{path}:{lineno}: quaternion component beyond ±1000 (a unit quaternion's are within ±1)")
