@@ -244,13 +244,10 @@ def _train_worker(preset: str, device: str, steps: int) -> dict[str, Any]:
 
 def _peak_rss_mib() -> float:
     """This process's own peak RSS: VmHWM (getrusage's ru_maxrss keeps the parent's peak across exec on Linux)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    status = Path("/proc/self/status")
+    lines = status.read_text().splitlines() if status.is_file() else []
+    hwm = [int(ln.split()[1]) for ln in lines if ln.startswith("VmHWM:")]
+    return hwm[0] / 1024 if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def _child(args: list[str]) -> tuple[dict[str, Any] | None, str, Any]:

@@ -31,6 +31,7 @@ import importlib
 import logging
 import tempfile
 import warnings
+from abc import ABC, abstractmethod
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -98,14 +99,15 @@ def threads() -> int:
     return max(1, torch.get_num_threads())
 
 
-class Engine:
+class Engine(ABC):
     """A network behind one backend at one precision: ``engine(*inputs) -> output`` (float32 numpy)."""
 
     backend: str = "torch"
     precision: str = "fp32"  # what runs (after any fallback)
 
-    def __call__(self, *inputs: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def __call__(self, *inputs: np.ndarray) -> np.ndarray:
+        """Inputs ``(B, C, H, W)`` float32, in the network's order -> its first output, float32."""
 
     def describe(self) -> str:
         return f"{self.backend} {self.precision}"
