@@ -46,10 +46,11 @@ log = logging.getLogger(__name__)
 # the extra of thermalbench's pyproject that installs each backend's package
 EXTRAS = {"onnxruntime": ("onnxruntime", "onnx"), "openvino": ("openvino", "openvino")}
 # relative difference ||y - y_fp32_torch|| / ||y_fp32_torch|| each (backend, precision) is held to on fixed inputs
-# (tests/test_engines.py): fp32 backends differ by summation order only; bf16 keeps 8 mantissa bits; int8 has
-# 256 levels per activation tensor
+# (tests/test_engines.py): fp32 backends differ by summation order only (measured up to 1.3e-6); int8 has 256
+# levels per activation tensor (measured up to 0.052, LoopNet's embedding, 2026-12-17); bf16 keeps 8 mantissa bits, bounded as
+# int8 (not measured: the development VM has no native bf16, so bf16 falls back to fp32 there)
 TOLERANCE = {("torch", "fp32"): 0.0, ("onnxruntime", "fp32"): 1e-4, ("openvino", "fp32"): 1e-4,
-             ("torch", "bf16"): 5e-2, ("onnxruntime", "bf16"): 1e-4, ("openvino", "bf16"): 5e-2,
+             ("torch", "bf16"): 0.1, ("onnxruntime", "bf16"): 1e-4, ("openvino", "bf16"): 0.1,
              ("onnxruntime", "int8"): 0.1, ("openvino", "int8"): 0.1}
 OPSET = 17
 
