@@ -65,11 +65,7 @@ class ExportOptions:
 
     loop_weights: str | None = None
     dataset: str | None = None
-    calibration_frames: int = 32
-
-    def __post_init__(self) -> None:
-        if self.calibration_frames < 1:
-            raise ConfigError(f"calibration frames must be >= 1, got {self.calibration_frames}")
+    calibration_frames: int = 32  # checked by the method's export, which a library caller reaches directly
 
 
 class ExportReport(Protocol):

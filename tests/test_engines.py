@@ -209,6 +209,9 @@ def test_config_and_export_errors(exported, tmp_path):
     with pytest.raises(ConfigError, match="exported without LoopNet weights"):
         open_export(tmp_path / "fp32", _spec(exported), exported["run"] / "checkpoint.pt", exported["loop"] / "loopnet.pt")
     assert main(["export", "loopnet", "--weights", str(exported["loop"]), "--out", str(tmp_path / "l")]) == 2
+    assert main(["export", "darkslam", "--weights", str(exported["run"]), "--calibration-frames", "0", "--out",
+                 str(tmp_path / "c")]) == 2  # the CLI's options reach the one check
+    assert not (tmp_path / "c").exists()
 
 
 def _spec(exported):

@@ -110,9 +110,6 @@ class Engine(ABC):
     def __call__(self, *inputs: np.ndarray) -> np.ndarray:
         """Inputs ``(B, C, H, W)`` float32, in the network's order -> its first output, float32."""
 
-    def describe(self) -> str:
-        return f"{self.backend} {self.precision}"
-
 
 class TorchEngine(Engine):
     """Eager torch: fp32, or bf16 autocast with channels_last (the module's weights stay fp32)."""
