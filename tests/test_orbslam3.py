@@ -139,6 +139,9 @@ def test_orbslam3_initialises_tracks_and_is_scored_on_a_textured_drive(plane_dri
     assert main(["score", str(sub), "--dataset", str(ds), "--json", str(tmp_path / "r.json")]) == 0
     t = json.loads((tmp_path / "r.json").read_text())["trajectory"]["s"]
     assert t["completeness"] >= 0.75
-    # after Sim(3), on a 1.77 m slide: 0.050 m measured (ORB-SLAM3's steps on these warped renders jitter by a few
-    # millimetres; a lost or mis-scaled track is metres off)
-    assert t["ate_rmse_m"] < 0.1
+    # After Sim(3) on the 1.77 m slide. ORB-SLAM3's local mapping runs on its own thread, so runs differ: 40 runs
+    # on the 2-core VM gave 0.038-0.120 m (median 0.054) and one 0.183 m; CI once failed the old 0.1 m bound at
+    # 0.103 m. The bound is half the ATE of a track that stands still (the slide's RMS spread about its centroid,
+    # 0.52 m): a track that goes the wrong way or stalls reaches that, jitter does not.
+    still = STEP_M * np.arange(60).std()
+    assert t["ate_rmse_m"] < 0.5 * still, (t["ate_rmse_m"], still)
