@@ -516,6 +516,78 @@ def test_header_only_reading_gives_the_deserialised_stamps(small_drives, fmt):
     assert fast == full and len(full) > 100
 
 
+def _direct(reader, head=frozenset(), start=None, stop=None):
+    """``(topic, record time, bytes)`` of every message of a one-file ROS1 reader, read message by message."""
+    from thermalbench.io.bag import _direct_ros1
+
+    rd = reader._reader.readers[0]
+    heads = {c.id for c in rd.connections if c.topic in head}
+    return [(c.topic, t, bytes(raw)) for c, t, raw in _direct_ros1(rd, list(rd.connections), start, stop, heads,
+                                                                   "d.bag")]
+
+
+def _rosbags(reader, start=None, stop=None):
+    return [(c.topic, t, bytes(raw)) for c, t, raw in reader._reader.messages(start=start, stop=stop)]
+
+
+def test_uncompressed_ros1_is_read_message_by_message_with_the_same_bytes(small_drives, tmp_path):
+    """The direct reader (index offsets, no chunk read whole) gives rosbags' messages byte for byte, in a window
+    too, and header-only messages as their first 12 bytes; the reader takes it where a topic is header-only; a
+    bz2 bag goes through rosbags and gives the same."""
+    from rosbags.rosbag1 import Reader as Ros1Reader
+
+    from thermalbench.io.decode import header_ns
+
+    rec = small_drives["ros1"].recording
+    head = ["/camera/color/image_raw", "/rslidar_points"]
+    with open_recording([rec]) as r:
+        whole = _rosbags(r)
+        assert _direct(r) == whole and len(whole) > 200
+        mid, late = whole[len(whole) // 3][1], whole[-50][1]
+        assert _direct(r, start=mid, stop=late) == _rosbags(r, start=mid, stop=late) \
+            == [m for m in whole if mid <= m[1] < late]
+        assert _direct(r, set(head)) == [(t, s, b[:12] if t in head else b) for t, s, b in whole]
+        topics = [t.name for t in r.topics()]
+        assert not r._direct and len(list(r.messages(topics))) == len(whole)  # whole messages: chunk by chunk
+        stamps = [(m.topic, m.record_ns, header_ns(m.msg)) for m in r.messages(topics, header_only=head)]
+        assert set(r._direct.values()) == {True}
+    bz2 = tmp_path / "bz2.bag"
+    w = Ros1Writer(bz2)
+    w.set_compression(Ros1Writer.CompressionFormat.BZ2)
+    with Ros1Reader(rec) as rd, w:
+        conns = {}
+        for c, t, raw in rd.messages():
+            if c.id not in conns:
+                conns[c.id] = w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+            w.write(conns[c.id], t, raw)
+    with open_recording([bz2]) as r:
+        assert [(m.topic, m.record_ns, header_ns(m.msg)) for m in r.messages(topics, header_only=head)] == stamps
+        assert set(r._direct.values()) == {False}  # compressed chunks: rosbags decompresses them whole
+
+
+def test_direct_ros1_reading_names_a_truncated_bag_and_a_corrupt_index(small_drives, tmp_path):
+    bag = tmp_path / "d.bag"
+    bag.write_bytes(small_drives["ros1"].recording.read_bytes())
+    with open_recording([bag]) as r:
+        topics = [t.name for t in r.topics()]
+        index = r._reader.readers[0].indexes
+        conn = max(index, key=lambda k: len(index[k]))
+        good = index[conn][3]
+        index[conn][3] = good._replace(offset=good.offset + 1)  # misaligned: a length read from inside a record
+        with pytest.raises(RecordingError, match=r"d\.bag: a record header at byte \d+ runs past the end of its "
+                                                 r"chunk \(corrupt index\?\)"):
+            list(r.messages(topics, header_only=["/rslidar_points"]))
+        index[conn][3] = index[conn][4]._replace(time=good.time)  # pointing at the next message of the topic
+        with pytest.raises(RecordingError, match=r"d\.bag: the message at offset \d+ of the chunk at byte \d+ is "
+                                                 r"not the one its index record names \(corrupt index\?\)"):
+            list(r.messages(topics, header_only=["/rslidar_points"]))
+        index[conn][3] = good
+        with open(bag, "r+b") as f:
+            f.truncate(bag.stat().st_size * 2 // 3)
+        with pytest.raises(RecordingError, match=r"d\.bag: the bag ends inside a (record|message).*truncated file"):
+            list(r.messages(topics, header_only=["/rslidar_points"]))
+
+
 def test_plan_frames_sorts_drops_repeated_stamps_flags_gaps_and_associates_on_arrays():
     from thermalbench.ingest.config import IngestConfig
     from thermalbench.ingest.pipeline import plan_frames

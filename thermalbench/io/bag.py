@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import functools
+import heapq
+import os
 import struct
 from collections.abc import Iterable, Iterator
+from itertools import groupby
 from pathlib import Path
+from typing import Any, BinaryIO
 
 from rosbags.highlevel import AnyReader
-from rosbags.interfaces import ConnectionExtRosbag1
+from rosbags.interfaces import Connection, ConnectionExtRosbag1
+from rosbags.rosbag1 import Reader as Rosbag1Reader
+from rosbags.rosbag1.reader import Compression, decompressors
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from thermalbench.errors import RecordingError
@@ -28,6 +34,82 @@ def _header_stamp(raw: bytes | memoryview, ros1: bool) -> HeaderOnly:
         order = "<" if bytes(raw[:2]) in (b"\x00\x01", b"\x00\x03") else ">"
         sec, nsec = struct.unpack_from(order + "iI", raw, 4)
     return HeaderOnly(int(sec), int(nsec))
+
+
+_OP_MSGDATA, _OP_CONNECTION = b"\x02", b"\x07"  # ROS1 bag record ops (format 2.0)
+_HEAD_BYTES = 12  # a ROS1 std_msgs/Header's seq, sec, nsec
+
+
+def _record_header(f: BinaryIO, where: str, end: int) -> dict[str, bytes]:
+    """One ROS1 record header at ``f``'s position: ``name=value`` fields, each after its uint32 length. ``end``:
+    the byte its chunk ends at, which the header may not pass."""
+    head = f.read(4)
+    if len(head) < 4:
+        raise RecordingError(f"{where}: the bag ends inside a record header (truncated file?)")
+    (n,) = struct.unpack("<I", head)
+    if f.tell() + n > end:
+        raise RecordingError(f"{where}: a record header at byte {f.tell() - 4} runs past the end of its chunk "
+                             "(corrupt index?)")
+    raw = f.read(n)
+    if len(raw) < n:
+        raise RecordingError(f"{where}: the bag ends inside a record header (truncated file?)")
+    fields, pos = {}, 0
+    while pos + 4 <= n:
+        (m,) = struct.unpack_from("<I", raw, pos)
+        name, _, value = raw[pos + 4: pos + 4 + m].partition(b"=")
+        fields[name.decode("ascii", "replace")] = value
+        pos += 4 + m
+    return fields
+
+
+def _uncompressed(reader: Rosbag1Reader) -> bool:
+    none = decompressors[Compression.NONE.value]
+    return all(c.decompressor is none for c in reader.chunks.values())
+
+
+def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | None, stop: int | None,
+                 head_only: set[int], where: str) -> Iterator[tuple[Connection, int, bytes]]:
+    """The messages of ``conns`` in an uncompressed ROS1 bag, in time order, each read on its own at the offset its
+    index record gives: no chunk is read whole (rosbags reads every chunk that holds a wanted message, so asking
+    for the 10 Hz thermal frames reads the 30 Hz RGB beside them too). For a connection in ``head_only`` only the
+    first 12 bytes of the message (the header's seq and stamp) are read."""
+    bio = reader.bio
+    if bio is None:
+        raise RecordingError(f"{where}: the bag is closed")
+    connmap = {c.id: c for c in reader.connections}
+    for entry in heapq.merge(*(reader.indexes[c.id] for c in conns)):
+        if start is not None and entry.time < start:
+            continue
+        if stop is not None and entry.time >= stop:
+            return
+        chunk = reader.chunks[entry.chunk_pos]
+        end = chunk.datapos + chunk.datasize
+        bio.seek(chunk.datapos + entry.offset)
+        while True:  # a chunk may hold a connection record before the message
+            head = _record_header(bio, where, end)
+            size_b = bio.read(4)
+            if len(size_b) < 4:
+                raise RecordingError(f"{where}: the bag ends inside a record (truncated file?)")
+            (size,) = struct.unpack("<I", size_b)
+            if bio.tell() + size > end:
+                raise RecordingError(f"{where}: a record at byte {bio.tell()} runs past the end of its chunk "
+                                     "(corrupt index?)")
+            if head.get("op") != _OP_CONNECTION:
+                break
+            bio.seek(size, os.SEEK_CUR)
+        if head.get("op") != _OP_MSGDATA or len(head.get("conn", b"")) != 4 or len(head.get("time", b"")) != 8:
+            raise RecordingError(f"{where}: no message record at offset {entry.offset} of the chunk at byte "
+                                 f"{entry.chunk_pos}, which the index points to (corrupt index?)")
+        sec, nsec = struct.unpack("<II", head["time"])
+        (conn_id,) = struct.unpack("<I", head["conn"])
+        if sec * 1_000_000_000 + nsec != entry.time or conn_id not in connmap:
+            raise RecordingError(f"{where}: the message at offset {entry.offset} of the chunk at byte "
+                                 f"{entry.chunk_pos} is not the one its index record names (corrupt index?)")
+        want = min(size, _HEAD_BYTES) if conn_id in head_only else size
+        data = bio.read(want)
+        if len(data) < want:
+            raise RecordingError(f"{where}: the bag ends inside a message (truncated file?)")
+        yield connmap[conn_id], entry.time, data
 
 
 class BagReader(RecordingReader):
@@ -50,6 +132,7 @@ class BagReader(RecordingReader):
             names = ", ".join(str(p) for p in self.paths)
             raise RecordingError(f"{names}: cannot read: {exc} (truncated, not indexed or not a bag?)") from exc
         self._topics: list[TopicInfo] | None = None
+        self._direct: dict[int, bool] = {}  # id(rosbag1 reader) -> every chunk uncompressed: read message by message
 
     def topics(self) -> list[TopicInfo]:
         if self._topics is None:
@@ -70,7 +153,7 @@ class BagReader(RecordingReader):
             return
         source = ", ".join(p.name for p in self.paths)
         try:
-            for conn, t_rec, raw in self._reader.messages(connections=conns, start=start_ns, stop=stop_ns):
+            for conn, t_rec, raw in self._raw(conns, start_ns, stop_ns, ho, source):
                 if conn.topic in ho and conn.msgtype in HEADER_FIRST:
                     yield RawMessage(conn.topic, conn.msgtype, int(t_rec),
                                      _header_stamp(raw, isinstance(conn.ext, ConnectionExtRosbag1)), source)
@@ -81,6 +164,28 @@ class BagReader(RecordingReader):
             raise
         except Exception as exc:
             raise RecordingError(f"{source}: reading failed part-way: {exc} (truncated file?)") from exc
+
+    def _raw(self, conns: list[Connection], start: int | None, stop: int | None, header_only: set[str],
+             source: str) -> Iterator[tuple[Connection, int, bytes]]:
+        """``(connection, record time, bytes)`` of ``conns`` merged by time over the files, as rosbags'
+        ``AnyReader.messages`` gives them. Where some are header-only, an uncompressed ROS1 file is read message by
+        message (:func:`_direct_ros1`), a header-only message's first 12 bytes only: pass one of ingestion reads
+        0.18 of a 1.3 GB bag's bytes so, 5x faster. Whole messages of every topic come faster chunk by chunk
+        (rosbags): a fresh allocation per message makes glibc return memory to the system and fault it back in,
+        1.5x slower in ``benchmarks/bench_ingest.py``'s floor at 160x120."""
+        def owner(c: Connection) -> Any:
+            return c.owner
+
+        streams: list[Iterator[tuple[Connection, int, bytes]]] = []
+        for reader, group in groupby(sorted(conns, key=lambda c: id(owner(c))), key=owner):
+            mine = list(group)
+            heads = {c.id for c in mine if c.topic in header_only and c.msgtype in HEADER_FIRST}
+            if heads and isinstance(reader, Rosbag1Reader) and self._direct.setdefault(id(reader),
+                                                                                      _uncompressed(reader)):
+                streams.append(_direct_ros1(reader, mine, start, stop, heads, source))
+            else:
+                streams.append(reader.messages(connections=mine, start=start, stop=stop))
+        return streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda x: x[1])
 
     def _deserialize(self, raw: bytes, msgtype: str) -> object:
         try:
