@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from thermalbench.fileio import atomic_write_text
 from thermalbench.layout import SequenceLayout
@@ -86,6 +85,8 @@ def label_loops(frame_index: NDArray[np.int64], stamps_ns: NDArray[np.int64], po
     hd = np.asarray(headings)[key]
     pairs: list[dict[str, Any]] = []
     if len(key) > 1:
+        from scipy.spatial import cKDTree  # here: scipy.spatial costs 0.3 s to import, and ingestion never needs it
+
         ij = cKDTree(xy).query_pairs(cfg.radius_m, output_type="ndarray")  # i < j
         m, q = ij[:, 0], ij[:, 1]
         sep = fi[q] - fi[m] >= cfg.min_separation_frames

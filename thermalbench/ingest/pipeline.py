@@ -389,14 +389,25 @@ def _frame_done(root: Path, kind: str, index: int) -> bool:
     return SequenceLayout.path(root, kind, index).exists()
 
 
+_WORKER_READER: RecordingReader | None = None  # a pass-two worker process's reader, opened once for all its windows
+
+
+def _open_worker_reader(sources: list[str], frame_timestamps: str | None) -> None:
+    """A pass-two worker's initializer: open the recording once (a bag's index costs about 0.2 s to read), not
+    once per window. The process's exit closes it."""
+    global _WORKER_READER
+    _WORKER_READER = open_recording(sources, frame_timestamps=frame_timestamps)
+
+
 def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = None,
                   tick: Any = None) -> tuple[dict[str, str], int, int, int]:
-    """Decode and write the frames of one window (in a worker process, which opens the recording
-    itself, or in-process on ``reader``). Returns the written files' sha256, frames written, skipped, and
+    """Decode and write the frames of one window (in a worker process, on the reader its initializer opened,
+    or in-process on ``reader``). Returns the written files' sha256, frames written, skipped, and
     the LiDAR points with a return dropped for a non-finite intensity, ring or time.
 
     Decoding and encoding run here; writing and hashing the files run in one I/O thread beside
     it (both release the GIL), a few frames behind."""
+    reader = reader or _WORKER_READER
     own = reader is None
     if reader is None:
         reader = open_recording(spec.sources, frame_timestamps=spec.frame_timestamps)
@@ -584,7 +595,8 @@ def _write_frames(spec: _Pass2, records: dict[str, list[int]], reader: Recording
     try:
         windows = _windows(records, 4 * jobs) if jobs > 1 else []
         if len(windows) > 1:
-            with ProcessPoolExecutor(min(jobs, len(windows))) as pool:
+            with ProcessPoolExecutor(min(jobs, len(windows)), initializer=_open_worker_reader,
+                                     initargs=(spec.sources, spec.frame_timestamps)) as pool:
                 futures = [pool.submit(_write_window, spec, w) for w in windows]
                 try:
                     for f in futures:

@@ -156,10 +156,19 @@ def decode_cloud(m: RawMessage) -> Cloud:
     tname = next((t for t in TIME_FIELDS if t in names), None)
     if tname is not None:
         out[:, 5] = _relative_seconds(pts[tname], _FIELD_TYPES[fields[tname].datatype], stamp)
-    finite = np.isfinite(out).all(axis=1)
+    finite = _rows_finite(out)
     kept = out if finite.all() else np.compress(finite, out, axis=0)  # compress: ~4x faster than out[finite]
-    returns = int(np.isfinite(out[:, :3]).all(axis=1).sum()) if len(kept) < n else n
+    returns = int(_rows_finite(out[:, :3]).sum()) if len(kept) < n else n
     return Cloud(stamp, kept, tname is not None, n - returns, returns - len(kept))
+
+
+def _rows_finite(a: NDArray[np.float32]) -> NDArray[np.bool_]:
+    """``(N,)``: whether every value of each row of ``a (N, C)`` is finite; column by column, which is 6x faster
+    than ``np.isfinite(a).all(axis=1)`` (a reduction along a short axis) on a 28,800-point sweep."""
+    finite = np.isfinite(a[:, 0])
+    for c in range(1, a.shape[1]):
+        finite &= np.isfinite(a[:, c])
+    return finite
 
 
 def _relative_seconds(t: NDArray[Any], kind: str, stamp_ns: int) -> NDArray[np.float64]:
