@@ -1,16 +1,20 @@
 """Benchmark: ingestion frames/s against a floor measured in the same run, and peak RSS.
 
-Ingestion runs with the LiDAR-GNSS fusion (the default) at one and two jobs, and with ``gnss.fusion: gnss`` at two,
-so the fusion's cost is the difference. The floor reads, decodes and PNG-encodes the same frames (thermal raw and an 8-bit copy stretched
-per frame, which compresses like the enhanced frames; the matched RGB) and does nothing else. Each measurement runs in its own child process, so its peak
-RSS is its own. Usage::
+The runs (``--runs``, default ``1:gnss,2:gnss,2:lidar-gnss``) are ``JOBS:FUSION`` pairs: ``gnss`` measures the frame
+pipeline (pass one, the GNSS ground truth, pass two), ``lidar-gnss`` (the ingestion default) adds the LiDAR-GNSS
+fusion, whose cost is the difference. The floor reads, decodes and PNG-encodes the same frames in one process
+(thermal raw and an 8-bit copy stretched per frame, which compresses like the enhanced frames; the matched RGB;
+each sweep decoded and serialised) and does nothing else. Each measurement runs in its own child process, so its
+peak RSS is its own; CPU seconds include the worker processes. Usage::
 
-    python benchmarks/bench_ingest.py --frames 1000 [--width 640 --height 480] [--work DIR]
+    python benchmarks/bench_ingest.py --frames 1000 [--width 640 --height 480] [--runs 1:gnss,2:gnss] [--work DIR]
+        [--json OUT]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import subprocess
@@ -48,14 +52,26 @@ def floor(recording: Path) -> int:
     return n
 
 
-def child(argv: list[str]) -> tuple[float, float, str]:
-    """Run ``argv`` as a child process; wall seconds, its peak RSS (MiB), and its CPU time and steal."""
+def child(argv: list[str]) -> dict[str, float]:
+    """Run ``argv`` as a child process: wall seconds, its peak RSS (MiB; the main process, not its workers), the CPU
+    seconds of it and its workers, and the steal over the run (%)."""
     with Meter() as m:
         proc = subprocess.Popen(argv)
         _, status, usage = os.wait4(proc.pid, 0)
     if status != 0:
         raise SystemExit(f"{argv} failed with status {status}")
-    return m.span.wall_s, usage.ru_maxrss / 1024, f"{usage.ru_utime + usage.ru_stime:.1f} CPU s of the main process, steal {m.span.steal_pct:.0f} %"
+    return {"wall_s": round(m.span.wall_s, 3), "peak_rss_mib": round(usage.ru_maxrss / 1024, 1),
+            "cpu_s": round(m.span.cpu_s, 2), "steal_pct": round(m.span.steal_pct, 1)}
+
+
+def parse_runs(text: str) -> list[tuple[int, str]]:
+    runs = []
+    for item in text.split(","):
+        jobs, _, fusion = item.partition(":")
+        if not jobs.isdigit() or int(jobs) < 1 or fusion not in ("gnss", "lidar-gnss"):
+            raise SystemExit(f"--runs: {item!r} is not JOBS:gnss or JOBS:lidar-gnss")
+        runs.append((int(jobs), fusion))
+    return runs
 
 
 def main() -> None:
@@ -64,11 +80,14 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--runs", default="1:gnss,2:gnss,2:lidar-gnss", help="JOBS:FUSION pairs, comma-separated")
+    ap.add_argument("--json", type=Path, help="write the figures here")
     ap.add_argument("--_floor", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._floor:
         floor(args._floor)
         return
+    runs = parse_runs(args.runs)
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_ingest_"))
     py = sys.executable
     duration = args.frames / 10.0
@@ -79,26 +98,34 @@ def main() -> None:
     bag = src / "recording.bag"
     with open(bag, "rb") as f:  # into the page cache first, so no run pays for the disk alone
         deque(iter(lambda: f.read(1 << 24), b""), maxlen=0)
-    t_floor, rss_floor, cpu_floor = child([py, __file__, "--_floor", str(bag)])
+    fl = child([py, __file__, "--_floor", str(bag)])
     gnss_only = work / "gnss_only.yaml"
     gnss_only.write_text("gnss:\n  fusion: gnss\n")
-    rows = []
-    for jobs, fusion in ((1, "lidar-gnss"), (2, "lidar-gnss"), (2, "gnss")):
-        out = work / f"ds_j{jobs}"
-        shutil.rmtree(out, ignore_errors=True)
-        extra = ["--config", str(gnss_only)] if fusion == "gnss" else []
-        t, rss, cpu = child([py, "-m", "thermalbench", "-q", "ingest", str(bag), "--calib", str(src / "calib.yaml"),
-                             "--out", str(out), "--sequence", "s", "--jobs", str(jobs), "--no-depth", *extra])
-        rows.append((jobs, fusion, t, rss, cpu))
-        shutil.rmtree(out, ignore_errors=True)
     n = args.frames
     print(f"machine: {describe()}; {n} thermal frames at {args.width}x{args.height} "
           f"(+ RGB 30 Hz, LiDAR, GNSS), bag {bag.stat().st_size / 1e6:.0f} MB")
-    print(f"floor (read + decode all; PNG-encode thermal and matched RGB; serialise sweeps): {t_floor:.1f} s, {n / t_floor:.1f} frames/s, "
-          f"peak RSS {rss_floor:.0f} MiB ({cpu_floor})")
-    for jobs, fusion, t, rss, cpu in rows:
-        print(f"ingest --jobs {jobs}, gnss.fusion {fusion}: {t:.1f} s, {n / t:.1f} frames/s, {t_floor / t:.2f}x the "
-              f"floor, peak RSS {rss:.0f} MiB (main process; {cpu})")
+    print(f"floor (read + decode all; PNG-encode thermal and matched RGB; serialise sweeps): {fl['wall_s']:.2f} s, "
+          f"{n / fl['wall_s']:.1f} frames/s, {fl['cpu_s']:.1f} CPU s, peak RSS {fl['peak_rss_mib']:.0f} MiB, "
+          f"steal {fl['steal_pct']:.0f} %")
+    rows = []
+    for jobs, fusion in runs:
+        out = work / f"ds_j{jobs}"
+        shutil.rmtree(out, ignore_errors=True)
+        extra = ["--config", str(gnss_only)] if fusion == "gnss" else []
+        r = child([py, "-m", "thermalbench", "-q", "ingest", str(bag), "--calib", str(src / "calib.yaml"),
+                   "--out", str(out), "--sequence", "s", "--jobs", str(jobs), "--no-depth", *extra])
+        shutil.rmtree(out, ignore_errors=True)
+        r |= {"jobs": jobs, "fusion": fusion, "frames_per_s": round(n / r["wall_s"], 2),
+              "vs_floor": round(fl["wall_s"] / r["wall_s"], 3)}
+        rows.append(r)
+        print(f"ingest --jobs {jobs}, gnss.fusion {fusion}: {r['wall_s']:.2f} s, {r['frames_per_s']:.1f} frames/s, "
+              f"{r['vs_floor']:.2f}x the floor, {r['cpu_s']:.1f} CPU s, peak RSS {r['peak_rss_mib']:.0f} MiB (main "
+              f"process), steal {r['steal_pct']:.0f} %")
+    if args.json:
+        doc = {"machine": describe(), "frames": n, "width": args.width, "height": args.height,
+               "bag_bytes": bag.stat().st_size, "floor": fl | {"frames_per_s": round(n / fl["wall_s"], 2)},
+               "runs": rows}
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)
 
