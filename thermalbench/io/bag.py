@@ -40,19 +40,26 @@ _OP_MSGDATA, _OP_CONNECTION = b"\x02", b"\x07"  # ROS1 bag record ops (format 2.
 _HEAD_BYTES = 12  # a ROS1 std_msgs/Header's seq, sec, nsec
 
 
-def _record_header(f: BinaryIO, where: str, end: int) -> dict[str, bytes]:
-    """One ROS1 record header at ``f``'s position: ``name=value`` fields, each after its uint32 length. ``end``:
-    the byte its chunk ends at, which the header may not pass."""
-    head = f.read(4)
-    if len(head) < 4:
-        raise RecordingError(f"{where}: the bag ends inside a record header (truncated file?)")
-    (n,) = struct.unpack("<I", head)
+def _exactly(f: BinaryIO, n: int, where: str, what: str) -> bytes:
+    data = f.read(n)
+    if len(data) < n:
+        raise RecordingError(f"{where}: the bag ends inside a {what} (truncated file?)")
+    return data
+
+
+def _length(f: BinaryIO, where: str, what: str, end: int) -> int:
+    """A uint32 length at ``f``'s position, of a ``what`` that may not pass ``end`` (its chunk's last byte)."""
+    (n,) = struct.unpack("<I", _exactly(f, 4, where, what))
     if f.tell() + n > end:
-        raise RecordingError(f"{where}: a record header at byte {f.tell() - 4} runs past the end of its chunk "
+        raise RecordingError(f"{where}: a {what} at byte {f.tell() - 4} runs past the end of its chunk "
                              "(corrupt index?)")
-    raw = f.read(n)
-    if len(raw) < n:
-        raise RecordingError(f"{where}: the bag ends inside a record header (truncated file?)")
+    return int(n)
+
+
+def _record_header(f: BinaryIO, where: str, end: int) -> dict[str, bytes]:
+    """One ROS1 record header at ``f``'s position: ``name=value`` fields, each after its uint32 length."""
+    n = _length(f, where, "record header", end)
+    raw = _exactly(f, n, where, "record header")
     fields, pos = {}, 0
     while pos + 4 <= n:
         (m,) = struct.unpack_from("<I", raw, pos)
@@ -87,13 +94,7 @@ def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | No
         bio.seek(chunk.datapos + entry.offset)
         while True:  # a chunk may hold a connection record before the message
             head = _record_header(bio, where, end)
-            size_b = bio.read(4)
-            if len(size_b) < 4:
-                raise RecordingError(f"{where}: the bag ends inside a record (truncated file?)")
-            (size,) = struct.unpack("<I", size_b)
-            if bio.tell() + size > end:
-                raise RecordingError(f"{where}: a record at byte {bio.tell()} runs past the end of its chunk "
-                                     "(corrupt index?)")
+            size = _length(bio, where, "record", end)
             if head.get("op") != _OP_CONNECTION:
                 break
             bio.seek(size, os.SEEK_CUR)
@@ -105,10 +106,7 @@ def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | No
         if sec * 1_000_000_000 + nsec != entry.time or conn_id not in connmap:
             raise RecordingError(f"{where}: the message at offset {entry.offset} of the chunk at byte "
                                  f"{entry.chunk_pos} is not the one its index record names (corrupt index?)")
-        want = min(size, _HEAD_BYTES) if conn_id in head_only else size
-        data = bio.read(want)
-        if len(data) < want:
-            raise RecordingError(f"{where}: the bag ends inside a message (truncated file?)")
+        data = _exactly(bio, min(size, _HEAD_BYTES) if conn_id in head_only else size, where, "message")
         yield connmap[conn_id], entry.time, data
 
 
