@@ -6,7 +6,9 @@ is a synthetic drive (a 10 Hz car on a winding road) and an estimate with drift 
 are 640x480 sparse ground-truth PNGs and dense predictions, written to a temporary folder.
 
 The two ratios: evo's time over thermalbench's for the same TUM files (reading them included; the bar is 10x), and
-depth scoring's time over the floor's, decoding the same PNGs (the bar is 1.2x). The depth kernels are compiled
+depth scoring's time over the floor's, decoding the same PNGs in one thread (the bar is 1.2x); scoring runs as the
+harness runs it, the next PNGs decoding on a thread meanwhile (``thermalbench.concurrency.prefetched``), and also
+decoding and scoring in turn, for comparison. The depth kernels are compiled
 (or loaded from numba's cache) before the timing: a one-off cost per process, printed on its own.
 """
 
@@ -22,6 +24,7 @@ import cv2
 import numpy as np
 from _machine import Meter, describe
 
+from thermalbench.concurrency import prefetched
 from thermalbench.geometry import make_transform, read_tum, rot_z, write_tum
 from thermalbench.metrics.depth import DepthConfig, evaluate_depth
 from thermalbench.metrics.trajectory import TrajectoryConfig, evaluate_trajectory
@@ -102,15 +105,22 @@ def main() -> None:
         with Meter() as floor:
             for name in names:
                 decode(name)
-        with Meter() as ours:
-            d = evaluate_depth((decode(name) for name in names), DepthConfig())
+        with Meter() as serial:  # decode and score one after the other, in one thread
+            d_serial = evaluate_depth((decode(name) for name in names), DepthConfig())
+        with Meter() as ours:  # as the harness scores a sequence: the next PNGs decode on a thread meanwhile
+            d = evaluate_depth(prefetched((decode(name) for name in names), ahead=2), DepthConfig())
+        if d.to_dict() != d_serial.to_dict():
+            raise SystemExit("depth: the prefetched scoring differs from the serial one")
         ratio = ours.span.wall_s / floor.span.wall_s
         doc["depth"] = {"images": args.depth_images, "scoring_s": ours.span.wall_s, "floor_s": floor.span.wall_s,
-                        "time_ratio_to_floor": ratio, "first_call_s": first, "abs_rel": d.abs_rel,
-                        "steal_pct": max(ours.span.steal_pct, floor.span.steal_pct)}
+                        "time_ratio_to_floor": ratio, "serial_s": serial.span.wall_s,
+                        "serial_time_ratio_to_floor": serial.span.wall_s / floor.span.wall_s, "first_call_s": first,
+                        "abs_rel": d.abs_rel,
+                        "steal_pct": max(ours.span.steal_pct, floor.span.steal_pct, serial.span.steal_pct)}
         print(f"depth {args.depth_images} images 640x480: scoring {ours.span} vs the PNG-decode floor {floor.span}: "
               f"{ratio:.2f}x the floor's time ({args.depth_images / ours.span.wall_s:.0f} images/s; the kernels' first "
-              f"call before it {first:.2f} s); AbsRel {d.abs_rel:.4f}")
+              f"call before it {first:.2f} s); decoding and scoring in one thread {serial.span}, "
+              f"{serial.span.wall_s / floor.span.wall_s:.2f}x; AbsRel {d.abs_rel:.4f}")
     if args.json:
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
 

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from thermalbench import __version__
+from thermalbench.concurrency import prefetched
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError, DatasetError, SubmissionError
 from thermalbench.fileio import atomic_write_json, guard_output, json_with_keys, sha256_tree
@@ -152,8 +153,8 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
             for i in scored:
                 yield read_depth(parts.depth[i], shape, cfg.submission), seq.depth(i)
 
-        try:
-            d = evaluate_depth(pairs(), dcfg)
+        try:  # the next PNGs decode on a thread (cv2 releases the GIL) while the kernels score this one
+            d = evaluate_depth(prefetched(pairs(), ahead=2, name="depth-decode"), dcfg)
         except MetricError as exc:
             raise SubmissionError(f"depth/{name}: {exc}") from exc
         out["depth"][name] = DepthScore(**d.to_dict(), completeness=len(scored) / len(gt_frames))

@@ -9,7 +9,7 @@ from numba import njit
 N_SUMS = 9  # |d|/g, d^2/g, d^2/g^2, d^2, (ln p - ln g)^2, the three threshold counts, the pixel count
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # nogil: the scoring's decode thread runs beside it
 def valid_pixels(g, p, lo, hi, empty):
     """``(gv, pv)``: the ground truth in ``(lo, hi)`` and the prediction at those pixels (1-D, float64), a
     prediction that is not finite or not positive replaced by ``empty``."""
@@ -26,7 +26,7 @@ def valid_pixels(g, p, lo, hi, empty):
     return gv[:j], pv[:j]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # nogil: the scoring's decode thread runs beside it
 def error_sums(pv, gv, ratio, lo, hi, bins):
     """Sums ``(1 + B, N_SUMS)`` over all valid pixels (row 0) and over each range bin ``bins (B, 2)``
     (``[start, end)`` in metres of ground truth), the prediction scaled by ``ratio`` and clamped to
