@@ -12,21 +12,23 @@ temporary files a killed run left.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import time
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Generator, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from thermalbench import __version__
 from thermalbench.calib import Calib
+from thermalbench.concurrency import ordered_map
 from thermalbench.dataset import (
     LIDAR_COLUMNS,
     FileBytes,
@@ -679,15 +681,51 @@ def _fusion_method(cfg: IngestConfig, topics: dict[str, str | None], plan: Frame
     return "lidar-gnss"
 
 
+_DESKEW: tuple[Any, int] | None = None  # a structure worker's trajectory T_world_lidar and gap (ns), or None
+
+
+def _set_deskew(trajectory: Any, max_gap_ns: int) -> None:
+    """A structure worker's initializer: deskew each sweep with ``trajectory`` first (None: take them as read)."""
+    global _DESKEW
+    _DESKEW = None if trajectory is None else (trajectory, max_gap_ns)
+
+
+def _sweep_structure(root: str, up: NDArray[np.float64], fc: Any, item: tuple[int, int]) -> StructureObs | None:
+    """The walls and road plane (:func:`thermalbench.ingest.fusion.structure`) of frame ``item[0]``'s sweep (stamp
+    ``item[1]``), read from the sequence and deskewed first where the worker has a trajectory; None where the
+    trajectory does not cover the sweep. A worker of :func:`thermalbench.concurrency.ordered_map`."""
+    from thermalbench.groundtruth.lidar_odometry import deskew_to_end
+    from thermalbench.ingest.fusion import structure
+
+    i, stamp = item
+    pts = np.fromfile(Path(root) / SequenceLayout.rel("lidar", i), np.float32).reshape(-1, len(LIDAR_COLUMNS))
+    if _DESKEW is not None:
+        d = deskew_to_end(pts, stamp, *_DESKEW)
+        if d is None:
+            return None
+        pts = d[0]
+    return structure(pts, up, fc)
+
+
+def _structures(root: Path, frames: list[int], lid: NDArray[np.int64], up: NDArray[np.float64], fc: Any, jobs: int,
+                trajectory: Any = None, max_gap_ns: int = 0) -> Generator[StructureObs | None, None, None]:
+    """The structure of each sweep of ``frames``, in order, fitted in ``jobs`` worker processes while KISS-ICP
+    registers the sweeps here (it holds the GIL, so a thread would not overlap it)."""
+    return ordered_map(functools.partial(_sweep_structure, str(root), up, fc), [(i, int(lid[i])) for i in frames],
+                       jobs, initializer=_set_deskew, initargs=(trajectory, max_gap_ns))
+
+
 def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConfig, gt: GroundTruth,
-           warnings: list[str], progress: bool, required: bool) -> tuple[GroundTruth, dict[str, Any]] | None:
+           warnings: list[str], progress: bool, required: bool, jobs: int = 1
+           ) -> tuple[GroundTruth, dict[str, Any]] | None:
     """The LiDAR-GNSS ground truth from the sweeps written under ``root`` (:mod:`thermalbench.ingest.fusion`), or
-    None (and a warning) where it fails and was not asked for.
+    None (and a warning) where it fails and was not asked for. The sweeps' structure is fitted in ``jobs`` worker
+    processes beside the odometry.
 
     Raises:
         FusionError: it fails and ``gnss.fusion: lidar-gnss`` was asked for.
     """
-    from thermalbench.ingest.fusion import FusionError, fuse, structure
+    from thermalbench.ingest.fusion import FusionError, fuse
 
     fc = cfg.fusion
     lid = np.where(plan.lidar_idx >= 0, plan.lidar_stamps[np.maximum(plan.lidar_idx, 0)], MISSING_INT)
@@ -695,23 +733,29 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
     T_body_lidar = calib.T_body_thermal @ calib.require_lidar("LiDAR odometry")
     up = T_body_lidar[:3, :3].T[:, 2]
     obs: list[StructureObs] = []
+    fits = _structures(root, frames, lid, up, fc, jobs) if fc.structure else None
 
     def sweeps() -> Iterator[tuple[int, int, NDArray[np.float32]]]:
         for i in frames:
             path = root / SequenceLayout.rel("lidar", i)
             pts = np.fromfile(path, np.float32).reshape(-1, len(LIDAR_COLUMNS))
-            if fc.structure:
-                obs.append(structure(pts, up, fc))
+            if fits is not None:
+                obs.append(cast(StructureObs, next(fits)))  # None comes only from a deskewing worker
             yield i, int(lid[i]), pts
 
     lo_cfg = LidarOdometryConfig(fc.lidar_voxel_m, fc.lidar_min_range_m, fc.lidar_max_range_m)
     try:
-        odo = register_sweeps(sweeps(), sc.lidar_has_time, lo_cfg, progress, total=len(frames))
+        try:
+            odo = register_sweeps(sweeps(), sc.lidar_has_time, lo_cfg, progress, total=len(frames))
+        finally:
+            if fits is not None:
+                fits.close()
         res = fuse(odo, obs if fc.structure else None, sc.fixes, plan.stamps, calib, cfg.gnss, fc,
                    calib.time_offsets_ns["gnss"], gt, sc.attitudes if gt.attitude and gt.attitude["adopted"] else None)
         for p in range(2, fc.passes + 1):  # deskew with the solved trajectory, register and solve again
             structure_obs = obs if fc.structure else None
-            res = _fusion_pass(root, frames, lid, res, structure_obs, lo_cfg, plan, sc, calib, cfg, gt, progress, p)
+            res = _fusion_pass(root, frames, lid, res, structure_obs, lo_cfg, plan, sc, calib, cfg, gt, progress, p,
+                               jobs)
     except (FusionError, DatasetError) as exc:
         if required:
             raise FusionError(f"{root}: {exc}") from exc
@@ -741,27 +785,34 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
 
 def _fusion_pass(root: Path, frames: list[int], lid: NDArray[np.int64], prev: FusionResult,
                  obs: list[StructureObs] | None, lo_cfg: LidarOdometryConfig, plan: FramePlan, sc: _Scan, calib: Calib,
-                 cfg: IngestConfig, gt: GroundTruth, progress: bool, number: int) -> FusionResult:
+                 cfg: IngestConfig, gt: GroundTruth, progress: bool, number: int, jobs: int = 1) -> FusionResult:
     """One more pass of the fusion: each sweep deskewed with the previous pass's trajectory (a sweep it does not
-    cover is left out), KISS-ICP on them without its own deskew, their structure fitted again where ``obs`` (the
-    first pass's) is not None, and the graph again."""
+    cover is left out), KISS-ICP on them without its own deskew, their structure fitted again (in ``jobs`` worker
+    processes) where ``obs`` (the first pass's) is not None, and the graph again."""
     from thermalbench.groundtruth.lidar_odometry import deskew_to_end, register_sweeps
-    from thermalbench.ingest.fusion import fuse, structure
+    from thermalbench.ingest.fusion import fuse
 
     gap = int(cfg.fusion.max_gap_s * 1e9)
     up = (calib.T_body_thermal @ calib.require_lidar("LiDAR-GNSS fusion"))[:3, :3].T[:, 2]
     fresh: list[StructureObs] = []
+    fits = _structures(root, frames, lid, up, cfg.fusion, jobs, prev.lidar, gap) if obs is not None else None
 
     def sweeps() -> Iterator[tuple[int, int, NDArray[np.float32]]]:
         for i in frames:
             pts = np.fromfile(root / SequenceLayout.rel("lidar", i), np.float32).reshape(-1, len(LIDAR_COLUMNS))
             d = deskew_to_end(pts, int(lid[i]), prev.lidar, gap)
-            if d is not None:
-                if obs is not None:  # the planes of the deskewed sweep: they belong to the pose at its end
-                    fresh.append(structure(d[0], up, cfg.fusion))
+            fit = next(fits) if fits is not None else None  # the planes of the deskewed sweep (the worker deskews
+            if d is not None:  # it the same way): they belong to the pose at its end
+                if fit is not None:
+                    fresh.append(fit)
                 yield i, d[1], d[0]
 
-    odo = register_sweeps(sweeps(), False, lo_cfg, progress, total=len(frames), desc=f"lidar odometry, pass {number}")
+    try:
+        odo = register_sweeps(sweeps(), False, lo_cfg, progress, total=len(frames),
+                              desc=f"lidar odometry, pass {number}")
+    finally:
+        if fits is not None:
+            fits.close()
     odo = dataclasses.replace(odo, deskewed=True)
     res = fuse(odo, fresh if obs is not None else None, sc.fixes, plan.stamps, calib, cfg.gnss,
                cfg.fusion, calib.time_offsets_ns["gnss"], gt,
@@ -861,7 +912,8 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                             "or per-point time were dropped")
     fusion_record: dict[str, Any] | None = None
     if method == "lidar-gnss":
-        fused = _fused(root, plan, sc, calib, cfg, gt, warnings, progress, required=cfg.gnss.fusion == "lidar-gnss")
+        fused = _fused(root, plan, sc, calib, cfg, gt, warnings, progress, required=cfg.gnss.fusion == "lidar-gnss",
+                       jobs=jobs)
         if fused is not None:
             gt, fusion_record = fused
             table = frame_table(plan, gt)
