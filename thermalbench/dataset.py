@@ -69,6 +69,10 @@ FRAME_COLUMNS: dict[str, tuple[str, bool]] = {
     "blank": ("flag", True),
     "depth_valid_px": ("int", False),
 }
+# the columns that come from the ground truth (GNSS poses, LiDAR depth): a public release's held-out sequences
+# (thermalbench release) have a frames.csv without any of them
+GROUND_TRUTH_COLUMNS = ("pose_valid", "gnss_status", "pos_std_m", "heading_std_deg", "orientation_derived",
+                        "depth_valid_px")
 
 
 log = logging.getLogger(__name__)
@@ -84,12 +88,23 @@ class FrameTable:
 
     columns: dict[str, NDArray[Any]]
     extra: dict[str, list[str]] = field(default_factory=dict)
+    public: bool = False  # a held-out sequence of a public release: no GROUND_TRUTH_COLUMNS
 
     def __len__(self) -> int:
         return len(self.columns["index"])
 
     def __getitem__(self, name: str) -> NDArray[Any]:
+        """Raises: DatasetError for a ground-truth column of a public table (it has none)."""
+        if self.public and name in GROUND_TRUTH_COLUMNS:
+            raise DatasetError(f"frames.csv of a public release's held-out sequence has no ground truth (no column "
+                               f"{name!r}); score against the private ground truth (thermalbench score --gt)")
         return self.columns[name]
+
+    def without_ground_truth(self, drop: Iterable[str] = ()) -> FrameTable:
+        """The public table of a held-out sequence: without :data:`GROUND_TRUTH_COLUMNS`, nor the columns in ``drop``
+        (``lidar_stamp_ns`` where the LiDAR is withheld), nor extra columns (a newer tool's, unknown here)."""
+        gone = set(GROUND_TRUTH_COLUMNS) | set(drop)
+        return FrameTable({c: v for c, v in self.columns.items() if c not in gone}, {}, public=True)
 
     @property
     def stamps_ns(self) -> NDArray[np.int64]:
@@ -106,11 +121,16 @@ class FrameTable:
             header = reader.fieldnames or []
         except csv.Error as exc:
             raise DatasetError(f"{path}:1: {exc}") from exc
-        # an optional column a tool added later may be absent (empty in every row)
-        missing = [c for c, (_, required) in FRAME_COLUMNS.items() if required and c not in header]
+        # an optional column a tool added later may be absent (empty in every row); a public table has none of the
+        # ground-truth columns
+        public = not any(c in header for c in GROUND_TRUTH_COLUMNS)
+        spec = {c: v for c, v in FRAME_COLUMNS.items() if not (public and c in GROUND_TRUTH_COLUMNS)}
+        missing = [c for c, (_, required) in spec.items() if required and c not in header]
         if missing:
             raise DatasetError(f"{path}: missing column(s) {', '.join(missing)}")
-        raw: dict[str, list[Any]] = {c: [] for c in FRAME_COLUMNS}
+        if public:  # a public table keeps only the columns it has
+            spec = {c: v for c, v in spec.items() if c in header}
+        raw: dict[str, list[Any]] = {c: [] for c in spec}
         extra_names = [c for c in header if c not in FRAME_COLUMNS]
         extra: dict[str, list[str]] = {c: [] for c in extra_names}
         rows = enumerate(reader, 2)
@@ -121,7 +141,7 @@ class FrameTable:
                 break
             except csv.Error as exc:
                 raise DatasetError(f"{path}:{reader.line_num}: {exc}") from exc
-            for col, (kind, required) in FRAME_COLUMNS.items():
+            for col, (kind, required) in spec.items():
                 val = (row.get(col) or "").strip()
                 if val == "":
                     if required:
@@ -144,7 +164,7 @@ class FrameTable:
             for c in extra_names:
                 extra[c].append(row.get(c) or "")
         dtypes = {"int": np.int64, "float": np.float64, "flag": bool}
-        cols = {c: np.asarray(v, dtype=dtypes[FRAME_COLUMNS[c][0]]) for c, v in raw.items()}
+        cols = {c: np.asarray(v, dtype=dtypes[spec[c][0]]) for c, v in raw.items()}
         n = len(cols["index"])
         if not np.array_equal(cols["index"], np.arange(n)):
             bad = int(np.flatnonzero(cols["index"] != np.arange(n))[0])
@@ -153,16 +173,16 @@ class FrameTable:
         if n > 1 and np.any(np.diff(st) <= 0):
             bad = int(np.flatnonzero(np.diff(st) <= 0)[0]) + 1
             raise DatasetError(f"{path}:{bad + 2}: thermal_stamp_ns is not increasing")
-        return cls(cols, extra)
+        return cls(cols, extra, public)
 
     def to_csv(self) -> str:
         buf = io.StringIO()
-        names = list(FRAME_COLUMNS) + list(self.extra)
+        cols = [c for c in FRAME_COLUMNS if c in self.columns]  # all of them, but in a public table
         w = csv.writer(buf, lineterminator="\n")
-        w.writerow(names)
+        w.writerow(cols + list(self.extra))
         for i in range(len(self)):
             row = []
-            for c in FRAME_COLUMNS:
+            for c in cols:
                 v = self.columns[c][i]
                 kind = FRAME_COLUMNS[c][0]
                 if kind == "flag":
@@ -696,5 +716,5 @@ class SequenceWriter:
         return Manifest(data)
 
 
-__all__ = ["Dataset", "DatasetInfo", "FrameTable", "Manifest", "Sequence", "SequenceWriter", "atomic_path", "read_dataset_json", "select_sequences",
+__all__ = ["GROUND_TRUTH_COLUMNS", "Dataset", "DatasetInfo", "FrameTable", "Manifest", "Sequence", "SequenceWriter", "atomic_path", "read_dataset_json", "select_sequences",
            "write_dataset_json"]

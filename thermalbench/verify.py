@@ -11,6 +11,7 @@ from thermalbench.errors import ThermalBenchError
 from thermalbench.fileio import sha256_file
 from thermalbench.layout import SequenceLayout
 from thermalbench.progress import plural
+from thermalbench.release import release_part
 
 
 @dataclass
@@ -64,11 +65,15 @@ def _verify_sequence(seq: Sequence, res: VerifyResult) -> None:
             res.problems.append(f"{path}: temporary file of an interrupted write (resume the ingest or delete it)")
         elif rel != SequenceLayout.MANIFEST and not path.name.startswith(".") and rel not in listed:
             res.problems.append(f"{path}: not listed in the manifest")
+    part = release_part(manifest)  # a release's held-out sequence: public (no ground truth) or private (no frames)
     n = len(seq)
-    for i in range(n):
+    for i in range(n if part != "private" else 0):
         for kind in SequenceLayout.THERMAL:
             if SequenceLayout.rel(kind, i) not in listed:
                 res.problems.append(f"{SequenceLayout.path(seq.root, kind, i)}: frame {i} has no file")
+    if part == "public":
+        _ = seq.calib
+        return
     valid = seq.frames["pose_valid"]
     traj = seq.poses()
     if len(traj) != int(valid.sum()):

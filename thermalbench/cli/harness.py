@@ -21,7 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     s = sub.add_parser("score", help="validate and score a submission; record it in a results database",
                        description="Score a submission with a frozen benchmark config (docs/metrics.md).")
     s.add_argument("submission", help="submission folder or .zip (docs/submission-format.md)")
-    s.add_argument("--dataset", required=True, help="the dataset folder it is for (holds dataset.json)")
+    where = s.add_mutually_exclusive_group(required=True)
+    where.add_argument("--dataset", help="the dataset folder it is for (holds dataset.json)")
+    where.add_argument("--gt", help="the private ground truth of a release (thermalbench release --private): scores "
+                                    "its held-out sequences as the whole dataset would")
     s.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config name or YAML file (default {DEFAULT_CONFIG})")
     s.add_argument("--db", help="results database (SQLite) to record the result in")
     s.add_argument("--json", dest="json_out", help="write the result JSON here")
@@ -98,7 +101,7 @@ def run_validate(args: argparse.Namespace) -> int:
 def run_score(args: argparse.Namespace) -> int:
     from thermalbench.harness.score import score_submission
 
-    res = score_submission(args.submission, args.dataset, args.config, db=args.db, json_out=args.json_out,
+    res = score_submission(args.submission, args.gt or args.dataset, args.config, db=args.db, json_out=args.json_out,
                            overwrite=args.overwrite, replace=args.replace)
     if not args.quiet:
         print(res.summary())

@@ -1,0 +1,176 @@
+"""thermalbench release: the public dataset holds no ground truth of the held-out split, the private bundle scores
+a submission as the whole dataset does, and every refusal leaves nothing behind."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from thermalbench.cli import main
+from thermalbench.dataset import GROUND_TRUTH_COLUMNS, Dataset, FrameTable, SequenceWriter, write_dataset_json
+from thermalbench.errors import ConfigError, DatasetError, OutputError
+from thermalbench.geometry import make_transform
+from thermalbench.harness.score import score_submission
+from thermalbench.release import release
+from thermalbench.synth import SynthConfig
+from thermalbench.synth.rig import Rig
+from thermalbench.verify import verify
+
+from .test_harness import LAP, H, W, _circle_poses, _gt_depth, _oracle
+
+HELD_OUT = ("traj1", "traj2")
+
+
+def _line(n: int) -> np.ndarray:
+    return make_transform(np.broadcast_to(np.eye(3), (n, 3, 3)), np.stack([np.arange(n, dtype=float), np.zeros(n),
+                                                                         np.zeros(n)], 1))
+
+
+def _source(root: Path) -> Path:
+    """A dataset as ingestion writes one: thermal frames, LiDAR sweeps, GNSS columns; traj1 (two laps of a circle,
+    depth ground truth on 10 frames) and traj2 (a line) in the test split, train1 in the train split."""
+    calib = Rig.from_config(SynthConfig(width=W, height=H)).calib()
+    rng = np.random.default_rng(0)
+    raw = rng.integers(7000, 9000, (H, W), dtype=np.uint16)
+    enhanced = (raw // 40).astype(np.uint8)
+    for k, (name, poses) in enumerate({"traj1": _circle_poses(2 * LAP), "traj2": _line(200),
+                                       "train1": _line(30)}.items()):
+        n = len(poses)
+        stamps = 1_700_000_000_000_000_000 + k * 10**12 + np.arange(n, dtype=np.int64) * 100_000_000
+        valid = np.ones(n, bool)
+        valid[5:8] = False
+        w = SequenceWriter(root / name, config={"ingest": {"note": "made by the test"}})
+        w.frames(FrameTable.from_records(
+            {"index": i, "thermal_stamp_ns": int(stamps[i]), "pose_valid": bool(valid[i]), "gnss_status": 2,
+             "pos_std_m": 0.02, "lidar_stamp_ns": int(stamps[i]) - 1000 if i % 50 == 0 else None} for i in range(n)))
+        w.calib(calib)
+        w.poses(stamps[valid], poses[valid])
+        for i in range(n):
+            w.thermal(i, raw, enhanced)
+            if i % 50 == 0:
+                w.lidar(i, rng.normal(0, 10, (100, 6)).astype(np.float32))
+        if name == "traj1":
+            for i in range(0, 100, 10):
+                w.depth(i, _gt_depth(i))
+        w.finish()
+    write_dataset_json(root, ["traj1", "traj2", "train1"], {"test": list(HELD_OUT), "train": ["train1"]})
+    return root
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    return _source(tmp_path_factory.mktemp("release_src"))
+
+
+def _files(root: Path) -> set[str]:
+    return {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()}
+
+
+def _scores(report) -> dict:
+    doc = report.to_json()
+    return {k: doc[k] for k in ("trajectory", "depth", "loops", "average")}
+
+
+def test_the_public_release_has_no_ground_truth_and_the_private_one_scores_the_same(source, tmp_path, capsys):
+    pub, priv = tmp_path / "public", tmp_path / "gt"
+    assert main(["release", str(source), "--public", str(pub), "--private", str(priv)]) == 0
+    assert "2 held out: traj1, traj2" in capsys.readouterr().out
+    assert verify(pub).ok and verify(priv).ok
+    # training sequences: complete, the same bytes
+    assert _files(pub / "train1") == _files(source / "train1")
+    assert all((pub / "train1" / f).read_bytes() == (source / "train1" / f).read_bytes()
+               for f in _files(source / "train1") if f != "manifest.json")
+    for name in HELD_OUT:
+        files = _files(pub / name)
+        assert files == {"calib.yaml", "frames.csv", "manifest.json"} | {
+            f for f in _files(source / name) if f.startswith(("thermal/raw/", "thermal/enhanced/"))}
+        header = next(csv.reader((pub / name / "frames.csv").open()))
+        assert header == ["index", "thermal_stamp_ns", "rgb_stamp_ns", "frozen", "duplicate", "gap_before", "blank"]
+        assert not set(header) & set(GROUND_TRUTH_COLUMNS)
+        seq = Dataset(pub).sequence(name)
+        with pytest.raises(DatasetError, match="has no ground truth \\(no column 'pose_valid'\\); score against the "
+                                               "private ground truth"):
+            seq.frames["pose_valid"]
+        assert len(seq) == len(Dataset(source).sequence(name))
+        # the private bundle: what scoring reads, nothing a method needs
+        assert _files(priv / name) == {"calib.yaml", "frames.csv", "poses.tum", "manifest.json"} | {
+            f for f in _files(source / name) if f.startswith("depth/")}
+        assert (priv / name / "poses.tum").read_bytes() == (source / name / "poses.tum").read_bytes()
+    assert Dataset(priv).sequences == list(HELD_OUT) and Dataset(pub).split == Dataset(source).split
+    # no file of the public dataset holds the held-out poses
+    poses = {(source / n / "poses.tum").read_bytes()[:200] for n in HELD_OUT}
+    assert not any(any(p in f.read_bytes() for p in poses) for f in pub.rglob("*") if f.is_file())
+
+    sub = _oracle(source, tmp_path / "s")
+    (sub / "trajectories" / "train1.tum").unlink()  # a submission is for the held-out sequences
+    assert main(["validate", str(sub), "--dataset", str(pub)]) == 0  # the public dataset alone validates it
+    full = score_submission(sub, source).report
+    private = score_submission(sub, priv).report
+    assert _scores(private) == _scores(full) and set(full.trajectory) == set(HELD_OUT) and full.depth
+    assert main(["score", str(sub), "--gt", str(priv), "--json", str(tmp_path / "r.json")]) == 0
+
+
+def test_a_track_may_allow_the_lidar(source, tmp_path):
+    release(source, tmp_path / "p", tmp_path / "g", allow=["lidar"])
+    lidar = {f for f in _files(source / "traj1") if f.startswith("lidar/")}
+    assert lidar and lidar <= _files(tmp_path / "p" / "traj1")
+    assert "lidar_stamp_ns" in next(csv.reader((tmp_path / "p" / "traj1" / "frames.csv").open()))
+    assert verify(tmp_path / "p").ok
+
+
+def _nothing_left(tmp_path: Path, *names: str) -> None:
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial") or p.name in names]
+
+
+def test_refusals_name_the_problem_and_leave_nothing(source, tmp_path, capsys):
+    pub, priv = tmp_path / "public", tmp_path / "gt"
+    with pytest.raises(DatasetError, match=r"no sequences in a split 'val' to hold out \(splits: test \(2\), "
+                                           r"train \(1\)\)"):
+        release(source, pub, priv, split="val")
+    with pytest.raises(ConfigError, match="release: cannot allow gnss; a track may allow lidar"):
+        release(source, pub, priv, allow=["gnss"])
+    with pytest.raises(OutputError, match="inside the dataset"):
+        release(source, source / "public", priv)
+    with pytest.raises(OutputError, match="must be two separate folders"):
+        release(source, pub, pub / "gt")
+    (tmp_path / "taken").mkdir()
+    with pytest.raises(OutputError, match=r"taken: exists; a release is written to a new folder"):
+        release(source, tmp_path / "taken", priv)
+    _nothing_left(tmp_path, "public", "gt")
+
+    tampered = tmp_path / "tampered"
+    shutil.copytree(source, tampered)
+    (tampered / "traj2" / "poses.tum").write_text("1 0 0 0 0 0 0 1\n")
+    assert main(["release", str(tampered), "--public", str(pub), "--private", str(priv)]) == 2
+    err = capsys.readouterr().err
+    assert "does not verify, so it cannot be released:" in err and "poses.tum" in err and len(err.splitlines()) == 1
+    _nothing_left(tmp_path, "public", "gt")
+
+    release(source, pub, priv)
+    with pytest.raises(DatasetError, match=r"traj1: already part of a release; release the whole dataset it came from"):
+        release(pub, tmp_path / "p2", tmp_path / "g2")
+    _nothing_left(tmp_path, "p2", "g2")
+
+
+def test_a_public_frame_table_round_trips_and_a_partial_one_is_refused(tmp_path):
+    full = FrameTable.from_records({"index": i, "thermal_stamp_ns": 10 + i, "pose_valid": True} for i in range(3))
+    public = full.without_ground_truth(drop=("lidar_stamp_ns",))
+    path = tmp_path / "frames.csv"
+    path.write_text(public.to_csv())
+    back = FrameTable.read(path)
+    assert back.public and back.to_csv() == public.to_csv() and list(back["thermal_stamp_ns"]) == [10, 11, 12]
+    assert "lidar_stamp_ns" not in back.columns and not FrameTable.read(path).extra
+    for col in GROUND_TRUTH_COLUMNS:
+        with pytest.raises(DatasetError, match=f"no column '{col}'"):
+            back[col]
+    # some ground-truth columns but not all: a damaged table, not a public one
+    lines = full.to_csv().splitlines()
+    cols = lines[0].split(",")
+    keep = [i for i, c in enumerate(cols) if c != "pose_valid"]
+    path.write_text("\n".join(",".join(r.split(",")[i] for i in keep) for r in lines) + "\n")
+    with pytest.raises(DatasetError, match=r"frames.csv: missing column\(s\) pose_valid"):
+        FrameTable.read(path)
