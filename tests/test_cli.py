@@ -151,6 +151,7 @@ def test_every_option_of_every_verb_has_help_and_shows_its_default():
 def test_the_readme_command_block_matches_the_parser():
     # each synopsis line `thermalbench VERB ...` of the README names a verb, and every --option it shows is an option
     # of that verb; and every verb is in the README (the block had drifted from the CLI before)
+    import argparse
     import re
 
     from .conftest import REPO
@@ -167,7 +168,9 @@ def test_the_readme_command_block_matches_the_parser():
         verb = words[1]
         assert verb in verbs, f"README: {verb!r} is not a verb"
         seen.add(verb)
-        known = {o for a in verbs[verb]._actions for o in a.option_strings}
+        nested = [p for a in verbs[verb]._actions if isinstance(a, argparse._SubParsersAction)
+                  for p in a.choices.values()]  # a verb with verbs of its own (admin add-team)
+        known = {o for p in [verbs[verb], *nested] for a in p._actions for o in a.option_strings}
         for flag in re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", ln):
             assert flag in known, f"README: {verb} has no option {flag}"
     assert seen == set(verbs), f"verbs missing from the README: {sorted(set(verbs) - seen)}"

@@ -14,6 +14,7 @@ import threading
 from collections.abc import Sequence
 
 from thermalbench import __version__
+from thermalbench.cli import admin as admin_cli
 from thermalbench.cli import groundtruth as groundtruth_cli
 from thermalbench.cli import harness as harness_cli
 from thermalbench.cli import ingest as ingest_cli
@@ -26,7 +27,7 @@ from thermalbench.errors import ThermalBenchError
 from thermalbench.progress import attach_cli_handler
 
 EXIT_USAGE = 2
-VERBS = (synth_cli, ingest_cli, groundtruth_cli, vocabulary_cli, harness_cli, release_cli, methods_cli, reproduce_cli)
+VERBS = (synth_cli, ingest_cli, groundtruth_cli, vocabulary_cli, harness_cli, release_cli, admin_cli, methods_cli, reproduce_cli)
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter):

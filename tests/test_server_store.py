@@ -1,0 +1,163 @@
+"""The evaluation server's database: tokens stored hashed, the daily limit, publishing, and the scoring queue
+(each upload scored once by concurrent workers, and once after a worker is killed mid-job)."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import sqlite3
+
+import pytest
+
+from thermalbench.server.store import ForbiddenError, LimitError, StoreError, open_store
+
+SECOND = 10**9
+
+
+def test_a_team_gets_a_token_that_is_stored_only_hashed(tmp_path):
+    db = tmp_path / "server.sqlite"
+    with open_store(db) as st:
+        new = st.add_team("lab-1")
+        other = st.add_team("lab_2")
+        assert st.team_for_token(new.token) == new.team and st.team_for_token(other.token) == other.team
+        assert st.team_for_token(new.token + "x") is None and st.team_for_token("") is None
+        with pytest.raises(StoreError, match=r"a team 'lab-1' exists already"):
+            st.add_team("lab-1")
+        for bad in ("", "a" * 65, "../x", "team one"):
+            with pytest.raises(StoreError, match="1-64 characters of A-Z a-z 0-9 . _ - are allowed"):
+                st.add_team(bad)
+        assert [t.name for t in st.teams()] == ["lab-1", "lab_2"]
+    raw = b"".join(p.read_bytes() for p in tmp_path.iterdir())
+    assert new.token.encode() not in raw and other.token.encode() not in raw  # the database and its WAL
+
+
+def test_not_a_server_database_is_refused(tmp_path):
+    other = tmp_path / "results.sqlite"
+    sqlite3.connect(other).execute("CREATE TABLE submissions (id INTEGER)").connection.commit()
+    with pytest.raises(StoreError, match=r"results.sqlite: an SQLite database, but not a thermalbench server "
+                                         r"database \(tables: submissions\)"):
+        with open_store(other):
+            pass
+    (tmp_path / "junk.sqlite").write_bytes(b"not a database at all, just some bytes" * 100)
+    with pytest.raises(StoreError, match="junk.sqlite: not a thermalbench server database"):
+        with open_store(tmp_path / "junk.sqlite"):
+            pass
+
+
+def test_the_daily_limit_counts_the_last_24_hours(tmp_path):
+    with open_store(tmp_path / "s.sqlite") as st:
+        team = st.add_team("t").team
+        t0 = 1_800_000_000 * SECOND
+        for k in range(3):
+            st.add_upload(team, f"{k:064x}", 10, f"u/{k}.zip", "ltd-v2", daily_limit=3, now_ns=t0 + k * SECOND)
+        with pytest.raises(LimitError, match=r"team 't': 3 uploads in the last 24 hours, the daily limit is 3"):
+            st.add_upload(team, "f" * 64, 10, "u/x.zip", "ltd-v2", daily_limit=3, now_ns=t0 + 3600 * SECOND)
+        st.add_upload(team, "e" * 64, 10, "u/y.zip", "ltd-v2", daily_limit=3, now_ns=t0 + 86_401 * SECOND)
+        assert len(st.uploads(team_id=team.id)) == 4 and st.counts()["queued"] == 4
+
+
+def test_publishing_is_for_the_owner_and_for_scored_uploads_only(tmp_path):
+    with open_store(tmp_path / "s.sqlite") as st:
+        a, b = st.add_team("a").team, st.add_team("b").team
+        up = st.add_upload(a, "a" * 64, 1, "u/1.zip", "ltd-v2", daily_limit=5)
+        with pytest.raises(StoreError, match=r"upload 1 is queued; only a scored upload can be published"):
+            st.publish(a, up.id)
+        job = st.claim("w", 60 * SECOND)
+        assert job is not None and st.finish(job.id, "w", score_json="{}")
+        with pytest.raises(ForbiddenError, match="upload 1 is another team's"):
+            st.publish(b, up.id)
+        with pytest.raises(ForbiddenError, match="upload 1 is another team's"):
+            st.team_upload(b, up.id)
+        assert st.publish(a, up.id).public and st.uploads(public=True) == [st.team_upload(a, up.id)]
+        with pytest.raises(StoreError, match="no upload 9"):
+            st.publish(a, 9)
+        with pytest.raises(StoreError, match="finish: give the score or the error, one of them"):
+            st.finish(up.id, "w")
+
+
+def _worker(db: str, name: str, out: multiprocessing.Queue) -> None:
+    """Claim and finish uploads until none is left; report each one this worker recorded."""
+    with open_store(db) as st:
+        while (job := st.claim(name, 60 * SECOND)) is not None:
+            if st.finish(job.id, name, score_json=f'{{"by": "{name}"}}'):
+                out.put(job.id)
+    out.put(None)
+
+
+def test_20_uploads_from_5_teams_scored_once_by_4_workers(tmp_path):
+    db = tmp_path / "s.sqlite"
+    with open_store(db) as st:
+        teams = [st.add_team(f"team{k}").team for k in range(5)]
+        for i in range(20):
+            st.add_upload(teams[i % 5], f"{i:064x}", 100, f"u/{i}.zip", "ltd-v2", daily_limit=10)
+    ctx = multiprocessing.get_context("spawn")
+    q = ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(str(db), f"w{k}", q)) for k in range(4)]
+    for p in procs:
+        p.start()
+    done, ended = [], 0
+    while ended < 4:
+        item = q.get(timeout=120)
+        ended += item is None
+        if item is not None:
+            done.append(item)
+    for p in procs:
+        p.join(60)
+    assert sorted(done) == list(range(1, 21))  # each once
+    with open_store(db) as st:
+        assert st.counts() == {"queued": 0, "scoring": 0, "scored": 20, "failed": 0}
+        assert {u.attempts for u in st.uploads()} == {1}
+
+
+def _claim_and_hang(db: str, ready) -> None:
+    with open_store(db) as st:
+        job = st.claim("doomed", 30 * SECOND)
+        ready.put(job.id if job else None)
+        signal.pause()  # killed here, holding the lease
+
+
+def test_a_worker_killed_mid_job_loses_its_lease_and_the_upload_is_scored_once(tmp_path):
+    db = tmp_path / "s.sqlite"
+    with open_store(db) as st:
+        team = st.add_team("t").team
+        for i in range(3):
+            st.add_upload(team, f"{i:064x}", 1, f"u/{i}.zip", "ltd-v2", daily_limit=10)
+    ctx = multiprocessing.get_context("spawn")
+    ready = ctx.Queue()
+    p = ctx.Process(target=_claim_and_hang, args=(str(db), ready))
+    p.start()
+    taken = ready.get(timeout=120)
+    os.kill(p.pid, signal.SIGKILL)
+    p.join(30)
+    with open_store(db) as st:  # the restarted server
+        assert st.upload(taken).state == "scoring"
+        now = st.upload(taken).lease_until_ns
+        first = st.claim("w", 30 * SECOND, now_ns=now - 1)  # the dead worker's lease still runs: another upload
+        assert first is not None and first.id != taken and st.finish(first.id, "w", score_json="{}")
+        again = st.claim("w", 30 * SECOND, now_ns=now)  # its lease ran out: taken over
+        assert again is not None and again.id == taken and again.attempts == 2
+        assert not st.finish(taken, "doomed", score_json="{}")  # the dead worker's late result is not recorded
+        assert st.finish(taken, "w", error="trajectories/traj1.tum: 3 poses")
+        last = st.claim("w", 30 * SECOND, now_ns=now)
+        assert last is not None and st.finish(last.id, "w", score_json="{}")
+        assert st.claim("w", 30 * SECOND, now_ns=now) is None
+        assert st.counts() == {"queued": 0, "scoring": 0, "scored": 2, "failed": 1}
+        assert st.upload(taken).error == "trajectories/traj1.tum: 3 poses"
+
+
+def test_admin_add_team_prints_the_token_once(tmp_path, capsys):
+    from thermalbench.cli import main
+
+    db = tmp_path / "server.sqlite"
+    assert main(["admin", "add-team", "lab-1", "--db", str(db)]) == 0
+    out = capsys.readouterr().out
+    token = out.rsplit(" ", 1)[1].strip()
+    assert out.startswith("team lab-1 (id 1); API token, shown only now: ") and len(token) >= 40
+    with open_store(db) as st:
+        assert st.team_for_token(token).name == "lab-1"
+    assert main(["admin", "add-team", "lab-1", "--db", str(db)]) == 2
+    err = capsys.readouterr().err
+    assert "a team 'lab-1' exists already" in err and len(err.splitlines()) == 1
+    assert main(["admin", "teams", "--db", str(db)]) == 0
+    assert capsys.readouterr().out == "1\tlab-1\t0 uploads\n"

@@ -1,0 +1,40 @@
+"""``thermalbench admin``: the evaluation server's teams (its database: thermalbench.server.store)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("admin", help="the evaluation server's teams and their API tokens",
+                       description="Add a team to the server's database and print its API token (shown once: "
+                                   "the database keeps only its sha256), or list the teams.")
+    verbs = p.add_subparsers(dest="admin_verb", required=True, metavar="add-team|teams",
+                             help="add-team NAME: a new team and its token; teams: the teams and their uploads")
+    add = verbs.add_parser("add-team", help="add a team; prints its API token once")
+    add.add_argument("name", help="1-64 characters of A-Z a-z 0-9 . _ -")
+    add.add_argument("--db", required=True, help="the server's database (SQLite; created where absent)")
+    add.set_defaults(run=run_add_team)
+    ls = verbs.add_parser("teams", help="list the teams")
+    ls.add_argument("--db", required=True, help="the server's database (SQLite)")
+    ls.set_defaults(run=run_teams)
+
+
+def run_add_team(args: argparse.Namespace) -> int:
+    from thermalbench.server.store import open_store
+
+    with open_store(args.db) as st:
+        new = st.add_team(args.name)
+    print(f"team {new.team.name} (id {new.team.id}); API token, shown only now: {new.token}")
+    return 0
+
+
+def run_teams(args: argparse.Namespace) -> int:
+    from thermalbench.server.store import open_store
+
+    with open_store(args.db) as st:
+        teams = st.teams()
+        counts = {t.id: len(st.uploads(team_id=t.id)) for t in teams}
+    for t in teams:
+        print(f"{t.id}\t{t.name}\t{counts[t.id]} uploads")
+    return 0

@@ -1,0 +1,1 @@
+"""The evaluation server: teams, uploads and the scoring queue (:mod:`thermalbench.server.store`)."""
