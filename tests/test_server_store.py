@@ -161,3 +161,15 @@ def test_admin_add_team_prints_the_token_once(tmp_path, capsys):
     assert "a team 'lab-1' exists already" in err and len(err.splitlines()) == 1
     assert main(["admin", "teams", "--db", str(db)]) == 0
     assert capsys.readouterr().out == "1\tlab-1\t0 uploads\n"
+
+
+def test_an_upload_whose_scoring_keeps_dying_is_failed_after_three_tries(tmp_path):
+    with open_store(tmp_path / "s.sqlite") as st:
+        team = st.add_team("t").team
+        up = st.add_upload(team, "a" * 64, 1, "u/1.zip", "ltd-v2", daily_limit=5, now_ns=0)
+        for k in range(3):  # each claim's worker dies: the next claim comes after the lease ran out
+            job = st.claim(f"w{k}", SECOND, now_ns=k * 2 * SECOND)
+            assert job is not None and job.id == up.id and job.attempts == k + 1
+        assert st.claim("w3", SECOND, now_ns=6 * SECOND) is None
+        failed = st.upload(up.id)
+        assert failed.state == "failed" and failed.error == "its scoring was interrupted 3 times"

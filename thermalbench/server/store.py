@@ -222,15 +222,22 @@ class Store:
         return self.upload(upload_id)
 
     # ------------------------------------------------------------- queue
-    def claim(self, worker: str, lease_ns: int, now_ns: int | None = None) -> Upload | None:
+    def claim(self, worker: str, lease_ns: int, now_ns: int | None = None, max_attempts: int = 3) -> Upload | None:
         """The next upload to score, leased to ``worker`` until ``now + lease_ns``: the oldest queued one, or the
-        oldest whose lease ran out (its worker died); None when there is none."""
+        oldest whose lease ran out (its worker died); None when there is none. An upload whose scoring was
+        interrupted ``max_attempts`` times is failed instead (it may be what kills the workers)."""
         now = time.time_ns() if now_ns is None else now_ns
         with self._write() as con:
-            row = con.execute("SELECT id FROM uploads WHERE state = 'queued' OR (state = 'scoring' AND "
-                              "lease_until_ns <= ?) ORDER BY id LIMIT 1", (now,)).fetchone()
-            if row is None:
-                return None
+            while True:
+                row = con.execute("SELECT id, attempts FROM uploads WHERE state = 'queued' OR (state = 'scoring' AND "
+                                  "lease_until_ns <= ?) ORDER BY id LIMIT 1", (now,)).fetchone()
+                if row is None:
+                    return None
+                if row["attempts"] < max_attempts:
+                    break
+                con.execute("UPDATE uploads SET state = 'failed', error = ?, scored_ns = ?, lease_owner = NULL, "
+                            "lease_until_ns = NULL WHERE id = ?",
+                            (f"its scoring was interrupted {row['attempts']} times", now, row["id"]))
             con.execute("UPDATE uploads SET state = 'scoring', lease_owner = ?, lease_until_ns = ?, "
                         "attempts = attempts + 1 WHERE id = ?", (worker, now + lease_ns, row["id"]))
             upload_id = int(row["id"])
