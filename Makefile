@@ -10,7 +10,7 @@ DEMO   ?= demo
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,learn,ray,onnx,openvino]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,learn,ray,onnx,openvino,server]'
 	@# Debian's chromium renders the leaderboard page in a test (which skips, saying so, without it);
 	@# NO_APT=1 leaves the system alone
 	@command -v chromium >/dev/null 2>&1 || [ -n "$(NO_APT)" ] || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \

@@ -173,3 +173,22 @@ def test_an_upload_whose_scoring_keeps_dying_is_failed_after_three_tries(tmp_pat
         assert st.claim("w3", SECOND, now_ns=6 * SECOND) is None
         failed = st.upload(up.id)
         assert failed.state == "failed" and failed.error == "its scoring was interrupted 3 times"
+
+
+def test_recover_requeues_what_dead_workers_of_this_host_held(tmp_path):
+    import socket
+
+    host = socket.gethostname()
+    with open_store(tmp_path / "s.sqlite") as st:
+        team = st.add_team("t").team
+        for i in range(3):
+            st.add_upload(team, f"{i:064x}", 1, f"u/{i}.zip", "ltd-v2", daily_limit=5)
+        dead = multiprocessing.get_context("spawn").Process(target=int)
+        dead.start()
+        dead.join()
+        st.claim(f"{host}:{dead.pid}:1", 3600 * SECOND)  # a worker that is gone
+        st.claim(f"{host}:{os.getpid()}:1", 3600 * SECOND)  # this process: alive
+        st.claim(f"elsewhere:{dead.pid}:1", 3600 * SECOND)  # another host's: not ours to judge
+        assert st.recover(host) == [1]
+        assert [u.state for u in st.uploads()] == ["queued", "scoring", "scoring"]
+        assert st.upload(1).attempts == 1 and st.claim("w", SECOND).id == 1

@@ -21,13 +21,15 @@ from thermalbench.cli import ingest as ingest_cli
 from thermalbench.cli import methods as methods_cli
 from thermalbench.cli import release as release_cli
 from thermalbench.cli import reproduce as reproduce_cli
+from thermalbench.cli import server as server_cli
 from thermalbench.cli import synth as synth_cli
 from thermalbench.cli import vocabulary as vocabulary_cli
 from thermalbench.errors import ThermalBenchError
 from thermalbench.progress import attach_cli_handler
 
 EXIT_USAGE = 2
-VERBS = (synth_cli, ingest_cli, groundtruth_cli, vocabulary_cli, harness_cli, release_cli, admin_cli, methods_cli, reproduce_cli)
+VERBS = (synth_cli, ingest_cli, groundtruth_cli, vocabulary_cli, harness_cli, release_cli, admin_cli, server_cli, methods_cli,
+         reproduce_cli)
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter):

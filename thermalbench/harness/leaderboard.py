@@ -26,6 +26,7 @@ import numpy as np
 
 from thermalbench.errors import ConfigError
 from thermalbench.fileio import atomic_write_text, guard_output, read_yaml
+from thermalbench.harness.report import ScoreReport
 from thermalbench.harness.svgplot import svg_plot
 
 FORMATS = ("md", "latex", "csv", "html")
@@ -115,17 +116,18 @@ def load_reported(folder: str | Path) -> list[Row]:
     return rows
 
 
+def row_of(r: ScoreReport, reported: bool = False, citation: str | None = None, label: str | None = None) -> Row:
+    """The leaderboard row of one score (``label``: the name shown, default ``method version``)."""
+    return Row(label or f"{r.meta.method} {r.meta.version}", reported, citation, r.benchmark_config, r.dataset,
+               r.metric_version, r.per_sequence("trajectory"), r.per_sequence("depth"), r.per_sequence("loops"),
+               {k: v for k, v in dataclasses.asdict(r.efficiency).items() if v is not None}, dict(r.meta.inputs),
+               r.meta.method)
+
+
 def rows_from_db(db: str | Path) -> list[Row]:
     from thermalbench.harness.db import submissions
 
-    out = []
-    for s in submissions(db):
-        r = s.report
-        out.append(Row(f"{r.meta.method} {r.meta.version}", s.reported, s.citation, r.benchmark_config, r.dataset,
-                       r.metric_version, r.per_sequence("trajectory"), r.per_sequence("depth"), r.per_sequence("loops"),
-                       {k: v for k, v in dataclasses.asdict(r.efficiency).items() if v is not None}, dict(r.meta.inputs),
-                       r.meta.method))
-    return out
+    return [row_of(s.report, s.reported, s.citation) for s in submissions(db)]
 
 
 @dataclass

@@ -19,6 +19,7 @@ submission's score lands once. Times are int64 nanoseconds since the epoch (UTC)
 from __future__ import annotations
 
 import hashlib
+import os
 import secrets
 import sqlite3
 import time
@@ -97,6 +98,22 @@ class Upload:
 
 def token_digest(token: str) -> str:
     return hashlib.sha256(token.encode("utf-8")).hexdigest()
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs: a zombie (killed, not yet reaped: in a container without an init process
+    nobody reaps it) is gone."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rpartition(")")[2].split()[:1] != ["Z"]
 
 
 def _upload(row: sqlite3.Row) -> Upload:
@@ -242,6 +259,24 @@ class Store:
                         "attempts = attempts + 1 WHERE id = ?", (worker, now + lease_ns, row["id"]))
             upload_id = int(row["id"])
         return self.upload(upload_id)
+
+    def recover(self, host: str) -> list[int]:
+        """Put back in the queue the uploads leased to workers of ``host`` (names ``host:pid:...``) whose process is
+        gone: a restarted server takes over at once what its killed workers held, instead of waiting out their
+        leases. Returns their ids."""
+        back = []
+        with self._write() as con:
+            for row in con.execute("SELECT id, lease_owner FROM uploads WHERE state = 'scoring'").fetchall():
+                owner_host, _, rest = str(row["lease_owner"] or "").partition(":")
+                pid = rest.partition(":")[0]
+                if owner_host != host or not pid.isdigit():
+                    continue
+                if _alive(int(pid)):
+                    continue
+                con.execute("UPDATE uploads SET state = 'queued', lease_owner = NULL, lease_until_ns = NULL "
+                            "WHERE id = ?", (row["id"],))
+                back.append(int(row["id"]))
+        return back
 
     def finish(self, upload_id: int, worker: str, score_json: str | None = None, error: str | None = None,
                now_ns: int | None = None) -> bool:

@@ -1,0 +1,193 @@
+"""thermalbench serve over real HTTP on localhost: 20 uploads from 5 teams at once, each scored once with the CLI's
+scores; 401 / 403 / 404 / 413 / 422 / 429; publishing; the server killed with kill -9 mid-queue and restarted; no
+response holds a byte of the private ground truth."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import zipfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from thermalbench.harness.score import score_submission
+from thermalbench.server.store import open_store
+
+from .test_server_worker import _scores, served  # noqa: F401 - the fixture
+
+pytest.importorskip("fastapi")
+pytest.importorskip("uvicorn")
+requests = pytest.importorskip("requests")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Server:
+    def __init__(self, gt: Path, db: Path, workers: int = 2, daily_limit: int = 10) -> None:
+        self.gt, self.db, self.workers, self.daily_limit = gt, db, workers, daily_limit
+        self.port = _free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> Server:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "thermalbench", "-q", "serve", "--gt", str(self.gt), "--db", str(self.db), "--port",
+             str(self.port), "--workers", str(self.workers), "--max-upload-mb", "1", "--daily-limit",
+             str(self.daily_limit)], start_new_session=True)
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            try:
+                if requests.get(self.url + "/api/leaderboard", timeout=2).status_code == 200:
+                    return self
+            except requests.ConnectionError:
+                time.sleep(0.2)
+        raise AssertionError("the server did not start")
+
+    def kill(self) -> None:
+        assert self.proc is not None
+        os.killpg(self.proc.pid, signal.SIGKILL)  # the server and its scoring workers, mid-queue
+        self.proc.wait(30)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            self.proc.wait(30)
+
+
+def _teams(db: Path, n: int) -> list[str]:
+    with open_store(db) as st:
+        return [st.add_team(f"team{k}").token for k in range(n)]
+
+
+def _auth(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}", "Content-Type": "application/zip"}
+
+
+def _wait_scored(url: str, token: str, ids: list[int], timeout_s: float = 600) -> dict[int, dict]:
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        got = {i: requests.get(f"{url}/api/submissions/{i}", headers=_auth(token), timeout=10).json() for i in ids}
+        if all(g["state"] in ("scored", "failed") for g in got.values()):
+            return got
+        time.sleep(0.5)
+    raise AssertionError("uploads were not scored in time")
+
+
+def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees_them(served, tmp_path):  # noqa: F811
+    gt, good, bad = served
+    db = tmp_path / "server.sqlite"
+    tokens = _teams(db, 5)
+    srv = Server(gt, db).start()
+    try:
+        body = Path(good).read_bytes()
+        assert requests.post(srv.url + "/api/submissions", data=body, timeout=10).status_code == 401
+        r = requests.post(srv.url + "/api/submissions", data=body, headers=_auth("not-a-token"), timeout=10)
+        assert r.status_code == 401 and r.json()["detail"] == "unknown API token"
+        r = requests.post(srv.url + "/api/submissions", data=b"x" * (2 * 2**20), headers=_auth(tokens[0]), timeout=10)
+        assert r.status_code == 413 and "larger than the server's limit of 1 MB" in r.json()["detail"]
+        evil = io.BytesIO()
+        with zipfile.ZipFile(evil, "w") as z:
+            z.writestr("../../escape.tum", "1 0 0 0 0 0 0 1\n")
+        r = requests.post(srv.url + "/api/submissions", data=evil.getvalue(), headers=_auth(tokens[0]), timeout=10)
+        assert r.status_code == 422 and "escape.tum" in r.json()["detail"]
+        assert not (tmp_path.parent / "escape.tum").exists()
+        r = requests.post(srv.url + "/api/submissions", data=Path(bad).read_bytes(), headers=_auth(tokens[0]),
+                          timeout=10)
+        assert r.status_code == 422 and "unknown sequence(s) train7" in r.json()["detail"]
+
+        def send(k: int) -> tuple[int, int]:
+            r = requests.post(srv.url + "/api/submissions", data=body, headers=_auth(tokens[k % 5]), timeout=60)
+            assert r.status_code == 202, r.text
+            return k % 5, r.json()["id"]
+
+        with ThreadPoolExecutor(20) as pool:
+            sent = list(pool.map(send, range(20)))
+        by_team: dict[int, list[int]] = {}
+        for team, uid in sent:
+            by_team.setdefault(team, []).append(uid)
+        cli = _scores(score_submission(good, gt).report.to_json())
+        for team, ids in by_team.items():
+            got = _wait_scored(srv.url, tokens[team], ids)
+            assert all(g["state"] == "scored" and g["attempts"] == 1 for g in got.values())
+            assert all({k: g["scores"][k] for k in ("trajectory", "depth", "loops", "average")} ==
+                       {k: cli[k] for k in ("trajectory", "depth", "loops", "average")} for g in got.values())
+            mine = requests.get(srv.url + "/api/submissions", headers=_auth(tokens[team]), timeout=10).json()
+            assert sorted(m["id"] for m in mine) == sorted(ids) and all("path" not in m for m in mine)
+        r = requests.get(f"{srv.url}/api/submissions/{by_team[1][0]}", headers=_auth(tokens[0]), timeout=10)
+        assert r.status_code == 403 and r.json()["detail"] == f"upload {by_team[1][0]} is another team's"
+        assert requests.get(f"{srv.url}/api/submissions/999", headers=_auth(tokens[0]), timeout=10).status_code == 404
+        for bad_id in ("..%2F..%2Fgt", "-1x", "1;DROP"):
+            assert requests.get(f"{srv.url}/api/submissions/{bad_id}", headers=_auth(tokens[0]),
+                                timeout=10).status_code in (404, 422)
+        # the daily limit: team 0 has 4 today, the limit is 10 per team; 6 more pass, the 7th is refused
+        with open_store(db) as st:
+            assert st.counts()["scored"] == 20
+        assert requests.get(srv.url + "/api/leaderboard", timeout=10).json() == []  # nothing published yet
+        r = requests.post(f"{srv.url}/api/submissions/{by_team[2][0]}/publish", headers=_auth(tokens[2]), timeout=10)
+        assert r.status_code == 200 and r.json()["public"]
+        assert requests.post(f"{srv.url}/api/submissions/{by_team[2][0]}/publish", headers=_auth(tokens[3]),
+                             timeout=10).status_code == 403
+        board = requests.get(srv.url + "/api/leaderboard", timeout=10).json()
+        assert [b["id"] for b in board] == [by_team[2][0]] and board[0]["team"] == "team2"
+        page = requests.get(srv.url + "/", timeout=10)
+        assert page.status_code == 200 and "(team2)" in page.text and "<table" in page.text
+        # every route, every method: no byte of the private ground truth
+        secret = [(gt / s / "poses.tum").read_bytes()[:120] for s in ("traj1", "traj2")]
+        for path in ("/", "/api/leaderboard", "/api/submissions", f"/api/submissions/{by_team[0][0]}",
+                     f"/api/submissions/{by_team[0][0]}/publish", "/api/submissions/1/../../gt/traj1/poses.tum",
+                     "/gt/traj1/poses.tum", "/uploads/1"):
+            for method in ("GET", "POST", "PUT", "DELETE", "PATCH"):
+                r = requests.request(method, srv.url + path, headers=_auth(tokens[0]), timeout=10)
+                assert not any(s in r.content for s in secret), (method, path)
+    finally:
+        srv.stop()
+
+
+def test_the_daily_limit_over_http(served, tmp_path):  # noqa: F811
+    gt, good, _ = served
+    db = tmp_path / "server.sqlite"
+    (token,) = _teams(db, 1)
+    srv = Server(gt, db, workers=1, daily_limit=2).start()
+    try:
+        body = Path(good).read_bytes()
+        codes = [requests.post(srv.url + "/api/submissions", data=body, headers=_auth(token), timeout=30).status_code
+                 for _ in range(3)]
+        assert codes == [202, 202, 429]
+    finally:
+        srv.stop()
+
+
+def test_the_server_killed_mid_queue_loses_nothing_and_scores_nothing_twice(served, tmp_path):  # noqa: F811
+    gt, good, _ = served
+    db = tmp_path / "server.sqlite"
+    tokens = _teams(db, 2)
+    srv = Server(gt, db, workers=1).start()
+    body = Path(good).read_bytes()
+    ids = [requests.post(srv.url + "/api/submissions", data=body, headers=_auth(tokens[k % 2]), timeout=60).json()["id"]
+           for k in range(8)]
+    srv.kill()
+    with open_store(db) as st:
+        before = st.counts()
+    assert before["queued"] + before["scoring"] > 0 and sum(before.values()) == 8  # killed mid-queue, nothing lost
+    srv2 = Server(gt, db, workers=2).start()
+    try:
+        for k in range(2):
+            _wait_scored(srv2.url, tokens[k], ids[k::2])
+        with open_store(db) as st:
+            ups = st.uploads()
+        assert [u.id for u in ups] == ids and all(u.state == "scored" for u in ups)
+        assert all(json.loads(u.score_json)["trajectory"] for u in ups)
+    finally:
+        srv2.stop()

@@ -1,0 +1,209 @@
+"""The evaluation server's HTTP API (FastAPI), over the server's database (:mod:`thermalbench.server.store`).
+
+Routes (``Authorization: Bearer TOKEN`` where marked *team*)::
+
+    POST /api/submissions              team  body: the submission archive (.zip); 202 {id, sha256, state}
+    GET  /api/submissions              team  the team's uploads
+    GET  /api/submissions/{id}         team  one of them: state, error, scores (403: another team's)
+    POST /api/submissions/{id}/publish team  show a scored upload on the leaderboard (?public=false hides it)
+    GET  /api/leaderboard                    the published scores (JSON)
+    GET  /                                   the leaderboard page (the harness's HTML), per benchmark config
+
+An upload is stored (under its sha256) only after the archive checks of ``thermalbench validate`` pass against the
+private ground truth's frame tables; its scoring happens in the worker processes (:mod:`thermalbench.server.worker`),
+never on the request path. No route reads a file of the ground truth or another team's archive.
+"""
+
+# no ``from __future__ import annotations``: FastAPI reads the routes' annotations (Request, which is imported where
+# the app is made, so that thermalbench imports without the server extra) as objects
+import hashlib
+import json
+import logging
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from thermalbench.server.store import ForbiddenError, LimitError, StoreError, Team, Upload, open_store
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """``gt``: the private ground truth (thermalbench release --private); ``db``: the server's database;
+    ``storage``: where uploads are kept (default: ``uploads/`` beside the database); ``max_upload_mb``: the largest
+    archive accepted; ``daily_limit``: uploads per team per 24 hours; ``benchmark_config``: the config scored with."""
+
+    gt: Path
+    db: Path
+    storage: Path | None = None
+    max_upload_mb: float = 512.0
+    daily_limit: int = 5
+    benchmark_config: str = "ltd-v2"
+
+    @property
+    def uploads(self) -> Path:
+        return self.storage or self.db.parent / "uploads"
+
+
+def _public_view(up: Upload, team_name: str | None = None) -> dict[str, Any]:
+    """What a team may see of its upload: never the server-side path."""
+    d = {k: v for k, v in asdict(up).items() if k not in ("path", "lease_owner", "lease_until_ns", "score_json")}
+    d["scores"] = _scores(up)
+    if team_name is not None:
+        d["team"] = team_name
+    return d
+
+
+def _scores(up: Upload) -> dict[str, Any] | None:
+    if up.score_json is None:
+        return None
+    doc = json.loads(up.score_json)
+    return {k: doc.get(k) for k in ("benchmark_config", "metric_version", "trajectory", "depth", "loops", "average")}
+
+
+def create_app(cfg: ServerConfig) -> Any:
+    """The FastAPI application (``uvicorn`` serves it: :func:`serve`)."""
+    from fastapi import FastAPI, HTTPException, Request
+    from fastapi.responses import HTMLResponse, JSONResponse
+
+    from thermalbench.dataset import Dataset
+    from thermalbench.errors import ThermalBenchError
+    from thermalbench.harness.config import load_benchmark_config
+    from thermalbench.harness.submission import open_submission, validate_submission
+
+    app = FastAPI(title="thermalbench evaluation server", docs_url=None, redoc_url=None, openapi_url=None)
+    limit = int(cfg.max_upload_mb * 2**20)
+    cfg.uploads.mkdir(parents=True, exist_ok=True)
+    with open_store(cfg.db):  # created with its schema before the first request
+        pass
+
+    def team_of(request: Request) -> Team:
+        auth = request.headers.get("authorization", "")
+        scheme, _, token = auth.partition(" ")
+        if scheme.lower() != "bearer" or not token:
+            raise HTTPException(401, "an API token is needed: Authorization: Bearer TOKEN",
+                                headers={"WWW-Authenticate": "Bearer"})
+        with open_store(cfg.db) as st:
+            team = st.team_for_token(token.strip())
+        if team is None:
+            raise HTTPException(401, "unknown API token", headers={"WWW-Authenticate": "Bearer"})
+        return team
+
+    @app.exception_handler(StoreError)
+    async def store_error(request: Request, exc: StoreError) -> JSONResponse:
+        code = 403 if isinstance(exc, ForbiddenError) else 429 if isinstance(exc, LimitError) else \
+            404 if str(exc).startswith("no upload") else 409
+        return JSONResponse({"detail": str(exc)}, status_code=code)
+
+    @app.post("/api/submissions", status_code=202)
+    async def upload(request: Request) -> dict[str, Any]:
+        team = team_of(request)
+        declared = request.headers.get("content-length")
+        if declared is not None and (not declared.isdigit() or int(declared) > limit):
+            raise HTTPException(413, f"the archive is larger than the server's limit of {cfg.max_upload_mb:g} MB")
+        fd, tmp_name = tempfile.mkstemp(prefix=".upload.", suffix=".zip.partial", dir=cfg.uploads)
+        tmp = Path(tmp_name)
+        h, size = hashlib.sha256(), 0
+        try:
+            with os.fdopen(fd, "wb") as f:
+                async for chunk in request.stream():
+                    size += len(chunk)
+                    if size > limit:
+                        raise HTTPException(413, f"the archive is larger than the server's limit of "
+                                                 f"{cfg.max_upload_mb:g} MB")
+                    h.update(chunk)
+                    f.write(chunk)
+            if size == 0:
+                raise HTTPException(400, "the request body is empty; send the submission archive (.zip)")
+            digest = h.hexdigest()
+            try:  # the archive checks of thermalbench validate, before anything is kept
+                bench = load_benchmark_config(cfg.benchmark_config)
+                with open_submission(tmp, bench.submission) as root:
+                    validate_submission(root, Dataset(cfg.gt), bench.submission)
+            except ThermalBenchError as exc:
+                raise HTTPException(422, str(exc).replace(str(tmp), "the archive")) from exc
+            final = cfg.uploads / str(team.id) / f"{digest}.zip"
+            final.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(tmp, final)
+            with open_store(cfg.db) as st:
+                up = st.add_upload(team, digest, size, str(final), cfg.benchmark_config, cfg.daily_limit)
+            return {"id": up.id, "sha256": digest, "size": size, "state": up.state}
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    @app.get("/api/submissions")
+    async def mine(request: Request) -> list[dict[str, Any]]:
+        team = team_of(request)
+        with open_store(cfg.db) as st:
+            return [_public_view(u) for u in st.uploads(team_id=team.id)]
+
+    @app.get("/api/submissions/{upload_id}")
+    async def status(upload_id: int, request: Request) -> dict[str, Any]:
+        team = team_of(request)
+        with open_store(cfg.db) as st:
+            return _public_view(st.team_upload(team, upload_id))
+
+    @app.post("/api/submissions/{upload_id}/publish")
+    async def publish(upload_id: int, request: Request, public: bool = True) -> dict[str, Any]:
+        team = team_of(request)
+        with open_store(cfg.db) as st:
+            return _public_view(st.publish(team, upload_id, public))
+
+    def published() -> list[tuple[Upload, str]]:
+        with open_store(cfg.db) as st:
+            names = {t.id: t.name for t in st.teams()}
+            return [(u, names[u.team_id]) for u in st.uploads(state="scored", public=True)]
+
+    @app.get("/api/leaderboard")
+    async def board_json() -> list[dict[str, Any]]:
+        return [_public_view(u, team) for u, team in published()]
+
+    @app.get("/", response_class=HTMLResponse)
+    async def board_html() -> str:
+        from thermalbench.harness.leaderboard import build_tables, render_tables, row_of
+        from thermalbench.harness.report import ScoreReport
+
+        rows = []
+        for u, team in published():
+            rep = ScoreReport.from_json(json.loads(u.score_json or "{}"), f"upload {u.id}")
+            rows.append(row_of(rep, label=f"{rep.meta.method} {rep.meta.version} ({team})"))
+        if not rows:
+            return "<!doctype html><title>thermalbench leaderboard</title><p>No published results yet.</p>"
+        return render_tables(build_tables(rows), "html", [], rows)
+
+    return app
+
+
+def serve(cfg: ServerConfig, host: str = "127.0.0.1", port: int = 8000, workers: int = 1) -> None:
+    """Serve the API with uvicorn and score uploads in ``workers`` processes beside it, until interrupted."""
+    import multiprocessing
+    import socket
+
+    import uvicorn
+
+    from thermalbench.server.worker import WorkerConfig, run_worker
+
+    app = create_app(cfg)
+    with open_store(cfg.db) as st:  # what this host's killed workers held goes back in the queue
+        back = st.recover(socket.gethostname())
+    if back:
+        log.warning("%d upload(s) left mid-scoring by a previous run are queued again: %s", len(back),
+                    ", ".join(map(str, back)))
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=run_worker, args=(WorkerConfig(cfg.gt, cfg.db),), daemon=True, name=f"scorer-{k}")
+             for k in range(workers)]
+    for p in procs:
+        p.start()
+    try:
+        uvicorn.run(app, host=host, port=port, log_level="warning")
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.join(10)
+
+
+__all__ = ["ServerConfig", "create_app", "serve"]
