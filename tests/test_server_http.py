@@ -191,3 +191,54 @@ def test_the_server_killed_mid_queue_loses_nothing_and_scores_nothing_twice(serv
         assert all(json.loads(u.score_json)["trajectory"] for u in ups)
     finally:
         srv2.stop()
+
+
+def test_a_browser_sorts_the_leaderboard_and_opens_a_methods_plots(served, tmp_path):  # noqa: F811
+    """Headless Chromium (Playwright) on the served page: a column sorts both ways on a click, and a method's
+    plots open from its name."""
+    import shutil
+
+    sync_api = pytest.importorskip("playwright.sync_api")
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("no Chromium on this machine (make install puts Debian's chromium there)")
+    gt, good, _ = served
+    worse = tmp_path / "worse"
+    with zipfile.ZipFile(good) as z:
+        z.extractall(worse)
+    for name in ("traj1", "traj2"):  # another team's estimate, 2 m off sideways on every other pose
+        path = worse / "trajectories" / f"{name}.tum"
+        rows = [ln.split() for ln in path.read_text().splitlines()]
+        path.write_text("".join(" ".join([r[0], str(float(r[1]) + 2.0 * (k % 2)), *r[2:]]) + "\n"
+                                for k, r in enumerate(rows)))
+    worse_zip = shutil.make_archive(str(tmp_path / "worse"), "zip", worse)
+    db = tmp_path / "server.sqlite"
+    tokens = _teams(db, 2)
+    srv = Server(gt, db, workers=1).start()
+    try:
+        ids = [requests.post(srv.url + "/api/submissions", data=Path(p).read_bytes(), headers=_auth(t),
+                             timeout=60).json()["id"] for p, t in ((good, tokens[0]), (worse_zip, tokens[1]))]
+        for uid, token in zip(ids, tokens):
+            _wait_scored(srv.url, token, [uid])
+            assert requests.post(f"{srv.url}/api/submissions/{uid}/publish", headers=_auth(token),
+                                 timeout=10).status_code == 200
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+            page = browser.new_page()
+            page.goto(srv.url + "/")
+            table = page.locator("table.board").first
+            names = table.locator("tbody tr td:first-child")
+            header = table.locator("th[data-col='1']")  # the first figure column (ATE of the first sequence)
+            header.click()
+            up = names.all_inner_texts()
+            header.click()
+            down = names.all_inner_texts()
+            assert sorted(up) == ["oracle 1 (team0)", "oracle 1 (team1)"] and down == up[::-1]
+            details = page.locator("details.method").first
+            assert not details.evaluate("d => d.open") and not details.locator("svg").first.is_visible()
+            details.locator("summary").click()
+            plot = details.locator("svg").first
+            assert details.evaluate("d => d.open") and plot.is_visible() and plot.bounding_box()["width"] > 100
+            browser.close()
+    finally:
+        srv.stop()

@@ -513,7 +513,8 @@ _CSS = ("body{font-family:sans-serif;margin:1.5em;max-width:1400px}"
         "td:first-child,th:first-child{text-align:left;white-space:nowrap}"  # method names on one line
         "td{white-space:nowrap}"
         ".reported{color:#555;font-style:italic}.legend{color:#333;max-width:75em}"
-        ".plots{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}figcaption{font-size:90%;max-width:260px}")
+        ".plots{display:flex;flex-wrap:wrap;gap:1em}figure{margin:0}figcaption{font-size:90%;max-width:260px}"
+        "details.method summary{cursor:pointer;font-weight:600;margin:.6em 0}")
 
 BOLD_RULE = ("Bold: the best figure of its column (the lowest error; the highest a1-a3 and success rate), "
              "compared only among rows scored on the same sequences, so an average is bolded only among rows "
@@ -576,11 +577,11 @@ def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) 
         parts.append("<h2>Per-method plots</h2><p>Trajectories: top view in metres, the ground truth in black and "
                      "the estimate after the benchmark's alignment in red, its ATE in the caption. Loop PR curves: "
                      "the precision of the detections against the recall of ground-truth revisit keyframes, the "
-                     "score threshold swept.</p>")
-    for row in plotted:
-        parts.append(f"<h3>{html.escape(row.label)}</h3><div class='plots'>")
+                     "score threshold swept. Click a method's name to open its plots.</p>")
+    for row in plotted:  # one method's plots open from its name
+        parts.append(f"<details class='method'><summary>{html.escape(row.label)}</summary><div class='plots'>")
         parts += [f"<figure>{svg}<figcaption>{html.escape(title)}</figcaption></figure>" for title, svg in row.plots]
-        parts.append("</div>")
+        parts.append("</div></details>")
     parts.append(f"<script>{_SORT_JS}</script></body></html>")
     return "\n".join(parts) + "\n"
 
