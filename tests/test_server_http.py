@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from thermalbench.harness.score import score_submission
+from thermalbench.server.app import without_ground_truth
 from thermalbench.server.store import open_store
 
 from .test_server_worker import _scores, served  # noqa: F401 - the fixture
@@ -117,7 +118,7 @@ def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees
         by_team: dict[int, list[int]] = {}
         for team, uid in sent:
             by_team.setdefault(team, []).append(uid)
-        cli = _scores(score_submission(good, gt).report.to_json())
+        cli = _scores(without_ground_truth(score_submission(good, gt).report.to_json()))  # as served: no gt track
         for team, ids in by_team.items():
             got = _wait_scored(srv.url, tokens[team], ids)
             assert all(g["state"] == "scored" and g["attempts"] == 1 for g in got.values())
@@ -143,7 +144,14 @@ def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees
         assert [b["id"] for b in board] == [by_team[2][0]] and board[0]["team"] == "team2"
         page = requests.get(srv.url + "/", timeout=10)
         assert page.status_code == 200 and "(team2)" in page.text and "<table" in page.text
-        # every route, every method: no byte of the private ground truth
+        # the ground-truth track that the harness's score JSON keeps for plots is not served: no "gt" in any served
+        # track, no ground-truth line in the page's plots (the oracle's aligned estimate is the ground truth's
+        # shape, as any perfect estimate's is: that is the team's own output)
+        served = board + [requests.get(f"{srv.url}/api/submissions/{i}", headers=_auth(tokens[t]), timeout=10).json()
+                          for t, ids in by_team.items() for i in ids]
+        assert all(set(m["track"]) == {"est"} for b in served for m in b["scores"]["trajectory"].values())
+        assert b"ground truth</text>" not in page.content
+        # every route, every method: no byte of the private ground truth's files
         secret = [(gt / s / "poses.tum").read_bytes()[:120] for s in ("traj1", "traj2")]
         for path in ("/", "/api/leaderboard", "/api/submissions", f"/api/submissions/{by_team[0][0]}",
                      f"/api/submissions/{by_team[0][0]}/publish", "/api/submissions/1/../../gt/traj1/poses.tum",

@@ -64,13 +64,14 @@ class Row:
             return out
         for seq, m in self.trajectory.items():
             tr = m.get("track") if isinstance(m, dict) else None
-            if tr and tr.get("gt"):
+            if tr and (tr.get("gt") or tr.get("est")):  # the evaluation server's board has no ground-truth track
                 ate = m.get("ate_rmse_m")
                 align = f"{m['align']} aligned" if m.get("align") else "aligned"
+                lines = [(np.asarray(tr["gt"])[:, :2], "#000", "ground truth")] if tr.get("gt") else []
+                if tr.get("est"):
+                    lines.append((np.asarray(tr["est"])[:, :2], "#d62728", f"estimate ({align})"))
                 out.append((f"{seq}: trajectory" + (f", ATE {ate:.2f} m" if isinstance(ate, (int, float)) else ""),
-                            svg_plot([(np.asarray(tr["gt"])[:, :2], "#000", "ground truth"),
-                                      (np.asarray(tr["est"])[:, :2], "#d62728", f"estimate ({align})")],
-                                     equal=True, xlabel="x (m)", ylabel="y (m)")))
+                            svg_plot(lines, equal=True, xlabel="x (m)", ylabel="y (m)")))
         for seq, m in self.loops.items():
             if not isinstance(m, dict):
                 continue

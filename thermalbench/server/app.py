@@ -57,10 +57,23 @@ def _public_view(up: Upload, team_name: str | None = None) -> dict[str, Any]:
     return d
 
 
+def without_ground_truth(doc: dict[str, Any]) -> dict[str, Any]:
+    """A score JSON without what reveals the test ground truth: each trajectory's aligned track keeps the
+    submission's estimate and loses the ground-truth positions (``track.gt``), which the harness keeps for plots."""
+    doc = dict(doc)
+    traj = {}
+    for seq, m in (doc.get("trajectory") or {}).items():
+        if isinstance(m, dict) and isinstance(m.get("track"), dict):
+            m = m | {"track": {k: v for k, v in m["track"].items() if k != "gt"}}
+        traj[seq] = m
+    doc["trajectory"] = traj
+    return doc
+
+
 def _scores(up: Upload) -> dict[str, Any] | None:
     if up.score_json is None:
         return None
-    doc = json.loads(up.score_json)
+    doc = without_ground_truth(json.loads(up.score_json))
     return {k: doc.get(k) for k in ("benchmark_config", "metric_version", "trajectory", "depth", "loops", "average")}
 
 
@@ -168,7 +181,7 @@ def create_app(cfg: ServerConfig) -> Any:
 
         rows = []
         for u, team in published():
-            rep = ScoreReport.from_json(json.loads(u.score_json or "{}"), f"upload {u.id}")
+            rep = ScoreReport.from_json(without_ground_truth(json.loads(u.score_json or "{}")), f"upload {u.id}")
             rows.append(row_of(rep, label=f"{rep.meta.method} {rep.meta.version} ({team})"))
         if not rows:
             return "<!doctype html><title>thermalbench leaderboard</title><p>No published results yet.</p>"
@@ -206,4 +219,4 @@ def serve(cfg: ServerConfig, host: str = "127.0.0.1", port: int = 8000, workers:
             p.join(10)
 
 
-__all__ = ["ServerConfig", "create_app", "serve"]
+__all__ = ["ServerConfig", "create_app", "serve", "without_ground_truth"]
