@@ -250,3 +250,32 @@ def test_a_browser_sorts_the_leaderboard_and_opens_a_methods_plots(served, tmp_p
             browser.close()
     finally:
         srv.stop()
+
+
+def test_the_hostile_archives_of_validate_are_refused_with_its_messages(served, tmp_path):  # noqa: F811
+    """The archive attacks of tests/test_harness.py, posted: each is 422 with validate's message, and nothing is kept
+    (no file in the server's storage, no row in its database)."""
+    from .test_harness import _zip
+
+    gt, good, _ = served
+    cases = [(_zip(tmp_path / "a.zip", [("../evil.txt", b"x")]), "points outside the submission"),
+             (_zip(tmp_path / "b.zip", [("/abs/evil.txt", b"x")]), "points outside the submission"),
+             (_zip(tmp_path / "c.zip", [], symlink="trajectories/traj1.tum"), "is a symlink"),
+             (_zip(tmp_path / "d.zip", [("trajectories/traj1.tum", b"\0" * 20_000_000)]), "zip bomb")]
+    data = Path(good).read_bytes()
+    (tmp_path / "trunc.zip").write_bytes(data[: len(data) // 2])
+    cases.append((tmp_path / "trunc.zip", "not a zip archive or a folder"))
+    db = tmp_path / "server.sqlite"
+    (token,) = _teams(db, 1)
+    srv = Server(gt, db, workers=1).start()
+    try:
+        for archive, message in cases:
+            r = requests.post(srv.url + "/api/submissions", data=archive.read_bytes(), headers=_auth(token), timeout=30)
+            assert r.status_code == 422 and message in r.json()["detail"], (archive.name, r.text)
+            assert str(tmp_path) not in r.json()["detail"]  # the server's own paths are not shown
+    finally:
+        srv.stop()
+    assert not [p for p in (tmp_path / "uploads").rglob("*") if p.is_file()]
+    with open_store(db) as st:
+        assert st.uploads() == []
+    assert not (tmp_path / "evil.txt").exists() and not Path("/abs/evil.txt").exists()
