@@ -69,7 +69,11 @@ def test_publishing_is_for_the_owner_and_for_scored_uploads_only(tmp_path):
             st.publish(b, up.id)
         with pytest.raises(ForbiddenError, match="upload 1 is another team's"):
             st.team_upload(b, up.id)
+        before = st.published_key()
         assert st.publish(a, up.id).public and st.uploads(public=True) == [st.team_upload(a, up.id)]
+        assert st.published_key() == ("1", 2) != before  # what a cached board depends on
+        assert not st.publish(a, up.id, public=False).public and st.published_key() == before
+        st.publish(a, up.id)
         with pytest.raises(StoreError, match="no upload 9"):
             st.publish(a, 9)
         with pytest.raises(StoreError, match="finish: give the score or the error, one of them"):

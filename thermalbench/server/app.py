@@ -80,7 +80,7 @@ def _scores(up: Upload) -> dict[str, Any] | None:
 def create_app(cfg: ServerConfig) -> Any:
     """The FastAPI application (``uvicorn`` serves it: :func:`serve`)."""
     from fastapi import FastAPI, HTTPException, Request
-    from fastapi.responses import HTMLResponse, JSONResponse
+    from fastapi.responses import HTMLResponse, JSONResponse, Response
 
     from thermalbench.dataset import Dataset
     from thermalbench.errors import ThermalBenchError
@@ -170,12 +170,10 @@ def create_app(cfg: ServerConfig) -> Any:
             names = {t.id: t.name for t in st.teams()}
             return [(u, names[u.team_id]) for u in st.uploads(state="scored", public=True)]
 
-    @app.get("/api/leaderboard")
-    async def board_json() -> list[dict[str, Any]]:
-        return [_public_view(u, team) for u, team in published()]
+    def board_json_body() -> bytes:
+        return json.dumps([_public_view(u, team) for u, team in published()], separators=(",", ":")).encode()
 
-    @app.get("/", response_class=HTMLResponse)
-    async def board_html() -> str:
+    def board_html_body() -> bytes:
         from thermalbench.harness.leaderboard import build_tables, render_tables, row_of
         from thermalbench.harness.report import ScoreReport
 
@@ -184,8 +182,29 @@ def create_app(cfg: ServerConfig) -> Any:
             rep = ScoreReport.from_json(without_ground_truth(json.loads(u.score_json or "{}")), f"upload {u.id}")
             rows.append(row_of(rep, label=f"{rep.meta.method} {rep.meta.version} ({team})"))
         if not rows:
-            return "<!doctype html><title>thermalbench leaderboard</title><p>No published results yet.</p>"
-        return render_tables(build_tables(rows), "html", [], rows)
+            return b"<!doctype html><title>thermalbench leaderboard</title><p>No published results yet.</p>"
+        return render_tables(build_tables(rows), "html", [], rows).encode()
+
+    cache: dict[str, tuple[tuple[str, int], bytes]] = {}
+
+    def cached(name: str, build: Any) -> bytes:
+        """The board ``name``, rebuilt only when what it shows changed (a score published or hidden, a team
+        added): one query decides, so a page of 1,000 results is not rebuilt on every request."""
+        with open_store(cfg.db) as st:
+            key = st.published_key()
+        hit = cache.get(name)
+        if hit is None or hit[0] != key:
+            hit = (key, build())
+            cache[name] = hit
+        return hit[1]
+
+    @app.get("/api/leaderboard")
+    async def board_json() -> Response:
+        return Response(cached("json", board_json_body), media_type="application/json")
+
+    @app.get("/", response_class=HTMLResponse)
+    async def board_html() -> Response:
+        return HTMLResponse(cached("html", board_html_body))
 
     return app
 

@@ -221,6 +221,14 @@ class Store:
         sql = "SELECT * FROM uploads" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id"
         return [_upload(r) for r in self._con.execute(sql, args)]
 
+    def published_key(self) -> tuple[str, int]:
+        """What the published board depends on: the ids of the published scored uploads and the number of teams
+        (a cache of the board is current while this is unchanged)."""
+        row = self._con.execute("SELECT group_concat(id) AS ids FROM (SELECT id FROM uploads WHERE state = 'scored' "
+                                "AND public = 1 ORDER BY id)").fetchone()
+        (teams,) = self._con.execute("SELECT COUNT(*) FROM teams").fetchone()
+        return str(row["ids"] or ""), int(teams)
+
     def publish(self, team: Team, upload_id: int, public: bool = True) -> Upload:
         """Make one of ``team``'s scored uploads public on the leaderboard (or private again).
 
