@@ -6,8 +6,9 @@ truth with noise. Then ``thermalbench serve`` runs with ``--workers`` scoring pr
 - uploads accepted per second (``--uploads`` archives posted by 4 clients at once) and scored per second (until
   the last is scored), beside the floor: the same archive scored in this process (``score_submission``), so
   ``workers / floor_s`` is what the workers could do at best;
-- the p50 and p99 latency of the leaderboard page (``GET /``) and of ``GET /api/leaderboard`` with ``--published``
-  scored and published submissions in the database (``--requests`` each, one client).
+- the latency of the leaderboard page (``GET /``) and of ``GET /api/leaderboard`` with ``--published`` scored and
+  published submissions in the database (``--requests`` each, one client): the first request (which builds the
+  board) and the p50 and p99 of all.
 
 Usage::
 
@@ -68,8 +69,8 @@ def _setup(work: Path) -> tuple[Path, Path]:
 
 def _percentiles(xs: list[float]) -> dict[str, float]:
     a = np.asarray(xs) * 1e3
-    return {"p50_ms": round(float(np.percentile(a, 50)), 2), "p99_ms": round(float(np.percentile(a, 99)), 2),
-            "mean_ms": round(float(a.mean()), 2)}
+    return {"first_ms": round(float(a[0]), 2), "p50_ms": round(float(np.percentile(a, 50)), 2),
+            "p99_ms": round(float(np.percentile(a, 99)), 2), "mean_ms": round(float(a.mean()), 2)}
 
 
 def main() -> None:
@@ -151,8 +152,8 @@ def main() -> None:
     print(f"machine: {describe()}; {args.published} published submissions, {args.workers} scoring workers")
     for key in ("page", "leaderboard_json"):
         d = doc[key]
-        print(f"GET {d['path']}: p50 {d['p50_ms']} ms, p99 {d['p99_ms']} ms ({d['bytes'] / 1e6:.2f} MB, "
-              f"{args.requests} requests)")
+        print(f"GET {d['path']}: the first request {d['first_ms']} ms (the board built), then p50 {d['p50_ms']} ms, "
+              f"p99 {d['p99_ms']} ms ({d['bytes'] / 1e6:.2f} MB, {args.requests} requests)")
     print(f"uploads: {doc['accepted_per_s']} accepted/s, {doc['scored_per_s']} scored/s (floor: one archive scored in "
           f"{doc['floor_score_s']} s here, {doc['floor_scored_per_s']}/s for {args.workers} workers at best)")
     if args.json:
