@@ -80,6 +80,7 @@ def _scores(up: Upload) -> dict[str, Any] | None:
 def create_app(cfg: ServerConfig) -> Any:
     """The FastAPI application (``uvicorn`` serves it: :func:`serve`)."""
     from fastapi import FastAPI, HTTPException, Request
+    from fastapi.concurrency import run_in_threadpool
     from fastapi.responses import HTMLResponse, JSONResponse, Response
 
     from thermalbench.dataset import Dataset
@@ -111,6 +112,27 @@ def create_app(cfg: ServerConfig) -> Any:
             404 if str(exc).startswith("no upload") else 409
         return JSONResponse({"detail": str(exc)}, status_code=code)
 
+    def keep(tmp: Path, team: Team, digest: str, size: int) -> Upload:
+        """Validate the streamed archive ``tmp`` as ``thermalbench validate`` does (422 with its message), then
+        store it as ``TEAM/SHA256.zip`` and queue it; an upload refused by the daily limit leaves no file."""
+        try:
+            bench = load_benchmark_config(cfg.benchmark_config)
+            with open_submission(tmp, bench.submission) as root:
+                validate_submission(root, Dataset(cfg.gt), bench.submission)
+        except ThermalBenchError as exc:
+            raise HTTPException(422, str(exc).replace(str(tmp), "the archive")) from exc
+        final = cfg.uploads / str(team.id) / f"{digest}.zip"
+        final.parent.mkdir(parents=True, exist_ok=True)
+        existed = final.exists()  # the same archive uploaded before by this team: one file for both
+        os.replace(tmp, final)
+        try:
+            with open_store(cfg.db) as st:
+                return st.add_upload(team, digest, size, str(final), cfg.benchmark_config, cfg.daily_limit)
+        except StoreError:
+            if not existed:
+                final.unlink(missing_ok=True)
+            raise
+
     @app.post("/api/submissions", status_code=202)
     async def upload(request: Request) -> dict[str, Any]:
         team = team_of(request)
@@ -131,19 +153,9 @@ def create_app(cfg: ServerConfig) -> Any:
                     f.write(chunk)
             if size == 0:
                 raise HTTPException(400, "the request body is empty; send the submission archive (.zip)")
-            digest = h.hexdigest()
-            try:  # the archive checks of thermalbench validate, before anything is kept
-                bench = load_benchmark_config(cfg.benchmark_config)
-                with open_submission(tmp, bench.submission) as root:
-                    validate_submission(root, Dataset(cfg.gt), bench.submission)
-            except ThermalBenchError as exc:
-                raise HTTPException(422, str(exc).replace(str(tmp), "the archive")) from exc
-            final = cfg.uploads / str(team.id) / f"{digest}.zip"
-            final.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp, final)
-            with open_store(cfg.db) as st:
-                up = st.add_upload(team, digest, size, str(final), cfg.benchmark_config, cfg.daily_limit)
-            return {"id": up.id, "sha256": digest, "size": size, "state": up.state}
+            # validating and scoring-queue writes block: off the event loop, so other requests go on meanwhile
+            up = await run_in_threadpool(keep, tmp, team, h.hexdigest(), size)
+            return {"id": up.id, "sha256": up.sha256, "size": size, "state": up.state}
         finally:
             tmp.unlink(missing_ok=True)
 
@@ -199,12 +211,12 @@ def create_app(cfg: ServerConfig) -> Any:
         return hit[1]
 
     @app.get("/api/leaderboard")
-    async def board_json() -> Response:
-        return Response(cached("json", board_json_body), media_type="application/json")
+    async def board_json() -> Response:  # a rebuild takes up to seconds: off the event loop
+        return Response(await run_in_threadpool(cached, "json", board_json_body), media_type="application/json")
 
     @app.get("/", response_class=HTMLResponse)
     async def board_html() -> Response:
-        return HTMLResponse(cached("html", board_html_body))
+        return HTMLResponse(await run_in_threadpool(cached, "html", board_html_body))
 
     return app
 
