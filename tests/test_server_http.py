@@ -163,7 +163,7 @@ def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees
         srv.stop()
 
 
-def test_the_daily_limit_over_http(served, tmp_path):  # noqa: F811
+def test_the_daily_limit_over_http_and_a_refused_upload_leaves_no_file(served, tmp_path):  # noqa: F811
     gt, good, _ = served
     db = tmp_path / "server.sqlite"
     (token,) = _teams(db, 1)
@@ -173,28 +173,15 @@ def test_the_daily_limit_over_http(served, tmp_path):  # noqa: F811
         codes = [requests.post(srv.url + "/api/submissions", data=body, headers=_auth(token), timeout=30).status_code
                  for _ in range(3)]
         assert codes == [202, 202, 429]
-        # the same archive three times: one file, which the refused third upload shares with the kept two
-        assert len(list((tmp_path / "uploads").rglob("*.zip"))) == 1
-    finally:
-        srv.stop()
-
-
-def test_an_upload_over_the_daily_limit_leaves_no_file(served, tmp_path):  # noqa: F811
-    gt, good, _ = served
-    db = tmp_path / "server.sqlite"
-    (token,) = _teams(db, 1)
-    srv = Server(gt, db, workers=1, daily_limit=1).start()
-    try:
-        first = requests.post(srv.url + "/api/submissions", data=Path(good).read_bytes(), headers=_auth(token),
-                              timeout=30)
         with zipfile.ZipFile(good) as z, zipfile.ZipFile(tmp_path / "other.zip", "w") as out:
             for item in z.infolist():
                 out.writestr(item, z.read(item))
             out.writestr("run.json", "{}")  # another archive, another sha256
         r = requests.post(srv.url + "/api/submissions", data=(tmp_path / "other.zip").read_bytes(),
                           headers=_auth(token), timeout=30)
-        assert first.status_code == 202 and r.status_code == 429, r.text
-        assert [p.name for p in (tmp_path / "uploads").rglob("*.zip")] == [f"{first.json()['sha256']}.zip"]
+        assert r.status_code == 429 and "the daily limit is 2" in r.json()["detail"]
+        # one file: the kept uploads' (the same archive twice); neither refused upload left one
+        assert len(list((tmp_path / "uploads").rglob("*.zip"))) == 1
     finally:
         srv.stop()
 
