@@ -17,6 +17,12 @@ $(STAMP): pyproject.toml
 		{ apt-get install -y -qq --no-install-recommends chromium >/dev/null 2>&1 || \
 		  { apt-get update -qq && apt-get install -y -qq --no-install-recommends chromium >/dev/null; }; }; } || \
 		echo "chromium not installed: the leaderboard rendering test will skip"
+	@# and Debian's postgresql, whose initdb and pg_ctl the server's PostgreSQL tests start a throwaway cluster with
+	@# (its own service is not started)
+	@ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || [ -n "$(NO_APT)" ] || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+		{ apt-get install -y -qq --no-install-recommends postgresql >/dev/null 2>&1 || \
+		  { apt-get update -qq && apt-get install -y -qq --no-install-recommends postgresql >/dev/null; }; }; } || \
+		echo "postgresql not installed: the server's PostgreSQL tests will skip"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -119,3 +119,71 @@ def ray_cluster():
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _pg_bindir() -> Path | None:
+    """Where PostgreSQL's initdb and pg_ctl are (Debian keeps them under /usr/lib/postgresql/N/bin), or None."""
+    for cand in sorted(Path("/usr/lib/postgresql").glob("*/bin"), reverse=True):
+        if (cand / "initdb").exists() and (cand / "pg_ctl").exists():
+            return cand
+    found = shutil.which("initdb")
+    return Path(found).parent if found and shutil.which("pg_ctl") else None
+
+
+@pytest.fixture(scope="session")
+def pg_cluster():
+    """A throwaway PostgreSQL server for the tests of the server's PostgreSQL option: a cluster made by initdb in a
+    private folder, listening on a Unix socket only, stopped and removed at the end. Root runs it as the
+    ``postgres`` user (PostgreSQL refuses root). Skipped without PostgreSQL's binaries or psycopg. Yields a
+    function giving the URL of a new empty database."""
+    import itertools
+    import subprocess
+
+    pytest.importorskip("psycopg", reason="psycopg is not installed (the server extra: pip install -e '.[server]')")
+    bindir = _pg_bindir()
+    if bindir is None:
+        pytest.skip("PostgreSQL's initdb/pg_ctl are not installed (Debian: apt-get install postgresql; make "
+                    "install does it as root)")
+    as_user: list[str] = []
+    tmp = Path(tempfile.mkdtemp(prefix="tbpg", dir="/tmp"))  # short: the socket path must stay under 108 bytes
+    if os.geteuid() == 0:
+        import pwd
+
+        try:
+            pw = pwd.getpwnam("postgres")
+        except KeyError:
+            pytest.skip("running as root and there is no postgres user to run PostgreSQL as")
+        os.chown(tmp, pw.pw_uid, pw.pw_gid)
+        as_user = ["runuser", "-u", "postgres", "--"]
+    data = tmp / "data"
+    subprocess.run([*as_user, str(bindir / "initdb"), "-D", str(data), "-A", "trust", "-U", "tb", "-E", "UTF8",
+                    "--no-sync"], check=True, capture_output=True, timeout=120)
+    opts = f"-k {tmp} -c listen_addresses='' -p 5432 -c fsync=off -c max_connections=100"
+    subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-o", opts, "-l", str(tmp / "log"), "-w",
+                    "start"], check=True, capture_output=True, timeout=120)
+    import psycopg
+
+    admin = f"postgresql://tb@/postgres?host={tmp}&port=5432"
+    counter = itertools.count()
+
+    def new_database() -> str:
+        name = f"tb{os.getpid()}_{next(counter)}"
+        with psycopg.connect(admin, autocommit=True) as con:
+            con.execute(f"CREATE DATABASE {name}")
+        return f"postgresql://tb@/{name}?host={tmp}&port=5432"
+
+    try:
+        yield new_database
+    finally:
+        subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-m", "immediate", "stop"],
+                       capture_output=True, timeout=120)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def store_db(request, tmp_path):
+    """The server database of a test, once per backend: an SQLite file in ``tmp_path``, then a new PostgreSQL
+    database (:func:`pg_cluster`; skipped where PostgreSQL is absent)."""
+    if request.param == "sqlite":
+        return tmp_path / "server.sqlite"
+    return request.getfixturevalue("pg_cluster")()

@@ -1,5 +1,6 @@
 """The evaluation server's database: tokens stored hashed, the daily limit, publishing, and the scoring queue
-(each upload scored once by concurrent workers, and once after a worker is killed mid-job)."""
+(each upload scored once by concurrent workers, and once after a worker is killed mid-job). The tests taking
+``store_db`` run on both backends, SQLite and PostgreSQL (conftest's throwaway cluster), through the same code."""
 
 from __future__ import annotations
 
@@ -10,13 +11,25 @@ import sqlite3
 
 import pytest
 
-from thermalbench.server.store import ForbiddenError, LimitError, StoreError, open_store
+from thermalbench.server.store import DatabaseError, ForbiddenError, LimitError, StoreError, open_store, token_digest
 
 SECOND = 10**9
 
 
-def test_a_team_gets_a_token_that_is_stored_only_hashed(tmp_path):
-    db = tmp_path / "server.sqlite"
+def _all_text(db) -> bytes:
+    """Every byte the database keeps: the SQLite file and its WAL, or every row of every PostgreSQL table."""
+    if not isinstance(db, str):
+        return b"".join(p.read_bytes() for p in db.parent.iterdir())
+    import psycopg
+
+    with psycopg.connect(db) as con:
+        tables = [r[0] for r in con.execute("SELECT table_name FROM information_schema.tables "
+                                            "WHERE table_schema = current_schema()")]
+        return b"".join(repr(con.execute(f"SELECT * FROM {t}").fetchall()).encode() for t in tables)
+
+
+def test_a_team_gets_a_token_that_is_stored_only_hashed(store_db):
+    db = store_db
     with open_store(db) as st:
         new = st.add_team("lab-1")
         other = st.add_team("lab_2")
@@ -28,7 +41,8 @@ def test_a_team_gets_a_token_that_is_stored_only_hashed(tmp_path):
             with pytest.raises(StoreError, match="1-64 characters of A-Z a-z 0-9 . _ - are allowed"):
                 st.add_team(bad)
         assert [t.name for t in st.teams()] == ["lab-1", "lab_2"]
-    raw = b"".join(p.read_bytes() for p in tmp_path.iterdir())
+    raw = _all_text(db)
+    assert token_digest(new.token).encode() in raw
     assert new.token.encode() not in raw and other.token.encode() not in raw  # the database and its WAL
 
 
@@ -45,8 +59,8 @@ def test_not_a_server_database_is_refused(tmp_path):
             pass
 
 
-def test_the_daily_limit_counts_the_last_24_hours(tmp_path):
-    with open_store(tmp_path / "s.sqlite") as st:
+def test_the_daily_limit_counts_the_last_24_hours(store_db):
+    with open_store(store_db) as st:
         team = st.add_team("t").team
         t0 = 1_800_000_000 * SECOND
         for k in range(3):
@@ -57,8 +71,8 @@ def test_the_daily_limit_counts_the_last_24_hours(tmp_path):
         assert len(st.uploads(team_id=team.id)) == 4 and st.counts()["queued"] == 4
 
 
-def test_publishing_is_for_the_owner_and_for_scored_uploads_only(tmp_path):
-    with open_store(tmp_path / "s.sqlite") as st:
+def test_publishing_is_for_the_owner_and_for_scored_uploads_only(store_db):
+    with open_store(store_db) as st:
         a, b = st.add_team("a").team, st.add_team("b").team
         up = st.add_upload(a, "a" * 64, 1, "u/1.zip", "ltd-v2", daily_limit=5)
         with pytest.raises(StoreError, match=r"upload 1 is queued; only a scored upload can be published"):
@@ -89,8 +103,8 @@ def _worker(db: str, name: str, out: multiprocessing.Queue) -> None:
     out.put(None)
 
 
-def test_20_uploads_from_5_teams_scored_once_by_4_workers(tmp_path):
-    db = tmp_path / "s.sqlite"
+def test_20_uploads_from_5_teams_scored_once_by_4_workers(store_db):
+    db = store_db
     with open_store(db) as st:
         teams = [st.add_team(f"team{k}").team for k in range(5)]
         for i in range(20):
@@ -121,8 +135,8 @@ def _claim_and_hang(db: str, ready) -> None:
         signal.pause()  # killed here, holding the lease
 
 
-def test_a_worker_killed_mid_job_loses_its_lease_and_the_upload_is_scored_once(tmp_path):
-    db = tmp_path / "s.sqlite"
+def test_a_worker_killed_mid_job_loses_its_lease_and_the_upload_is_scored_once(store_db):
+    db = store_db
     with open_store(db) as st:
         team = st.add_team("t").team
         for i in range(3):
@@ -150,10 +164,10 @@ def test_a_worker_killed_mid_job_loses_its_lease_and_the_upload_is_scored_once(t
         assert st.upload(taken).error == "trajectories/traj1.tum: 3 poses"
 
 
-def test_admin_add_team_prints_the_token_once(tmp_path, capsys):
+def test_admin_add_team_prints_the_token_once(store_db, capsys):
     from thermalbench.cli import main
 
-    db = tmp_path / "server.sqlite"
+    db = store_db
     assert main(["admin", "add-team", "lab-1", "--db", str(db)]) == 0
     out = capsys.readouterr().out
     token = out.rsplit(" ", 1)[1].strip()
@@ -167,8 +181,8 @@ def test_admin_add_team_prints_the_token_once(tmp_path, capsys):
     assert capsys.readouterr().out == "1\tlab-1\t0 uploads\n"
 
 
-def test_an_upload_whose_scoring_keeps_dying_is_failed_after_three_tries(tmp_path):
-    with open_store(tmp_path / "s.sqlite") as st:
+def test_an_upload_whose_scoring_keeps_dying_is_failed_after_three_tries(store_db):
+    with open_store(store_db) as st:
         team = st.add_team("t").team
         up = st.add_upload(team, "a" * 64, 1, "u/1.zip", "ltd-v2", daily_limit=5, now_ns=0)
         for k in range(3):  # each claim's worker dies: the next claim comes after the lease ran out
@@ -179,11 +193,11 @@ def test_an_upload_whose_scoring_keeps_dying_is_failed_after_three_tries(tmp_pat
         assert failed.state == "failed" and failed.error == "its scoring was interrupted 3 times"
 
 
-def test_recover_requeues_what_dead_workers_of_this_host_held(tmp_path):
+def test_recover_requeues_what_dead_workers_of_this_host_held(store_db):
     import socket
 
     host = socket.gethostname()
-    with open_store(tmp_path / "s.sqlite") as st:
+    with open_store(store_db) as st:
         team = st.add_team("t").team
         for i in range(3):
             st.add_upload(team, f"{i:064x}", 1, f"u/{i}.zip", "ltd-v2", daily_limit=5)
@@ -196,3 +210,48 @@ def test_recover_requeues_what_dead_workers_of_this_host_held(tmp_path):
         assert st.recover(host) == [1]
         assert [u.state for u in st.uploads()] == ["queued", "scoring", "scoring"]
         assert st.upload(1).attempts == 1 and st.claim("w", SECOND).id == 1
+
+
+def test_a_postgresql_database_that_is_not_a_server_database_is_refused(pg_cluster):
+    import psycopg
+
+    url = pg_cluster()
+    with psycopg.connect(url, autocommit=True) as con:
+        con.execute("CREATE TABLE submissions (id INTEGER)")
+    with pytest.raises(StoreError, match=r"postgresql://tb@/tb\d+_\d+: a PostgreSQL database, but not a "
+                                         r"thermalbench server database \(tables: submissions\)"):
+        with open_store(url):
+            pass
+
+
+def test_a_store_of_another_version_is_refused_and_left_as_it_is(store_db):
+    with open_store(store_db) as st:
+        st.add_team("t")
+        with st._write() as con:
+            con.execute("UPDATE store_meta SET value = '9' WHERE key = 'store_version'")
+    with pytest.raises(StoreError, match=r"server database version 9; this thermalbench reads 1"):
+        with open_store(store_db):
+            pass
+
+
+def test_an_unreachable_postgresql_database_is_named_without_its_password(tmp_path):
+    pytest.importorskip("psycopg", reason="psycopg is not installed (the server extra)")
+    url = f"postgresql://tb:s3cret@/nowhere?host={tmp_path}&port=5999"  # no server listens on that socket
+    with pytest.raises(DatabaseError, match=r"postgresql://tb@/nowhere: cannot open the server database") as exc:
+        with open_store(url, timeout_s=2):
+            pass
+    assert "s3cret" not in str(exc.value)
+
+
+def test_opening_a_current_store_writes_nothing_so_readers_never_wait_for_a_writer(tmp_path):
+    db = tmp_path / "s.sqlite"
+    with open_store(db) as st:
+        st.add_team("t")
+    holder = sqlite3.connect(db, isolation_level=None)
+    holder.execute("BEGIN IMMEDIATE")  # a worker mid-write holds the lock
+    try:
+        with open_store(db, timeout_s=0.2) as st:  # before: the schema's write transaction waited here
+            assert [t.name for t in st.teams()] == ["t"]
+    finally:
+        holder.rollback()
+        holder.close()

@@ -13,10 +13,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                              help="add-team NAME: a new team and its token; teams: the teams and their uploads")
     add = verbs.add_parser("add-team", help="add a team; prints its API token once")
     add.add_argument("name", help="1-64 characters of A-Z a-z 0-9 . _ -")
-    add.add_argument("--db", required=True, help="the server's database (SQLite; created where absent)")
+    add.add_argument("--db", required=True, help="the server's database: an SQLite file (created where absent) or a "
+                                                 "postgresql:// URL")
     add.set_defaults(run=run_add_team)
     ls = verbs.add_parser("teams", help="list the teams")
-    ls.add_argument("--db", required=True, help="the server's database (SQLite)")
+    ls.add_argument("--db", required=True, help="the server's database: an SQLite file or a postgresql:// URL")
     ls.set_defaults(run=run_teams)
 
 

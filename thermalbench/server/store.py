@@ -1,5 +1,6 @@
-"""The evaluation server's state in one SQLite database: teams, their API tokens (their sha256 only), the uploaded
-submissions and the scoring queue.
+"""The evaluation server's state in one database, SQLite (a file, the default) or PostgreSQL (a ``postgresql://``
+URL), through the same code (:mod:`thermalbench.server.sql`): teams, their API tokens (their sha256 only), the
+uploaded submissions and the scoring queue.
 
 Schema (``STORE_VERSION`` 1)::
 
@@ -10,7 +11,8 @@ Schema (``STORE_VERSION`` 1)::
             state,                                  -- queued | scoring | scored | failed
             lease_owner, lease_until_ns, attempts, error, score_json, scored_ns, public)
 
-A job is claimed in one write transaction (``BEGIN IMMEDIATE``): the oldest queued upload, or the oldest whose lease
+A job is claimed in one write transaction (write transactions are serialised: SQLite's ``BEGIN IMMEDIATE``,
+PostgreSQL's advisory lock): the oldest queued upload, or the oldest whose lease
 ran out (its worker died: a worker killed with ``kill -9`` leaves its upload ``scoring``). Its result is recorded only
 by the worker that holds the lease, in the transaction that ends the job; so however often a worker dies, a
 submission's score lands once. Times are int64 nanoseconds since the epoch (UTC).
@@ -21,38 +23,35 @@ from __future__ import annotations
 import hashlib
 import os
 import secrets
-import sqlite3
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from thermalbench.errors import ThermalBenchError
+from thermalbench.server.sql import Connection, DatabaseError, StoreError, connect, describe
 
 STORE_VERSION = 1
 DAY_NS = 86_400 * 10**9
 _NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
+# {serial}: the dialect's auto-numbered key; BIGINT is a 64-bit integer in both (SQLite: INTEGER affinity)
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS store_meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS teams (
-    id INTEGER PRIMARY KEY AUTOINCREMENT, name TEXT NOT NULL UNIQUE, created_ns INTEGER NOT NULL);
+    id {serial}, name TEXT NOT NULL UNIQUE, created_ns BIGINT NOT NULL);
 CREATE TABLE IF NOT EXISTS tokens (
-    token_sha256 TEXT PRIMARY KEY, team_id INTEGER NOT NULL REFERENCES teams(id), created_ns INTEGER NOT NULL);
+    token_sha256 TEXT PRIMARY KEY, team_id BIGINT NOT NULL REFERENCES teams(id), created_ns BIGINT NOT NULL);
 CREATE TABLE IF NOT EXISTS uploads (
-    id INTEGER PRIMARY KEY AUTOINCREMENT, team_id INTEGER NOT NULL REFERENCES teams(id),
-    sha256 TEXT NOT NULL, size INTEGER NOT NULL, path TEXT NOT NULL, benchmark_config TEXT NOT NULL,
-    uploaded_ns INTEGER NOT NULL, state TEXT NOT NULL DEFAULT 'queued', lease_owner TEXT, lease_until_ns INTEGER,
-    attempts INTEGER NOT NULL DEFAULT 0, error TEXT, score_json TEXT, scored_ns INTEGER,
+    id {serial}, team_id BIGINT NOT NULL REFERENCES teams(id),
+    sha256 TEXT NOT NULL, size BIGINT NOT NULL, path TEXT NOT NULL, benchmark_config TEXT NOT NULL,
+    uploaded_ns BIGINT NOT NULL, state TEXT NOT NULL DEFAULT 'queued', lease_owner TEXT, lease_until_ns BIGINT,
+    attempts INTEGER NOT NULL DEFAULT 0, error TEXT, score_json TEXT, scored_ns BIGINT,
     public INTEGER NOT NULL DEFAULT 0);
 CREATE INDEX IF NOT EXISTS uploads_state ON uploads(state, id);
 CREATE INDEX IF NOT EXISTS uploads_team ON uploads(team_id, uploaded_ns);
 """
 STATES = ("queued", "scoring", "scored", "failed")
-
-
-class StoreError(ThermalBenchError):
-    """The server's database cannot be opened, or an operation on it is refused."""
 
 
 class LimitError(StoreError):
@@ -116,27 +115,26 @@ def _alive(pid: int) -> bool:
     return stat.rpartition(")")[2].split()[:1] != ["Z"]
 
 
-def _upload(row: sqlite3.Row) -> Upload:
+def _upload(row: Any) -> Upload:
     d = dict(row)
     d["public"] = bool(d["public"])
     return Upload(**d)
 
 
 class Store:
-    """One connection to the server's database (:func:`open_store`); every method is one transaction."""
+    """One connection to the server's database (:func:`open_store`); every method is one transaction.
+    ``where``: the database for messages (a PostgreSQL URL without its password)."""
 
-    def __init__(self, con: sqlite3.Connection, path: Path) -> None:
+    def __init__(self, con: Connection) -> None:
         self._con = con
-        self.path = path
+        self.where = con.where
+        self.dialect = con.dialect
 
     @contextmanager
-    def _write(self) -> Iterator[sqlite3.Connection]:
-        """A write transaction that takes the lock up front, so two writers never interleave."""
+    def _write(self) -> Iterator[Connection]:
+        """A write transaction that takes the store's write lock up front, so two writers never interleave."""
         con = self._con
-        try:
-            con.execute("BEGIN IMMEDIATE")
-        except sqlite3.OperationalError as exc:
-            raise StoreError(f"{self.path}: the server database stayed locked: {exc}") from exc
+        con.begin_write()
         try:
             yield con
         except BaseException:
@@ -157,9 +155,10 @@ class Store:
         token = secrets.token_urlsafe(32)
         with self._write() as con:
             if con.execute("SELECT 1 FROM teams WHERE name = ?", (name,)).fetchone():
-                raise StoreError(f"{self.path}: a team {name!r} exists already")
-            cur = con.execute("INSERT INTO teams (name, created_ns) VALUES (?, ?)", (name, now))
-            team = Team(int(cur.lastrowid or 0), name)
+                raise StoreError(f"{self.where}: a team {name!r} exists already")
+            (row,) = con.execute("INSERT INTO teams (name, created_ns) VALUES (?, ?) RETURNING id",
+                                 (name, now)).fetchall()
+            team = Team(int(row["id"]), name)
             con.execute("INSERT INTO tokens (token_sha256, team_id, created_ns) VALUES (?, ?, ?)",
                         (token_digest(token), team.id, now))
         return NewTeam(team, token)
@@ -171,7 +170,8 @@ class Store:
         return Team(int(row["id"]), str(row["name"])) if row else None
 
     def teams(self) -> list[Team]:
-        return [Team(int(r["id"]), str(r["name"])) for r in self._con.execute("SELECT id, name FROM teams ORDER BY id")]
+        rows = self._con.execute("SELECT id, name FROM teams ORDER BY id").fetchall()
+        return [Team(int(r["id"]), str(r["name"])) for r in rows]
 
     # ----------------------------------------------------------- uploads
     def add_upload(self, team: Team, sha256: str, size: int, path: str, benchmark_config: str, daily_limit: int,
@@ -183,14 +183,15 @@ class Store:
         """
         now = time.time_ns() if now_ns is None else now_ns
         with self._write() as con:
-            (n,) = con.execute("SELECT COUNT(*) FROM uploads WHERE team_id = ? AND uploaded_ns > ?",
-                               (team.id, now - DAY_NS)).fetchone()
+            n = int(con.execute("SELECT COUNT(*) AS n FROM uploads WHERE team_id = ? AND uploaded_ns > ?",
+                                (team.id, now - DAY_NS)).fetchone()["n"])
             if n >= daily_limit:
                 raise LimitError(f"team {team.name!r}: {n} uploads in the last 24 hours, the daily limit is "
                                  f"{daily_limit}")
-            cur = con.execute("INSERT INTO uploads (team_id, sha256, size, path, benchmark_config, uploaded_ns) "
-                              "VALUES (?, ?, ?, ?, ?, ?)", (team.id, sha256, size, path, benchmark_config, now))
-            upload_id = int(cur.lastrowid or 0)
+            (row,) = con.execute("INSERT INTO uploads (team_id, sha256, size, path, benchmark_config, uploaded_ns) "
+                                 "VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+                                 (team.id, sha256, size, path, benchmark_config, now)).fetchall()
+            upload_id = int(row["id"])
         return self.upload(upload_id)
 
     def upload(self, upload_id: int) -> Upload:
@@ -213,21 +214,21 @@ class Store:
 
     def uploads(self, team_id: int | None = None, state: str | None = None, public: bool | None = None
                 ) -> list[Upload]:
-        where, args = [], []
+        where: list[str] = []
+        args: list[Any] = []
         for col, val in (("team_id", team_id), ("state", state), ("public", None if public is None else int(public))):
             if val is not None:
                 where.append(f"{col} = ?")
                 args.append(val)
         sql = "SELECT * FROM uploads" + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY id"
-        return [_upload(r) for r in self._con.execute(sql, args)]
+        return [_upload(r) for r in self._con.execute(sql, args).fetchall()]
 
     def published_key(self) -> tuple[str, int]:
         """What the published board depends on: the ids of the published scored uploads and the number of teams
         (a cache of the board is current while this is unchanged)."""
-        row = self._con.execute("SELECT group_concat(id) AS ids FROM (SELECT id FROM uploads WHERE state = 'scored' "
-                                "AND public = 1 ORDER BY id)").fetchone()
-        (teams,) = self._con.execute("SELECT COUNT(*) FROM teams").fetchone()
-        return str(row["ids"] or ""), int(teams)
+        ids = self._con.execute("SELECT id FROM uploads WHERE state = 'scored' AND public = 1 ORDER BY id").fetchall()
+        teams = self._con.execute("SELECT COUNT(*) AS n FROM teams").fetchone()["n"]
+        return ",".join(str(r["id"]) for r in ids), int(teams)
 
     def publish(self, team: Team, upload_id: int, public: bool = True) -> Upload:
         """Make one of ``team``'s scored uploads public on the leaderboard (or private again).
@@ -304,48 +305,56 @@ class Store:
     def counts(self) -> dict[str, int]:
         """Uploads per state."""
         got = dict.fromkeys(STATES, 0)
-        for r in self._con.execute("SELECT state, COUNT(*) AS n FROM uploads GROUP BY state"):
+        for r in self._con.execute("SELECT state, COUNT(*) AS n FROM uploads GROUP BY state").fetchall():
             got[str(r["state"])] = int(r["n"])
         return got
 
 
 @contextmanager
-def open_store(path: str | Path, timeout_s: float = 30.0) -> Iterator[Store]:
-    """The server's database at ``path``, created with its schema where absent.
+def open_store(target: str | Path, timeout_s: float = 30.0) -> Iterator[Store]:
+    """The server's database: an SQLite file at path ``target`` (created where absent) or the PostgreSQL database of
+    a ``postgresql://`` URL; its schema is created where absent (in one write transaction, only then: opening a
+    current store writes nothing, so a reader never waits for a writer).
 
     Raises:
-        StoreError: a file that is not a thermalbench server database (or one of another version), or unreadable.
+        StoreError: a database that is not a thermalbench server database (or one of another version).
+        DatabaseError: it cannot be reached or read (a URL without psycopg installed, among others).
     """
-    path = Path(path)
+    con = connect(target, timeout_s)
     try:
-        con = sqlite3.connect(path, timeout=timeout_s, isolation_level=None)
-    except sqlite3.Error as exc:
-        raise StoreError(f"{path}: cannot open the server database: {exc}") from exc
-    con.row_factory = sqlite3.Row
-    try:
+        store = Store(con)
         try:
-            con.execute("PRAGMA journal_mode=WAL")
-            con.execute("PRAGMA foreign_keys=ON")
-            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        except sqlite3.DatabaseError as exc:
-            raise StoreError(f"{path}: not a thermalbench server database ({exc})") from exc
+            tables = con.tables()
+        except DatabaseError as exc:
+            raise StoreError(f"{describe(target)}: not a thermalbench server database ({exc})") from exc
         if tables and "store_meta" not in tables:
-            raise StoreError(f"{path}: an SQLite database, but not a thermalbench server database (tables: "
+            kind = "an SQLite" if con.dialect == "sqlite" else "a PostgreSQL"
+            raise StoreError(f"{describe(target)}: {kind} database, but not a thermalbench server database (tables: "
                              f"{', '.join(sorted(tables))})")
-        store = Store(con, path)
-        with store._write() as c:
-            for stmt in filter(str.strip, _SCHEMA.split(";")):
-                c.execute(stmt)
-            row = c.execute("SELECT value FROM store_meta WHERE key = 'store_version'").fetchone()
-            if row is None:
-                c.execute("INSERT INTO store_meta VALUES ('store_version', ?)", (str(STORE_VERSION),))
-            elif row["value"] != str(STORE_VERSION):
-                raise StoreError(f"{path}: server database version {row['value']}; this thermalbench reads "
-                                 f"{STORE_VERSION}")
+        version = _version(con)
+        if version is None:
+            with store._write() as c:  # a new store (another process may be creating it too: its lock decides)
+                for stmt in filter(str.strip, _SCHEMA.format(serial=c.serial()).split(";")):
+                    c.execute(stmt)
+                version = _version(c)
+                if version is None:
+                    version = str(STORE_VERSION)
+                    c.execute("INSERT INTO store_meta VALUES ('store_version', ?)", (version,))
+        if version != str(STORE_VERSION):
+            raise StoreError(f"{describe(target)}: server database version {version}; this thermalbench reads "
+                             f"{STORE_VERSION}")
         yield store
     finally:
         con.close()
 
 
-__all__ = ["STORE_VERSION", "ForbiddenError", "LimitError", "NewTeam", "Store", "StoreError", "Team", "Upload",
+def _version(con: Connection) -> str | None:
+    """The store's version, or None where it has none yet (no ``store_meta`` table, or no row)."""
+    if "store_meta" not in con.tables():
+        return None
+    row = con.execute("SELECT value FROM store_meta WHERE key = 'store_version'").fetchone()
+    return None if row is None else str(row["value"])
+
+
+__all__ = ["STORE_VERSION", "DatabaseError", "ForbiddenError", "LimitError", "NewTeam", "Store", "StoreError", "Team", "Upload",
            "open_store", "token_digest"]

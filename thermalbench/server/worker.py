@@ -21,12 +21,13 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class WorkerConfig:
-    """``gt``: the private ground truth of a release; ``db``: the server's database; ``lease_s``: how long a job
+    """``gt``: the private ground truth of a release; ``db``: the server's database (an SQLite file or a
+    ``postgresql://`` URL); ``lease_s``: how long a job
     may run before another worker may take it over (longer than any scoring); ``idle_s``: the wait between polls
     of an empty queue."""
 
     gt: Path
-    db: Path
+    db: str | Path
     lease_s: float = 900.0
     idle_s: float = 1.0
     max_attempts: int = 3
