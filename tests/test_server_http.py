@@ -1,6 +1,6 @@
 """thermalbench serve over real HTTP on localhost: 20 uploads from 5 teams at once, each scored once with the CLI's
-scores; 401 / 403 / 404 / 413 / 422 / 429; publishing; the server killed with kill -9 mid-queue and restarted; no
-response holds a byte of the private ground truth."""
+scores; 401 / 403 / 404 / 409 / 413 / 422 / 429; publishing; a team's own page; the server killed with kill -9
+mid-queue and restarted, on SQLite and on PostgreSQL; no response holds a byte of the private ground truth."""
 
 from __future__ import annotations
 
@@ -36,8 +36,13 @@ def _free_port() -> int:
 
 
 class Server:
-    def __init__(self, gt: Path, db: Path, workers: int = 2, daily_limit: int = 10) -> None:
+    """``thermalbench serve`` in a process group of its own; ``storage``: its upload folder (needed with a
+    PostgreSQL ``db``); ``api=False``: the scoring workers alone (``--no-api``)."""
+
+    def __init__(self, gt: Path, db: Path | str, workers: int = 2, daily_limit: int = 10, storage: Path | None = None,
+                 api: bool = True) -> None:
         self.gt, self.db, self.workers, self.daily_limit = gt, db, workers, daily_limit
+        self.storage, self.api = storage, api
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen[bytes] | None = None
@@ -46,7 +51,10 @@ class Server:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "thermalbench", "-q", "serve", "--gt", str(self.gt), "--db", str(self.db), "--port",
              str(self.port), "--workers", str(self.workers), "--max-upload-mb", "1", "--daily-limit",
-             str(self.daily_limit)], start_new_session=True)
+             str(self.daily_limit), *(["--storage", str(self.storage)] if self.storage else []),
+             *([] if self.api else ["--no-api"])], start_new_session=True)
+        if not self.api:
+            return self
         deadline = time.time() + 120
         while time.time() < deadline:
             try:
@@ -67,7 +75,7 @@ class Server:
             self.proc.wait(30)
 
 
-def _teams(db: Path, n: int) -> list[str]:
+def _teams(db: Path | str, n: int) -> list[str]:
     with open_store(db) as st:
         return [st.add_team(f"team{k}").token for k in range(n)]
 
@@ -86,11 +94,13 @@ def _wait_scored(url: str, token: str, ids: list[int], timeout_s: float = 600) -
     raise AssertionError("uploads were not scored in time")
 
 
-def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees_them(served, tmp_path):  # noqa: F811
+def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees_them(served, tmp_path,  # noqa: F811
+                                                                                      store_db):
+    """On both databases: SQLite, and PostgreSQL through the same code."""
     gt, good, bad = served
-    db = tmp_path / "server.sqlite"
+    db = store_db
     tokens = _teams(db, 5)
-    srv = Server(gt, db).start()
+    srv = Server(gt, db, storage=tmp_path / "uploads").start()
     try:
         body = Path(good).read_bytes()
         assert requests.post(srv.url + "/api/submissions", data=body, timeout=10).status_code == 401
@@ -155,7 +165,7 @@ def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees
         secret = [(gt / s / "poses.tum").read_bytes()[:120] for s in ("traj1", "traj2")]
         for path in ("/", "/api/leaderboard", "/api/submissions", f"/api/submissions/{by_team[0][0]}",
                      f"/api/submissions/{by_team[0][0]}/publish", "/api/submissions/1/../../gt/traj1/poses.tum",
-                     "/gt/traj1/poses.tum", "/uploads/1"):
+                     "/gt/traj1/poses.tum", "/uploads/1", "/team", "/login", "/logout"):
             for method in ("GET", "POST", "PUT", "DELETE", "PATCH"):
                 r = requests.request(method, srv.url + path, headers=_auth(tokens[0]), timeout=10)
                 assert not any(s in r.content for s in secret), (method, path)
@@ -186,11 +196,12 @@ def test_the_daily_limit_over_http_and_a_refused_upload_leaves_no_file(served, t
         srv.stop()
 
 
-def test_the_server_killed_mid_queue_loses_nothing_and_scores_nothing_twice(served, tmp_path):  # noqa: F811
+def test_the_server_killed_mid_queue_loses_nothing_and_scores_nothing_twice(served, tmp_path, store_db):  # noqa: F811
+    """On both databases: SQLite, and PostgreSQL through the same code."""
     gt, good, _ = served
-    db = tmp_path / "server.sqlite"
+    db = store_db
     tokens = _teams(db, 2)
-    srv = Server(gt, db, workers=1).start()
+    srv = Server(gt, db, workers=1, storage=tmp_path / "uploads").start()
     body = Path(good).read_bytes()
     ids = [requests.post(srv.url + "/api/submissions", data=body, headers=_auth(tokens[k % 2]), timeout=60).json()["id"]
            for k in range(8)]
@@ -198,7 +209,7 @@ def test_the_server_killed_mid_queue_loses_nothing_and_scores_nothing_twice(serv
     with open_store(db) as st:
         before = st.counts()
     assert before["queued"] + before["scoring"] > 0 and sum(before.values()) == 8  # killed mid-queue, nothing lost
-    srv2 = Server(gt, db, workers=2).start()
+    srv2 = Server(gt, db, workers=2, storage=tmp_path / "uploads").start()
     try:
         for k in range(2):
             _wait_scored(srv2.url, tokens[k], ids[k::2])
@@ -261,6 +272,15 @@ def test_a_browser_sorts_the_leaderboard_and_opens_a_methods_plots(served, tmp_p
         srv.stop()
 
 
+def _replaced(archive: str | Path, out: Path, name: str, body: bytes) -> Path:
+    """``archive`` with its entry ``name`` holding ``body`` instead."""
+    with zipfile.ZipFile(archive) as z, zipfile.ZipFile(out, "w") as w:
+        for item in z.infolist():
+            w.writestr(item, body if item.filename == name else z.read(item))
+        assert name in z.namelist(), name
+    return out
+
+
 def test_the_hostile_archives_of_validate_are_refused_with_its_messages(served, tmp_path):  # noqa: F811
     """The archive attacks of tests/test_harness.py, posted: each is 422 with validate's message, and nothing is kept
     (no file in the server's storage, no row in its database)."""
@@ -274,6 +294,15 @@ def test_the_hostile_archives_of_validate_are_refused_with_its_messages(served, 
     data = Path(good).read_bytes()
     (tmp_path / "trunc.zip").write_bytes(data[: len(data) // 2])
     cases.append((tmp_path / "trunc.zip", "not a zip archive or a folder"))
+    # well-formed archives of malformed files: validate's message names the file and line
+    for k, (name, body, message) in enumerate([
+            ("trajectories/traj1.tum", b"1 2 3\n", "the archive:trajectories/traj1.tum:1: expected 8 columns"),
+            ("trajectories/traj1.tum", b"1 0 0 0 0 0 0 1\n\xff\xfe\n", "trajectories/traj1.tum: not UTF-8 text"),
+            ("trajectories/traj1.tum", b"1 nan 0 0 0 0 0 1\n", "trajectories/traj1.tum:1: non-finite value"),
+            ("meta.yaml", b"a: &a [1]\nb: *a\n", "meta.yaml: not valid YAML: alias *a is not allowed"),
+            ("depth/traj1/000000.npy", b"garbage", "depth/traj1/000000.npy: not a readable .npy array"),
+            ("loops/traj1.csv", b"x,y\n1\n", "loops/traj1.csv:1: the header must be query,match,score")]):
+        cases.append((_replaced(good, tmp_path / f"m{k}.zip", name, body), message))
     db = tmp_path / "server.sqlite"
     (token,) = _teams(db, 1)
     srv = Server(gt, db, workers=1).start()
@@ -288,3 +317,57 @@ def test_the_hostile_archives_of_validate_are_refused_with_its_messages(served, 
     with open_store(db) as st:
         assert st.uploads() == []
     assert not (tmp_path / "evil.txt").exists() and not Path("/abs/evil.txt").exists()
+
+
+def test_a_teams_page_and_publishing_an_unscored_upload(served, tmp_path):  # noqa: F811
+    """The API alone (``--workers 0``) keeps an upload queued: publishing it is 409. A team's page (``/team``)
+    shows its own uploads only, from the token in the header or in the cookie ``/login`` sets; the cookie never
+    authorises an API call. A scoring-only server (``--no-api``) then scores the queue, and the page shows the
+    harness's tables of the team's unpublished result."""
+    gt, good, _ = served
+    db = tmp_path / "server.sqlite"
+    tokens = _teams(db, 2)
+    srv = Server(gt, db, workers=0).start()
+    scorer = None
+    try:
+        body = Path(good).read_bytes()
+        mine = requests.post(srv.url + "/api/submissions", data=body, headers=_auth(tokens[0]), timeout=30).json()
+        theirs = requests.post(srv.url + "/api/submissions", data=body, headers=_auth(tokens[1]), timeout=30).json()
+        r = requests.post(f"{srv.url}/api/submissions/{mine['id']}/publish", headers=_auth(tokens[0]), timeout=10)
+        assert r.status_code == 409 and r.json()["detail"] == (f"upload {mine['id']} is queued; only a scored upload "
+                                                               "can be published")
+        r = requests.get(srv.url + "/team", allow_redirects=False, timeout=10)
+        assert r.status_code == 303 and r.headers["location"] == "/login"
+        r = requests.get(srv.url + "/team", headers=_auth("nope"), timeout=10)
+        assert r.status_code == 401
+        page = requests.get(srv.url + "/team", headers=_auth(tokens[0]), timeout=10)
+        assert page.status_code == 200 and "team team0" in page.text and "queued" in page.text
+        assert f"<td>{mine['id']}</td>" in page.text and f"<td>{theirs['id']}</td>" not in page.text
+        assert page.headers["cache-control"] == "private, no-store"
+        with requests.Session() as browser:
+            assert "name='token'" in browser.get(srv.url + "/login", timeout=10).text
+            r = browser.post(srv.url + "/login", data={"token": "wrong"}, timeout=10)
+            assert r.status_code == 401 and "Unknown API token." in r.text and not browser.cookies
+            r = browser.post(srv.url + "/login", data={"token": tokens[1]}, allow_redirects=False, timeout=10)
+            assert r.status_code == 303 and r.headers["location"] == "/team"
+            cookie = r.headers["set-cookie"]
+            assert "HttpOnly" in cookie and "SameSite=strict" in cookie and tokens[1] in cookie
+            page = browser.get(srv.url + "/team", timeout=10)
+            assert "team team1" in page.text and f"<td>{theirs['id']}</td>" in page.text
+            # the cookie shows pages; it never authorises the API (another site's form cannot act for the team)
+            assert browser.get(srv.url + "/api/submissions", timeout=10).status_code == 401
+            assert browser.post(f"{srv.url}/api/submissions/{theirs['id']}/publish", timeout=10).status_code == 401
+            assert browser.post(srv.url + "/api/submissions", data=body, timeout=10).status_code == 401
+            assert browser.post(srv.url + "/logout", allow_redirects=False, timeout=10).status_code == 303
+            assert not browser.cookies and browser.get(srv.url + "/team", allow_redirects=False,
+                                                       timeout=10).status_code == 303
+        scorer = Server(gt, db, workers=1, storage=tmp_path / "uploads", api=False).start()
+        _wait_scored(srv.url, tokens[0], [mine["id"]])
+        page = requests.get(srv.url + "/team", headers=_auth(tokens[0]), timeout=10)
+        assert "<table class='board'" in page.text and f"oracle 1 (upload {mine['id']})" in page.text
+        assert requests.get(srv.url + "/api/leaderboard", timeout=10).json() == []  # unpublished: the team's only
+        assert b"ground truth</text>" not in page.content
+    finally:
+        srv.stop()
+        if scorer is not None:
+            scorer.stop()

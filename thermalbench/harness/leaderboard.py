@@ -559,10 +559,14 @@ def _html_head(t: Table) -> str:
     return "<tr>" + "".join(top) + "</tr><tr>" + "".join(sub) + "</tr>"
 
 
-def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) -> str:
-    parts = ["<!DOCTYPE html>", f"<!-- {MARKER} -->", "<html><head><meta charset='utf-8'><title>thermalbench leaderboard</title>",
+def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None, title: str = "thermalbench leaderboard",
+          preamble: str = "") -> str:
+    parts = ["<!DOCTYPE html>", f"<!-- {MARKER} -->",
+             f"<html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
              f"<meta name='viewport' content='width=device-width'><style>{_CSS}</style></head><body>",
-             "<h1>thermalbench leaderboard</h1>", f"<p class='legend'>{html.escape(BOLD_RULE)}</p>"]
+             f"<h1>{html.escape(title)}</h1>"] + ([preamble] if preamble else [])
+    if tables:
+        parts.append(f"<p class='legend'>{html.escape(BOLD_RULE)}</p>")
     for t in tables:
         parts.append(f"<h2>{html.escape(t.title)}</h2><div class='wide'><table class='board'><thead>{_html_head(t)}"
                      "</thead><tbody>")
@@ -587,8 +591,10 @@ def _html(tables: list[Table], cites: list[str], rows: list[Row] | None = None) 
     return "\n".join(parts) + "\n"
 
 
-def render_tables(tables: list[Table], fmt: str, cites: list[str], rows: list[Row] | None = None) -> str:
-    """``tables`` as one document of ``fmt`` (md, latex, csv or html; html adds the plots of ``rows``).
+def render_tables(tables: list[Table], fmt: str, cites: list[str], rows: list[Row] | None = None,
+                  title: str = "thermalbench leaderboard", preamble: str = "") -> str:
+    """``tables`` as one document of ``fmt`` (md, latex, csv or html; html adds the plots of ``rows``, and is titled
+    ``title`` with the HTML ``preamble``, already escaped, before the tables).
 
     Raises:
         ConfigError: an unknown format.
@@ -596,7 +602,7 @@ def render_tables(tables: list[Table], fmt: str, cites: list[str], rows: list[Ro
     if fmt not in FORMATS:
         raise ConfigError(f"format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     return {"md": lambda: _md(tables, cites), "latex": lambda: _latex(tables, cites), "csv": lambda: _csv(tables),
-            "html": lambda: _html(tables, cites, rows)}[fmt]()
+            "html": lambda: _html(tables, cites, rows, title, preamble)}[fmt]()
 
 
 @dataclass

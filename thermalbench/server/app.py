@@ -8,6 +8,9 @@ Routes (``Authorization: Bearer TOKEN`` where marked *team*)::
     POST /api/submissions/{id}/publish team  show a scored upload on the leaderboard (?public=false hides it)
     GET  /api/leaderboard                    the published scores (JSON)
     GET  /                                   the leaderboard page (the harness's HTML), per benchmark config
+    GET  /team                         team  the team's own results page: every upload, published or not (the
+                                             token from the header, or the cookie /login sets)
+    GET  /login, POST /login, POST /logout   a form that keeps a token in an HttpOnly cookie, for /team only
 
 An upload is stored (under its sha256) only after the archive checks of ``thermalbench validate`` pass against the
 private ground truth's frame tables; its scoring happens in the worker processes (:mod:`thermalbench.server.worker`),
@@ -25,27 +28,34 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from thermalbench.server.store import ForbiddenError, LimitError, StoreError, Team, Upload, open_store
+from thermalbench.errors import ConfigError
+from thermalbench.server.sql import is_postgres
+from thermalbench.server.store import DatabaseError, ForbiddenError, LimitError, StoreError, Team, Upload, open_store
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class ServerConfig:
-    """``gt``: the private ground truth (thermalbench release --private); ``db``: the server's database;
-    ``storage``: where uploads are kept (default: ``uploads/`` beside the database); ``max_upload_mb``: the largest
-    archive accepted; ``daily_limit``: uploads per team per 24 hours; ``benchmark_config``: the config scored with."""
+    """``gt``: the private ground truth (thermalbench release --private); ``db``: the server's database, an SQLite
+    file or a ``postgresql://`` URL; ``storage``: where uploads are kept (default: ``uploads/`` beside an SQLite
+    database; required with PostgreSQL); ``max_upload_mb``: the largest archive accepted; ``daily_limit``: uploads
+    per team per 24 hours; ``benchmark_config``: the config scored with."""
 
     gt: Path
-    db: Path
+    db: str | Path
     storage: Path | None = None
     max_upload_mb: float = 512.0
     daily_limit: int = 5
     benchmark_config: str = "ltd-v2"
 
+    def __post_init__(self) -> None:
+        if self.storage is None and is_postgres(self.db):
+            raise ConfigError("the server's uploads need a folder (--storage DIR) when its database is PostgreSQL")
+
     @property
     def uploads(self) -> Path:
-        return self.storage or self.db.parent / "uploads"
+        return self.storage or Path(self.db).parent / "uploads"
 
 
 def _public_view(up: Upload, team_name: str | None = None) -> dict[str, Any]:
@@ -77,11 +87,66 @@ def _scores(up: Upload) -> dict[str, Any] | None:
     return {k: doc.get(k) for k in ("benchmark_config", "metric_version", "trajectory", "depth", "loops", "average")}
 
 
+COOKIE = "thermalbench_token"
+_PAGE_CSS = ("body{font-family:system-ui,sans-serif;margin:2em;max-width:70em}table{border-collapse:collapse}"
+             "td,th{border:1px solid #ccc;padding:.2em .5em;text-align:left}.failed{color:#a00}")
+
+
+def _login_html(message: str) -> str:
+    import html
+
+    note = f"<p class='failed'>{html.escape(message)}</p>" if message else ""
+    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>thermalbench: sign in</title>"
+            f"<style>{_PAGE_CSS}</style></head><body><h1>Your team's results</h1>{note}"
+            "<form method='post' action='/login'><label>API token (from the benchmark's admin) "
+            "<input type='password' name='token' autocomplete='off' size='50'></label> "
+            "<button type='submit'>Show our results</button></form><p><a href='/'>The leaderboard</a></p>"
+            "</body></html>")
+
+
+def _utc(ns: int | None) -> str:
+    import datetime as dt
+
+    if ns is None:
+        return ""
+    return dt.datetime.fromtimestamp(ns / 1e9, dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+def team_html(team: Team, uploads: list[Upload]) -> str:
+    """A team's own results page: a table of every upload (state, error, published or not), then the harness's
+    tables and plots of the scored ones (without the ground-truth track, as everywhere on the server)."""
+    import html
+
+    from thermalbench.harness.leaderboard import build_tables, render_tables, row_of
+    from thermalbench.harness.report import ScoreReport
+
+    cells = []
+    rows = []
+    for u in uploads:
+        label = ""
+        if u.score_json is not None:
+            rep = ScoreReport.from_json(without_ground_truth(json.loads(u.score_json)), f"upload {u.id}")
+            label = f"{rep.meta.method} {rep.meta.version} (upload {u.id})"
+            rows.append(row_of(rep, label=label))
+        cls = " class='failed'" if u.state == "failed" else ""
+        cells.append(f"<tr{cls}><td>{u.id}</td><td>{html.escape(_utc(u.uploaded_ns))}</td><td>{u.state}</td>"
+                     f"<td>{'yes' if u.public else 'no'}</td><td>{html.escape(label)}</td>"
+                     f"<td>{html.escape(u.error or '')}</td><td><code>{u.sha256[:16]}</code></td></tr>")
+    table = ("<table class='uploads'><thead><tr><th>upload</th><th>uploaded</th><th>state</th><th>published</th>"
+             "<th>method</th><th>error</th><th>sha256</th></tr></thead><tbody>" + "".join(cells) + "</tbody></table>"
+             if cells else "<p>No uploads yet.</p>")
+    preamble = (f"<p>Every upload of team <b>{html.escape(team.name)}</b>, published or not; only you see the "
+                "unpublished ones. Publish one with <code>POST /api/submissions/ID/publish</code>.</p>" + table +
+                "<form method='post' action='/logout'><button type='submit'>Sign out</button></form>")
+    title = f"thermalbench: team {team.name}"
+    return render_tables(build_tables(rows) if rows else [], "html", [], rows, title=title, preamble=preamble)
+
+
 def create_app(cfg: ServerConfig) -> Any:
     """The FastAPI application (``uvicorn`` serves it: :func:`serve`)."""
     from fastapi import FastAPI, HTTPException, Request
     from fastapi.concurrency import run_in_threadpool
-    from fastapi.responses import HTMLResponse, JSONResponse, Response
+    from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 
     from thermalbench.dataset import Dataset
     from thermalbench.errors import ThermalBenchError
@@ -94,10 +159,14 @@ def create_app(cfg: ServerConfig) -> Any:
     with open_store(cfg.db):  # created with its schema before the first request
         pass
 
-    def team_of(request: Request) -> Team:
+    def team_of(request: Request, cookie: bool = False) -> Team:
+        """The team of the request's API token: the ``Authorization`` header's, or (``cookie``: the read-only pages
+        only, never a route that changes anything, so no other site can act with it) the login cookie's."""
         auth = request.headers.get("authorization", "")
         scheme, _, token = auth.partition(" ")
-        if scheme.lower() != "bearer" or not token:
+        if not auth and cookie:
+            scheme, token = "bearer", request.cookies.get(COOKIE, "")
+        if scheme.lower() != "bearer" or not token.strip():
             raise HTTPException(401, "an API token is needed: Authorization: Bearer TOKEN",
                                 headers={"WWW-Authenticate": "Bearer"})
         with open_store(cfg.db) as st:
@@ -109,7 +178,7 @@ def create_app(cfg: ServerConfig) -> Any:
     @app.exception_handler(StoreError)
     async def store_error(request: Request, exc: StoreError) -> JSONResponse:
         code = 403 if isinstance(exc, ForbiddenError) else 429 if isinstance(exc, LimitError) else \
-            404 if str(exc).startswith("no upload") else 409
+            503 if isinstance(exc, DatabaseError) else 404 if str(exc).startswith("no upload") else 409
         return JSONResponse({"detail": str(exc)}, status_code=code)
 
     def keep(tmp: Path, team: Team, digest: str, size: int) -> Upload:
@@ -159,23 +228,65 @@ def create_app(cfg: ServerConfig) -> Any:
         finally:
             tmp.unlink(missing_ok=True)
 
+    # plain ``def`` routes: FastAPI runs them in its thread pool, so their database calls never block the event loop
     @app.get("/api/submissions")
-    async def mine(request: Request) -> list[dict[str, Any]]:
+    def mine(request: Request) -> list[dict[str, Any]]:
         team = team_of(request)
         with open_store(cfg.db) as st:
             return [_public_view(u) for u in st.uploads(team_id=team.id)]
 
     @app.get("/api/submissions/{upload_id}")
-    async def status(upload_id: int, request: Request) -> dict[str, Any]:
+    def status(upload_id: int, request: Request) -> dict[str, Any]:
         team = team_of(request)
         with open_store(cfg.db) as st:
             return _public_view(st.team_upload(team, upload_id))
 
     @app.post("/api/submissions/{upload_id}/publish")
-    async def publish(upload_id: int, request: Request, public: bool = True) -> dict[str, Any]:
+    def publish(upload_id: int, request: Request, public: bool = True) -> dict[str, Any]:
         team = team_of(request)
         with open_store(cfg.db) as st:
             return _public_view(st.publish(team, upload_id, public))
+
+    @app.get("/team", response_class=HTMLResponse)
+    def team_page(request: Request) -> Response:
+        if not request.headers.get("authorization") and COOKIE not in request.cookies:
+            return RedirectResponse("/login", status_code=303)
+        team = team_of(request, cookie=True)
+        with open_store(cfg.db) as st:
+            ups = st.uploads(team_id=team.id)
+        return HTMLResponse(team_html(team, ups), headers={"Cache-Control": "private, no-store"})
+
+    @app.get("/login", response_class=HTMLResponse)
+    def login_form() -> HTMLResponse:
+        return HTMLResponse(_login_html(""))
+
+    @app.post("/login")
+    async def login(request: Request) -> Response:
+        from urllib.parse import parse_qs
+
+        body = b""
+        async for chunk in request.stream():  # a token is 43 characters: a form of a few hundred bytes at most
+            body += chunk
+            if len(body) > 4096:
+                raise HTTPException(413, "the login form is larger than 4 KB")
+        token = (parse_qs(body.decode("utf-8", "replace")).get("token") or [""])[0].strip()
+
+        def lookup() -> Team | None:
+            with open_store(cfg.db) as st:
+                return st.team_for_token(token) if token else None
+
+        if await run_in_threadpool(lookup) is None:
+            return HTMLResponse(_login_html("Unknown API token."), status_code=401)
+        resp = RedirectResponse("/team", status_code=303)
+        resp.set_cookie(COOKIE, token, httponly=True, samesite="strict", secure=request.url.scheme == "https",
+                        max_age=7 * 86_400)
+        return resp
+
+    @app.post("/logout")
+    def logout() -> Response:
+        resp = RedirectResponse("/", status_code=303)
+        resp.delete_cookie(COOKIE)
+        return resp
 
     def published() -> list[tuple[Upload, str]]:
         with open_store(cfg.db) as st:
@@ -221,16 +332,22 @@ def create_app(cfg: ServerConfig) -> Any:
     return app
 
 
-def serve(cfg: ServerConfig, host: str = "127.0.0.1", port: int = 8000, workers: int = 1) -> None:
-    """Serve the API with uvicorn and score uploads in ``workers`` processes beside it, until interrupted."""
+def serve(cfg: ServerConfig, host: str = "127.0.0.1", port: int = 8000, workers: int = 1, api: bool = True) -> None:
+    """Serve the API with uvicorn and score uploads in ``workers`` processes beside it, until interrupted.
+    ``workers=0`` serves the API alone; ``api=False`` runs the scoring workers alone (another host's, sharing the
+    PostgreSQL database and the upload folder).
+
+    Raises:
+        ConfigError: neither the API nor a worker to run.
+    """
     import multiprocessing
     import socket
 
-    import uvicorn
-
     from thermalbench.server.worker import WorkerConfig, run_worker
 
-    app = create_app(cfg)
+    if not api and workers < 1:
+        raise ConfigError("serve: without the API (--no-api) at least one scoring worker is needed (--workers N)")
+    app = create_app(cfg) if api else None
     with open_store(cfg.db) as st:  # what this host's killed workers held goes back in the queue
         back = st.recover(socket.gethostname())
     if back:
@@ -242,7 +359,13 @@ def serve(cfg: ServerConfig, host: str = "127.0.0.1", port: int = 8000, workers:
     for p in procs:
         p.start()
     try:
-        uvicorn.run(app, host=host, port=port, log_level="warning")
+        if app is not None:
+            import uvicorn
+
+            uvicorn.run(app, host=host, port=port, log_level="warning")
+        else:
+            for p in procs:
+                p.join()
     finally:
         for p in procs:
             p.terminate()
@@ -250,4 +373,4 @@ def serve(cfg: ServerConfig, host: str = "127.0.0.1", port: int = 8000, workers:
             p.join(10)
 
 
-__all__ = ["ServerConfig", "create_app", "serve", "without_ground_truth"]
+__all__ = ["COOKIE", "ServerConfig", "create_app", "serve", "team_html", "without_ground_truth"]
