@@ -8,11 +8,19 @@ truth with noise. Then ``thermalbench serve`` runs with ``--workers`` scoring pr
   ``workers / floor_s`` is what the workers could do at best;
 - the latency of the leaderboard page (``GET /``) and of ``GET /api/leaderboard`` with ``--published`` scored and
   published submissions in the database (``--requests`` each, one client): the first request (which builds the
-  board) and the p50 and p99 of all.
+  board) alone, then the p50 and p99 of the others (before 2026-12-18 the p99 took in the first request too, which
+  with 30 requests made it most of the first's time).
+
+- the cost of what each request does first: opening the store and reading the board's key (``published_key``),
+  the mean of 50, beside a bare connection to the same database.
+
+The database is SQLite in the work folder, or the PostgreSQL database of ``--db postgresql://...`` (an empty one:
+the script refuses a database that holds uploads).
 
 Usage::
 
-    python benchmarks/bench_server.py [--published 1000] [--uploads 20] [--workers 2] [--requests 50] [--json OUT]
+    python benchmarks/bench_server.py [--published 1000] [--uploads 20] [--workers 2] [--requests 50]
+                                      [--db postgresql://...] [--json OUT]
 """
 
 from __future__ import annotations
@@ -68,9 +76,28 @@ def _setup(work: Path) -> tuple[Path, Path]:
 
 
 def _percentiles(xs: list[float]) -> dict[str, float]:
-    a = np.asarray(xs) * 1e3
-    return {"first_ms": round(float(a[0]), 2), "p50_ms": round(float(np.percentile(a, 50)), 2),
+    """The first request's time (the board is built), then the p50, p99 and mean of the others (cached)."""
+    a = np.asarray(xs[1:]) * 1e3
+    return {"first_ms": round(float(xs[0]) * 1e3, 2), "p50_ms": round(float(np.percentile(a, 50)), 2),
             "p99_ms": round(float(np.percentile(a, 99)), 2), "mean_ms": round(float(a.mean()), 2)}
+
+
+def _open_cost(db: str | Path, n: int = 50) -> dict[str, float]:
+    """Mean milliseconds of a bare connection to ``db`` and of ``open_store`` + ``published_key`` (a request's start)."""
+    from thermalbench.server.sql import connect
+
+    def key() -> None:
+        with open_store(db) as st:
+            st.published_key()
+
+    out = {}
+    for name, f in (("connect_ms", lambda: connect(db).close()), ("open_and_key_ms", key)):
+        f()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            f()
+        out[name] = round((time.perf_counter() - t0) / n * 1e3, 2)
+    return out
 
 
 def main() -> None:
@@ -80,6 +107,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--requests", type=int, default=50)
     ap.add_argument("--work", type=Path)
+    ap.add_argument("--db", help="an empty PostgreSQL database (postgresql://...) instead of SQLite in the work folder")
     ap.add_argument("--json", type=Path, help="write the figures here")
     args = ap.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_server_"))
@@ -87,9 +115,15 @@ def main() -> None:
     with Meter() as floor:
         report = score_submission(archive, gt).report
     score_json = json.dumps(report.to_json(), sort_keys=True)
-    db = work / "server.sqlite"
-    for p in work.glob("server.sqlite*"):
-        p.unlink()
+    db: str | Path = work / "server.sqlite"
+    if args.db:
+        db = args.db
+        with open_store(db) as st:
+            if st.uploads() or st.teams():
+                raise SystemExit(f"{args.db}: holds teams or uploads already; give an empty database")
+    else:
+        for p in work.glob("server.sqlite*"):
+            p.unlink()
     with open_store(db) as st:
         teams = [st.add_team(f"team{k}") for k in range(10)]
         for i in range(args.published):
@@ -99,13 +133,15 @@ def main() -> None:
             st.finish(job.id, "bench", score_json=score_json)
             st.publish(teams[i % 10].team, job.id)
         tokens = [t.token for t in teams]
+    store_open_ms = _open_cost(db)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     url = f"http://127.0.0.1:{port}"
+    shutil.rmtree(work / "uploads", ignore_errors=True)
     proc = subprocess.Popen([sys.executable, "-m", "thermalbench", "-q", "serve", "--gt", str(gt), "--db", str(db),
-                             "--port", str(port), "--workers", str(args.workers), "--daily-limit", str(10**6)],
-                            start_new_session=True)
+                             "--port", str(port), "--workers", str(args.workers), "--daily-limit", str(10**6),
+                             "--storage", str(work / "uploads")], start_new_session=True)
     try:
         for _ in range(600):
             try:
@@ -141,21 +177,25 @@ def main() -> None:
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(60)
-    doc = {"machine": describe(), "published": args.published, "workers": args.workers,
+    doc = {"machine": describe(), "database": "postgresql" if args.db else "sqlite", "published": args.published,
+           "workers": args.workers,
            "page": {"path": "/", "bytes": size["/"], **_percentiles(pages["/"])},
            "leaderboard_json": {"path": "/api/leaderboard", "bytes": size["/api/leaderboard"],
                                 **_percentiles(pages["/api/leaderboard"])},
            "uploads": args.uploads, "accepted_per_s": round(args.uploads / accepted.span.wall_s, 2),
            "scored_per_s": round(args.uploads / scored_s, 2), "floor_score_s": round(floor.span.wall_s, 3),
            "floor_scored_per_s": round(args.workers / floor.span.wall_s, 2),
-           "steal_pct": max(accepted.span.steal_pct, scored.span.steal_pct)}
-    print(f"machine: {describe()}; {args.published} published submissions, {args.workers} scoring workers")
+           "store_open": store_open_ms, "steal_pct": max(accepted.span.steal_pct, scored.span.steal_pct)}
+    print(f"machine: {describe()}; {doc['database']}; {args.published} published submissions, {args.workers} scoring "
+          "workers")
     for key in ("page", "leaderboard_json"):
         d = doc[key]
         print(f"GET {d['path']}: the first request {d['first_ms']} ms (the board built), then p50 {d['p50_ms']} ms, "
-              f"p99 {d['p99_ms']} ms ({d['bytes'] / 1e6:.2f} MB, {args.requests} requests)")
+              f"p99 {d['p99_ms']} ms over the other {args.requests - 1} ({d['bytes'] / 1e6:.2f} MB)")
     print(f"uploads: {doc['accepted_per_s']} accepted/s, {doc['scored_per_s']} scored/s (floor: one archive scored in "
           f"{doc['floor_score_s']} s here, {doc['floor_scored_per_s']}/s for {args.workers} workers at best)")
+    print(f"a request's start: connect {store_open_ms['connect_ms']} ms, open_store + published_key "
+          f"{store_open_ms['open_and_key_ms']} ms (mean of 50)")
     if args.json:
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
 

@@ -253,10 +253,13 @@ class Store:
         oldest whose lease ran out (its worker died); None when there is none. An upload whose scoring was
         interrupted ``max_attempts`` times is failed instead (it may be what kills the workers)."""
         now = time.time_ns() if now_ns is None else now_ns
+        claimable = ("SELECT id, attempts FROM uploads WHERE state = 'queued' OR (state = 'scoring' AND "
+                     "lease_until_ns <= ?) ORDER BY id LIMIT 1")
+        if self._con.execute(claimable, (now,)).fetchone() is None:
+            return None  # an idle worker's poll reads, and never takes the write lock
         with self._write() as con:
             while True:
-                row = con.execute("SELECT id, attempts FROM uploads WHERE state = 'queued' OR (state = 'scoring' AND "
-                                  "lease_until_ns <= ?) ORDER BY id LIMIT 1", (now,)).fetchone()
+                row = con.execute(claimable, (now,)).fetchone()
                 if row is None:
                     return None
                 if row["attempts"] < max_attempts:
@@ -331,12 +334,12 @@ def open_store(target: str | Path, timeout_s: float = 30.0) -> Iterator[Store]:
             kind = "an SQLite" if con.dialect == "sqlite" else "a PostgreSQL"
             raise StoreError(f"{describe(target)}: {kind} database, but not a thermalbench server database (tables: "
                              f"{', '.join(sorted(tables))})")
-        version = _version(con)
+        version = _version(con) if "store_meta" in tables else None
         if version is None:
             with store._write() as c:  # a new store (another process may be creating it too: its lock decides)
                 for stmt in filter(str.strip, _SCHEMA.format(serial=c.serial()).split(";")):
                     c.execute(stmt)
-                version = _version(c)
+                version = _version(c) if "store_meta" in c.tables() else None
                 if version is None:
                     version = str(STORE_VERSION)
                     c.execute("INSERT INTO store_meta VALUES ('store_version', ?)", (version,))
@@ -349,9 +352,7 @@ def open_store(target: str | Path, timeout_s: float = 30.0) -> Iterator[Store]:
 
 
 def _version(con: Connection) -> str | None:
-    """The store's version, or None where it has none yet (no ``store_meta`` table, or no row)."""
-    if "store_meta" not in con.tables():
-        return None
+    """The store's version, or None where ``store_meta`` has no row for it yet."""
     row = con.execute("SELECT value FROM store_meta WHERE key = 'store_version'").fetchone()
     return None if row is None else str(row["value"])
 

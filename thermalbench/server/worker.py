@@ -29,7 +29,7 @@ class WorkerConfig:
     gt: Path
     db: str | Path
     lease_s: float = 900.0
-    idle_s: float = 1.0
+    idle_s: float = 0.25
     max_attempts: int = 3
 
 
