@@ -163,6 +163,12 @@ def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees
         assert b"ground truth</text>" not in page.content
         # every route, every method: no byte of the private ground truth's files
         secret = [(gt / s / "poses.tum").read_bytes()[:120] for s in ("traj1", "traj2")]
+        for s in ("traj1", "traj2"):  # and a pose from the middle of each sequence, without its stamp
+            lines = (gt / s / "poses.tum").read_bytes().splitlines()
+            secret.append(lines[len(lines) // 2].split(b" ", 1)[1])
+        for png in sorted((gt / "traj1" / "depth").glob("*.png"))[:3]:  # the depth ground truth's pixel data
+            data = png.read_bytes()
+            secret.append(data[len(data) // 2: len(data) // 2 + 64])
         for path in ("/", "/api/leaderboard", "/api/submissions", f"/api/submissions/{by_team[0][0]}",
                      f"/api/submissions/{by_team[0][0]}/publish", "/api/submissions/1/../../gt/traj1/poses.tum",
                      "/gt/traj1/poses.tum", "/uploads/1", "/team", "/login", "/logout"):
