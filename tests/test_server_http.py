@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from thermalbench.harness.score import score_submission
-from thermalbench.server.app import without_ground_truth
+from thermalbench.server.app import COOKIE, without_ground_truth
 from thermalbench.server.store import open_store
 
 from .test_server_worker import _scores, served  # noqa: F401 - the fixture
@@ -367,6 +367,9 @@ def test_a_teams_page_and_publishing_an_unscored_upload(served, tmp_path):  # no
             assert browser.post(srv.url + "/logout", allow_redirects=False, timeout=10).status_code == 303
             assert not browser.cookies and browser.get(srv.url + "/team", allow_redirects=False,
                                                        timeout=10).status_code == 303
+            browser.cookies.set(COOKIE, "a-token-that-was-revoked", domain="127.0.0.1")
+            r = browser.get(srv.url + "/team", allow_redirects=False, timeout=10)
+            assert r.status_code == 303 and r.headers["location"] == "/login" and not browser.cookies
         scorer = Server(gt, db, workers=1, storage=tmp_path / "uploads", api=False).start()
         _wait_scored(srv.url, tokens[0], [mine["id"]])
         page = requests.get(srv.url + "/team", headers=_auth(tokens[0]), timeout=10)
@@ -377,3 +380,19 @@ def test_a_teams_page_and_publishing_an_unscored_upload(served, tmp_path):  # no
         srv.stop()
         if scorer is not None:
             scorer.stop()
+
+
+def test_a_database_that_cannot_be_read_is_503_and_its_reason_is_logged_not_served(served, tmp_path):  # noqa: F811
+    gt, _, _ = served
+    db = tmp_path / "server.sqlite"
+    (token,) = _teams(db, 1)
+    srv = Server(gt, db, workers=0).start()
+    try:
+        for p in tmp_path.glob("server.sqlite*"):  # the disk under the server goes bad
+            p.write_bytes(b"this is no longer a database" * 200)
+        r = requests.get(srv.url + "/api/submissions", headers=_auth(token), timeout=10)
+        assert r.status_code == 503 and r.json()["detail"] == ("the server's database cannot be read at the moment; "
+                                                               "try again later")
+        assert str(tmp_path) not in r.text  # the reason, with the server's paths, goes to the server's log
+    finally:
+        srv.stop()

@@ -255,3 +255,15 @@ def test_opening_a_current_store_writes_nothing_so_readers_never_wait_for_a_writ
     finally:
         holder.rollback()
         holder.close()
+
+
+def test_server_settings_that_cannot_work_are_refused_before_anything_starts(tmp_path):
+    from thermalbench.errors import ConfigError
+    from thermalbench.server.app import ServerConfig, serve
+
+    with pytest.raises(ConfigError, match=r"uploads need a folder \(--storage DIR\) when its database is PostgreSQL"):
+        ServerConfig(tmp_path / "gt", "postgresql://tb@/x")
+    assert ServerConfig(tmp_path / "gt", tmp_path / "s.sqlite").uploads == tmp_path / "uploads"
+    with pytest.raises(ConfigError, match=r"without the API \(--no-api\) at least one scoring worker is needed"):
+        serve(ServerConfig(tmp_path / "gt", tmp_path / "s.sqlite"), workers=0, api=False)
+    assert not (tmp_path / "s.sqlite").exists()

@@ -177,8 +177,12 @@ def create_app(cfg: ServerConfig) -> Any:
 
     @app.exception_handler(StoreError)
     async def store_error(request: Request, exc: StoreError) -> JSONResponse:
+        if isinstance(exc, DatabaseError):  # the operator's to fix: the reason goes to the log, not to the client
+            log.error("%s %s: %s", request.method, request.url.path, exc)
+            return JSONResponse({"detail": "the server's database cannot be read at the moment; try again later"},
+                                status_code=503)
         code = 403 if isinstance(exc, ForbiddenError) else 429 if isinstance(exc, LimitError) else \
-            503 if isinstance(exc, DatabaseError) else 404 if str(exc).startswith("no upload") else 409
+            404 if str(exc).startswith("no upload") else 409
         return JSONResponse({"detail": str(exc)}, status_code=code)
 
     def keep(tmp: Path, team: Team, digest: str, size: int) -> Upload:
@@ -249,9 +253,15 @@ def create_app(cfg: ServerConfig) -> Any:
 
     @app.get("/team", response_class=HTMLResponse)
     def team_page(request: Request) -> Response:
-        if not request.headers.get("authorization") and COOKIE not in request.cookies:
-            return RedirectResponse("/login", status_code=303)
-        team = team_of(request, cookie=True)
+        if not request.headers.get("authorization"):
+            try:
+                team = team_of(request, cookie=True)
+            except HTTPException:  # no cookie, or one whose token is gone: sign in again
+                resp = RedirectResponse("/login", status_code=303)
+                resp.delete_cookie(COOKIE)
+                return resp
+        else:
+            team = team_of(request)
         with open_store(cfg.db) as st:
             ups = st.uploads(team_id=team.id)
         return HTMLResponse(team_html(team, ups), headers={"Cache-Control": "private, no-store"})
