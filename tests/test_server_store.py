@@ -179,6 +179,15 @@ def test_admin_add_team_prints_the_token_once(store_db, capsys):
     assert "a team 'lab-1' exists already" in err and len(err.splitlines()) == 1
     assert main(["admin", "teams", "--db", str(db)]) == 0
     assert capsys.readouterr().out == "1\tlab-1\t0 uploads\n"
+    # a leaked token: a new one, and the old one stops working
+    assert main(["admin", "rotate-token", "lab-1", "--db", str(db)]) == 0
+    out = capsys.readouterr().out
+    fresh = out.rsplit(" ", 1)[1].strip()
+    assert out.startswith("team lab-1 (id 1); new API token, shown only now (the old ones no longer work): ")
+    with open_store(db) as st:
+        assert st.team_for_token(token) is None and st.team_for_token(fresh).name == "lab-1"
+    assert main(["admin", "rotate-token", "lab-9", "--db", str(db)]) == 2
+    assert "no team 'lab-9'" in capsys.readouterr().err
 
 
 def test_an_upload_whose_scoring_keeps_dying_is_failed_after_three_tries(store_db):

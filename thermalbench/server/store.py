@@ -163,6 +163,25 @@ class Store:
                         (token_digest(token), team.id, now))
         return NewTeam(team, token)
 
+    def rotate_token(self, name: str, now_ns: int | None = None) -> NewTeam:
+        """A new API token for team ``name``; its earlier tokens stop working at once (a leaked token, a member who
+        left). The team keeps its uploads.
+
+        Raises:
+            StoreError: no team of that name.
+        """
+        now = time.time_ns() if now_ns is None else now_ns
+        token = secrets.token_urlsafe(32)
+        with self._write() as con:
+            row = con.execute("SELECT id, name FROM teams WHERE name = ?", (name,)).fetchone()
+            if row is None:
+                raise StoreError(f"{self.where}: no team {str(name)[:70]!r}")
+            team = Team(int(row["id"]), str(row["name"]))
+            con.execute("DELETE FROM tokens WHERE team_id = ?", (team.id,))
+            con.execute("INSERT INTO tokens (token_sha256, team_id, created_ns) VALUES (?, ?, ?)",
+                        (token_digest(token), team.id, now))
+        return NewTeam(team, token)
+
     def team_for_token(self, token: str) -> Team | None:
         """The team whose API token this is, or None (no such token)."""
         row = self._con.execute("SELECT t.id, t.name FROM tokens k JOIN teams t ON t.id = k.team_id "
