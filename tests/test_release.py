@@ -174,3 +174,22 @@ def test_a_public_frame_table_round_trips_and_a_partial_one_is_refused(tmp_path)
     path.write_text("\n".join(",".join(r.split(",")[i] for i in keep) for r in lines) + "\n")
     with pytest.raises(DatasetError, match=r"frames.csv: missing column\(s\) pose_valid"):
         FrameTable.read(path)
+
+
+def test_a_frames_csv_without_ground_truth_outside_a_release_is_named_by_verify(tmp_path):
+    """A frames.csv lacking every ground-truth column reads like a public release's table; where the manifest records
+    no release, verify says what is missing instead of pointing at a release that does not exist."""
+    import csv
+
+    src = _source(tmp_path / "src")
+    frames = src / "traj1" / "frames.csv"
+    rows = list(csv.DictReader(frames.open()))
+    keep = [c for c in rows[0] if c not in GROUND_TRUTH_COLUMNS]
+    with frames.open("w", newline="") as f:
+        w = csv.DictWriter(f, keep, extrasaction="ignore", lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    problems = verify(src).problems
+    assert any(p.startswith(f"{frames}: missing column(s) pose_valid") and "records no release" in p
+               for p in problems), problems
+    assert not any("score against the private ground truth" in p for p in problems)

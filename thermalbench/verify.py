@@ -6,7 +6,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from thermalbench.dataset import Dataset, Sequence
+from thermalbench.dataset import FRAME_COLUMNS, GROUND_TRUTH_COLUMNS, Dataset, Sequence
 from thermalbench.errors import ThermalBenchError
 from thermalbench.fileio import sha256_file
 from thermalbench.layout import SequenceLayout
@@ -73,6 +73,11 @@ def _verify_sequence(seq: Sequence, res: VerifyResult) -> None:
                 res.problems.append(f"{SequenceLayout.path(seq.root, kind, i)}: frame {i} has no file")
     if part == "public":
         _ = seq.calib
+        return
+    if seq.frames.public:  # no ground-truth column, yet the manifest says it is no public release's sequence
+        res.problems.append(f"{seq.root / SequenceLayout.FRAMES}: missing column(s) "
+                            f"{', '.join(c for c in FRAME_COLUMNS if c in GROUND_TRUTH_COLUMNS)}; only a public "
+                            "release's held-out sequence lacks them, and this sequence's manifest records no release")
         return
     valid = seq.frames["pose_valid"]
     traj = seq.poses()
