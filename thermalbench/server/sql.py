@@ -12,6 +12,7 @@ takes its database lock up front (``BEGIN IMMEDIATE``); PostgreSQL takes one tra
 from __future__ import annotations
 
 import sqlite3
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -64,39 +65,44 @@ def _pg_sql(sql: str) -> str:
     return sql.replace("%", "%%").replace("?", "%s")
 
 
-class Connection:
-    """One connection, SQLite or PostgreSQL: rows read by column name (``row["id"]``, ``dict(row)``)."""
+class Connection(ABC):
+    """One connection, SQLite or PostgreSQL: rows read by column name (``row["id"]``, ``dict(row)``). The two
+    subclasses below are the only implementations."""
 
     dialect: str
     where: str
 
+    @abstractmethod
     def execute(self, sql: str, args: Sequence[Any] = ()) -> Cursor:
-        raise NotImplementedError
+        """Run one statement, its parameters given as ``?`` placeholders."""
 
+    @abstractmethod
     def begin_write(self) -> None:
         """Open a write transaction that holds the store's one write lock until :meth:`commit` or :meth:`rollback`.
 
         Raises:
             DatabaseError: the lock stayed taken past the connection's timeout.
         """
-        raise NotImplementedError
 
+    @abstractmethod
     def commit(self) -> None:
-        raise NotImplementedError
+        """End the write transaction, keeping what it wrote."""
 
+    @abstractmethod
     def rollback(self) -> None:
-        raise NotImplementedError
+        """End the write transaction, undoing what it wrote."""
 
+    @abstractmethod
     def close(self) -> None:
-        raise NotImplementedError
+        """Close the connection."""
 
+    @abstractmethod
     def tables(self) -> set[str]:
         """The names of the tables in the store's database (PostgreSQL: its current schema)."""
-        raise NotImplementedError
 
+    @abstractmethod
     def serial(self) -> str:
         """The column type of an auto-numbered primary key."""
-        raise NotImplementedError
 
 
 class SQLiteConnection(Connection):
