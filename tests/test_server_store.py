@@ -11,7 +11,15 @@ import sqlite3
 
 import pytest
 
-from thermalbench.server.store import DatabaseError, ForbiddenError, LimitError, StoreError, open_store, token_digest
+from thermalbench.server.store import (
+    DatabaseError,
+    ForbiddenError,
+    LimitError,
+    NotFoundError,
+    StoreError,
+    open_store,
+    token_digest,
+)
 
 SECOND = 10**9
 
@@ -88,7 +96,7 @@ def test_publishing_is_for_the_owner_and_for_scored_uploads_only(store_db):
         assert st.published_key() == ("1", 2) != before  # what a cached board depends on
         assert not st.publish(a, up.id, public=False).public and st.published_key() == before
         st.publish(a, up.id)
-        with pytest.raises(StoreError, match="no upload 9"):
+        with pytest.raises(NotFoundError, match="no upload 9"):
             st.publish(a, 9)
         with pytest.raises(StoreError, match="finish: give the score or the error, one of them"):
             st.finish(up.id, "w")

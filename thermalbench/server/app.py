@@ -30,7 +30,16 @@ from typing import Any
 
 from thermalbench.errors import ConfigError
 from thermalbench.server.sql import is_postgres
-from thermalbench.server.store import DatabaseError, ForbiddenError, LimitError, StoreError, Team, Upload, open_store
+from thermalbench.server.store import (
+    DatabaseError,
+    ForbiddenError,
+    LimitError,
+    NotFoundError,
+    StoreError,
+    Team,
+    Upload,
+    open_store,
+)
 
 log = logging.getLogger(__name__)
 
@@ -182,7 +191,7 @@ def create_app(cfg: ServerConfig) -> Any:
             return JSONResponse({"detail": "the server's database cannot be read at the moment; try again later"},
                                 status_code=503)
         code = 403 if isinstance(exc, ForbiddenError) else 429 if isinstance(exc, LimitError) else \
-            404 if str(exc).startswith("no upload") else 409
+            404 if isinstance(exc, NotFoundError) else 409
         return JSONResponse({"detail": str(exc)}, status_code=code)
 
     def keep(tmp: Path, team: Team, digest: str, size: int) -> Upload:
@@ -208,7 +217,7 @@ def create_app(cfg: ServerConfig) -> Any:
 
     @app.post("/api/submissions", status_code=202)
     async def upload(request: Request) -> dict[str, Any]:
-        team = team_of(request)
+        team = await run_in_threadpool(team_of, request)  # a database read: off the event loop
         declared = request.headers.get("content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             raise HTTPException(413, f"the archive is larger than the server's limit of {cfg.max_upload_mb:g} MB")

@@ -54,6 +54,10 @@ CREATE INDEX IF NOT EXISTS uploads_team ON uploads(team_id, uploaded_ns);
 STATES = ("queued", "scoring", "scored", "failed")
 
 
+class NotFoundError(StoreError):
+    """No upload of that id."""
+
+
 class LimitError(StoreError):
     """A team reached its daily number of uploads."""
 
@@ -115,6 +119,12 @@ def _alive(pid: int) -> bool:
     return stat.rpartition(")")[2].split()[:1] != ["Z"]
 
 
+def _add_token(con: Connection, team: Team, token: str, now_ns: int) -> None:
+    """Record ``token`` for ``team``: its sha256 only."""
+    con.execute("INSERT INTO tokens (token_sha256, team_id, created_ns) VALUES (?, ?, ?)",
+                (token_digest(token), team.id, now_ns))
+
+
 def _upload(row: Any) -> Upload:
     d = dict(row)
     d["public"] = bool(d["public"])
@@ -159,8 +169,7 @@ class Store:
             (row,) = con.execute("INSERT INTO teams (name, created_ns) VALUES (?, ?) RETURNING id",
                                  (name, now)).fetchall()
             team = Team(int(row["id"]), name)
-            con.execute("INSERT INTO tokens (token_sha256, team_id, created_ns) VALUES (?, ?, ?)",
-                        (token_digest(token), team.id, now))
+            _add_token(con, team, token, now)
         return NewTeam(team, token)
 
     def rotate_token(self, name: str, now_ns: int | None = None) -> NewTeam:
@@ -178,8 +187,7 @@ class Store:
                 raise StoreError(f"{self.where}: no team {str(name)[:70]!r}")
             team = Team(int(row["id"]), str(row["name"]))
             con.execute("DELETE FROM tokens WHERE team_id = ?", (team.id,))
-            con.execute("INSERT INTO tokens (token_sha256, team_id, created_ns) VALUES (?, ?, ?)",
-                        (token_digest(token), team.id, now))
+            _add_token(con, team, token, now)
         return NewTeam(team, token)
 
     def team_for_token(self, token: str) -> Team | None:
@@ -214,17 +222,17 @@ class Store:
         return self.upload(upload_id)
 
     def upload(self, upload_id: int) -> Upload:
-        """Raises: StoreError: no such upload."""
+        """Raises: NotFoundError: no such upload."""
         row = self._con.execute("SELECT * FROM uploads WHERE id = ?", (upload_id,)).fetchone()
         if row is None:
-            raise StoreError(f"no upload {upload_id}")
+            raise NotFoundError(f"no upload {upload_id}")
         return _upload(row)
 
     def team_upload(self, team: Team, upload_id: int) -> Upload:
         """One of ``team``'s uploads.
 
         Raises:
-            StoreError: no such upload. ForbiddenError: another team's.
+            NotFoundError: no such upload. ForbiddenError: another team's.
         """
         up = self.upload(upload_id)
         if up.team_id != team.id:
@@ -258,7 +266,7 @@ class Store:
         with self._write() as con:
             row = con.execute("SELECT team_id, state FROM uploads WHERE id = ?", (upload_id,)).fetchone()
             if row is None:
-                raise StoreError(f"no upload {upload_id}")
+                raise NotFoundError(f"no upload {upload_id}")
             if row["team_id"] != team.id:
                 raise ForbiddenError(f"upload {upload_id} is another team's")
             if row["state"] != "scored":
@@ -376,5 +384,5 @@ def _version(con: Connection) -> str | None:
     return None if row is None else str(row["value"])
 
 
-__all__ = ["STORE_VERSION", "DatabaseError", "ForbiddenError", "LimitError", "NewTeam", "Store", "StoreError", "Team", "Upload",
-           "open_store", "token_digest"]
+__all__ = ["STORE_VERSION", "DatabaseError", "ForbiddenError", "LimitError", "NewTeam", "NotFoundError", "Store",
+           "StoreError", "Team", "Upload", "open_store", "token_digest"]

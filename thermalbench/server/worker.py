@@ -22,9 +22,8 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class WorkerConfig:
     """``gt``: the private ground truth of a release; ``db``: the server's database (an SQLite file or a
-    ``postgresql://`` URL); ``lease_s``: how long a job
-    may run before another worker may take it over (longer than any scoring); ``idle_s``: the wait between polls
-    of an empty queue."""
+    ``postgresql://`` URL); ``lease_s``: how long a job may run before another worker may take it over (longer than
+    any scoring); ``idle_s``: the wait between polls of an empty queue."""
 
     gt: Path
     db: str | Path
