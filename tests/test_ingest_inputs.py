@@ -280,6 +280,39 @@ def test_real_ros1_navsatfix_track_to_enu():
     assert gt.valid.mean() > 0.8 and gt.origin.lat_deg == pytest.approx(fixes[0].lat)
 
 
+def test_the_batched_track_fits_equal_each_frames_own_fit():
+    from thermalbench.ingest.gnss import _poly, _poly_at
+
+    rng = np.random.default_rng(3)
+    tf = np.cumsum(rng.uniform(0.05, 0.15, 400))  # an irregular 10 Hz track
+    y = np.stack([np.sin(tf), np.cos(0.3 * tf), 0.01 * tf**2], 1) + rng.normal(0, 0.01, (400, 3))
+    t = rng.uniform(tf[5], tf[-5], 300)
+    half = rng.choice([0.06, 0.2, 0.5, 2.0], 300)  # windows of 0 or 1 fix up to about 40
+    lo, hi = np.searchsorted(tf, t - half), np.searchsorted(tf, t + half, "right")
+    for degree in (1, 2, 3):
+        got = _poly_at(tf, y, t, lo, hi, degree)
+        for i in range(len(t)):
+            if hi[i] == lo[i]:  # no fix: zeros (a frame without a fit gets no pose)
+                assert all(not g[i].any() for g in got)
+                continue
+            want = _poly(tf[lo[i]:hi[i]] - t[i], y[lo[i]:hi[i]], degree)
+            for g, w in zip(got, want):
+                np.testing.assert_allclose(g[i], w, rtol=1e-9, atol=1e-12)
+
+
+def test_a_degenerate_window_in_a_batch_falls_back_to_least_squares():
+    from thermalbench.ingest.gnss import _poly, _poly_at
+
+    tf = np.array([0.0, 1e-200, 1.0, 2.0, 3.0])  # the first window's A'A is exactly singular ((1e-200)^2 = 0)
+    y = np.array([[0.0], [0.0], [1.0], [2.0], [3.0]])
+    t = np.array([0.0, 2.0])
+    lo, hi = np.array([0, 2]), np.array([2, 5])
+    value, slope, _ = _poly_at(tf, y, t, lo, hi, 1)
+    assert np.isfinite(value).all() and np.isfinite(slope).all()
+    assert value[1, 0] == pytest.approx(2.0) and slope[1, 0] == pytest.approx(1.0)
+    assert value[0, 0] == pytest.approx(_poly(tf[:2], y[:2], 1)[0][0], abs=1e-12)
+
+
 @pytest.mark.realdata
 def test_real_rosbag2_and_mcap_from_other_tools():
     folder = realdata("ros2_tf_example")
@@ -586,6 +619,34 @@ def test_direct_ros1_reading_names_a_truncated_bag_and_a_corrupt_index(small_dri
             f.truncate(bag.stat().st_size * 2 // 3)
         with pytest.raises(RecordingError, match=r"d\.bag: the bag ends inside a (record|message).*truncated file"):
             list(r.messages(topics, header_only=["/rslidar_points"]))
+
+
+def test_stamps_from_a_ros1_index_equal_those_of_each_message_and_a_corrupt_index_is_named(small_drives, tmp_path):
+    from thermalbench.io.bag import _ros1_stamps
+    from thermalbench.io.base import RecordingReader
+    from thermalbench.io.decode import header_ns
+
+    bag = tmp_path / "d.bag"
+    bag.write_bytes(small_drives["ros1"].recording.read_bytes())
+    with open_recording([bag]) as r:
+        for topic in ("/camera/color/image_raw", "/rslidar_points", "/gnss/fix"):
+            conns = [c for c in r._reader.connections if c.topic == topic]
+            assert _ros1_stamps(conns[0].owner, conns, "d.bag") is not None  # the batched path, not the fallback
+            record, header = r.stamps(topic)
+            each = [(m.record_ns, header_ns(m.msg)) for m in r.messages([topic])]
+            assert len(record) > 20 and list(zip(record, header)) == each
+            assert (record, header) == RecordingReader.stamps(r, topic)  # the interface's message-by-message way
+        index = r._reader.readers[0].indexes
+        conn = next(c.id for c in r._reader.connections if c.topic == "/rslidar_points")
+        good = index[conn][3]
+        for bad, why in ((good._replace(offset=good.offset + 1), "a record header at byte \\d+ runs past the end"),
+                         (index[conn][4]._replace(time=good.time), "the message at offset \\d+ of the chunk at byte "
+                                                                   "\\d+ is not the one its index record names")):
+            index[conn][3] = bad  # the batched check refuses it; message by message names the record
+            assert _ros1_stamps(r._reader.readers[0], [c for c in r._reader.connections if c.id == conn], "") is None
+            with pytest.raises(RecordingError, match=rf"d\.bag: {why}.*\(corrupt index\?\)"):
+                r.stamps("/rslidar_points")
+        index[conn][3] = good
 
 
 def test_plan_frames_sorts_drops_repeated_stamps_flags_gaps_and_associates_on_arrays():

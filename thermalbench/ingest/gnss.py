@@ -138,27 +138,33 @@ class _TrackFit:
         self.run_start = np.repeat(breaks[:-1], np.diff(breaks))
         self.run_end = np.repeat(breaks[1:] - 1, np.diff(breaks))
 
-    def window(self, t: float) -> float | None:
-        """The room for a two-sided fit at ``t`` (s), or None outside the fixes, in a gap or too near one."""
+    def rooms(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The room for a two-sided fit at each time ``t (N,)`` (s): NaN outside the fixes, in a gap or too near
+        one."""
         tf, cfg = self.tf, self.cfg
-        left = int(np.searchsorted(tf, t, side="right")) - 1  # last valid fix at or before t
-        right = int(np.searchsorted(tf, t, side="left"))  # first valid fix at or after t
-        if left < 0 or right >= len(tf) or tf[right] - tf[left] > cfg.max_gap_s:
-            return None  # outside the fixes (no extrapolation) or inside a gap
+        left = np.searchsorted(tf, t, side="right") - 1  # last valid fix at or before t
+        right = np.searchsorted(tf, t, side="left")  # first valid fix at or after t
+        # outside the fixes (no extrapolation) or inside a gap
+        inside = (left >= 0) & (right < len(tf))
+        left, right = np.where(inside, left, 0), np.where(inside, right, 0)
+        inside &= tf[right] - tf[left] <= cfg.max_gap_s
         # symmetric windows inside the run of valid fixes around t keep the fits unbiased at t
-        room = float(min(t - tf[self.run_start[left]], tf[self.run_end[right]] - t))
-        return None if room < cfg.edge_margin_s - 1e-9 else room
+        room = np.minimum(t - tf[self.run_start[left]], tf[self.run_end[right]] - t)
+        return np.where(inside & (room >= cfg.edge_margin_s - 1e-9), room, np.nan)
 
-    def heading(self, v: NDArray[np.float64], acc: NDArray[np.float64], vz: NDArray[np.float64]) -> tuple[float, float]:
-        """Yaw and pitch of the body from the antenna's velocity, its lever arm's share removed."""
-        speed_h = float(np.hypot(v[0], v[1]))
-        omega = float(v[0] * acc[1] - v[1] * acc[0]) / speed_h**2
-        yaw = float(np.arctan2(v[1], v[0]))
+    def headings(self, v: NDArray[np.float64], acc: NDArray[np.float64], vz: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Yaw and pitch ``(N,)`` of the body from the antenna's velocity ``v``, acceleration ``acc`` and climb
+        ``vz`` (each ``(N, 3)`` or ``(N, 1)``), the lever arm's share removed."""
+        speed_h = np.hypot(v[:, 0], v[:, 1])
+        omega = (v[:, 0] * acc[:, 1] - v[:, 1] * acc[:, 0]) / speed_h**2
+        yaw = np.arctan2(v[:, 1], v[:, 0])
+        tx, ty = self.t_body_gnss[0], self.t_body_gnss[1]
         for _ in range(2):
-            arm = rot_z(yaw) @ self.t_body_gnss
-            vb = v[:2] - omega * np.array([-arm[1], arm[0]])
-            yaw = float(np.arctan2(vb[1], vb[0]))
-        return yaw, float(-np.arctan2(vz[0], speed_h))  # nose up = negative rotation about body y
+            c, s = np.cos(yaw), np.sin(yaw)
+            arm_x, arm_y = c * tx - s * ty, s * tx + c * ty  # rot_z(yaw) @ t_body_gnss, x and y
+            yaw = np.arctan2(v[:, 1] - omega * arm_x, v[:, 0] + omega * arm_y)
+        return yaw, -np.arctan2(vz[:, 0], speed_h)  # nose up = negative rotation about body y
 
 
 def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, cfg: GnssConfig,
@@ -201,7 +207,10 @@ def ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, c
 def _ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, cfg: GnssConfig,
                   gnss_offset_ns: int, attitudes: list[Attitude] | None) -> GroundTruth:
     """:func:`ground_truth` without the attitude check; with attitudes, ``attitude`` holds the median yaw
-    difference to the track (``yaw_diff_deg``) over the moving frames (``frames_compared``)."""
+    difference to the track (``yaw_diff_deg``) over the moving frames (``frames_compared``).
+
+    Every frame's fits are solved at once (:func:`_poly_at`); only the held heading of a frame standing still
+    depends on the frames before it, and that is a running maximum of the last moving frame's index."""
     n = len(stamps_ns)
     good, t_fix, ok, reasons = _usable_fixes(fixes, cfg, gnss_offset_ns)
     lla = np.array([[f.lat, f.lon, f.alt if np.isfinite(f.alt) else 0.0] for f in good])
@@ -214,57 +223,104 @@ def _ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, 
     heading_only = bool(attitudes) and all(a.heading_only for a in attitudes or [])
     T_body_thermal = calib.T_body_thermal
     fit = _TrackFit((t_fix - t_fix[0]) / 1e9, enu, cfg, (T_body_thermal @ calib.T_thermal_gnss)[:3, 3])
-    poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
-    valid = np.zeros(n, bool)
-    out_status = np.full(n, MISSING_INT, np.int64)
-    out_std = np.full(n, np.nan)
-    derived = np.zeros(n, bool)
     tf = fit.tf
-    yaw_prev: float | None = None
-    pitch_prev = 0.0
-    yaw_diffs: list[float] = []
-    for i, t in enumerate((np.asarray(stamps_ns, np.int64) - t_fix[0]) / 1e9):
-        room = fit.window(t)
-        if room is None:
-            continue
-        sel = _window(tf, t, min(cfg.window_s, room))
-        if sel.stop - sel.start < 2:
-            continue
-        p, _, _ = _poly(tf[sel] - t, enu[sel], 2)
-        hs = _window(tf, t, min(cfg.heading_window_s, room))
-        _, v, acc = _poly(tf[hs] - t, enu[hs], 3)
-        zs = _window(tf, t, min(cfg.pitch_window_s, room))
-        _, vz, _ = _poly(tf[zs] - t, enu[zs, 2:3], 1)
-        moving = float(np.hypot(v[0], v[1])) >= cfg.min_speed_mps
-        if moving:
-            yaw, pitch = fit.heading(v, acc, vz)
-        elif yaw_prev is not None:
-            yaw, pitch = yaw_prev, pitch_prev
-        else:
-            continue  # no heading yet: standing still at the start
-        yaw_prev, pitch_prev = yaw, pitch
-        R_wb = rot_z(yaw) @ rot_y(pitch)
-        if att is not None and att[1][i]:
-            R_wb = att[0][i, :3, :3]  # the receiver's attitude
-            if heading_only:  # a dual-antenna heading: its yaw, the track's pitch
-                R_wb = rot_z(float(np.arctan2(R_wb[1, 0], R_wb[0, 0]))) @ rot_y(pitch)
-            if moving:  # its body x axis against the track's heading
-                d = float(np.arctan2(R_wb[1, 0], R_wb[0, 0])) - yaw
-                yaw_diffs.append(abs(float(np.degrees(np.arctan2(np.sin(d), np.cos(d))))))
-        else:
-            derived[i] = True
-        poses[i] = make_transform(R_wb, p - R_wb @ fit.t_body_gnss) @ T_body_thermal
-        valid[i] = True
-        out_status[i] = int(status[sel].min())  # the worst fix the position rests on
-        s = std[sel]
-        out_std[i] = float(np.nanmax(s)) if np.isfinite(s).any() else np.nan
-    check = None if att is None else {"yaw_diff_deg": float(np.median(yaw_diffs)) if yaw_diffs else float("nan"),
+    t_all = (np.asarray(stamps_ns, np.int64) - t_fix[0]) / 1e9
+    room = fit.rooms(t_all)
+    has_room = ~np.isnan(room)
+    lo, hi = _windows(tf, t_all, np.minimum(cfg.window_s, room))
+    fits = np.flatnonzero(has_room & (hi - lo >= 2))  # the frames with a two-sided position fit, in order
+    t, room = t_all[fits], room[fits]
+    lo, hi = lo[fits], hi[fits]
+    p, _, _ = _poly_at(tf, enu, t, lo, hi, 2)
+    _, v, acc = _poly_at(tf, enu, t, *_windows(tf, t, np.minimum(cfg.heading_window_s, room)), 3)
+    _, vz, _ = _poly_at(tf, enu[:, 2:3], t, *_windows(tf, t, np.minimum(cfg.pitch_window_s, room)), 1)
+    moving = np.hypot(v[:, 0], v[:, 1]) >= cfg.min_speed_mps
+    yaw_m, pitch_m = fit.headings(v[moving], acc[moving], vz[moving])
+    # a frame standing still holds the heading of the last moving frame before it; none before: no pose
+    last = np.maximum.accumulate(np.where(moving, np.cumsum(moving) - 1, -1))
+    held = last >= 0
+    fits, t, lo, hi, p, moving, last = fits[held], t[held], lo[held], hi[held], p[held], moving[held], last[held]
+    yaw, pitch = yaw_m[last], pitch_m[last]
+    R_wb = rot_z(yaw) @ rot_y(pitch)
+    derived = np.zeros(n, bool)
+    derived[fits] = True
+    yaw_diffs = np.zeros(0)
+    if att is not None:
+        has_att = att[1][fits]
+        R_att = att[0][fits[has_att], :3, :3]  # the receiver's attitude
+        if heading_only:  # a dual-antenna heading: its yaw, the track's pitch
+            R_att = rot_z(np.arctan2(R_att[:, 1, 0], R_att[:, 0, 0])) @ rot_y(pitch[has_att])
+        # its body x axis against the track's heading, on the moving frames
+        d = (np.arctan2(R_att[:, 1, 0], R_att[:, 0, 0]) - yaw[has_att])[moving[has_att]]
+        yaw_diffs = np.abs(np.degrees(np.arctan2(np.sin(d), np.cos(d))))
+        R_wb[has_att] = R_att
+        derived[fits[has_att]] = False
+    poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    poses[fits] = make_transform(R_wb, p - R_wb @ fit.t_body_gnss) @ T_body_thermal
+    valid = np.zeros(n, bool)
+    valid[fits] = True
+    idx, inside = _gather(lo, hi)
+    out_status = np.full(n, MISSING_INT, np.int64)
+    big = np.iinfo(np.int64).max
+    out_status[fits] = np.where(inside, status[idx], big).min(1, initial=big)  # the worst fix it rests on
+    s = std[idx]
+    finite = (inside & np.isfinite(s)).any(1)
+    out_std = np.full(n, np.nan)
+    out_std[fits] = np.where(finite, np.where(inside & ~np.isnan(s), s, -np.inf).max(1, initial=-np.inf), np.nan)
+    check = None if att is None else {"yaw_diff_deg": float(np.median(yaw_diffs)) if len(yaw_diffs) else float("nan"),
                                       "frames_compared": len(yaw_diffs)}
     return GroundTruth(poses, valid, out_status, out_std, derived, origin, len(fixes), int(ok.sum()), reasons, check)
 
 
-def _window(tf: NDArray[np.float64], t: float, half: float) -> slice:
-    return slice(int(np.searchsorted(tf, t - half)), int(np.searchsorted(tf, t + half, "right")))
+def _windows(tf: NDArray[np.float64], t: NDArray[np.float64], half: NDArray[np.float64]
+             ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The fixes within ``t +- half`` of each query time: ``tf[lo:hi]``, both ``(N,)``."""
+    return np.searchsorted(tf, t - half), np.searchsorted(tf, t + half, "right")
+
+
+def _gather(lo: NDArray[np.int64], hi: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """``(N, W)`` fix indices of each window ``lo:hi``, padded to the widest (``W``), and which are inside."""
+    width = int((hi - lo).max()) if len(lo) else 0
+    k = np.arange(width)
+    inside = k < (hi - lo)[:, None]
+    return np.where(inside, lo[:, None] + k, lo[:, None]), inside
+
+
+_BLOCK = 4096  # frames per batch of fits: bounds the (frames, window, degree) arrays of a long, high-rate track
+
+
+def _poly_at(tf: NDArray[np.float64], y: NDArray[np.float64], t: NDArray[np.float64], lo: NDArray[np.int64],
+             hi: NDArray[np.int64], degree: int) -> tuple[NDArray[np.float64], ...]:
+    """:func:`_poly` of ``y[lo:hi]`` against ``tf[lo:hi] - t`` at every query time ``t (N,)``, the fits solved in
+    batches: value, first and second derivative, each ``(N, y.shape[1])``. A window of ``m`` fixes fits degree
+    ``min(degree, m - 1)``, as :func:`_poly` does (an empty window gives zeros); a singular batch falls back to
+    :func:`_poly` frame by frame."""
+    n, k = len(t), y.shape[1]
+    out = np.zeros((3, n, k))
+    deg = np.minimum(degree, hi - lo - 1)
+    for d in np.unique(deg[deg >= 0]):
+        for block in np.array_split(np.flatnonzero(deg == d), max(1, -(-int((deg == d).sum()) // _BLOCK))):
+            if len(block):
+                out[:, block] = _poly_block(tf, y, t[block], lo[block], hi[block], int(d))
+    return out[0], out[1], out[2]
+
+
+def _poly_block(tf: NDArray[np.float64], y: NDArray[np.float64], t: NDArray[np.float64], lo: NDArray[np.int64],
+                hi: NDArray[np.int64], deg: int) -> NDArray[np.float64]:
+    """One batch of :func:`_poly_at` with the same degree: ``(3, N, K)``."""
+    idx, inside = _gather(lo, hi)
+    tt = np.where(inside, tf[idx] - t[:, None], 0.0)
+    A = np.repeat(tt[..., None], deg + 1, -1)
+    A[..., 0] = 1.0
+    A = np.multiply.accumulate(A, axis=-1)  # as np.vander: 1, t, t*t, ...
+    A *= inside[..., None]  # padding rows: all zero, so they add nothing to A'A or A'y
+    At = A.transpose(0, 2, 1)
+    try:
+        coef = np.linalg.solve(At @ A, At @ np.where(inside[..., None], y[idx], 0.0))
+    except np.linalg.LinAlgError:  # a degenerate window somewhere in the batch: fit each frame alone
+        return np.stack([np.stack(_poly(tf[a:b] - ti, y[a:b], deg)) for ti, a, b in zip(t, lo, hi)], 1)
+    zero = np.zeros((len(t), y.shape[1]))
+    return np.stack([coef[:, 0], coef[:, 1] if deg >= 1 else zero, 2 * coef[:, 2] if deg >= 2 else zero])
 
 
 def _poly(tt: NDArray[np.float64], y: NDArray[np.float64], degree: int) -> tuple[NDArray[np.float64], ...]:
