@@ -623,7 +623,8 @@ def lidar_files(index: int, points: NDArray[np.float32]) -> FileBytes:
 
 def write_files(root: Path, files: FileBytes) -> dict[str, str]:
     """Write each ``(relative path, bytes)`` under ``root`` atomically; their sha256 by relative path."""
-    return {rel: atomic_write_bytes(Path(root) / rel, data) for rel, data in files}
+    base = os.fspath(root)
+    return {rel: atomic_write_bytes(os.path.join(base, rel), data) for rel, data in files}
 
 
 def write_png(path: Path, img: NDArray[Any]) -> str:

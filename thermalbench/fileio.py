@@ -5,6 +5,7 @@ A reader never sees a half-written file under its final name, even after a crash
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -38,25 +39,34 @@ def atomic_path(path: Path, suffix: str | None = None) -> Iterator[Path]:
         raise
 
 
-def atomic_write_bytes(path: Path, data: bytes | memoryview) -> str:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | memoryview) -> str:
     """Write ``data`` to ``path`` atomically; returns its sha256 (hex), so a manifest need not re-read it.
 
     The temporary name is ``.<name>.<pid>.partial`` beside ``path``: unique per process, and
-    cheaper than a random name for the many small files of a sequence.
+    cheaper than a random name for the many small files of a sequence. Plain ``os`` calls on a str path: a
+    sequence writes thousands of these from an I/O thread, and pathlib's and file objects' Python work there
+    holds the GIL the decoding thread wants (40 us a file).
     """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    path = os.fspath(path)
+    folder, name = os.path.split(path)
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}.partial")
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_BINARY", 0)
     try:
         try:
-            f = open(tmp, "wb")
+            fd = os.open(tmp, flags, 0o666)
         except FileNotFoundError:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            f = open(tmp, "wb")
-        with f:
-            f.write(data)
+            os.makedirs(folder, exist_ok=True)
+            fd = os.open(tmp, flags, 0o666)
+        try:
+            view = memoryview(data).cast("B")
+            while view:
+                view = view[os.write(fd, view):]
+        finally:
+            os.close(fd)
         os.replace(tmp, path)
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
         raise
     return hashlib.sha256(data).hexdigest()
 

@@ -265,8 +265,14 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
     if topics["lidar"]:
         first = next(iter(reader.messages([topics["lidar"]])), None)
         sc.lidar_has_time = first is not None and decode_cloud(first).has_time
-    stamps_only = [t for t in (topics["rgb"], topics["lidar"]) if t]
-    for m in reader.messages(list(by_topic), header_only=stamps_only):
+    # RGB and LiDAR: their stamps alone (from a bag's index and a few bytes of each message)
+    if topics["rgb"]:
+        sc.rgb_record, sc.rgb_stamp = _stamps(reader, topics["rgb"], cfg)
+        del by_topic[topics["rgb"]]
+    if topics["lidar"]:
+        sc.lidar_record, sc.lidar_stamp = _stamps(reader, topics["lidar"], cfg)
+        del by_topic[topics["lidar"]]
+    for m in reader.messages(list(by_topic)):
         sensor = by_topic[m.topic]
         if sensor == "thermal":
             stamp, img = decode_image(m)
@@ -295,12 +301,6 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
             prev = raw
             if bar is not None:
                 bar.update(1)
-        elif sensor == "rgb":
-            sc.rgb_stamp.append(_header_or_record(m, cfg))
-            sc.rgb_record.append(m.record_ns)
-        elif sensor == "lidar":
-            sc.lidar_stamp.append(_header_or_record(m, cfg))
-            sc.lidar_record.append(m.record_ns)
         elif sensor == "attitude":
             sc.attitudes.append(decode_attitude(m))
         else:
@@ -313,11 +313,11 @@ def _scan(reader: RecordingReader, topics: dict[str, str | None], cfg: IngestCon
     return sc
 
 
-def _header_or_record(m: Any, cfg: IngestConfig) -> int:
-    if not cfg.time.use_header_stamp or not hasattr(m.msg, "header"):
-        return int(m.record_ns)
-    st = m.msg.header.stamp
-    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+def _stamps(reader: RecordingReader, topic: str, cfg: IngestConfig) -> tuple[list[int], list[int]]:
+    """Record times and stamps of ``topic``: the header stamps where ``time.use_header_stamp`` and the type has a
+    header, else the record times."""
+    record, header = reader.stamps(topic)
+    return record, header if cfg.time.use_header_stamp and header is not None else record
 
 
 def _bar(progress: bool, desc: str, total: int | None = None):  # type: ignore[no-untyped-def]

@@ -11,6 +11,8 @@ from itertools import groupby
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
+from numpy.typing import NDArray
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection, ConnectionExtRosbag1
 from rosbags.rosbag1 import Reader as Rosbag1Reader
@@ -110,6 +112,96 @@ def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | No
         yield connmap[conn_id], entry.time, data
 
 
+_SPARSE = 0.2  # read message by message below this share of the chunks' bytes (:func:`_share`)
+
+
+def _share(reader: Rosbag1Reader, conns: list[Connection]) -> float:
+    """The share of ``conns``' messages in the bytes of the chunks that hold them, from the index alone: a message
+    reaches to the next record its chunk indexes, or the chunk's end."""
+    index = {c.id: np.array(reader.indexes[c.id], np.int64).reshape(-1, 3) for c in reader.connections}
+    chunk_at = np.array(sorted(reader.chunks), np.int64)
+    span = np.array([(reader.chunks[int(c)].datapos, reader.chunks[int(c)].datasize) for c in chunk_at],
+                    np.int64).reshape(-1, 2)
+    wanted = [index[c.id] for c in conns if c.id in index]
+    if not len(chunk_at) or not sum(len(w) for w in wanted):
+        return 1.0
+
+    def positions(ix: NDArray[np.int64]) -> NDArray[np.int64]:
+        return np.asarray(span[np.minimum(np.searchsorted(chunk_at, ix[:, 1]), len(chunk_at) - 1), 0] + ix[:, 2],
+                          np.int64)
+
+    every = np.unique(np.concatenate([span.sum(1), *(positions(ix) for ix in index.values())]))
+    mine = np.concatenate([positions(w) for w in wanted])
+    nxt = every[np.minimum(np.searchsorted(every, mine, "right"), len(every) - 1)]
+    held = np.isin(chunk_at, np.concatenate([w[:, 1] for w in wanted]))
+    total = int(span[held, 1].sum())
+    return float(np.clip(nxt - mine, 0, None).sum() / total) if total else 1.0
+
+
+def _ros1_stamps(reader: Rosbag1Reader, conns: list[Connection], where: str
+                 ) -> tuple[list[int], list[int]] | None:
+    """Record times and header stamps of every message of ``conns`` (one topic, messages whose first field is a
+    std_msgs/Header) in an uncompressed ROS1 bag: the record time from the index, the stamp from the first bytes of
+    the message, read with one ``pread`` each and checked all at once: every record header must have the layout of
+    the first (op, conn, time fields in the same places; rosbag writes them so), with op "message data", a
+    connection of the topic and the time its index record gives. None where any is not (a connection record
+    before a message, another writer's field order): the caller then reads message by message, which checks and
+    names each record."""
+    bio = reader.bio
+    if bio is None:
+        raise RecordingError(f"{where}: the bag is closed")
+    index = np.array([e for c in conns for e in reader.indexes[c.id]], np.int64).reshape(-1, 3)
+    if not len(index):
+        return [], []
+    index = index[np.argsort(index[:, 0], kind="stable")]  # (time, chunk_pos, offset) by time, as messages()
+    times = index[:, 0]
+    chunk_at = np.array(sorted(reader.chunks), np.int64)
+    span = np.array([(reader.chunks[int(c)].datapos, reader.chunks[int(c)].datasize) for c in chunk_at], np.int64)
+    k = np.searchsorted(chunk_at, index[:, 1])
+    if (k >= len(chunk_at)).any() or (chunk_at[np.minimum(k, len(chunk_at) - 1)] != index[:, 1]).any():
+        return None  # an index record names no chunk: message by message names it
+    pos, end = span[k, 0] + index[:, 2], span[k, 0] + span[k, 1]
+    fd = bio.fileno()
+    (head_len,) = struct.unpack("<I", os.pread(fd, 4, int(pos[0])).ljust(4, b"\0"))
+    if not 0 < head_len <= 256:
+        return None
+    bio.seek(int(pos[0]))
+    fields = _record_header(bio, where, int(end[0]))
+    width = 4 + head_len + 4 + _HEAD_BYTES  # header length, the header, data length, the Header's seq, sec, nsec
+    raw = b"".join(os.pread(fd, width, int(p)).ljust(width, b"\0") for p in pos)
+    rec = np.frombuffer(raw, np.uint8).reshape(len(pos), width)
+    tpl = bytes(rec[0, :4 + head_len])
+    # where each field's value lies in the template: the places that may differ from record to record
+    vary = np.zeros(width, bool)
+    at, values = 4, {}
+    while at + 4 <= 4 + head_len:
+        (n,) = struct.unpack_from("<I", tpl, at)
+        name, eq, _ = tpl[at + 4: at + 4 + n].partition(b"=")
+        if not eq:
+            return None
+        values[name] = at + 4 + len(name) + 1
+        vary[values[name]: at + 4 + n] = True
+        at += 4 + n
+    if fields.get("op") != _OP_MSGDATA or set(values) != {b"op", b"conn", b"time"} or at != 4 + head_len:
+        return None
+    vary[4 + head_len:] = True
+
+    def u32(col: int) -> NDArray[np.int64]:
+        return np.asarray(rec[:, col: col + 4].copy().view("<u4")[:, 0], np.int64)
+
+    same = (rec[:, ~vary] == rec[0, ~vary]).all(1)
+    op_ok = rec[:, values[b"op"]] == _OP_MSGDATA[0]
+    conn_ok = np.isin(u32(values[b"conn"]), [c.id for c in conns])
+    time_ok = u32(values[b"time"]) * 1_000_000_000 + u32(values[b"time"] + 4) == times
+    size = u32(4 + head_len)
+    fits = (pos + width <= end) & (pos + 8 + head_len + size <= end) & (size >= _HEAD_BYTES)
+    if not (same & op_ok & conn_ok & time_ok & fits).all():
+        return None
+    data = 8 + head_len  # the message: seq, then the stamp's sec and nsec
+    stamp = u32(data + 4) * 1_000_000_000 + u32(data + 8)
+    return times.tolist(), stamp.tolist()
+
+
 class BagReader(RecordingReader):
     """One drive in one or more bag files (any mix of ROS1, rosbag2 and MCAP), merged by time.
 
@@ -131,6 +223,7 @@ class BagReader(RecordingReader):
             raise RecordingError(f"{names}: cannot read: {exc} (truncated, not indexed or not a bag?)") from exc
         self._topics: list[TopicInfo] | None = None
         self._direct: dict[int, bool] = {}  # id(rosbag1 reader) -> every chunk uncompressed: read message by message
+        self._shares: dict[tuple[int, frozenset[int]], float] = {}  # (id(rosbag1 reader), connection ids) -> _share
 
     def topics(self) -> list[TopicInfo]:
         if self._topics is None:
@@ -163,14 +256,29 @@ class BagReader(RecordingReader):
         except Exception as exc:
             raise RecordingError(f"{source}: reading failed part-way: {exc} (truncated file?)") from exc
 
+    def stamps(self, topic: str) -> tuple[list[int], list[int] | None]:
+        """As :meth:`RecordingReader.stamps`; from one uncompressed ROS1 bag, without a message object or a parsed
+        record header per message (:func:`_ros1_stamps`)."""
+        conns = [c for c in self._reader.connections if c.topic == topic]
+        owners = {id(c.owner) for c in conns}
+        reader = conns[0].owner if len(owners) == 1 else None
+        if (isinstance(reader, Rosbag1Reader) and conns[0].msgtype in HEADER_FIRST
+                and self._direct.setdefault(id(reader), _uncompressed(reader))):
+            got = _ros1_stamps(reader, conns, ", ".join(p.name for p in self.paths))
+            if got is not None:
+                return got
+        return super().stamps(topic)
+
     def _raw(self, conns: list[Connection], start: int | None, stop: int | None, header_only: set[str],
              source: str) -> Iterator[tuple[Connection, int, bytes]]:
         """``(connection, record time, bytes)`` of ``conns`` merged by time over the files, as rosbags'
         ``AnyReader.messages`` gives them. Where some are header-only, an uncompressed ROS1 file is read message by
         message (:func:`_direct_ros1`), a header-only message's first 12 bytes only: pass one of ingestion reads
-        0.18 of a 1.3 GB bag's bytes so, 5x faster. Whole messages of every topic come faster chunk by chunk
-        (rosbags): a fresh allocation per message makes glibc return memory to the system and fault it back in,
-        1.5x slower in ``benchmarks/bench_ingest.py``'s floor at 160x120."""
+        0.18 of a 1.3 GB bag's bytes so, 5x faster. So is one whose wanted messages are under a fifth of the bytes
+        of the chunks that hold them (:func:`_share`; the thermal frames and fixes beside the LiDAR and RGB).
+        Whole messages of most of the bag come faster chunk by chunk (rosbags): a fresh allocation per message
+        makes glibc return memory to the system and fault it back in, 1.5x slower in
+        ``benchmarks/bench_ingest.py``'s floor at 160x120."""
         def owner(c: Connection) -> Any:
             return c.owner
 
@@ -178,12 +286,19 @@ class BagReader(RecordingReader):
         for reader, group in groupby(sorted(conns, key=lambda c: id(owner(c))), key=owner):
             mine = list(group)
             heads = {c.id for c in mine if c.topic in header_only and c.msgtype in HEADER_FIRST}
-            if heads and isinstance(reader, Rosbag1Reader) and self._direct.setdefault(id(reader),
-                                                                                      _uncompressed(reader)):
+            if (isinstance(reader, Rosbag1Reader) and self._direct.setdefault(id(reader), _uncompressed(reader))
+                    and (heads or self._sparse(reader, mine))):
                 streams.append(_direct_ros1(reader, mine, start, stop, heads, source))
             else:
                 streams.append(reader.messages(connections=mine, start=start, stop=stop))
         return streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda x: x[1])
+
+    def _sparse(self, reader: Rosbag1Reader, conns: list[Connection]) -> bool:
+        """Whether ``conns`` hold under :data:`_SPARSE` of their chunks' bytes (computed once per set)."""
+        key = (id(reader), frozenset(c.id for c in conns))
+        if key not in self._shares:
+            self._shares[key] = _share(reader, conns)
+        return self._shares[key] < _SPARSE
 
     def _deserialize(self, raw: bytes, msgtype: str) -> object:
         try:

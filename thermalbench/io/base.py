@@ -101,6 +101,23 @@ class RecordingReader(abc.ABC):
         read without deserialising the payload (readers that cannot do that deserialise fully).
         """
 
+    def stamps(self, topic: str) -> tuple[list[int], list[int] | None]:
+        """Record times and header stamps (ns) of every message of ``topic``, in record-time order; the header
+        stamps are None for a type without a header. This reader reads each message's header
+        (:meth:`messages` with ``header_only``); a bag reader that can takes them from the index and a few bytes
+        of each message."""
+        record: list[int] = []
+        header: list[int] = []
+        has_header = True
+        for m in self.messages([topic], header_only=[topic]):
+            record.append(int(m.record_ns))
+            if has_header and hasattr(m.msg, "header"):
+                st = m.msg.header.stamp
+                header.append(int(st.sec) * 1_000_000_000 + int(st.nanosec))
+            else:
+                has_header = False
+        return record, header if has_header else None
+
     def close(self) -> None:  # noqa: B027 - most readers hold nothing open
         """Release open files (readers that hold none need not override it)."""
 
