@@ -14,6 +14,7 @@ peak RSS is its own; CPU seconds include the worker processes. Usage::
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
 import os
 import shutil
@@ -96,6 +97,11 @@ def main() -> None:
         subprocess.run([py, "-m", "thermalbench", "-q", "synth", str(src), "--duration", str(duration), "--width",
                         str(args.width), "--height", str(args.height), "--overwrite"], check=True)
     bag = src / "recording.bag"
+    # the package's bytecode first, as an installed package has it: where PYTHONDONTWRITEBYTECODE is set (as on the
+    # development VM) every run would otherwise compile the modules it imports, ingestion more of them than the floor
+    import thermalbench
+
+    compileall.compile_dir(str(Path(thermalbench.__file__).parent), quiet=1)
     with open(bag, "rb") as f:  # into the page cache first, so no run pays for the disk alone
         deque(iter(lambda: f.read(1 << 24), b""), maxlen=0)
     fl = child([py, __file__, "--_floor", str(bag)])

@@ -183,6 +183,25 @@ def test_decode_pointcloud_layouts(layout, bigendian):
 
 
 # ------------------------------------------------------------ enhancement
+def test_the_histogram_counts_every_subsampled_pixel_across_its_batches():
+    from thermalbench.ingest.enhance import _PENDING
+
+    rng = np.random.default_rng(5)
+    frames = [rng.integers(0, 65536, (480, 640)).astype(np.uint16) for _ in range(30)]  # 19,200 counted per frame
+    hist = Histogram()
+    for i, f in enumerate(frames):
+        hist.add(f)
+        if i == 3:  # read mid-way, before the buffer's first batch: what was added so far
+            assert hist.counts.sum() == 4 * 120 * 160
+    assert 30 * 120 * 160 > 2 * _PENDING  # several batches
+    want = sum(np.bincount(f[::4, ::4].ravel(), minlength=65536) for f in frames)
+    np.testing.assert_array_equal(hist.counts, want)
+    once, frame = Histogram(), frames[0].copy()
+    once.add(frame)
+    frame[:] = 0  # still in the buffer: it holds a copy, not a view of the frame
+    np.testing.assert_array_equal(once.counts, np.bincount(frames[0][::4, ::4].ravel(), minlength=65536))
+
+
 def test_enhancement_is_consistent_when_a_hot_object_enters():
     rng = np.random.default_rng(4)
     base = (7500 + 300 * np.sin(np.linspace(0, 6, W))[None, :] + rng.normal(0, 20, (H, W))).astype(np.uint16)
@@ -621,7 +640,9 @@ def test_direct_ros1_reading_names_a_truncated_bag_and_a_corrupt_index(small_dri
             list(r.messages(topics, header_only=["/rslidar_points"]))
 
 
-def test_stamps_from_a_ros1_index_equal_those_of_each_message_and_a_corrupt_index_is_named(small_drives, tmp_path):
+def test_stamps_from_a_ros1_index_equal_those_of_each_message_and_a_corrupt_index_is_named(small_drives, tmp_path,
+                                                                                          monkeypatch):
+    from thermalbench.io import bag as bag_io
     from thermalbench.io.bag import _ros1_stamps
     from thermalbench.io.base import RecordingReader
     from thermalbench.io.decode import header_ns
@@ -636,6 +657,19 @@ def test_stamps_from_a_ros1_index_equal_those_of_each_message_and_a_corrupt_inde
             each = [(m.record_ns, header_ns(m.msg)) for m in r.messages([topic])]
             assert len(record) > 20 and list(zip(record, header)) == each
             assert (record, header) == RecordingReader.stamps(r, topic)  # the interface's message-by-message way
+        from thermalbench.io.bag import _SPARSE, _direct_ros1, _share
+
+        rd = r._reader.readers[0]
+        sparse = [c for c in rd.connections if c.topic in ("/magnity/image_raw", "/gnss/fix")]
+        assert _share(rd, sparse) < _SPARSE < 0.9 < _share(rd, list(rd.connections)) <= 1.0
+        direct = []
+        monkeypatch.setattr(bag_io, "_direct_ros1", lambda *a: direct.append(a) or _direct_ros1(*a))
+        got = [(m.topic, m.record_ns, header_ns(m.msg)) for m in r.messages(["/magnity/image_raw", "/gnss/fix"])]
+        assert len(direct) == 1 and len(got) > 20  # the thermal frames and fixes: read one by one
+        assert got == [(m.topic, m.record_ns, header_ns(m.msg)) for m in r.messages([t.name for t in r.topics()])
+                       if m.topic in ("/magnity/image_raw", "/gnss/fix")]  # the same as chunk by chunk
+        assert len(direct) == 1  # every topic: chunk by chunk
+        monkeypatch.undo()
         index = r._reader.readers[0].indexes
         conn = next(c.id for c in r._reader.connections if c.topic == "/rslidar_points")
         good = index[conn][3]

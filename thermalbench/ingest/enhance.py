@@ -25,15 +25,36 @@ from numpy.typing import NDArray
 from thermalbench.errors import ConfigError
 from thermalbench.ingest.config import EnhanceConfig
 
+_PENDING = 1 << 18  # subsampled pixels counted at once (512 KiB of uint16)
+
 
 class Histogram:
-    """A running 16-bit histogram of raw counts (subsampled 4x4), memory bounded."""
+    """A running 16-bit histogram of raw counts (subsampled 4x4), memory bounded: the subsampled pixels wait in a
+    buffer of at most :data:`_PENDING` values and are counted together (one 65,536-bin ``bincount`` per frame
+    cost more than the frame's pixels at 160x120)."""
 
     def __init__(self) -> None:
-        self.counts = np.zeros(65536, np.int64)
+        self._counts = np.zeros(65536, np.int64)
+        self._pending: list[NDArray[np.uint16]] = []
+        self._pending_n = 0
 
     def add(self, raw: NDArray[np.uint16]) -> None:
-        self.counts += np.bincount(raw[::4, ::4].ravel(), minlength=65536)
+        sub = raw[::4, ::4].ravel()  # a copy: the buffer must not keep the frame alive
+        self._pending.append(sub)
+        self._pending_n += len(sub)
+        if self._pending_n >= _PENDING:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._pending:
+            self._counts += np.bincount(np.concatenate(self._pending), minlength=65536)
+            self._pending, self._pending_n = [], 0
+
+    @property
+    def counts(self) -> NDArray[np.int64]:
+        """``(65536,)`` the count of each raw value."""
+        self._flush()
+        return self._counts
 
     def percentile(self, p: float) -> int:
         total = int(self.counts.sum())

@@ -21,7 +21,7 @@ from collections.abc import Generator, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,10 +43,8 @@ from thermalbench.dataset import (
 from thermalbench.errors import ConfigError, DatasetError, RecordingError
 from thermalbench.fileio import atomic_write_json, sha256_file, sha256_tree
 from thermalbench.geometry import nearest_stamps
-from thermalbench.groundtruth.lidar_odometry import LidarOdometryConfig, register_sweeps, sweep_frames
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
-from thermalbench.ingest.fusion import FusionResult, StructureObs
 from thermalbench.ingest.gnss import GroundTruth, GroundTruthError, ground_truth
 from thermalbench.io import RecordingReader, open_recording
 from thermalbench.io.base import TopicInfo
@@ -63,6 +61,10 @@ from thermalbench.io.decode import (
     has_orientation,
 )
 from thermalbench.layout import MISSING_INT, SequenceLayout, sequence_name_problem
+
+if TYPE_CHECKING:  # the fusion's modules load only where it runs (not for gnss.fusion: gnss)
+    from thermalbench.groundtruth.lidar_odometry import LidarOdometryConfig
+    from thermalbench.ingest.fusion import FusionResult, StructureObs
 
 log = logging.getLogger(__name__)
 PLAN_FILE = ".ingest-plan.json"
@@ -391,6 +393,7 @@ def _frame_done(root: Path, kind: str, index: int) -> bool:
     return SequenceLayout.path(root, kind, index).exists()
 
 
+_IO_BATCH = 8  # files handed to the I/O thread at a time (two thermal frames' with their RGB and LiDAR)
 _WORKER_READER: RecordingReader | None = None  # a pass-two worker process's reader, opened once for all its windows
 
 
@@ -420,6 +423,7 @@ def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = N
     by_topic = {v: k for k, v in spec.topics.items()}
     io_thread = ThreadPoolExecutor(1)
     pending: deque[Future[dict[str, str]]] = deque()
+    batch: FileBytes = []
     try:
         for m in reader.messages(list(by_topic), start_ns=win.start_ns, stop_ns=win.stop_ns):
             sensor = by_topic[m.topic]
@@ -444,13 +448,18 @@ def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = N
             else:
                 cloud = decode_cloud(m)
                 payload, dropped = cloud.points, dropped + cloud.dropped_bad
-            pending.append(io_thread.submit(write_files, root, _frame_files(sensor, idx, payload, spec.enhancer)))
-            while len(pending) > 8:
-                hashes.update(pending.popleft().result())
+            batch.extend(_frame_files(sensor, idx, payload, spec.enhancer))
+            if len(batch) >= _IO_BATCH:  # a few messages' files per hand-over: fewer futures, fewer GIL switches
+                pending.append(io_thread.submit(write_files, root, batch))
+                batch = []
+                while len(pending) > 2:
+                    hashes.update(pending.popleft().result())
             if sensor == "thermal":
                 written += 1
                 if tick is not None:
                     tick()
+        if batch:
+            pending.append(io_thread.submit(write_files, root, batch))
         while pending:
             hashes.update(pending.popleft().result())
     finally:
@@ -725,6 +734,7 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
     Raises:
         FusionError: it fails and ``gnss.fusion: lidar-gnss`` was asked for.
     """
+    from thermalbench.groundtruth.lidar_odometry import LidarOdometryConfig, register_sweeps, sweep_frames
     from thermalbench.ingest.fusion import FusionError, fuse
 
     fc = cfg.fusion
@@ -740,7 +750,7 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
             path = root / SequenceLayout.rel("lidar", i)
             pts = np.fromfile(path, np.float32).reshape(-1, len(LIDAR_COLUMNS))
             if fits is not None:
-                obs.append(cast(StructureObs, next(fits)))  # None comes only from a deskewing worker
+                obs.append(cast("StructureObs", next(fits)))  # None comes only from a deskewing worker
             yield i, int(lid[i]), pts
 
     lo_cfg = LidarOdometryConfig(fc.lidar_voxel_m, fc.lidar_min_range_m, fc.lidar_max_range_m)
