@@ -5,10 +5,11 @@ pipeline (pass one, the GNSS ground truth, pass two), ``lidar-gnss`` (the ingest
 fusion, whose cost is the difference. The floor reads, decodes and PNG-encodes the same frames in one process
 (thermal raw and an 8-bit copy stretched per frame, which compresses like the enhanced frames; the matched RGB;
 each sweep decoded and serialised) and does nothing else. Each measurement runs in its own child process, so its
-peak RSS is its own; CPU seconds include the worker processes. Usage::
+peak RSS is its own; CPU seconds include the worker processes. ``--repeat`` rounds (default 3) each run the floor
+and then every run; the figures are the medians, and each round's ratio is printed too. Usage::
 
     python benchmarks/bench_ingest.py --frames 1000 [--width 640 --height 480] [--runs 1:gnss,2:gnss] [--work DIR]
-        [--json OUT]
+        [--repeat N] [--json OUT]
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from collections import deque
 from pathlib import Path
 
 import cv2
+import numpy as np
 from _machine import Meter, describe
 
 from thermalbench.io import open_recording
@@ -65,6 +67,11 @@ def child(argv: list[str]) -> dict[str, float]:
             "cpu_s": round(m.span.cpu_s, 2), "steal_pct": round(m.span.steal_pct, 1)}
 
 
+def _median(samples: list[dict[str, float]]) -> dict[str, float]:
+    """Each figure's median over the rounds."""
+    return {k: round(float(np.median([s[k] for s in samples])), 3) for k in samples[0]}
+
+
 def parse_runs(text: str) -> list[tuple[int, str]]:
     runs = []
     for item in text.split(","):
@@ -83,6 +90,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--runs", default="1:gnss,2:gnss,2:lidar-gnss", help="JOBS:FUSION pairs, comma-separated")
     ap.add_argument("--json", type=Path, help="write the figures here")
+    ap.add_argument("--repeat", type=int, default=3, help="rounds of the floor and every run; medians are reported")
     ap.add_argument("--_floor", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._floor:
@@ -104,32 +112,48 @@ def main() -> None:
     compileall.compile_dir(str(Path(thermalbench.__file__).parent), quiet=1)
     with open(bag, "rb") as f:  # into the page cache first, so no run pays for the disk alone
         deque(iter(lambda: f.read(1 << 24), b""), maxlen=0)
-    fl = child([py, __file__, "--_floor", str(bag)])
     gnss_only = work / "gnss_only.yaml"
     gnss_only.write_text("gnss:\n  fusion: gnss\n")
     n = args.frames
-    print(f"machine: {describe()}; {n} thermal frames at {args.width}x{args.height} "
-          f"(+ RGB 30 Hz, LiDAR, GNSS), bag {bag.stat().st_size / 1e6:.0f} MB")
-    print(f"floor (read + decode all; PNG-encode thermal and matched RGB; serialise sweeps): {fl['wall_s']:.2f} s, "
-          f"{n / fl['wall_s']:.1f} frames/s, {fl['cpu_s']:.1f} CPU s, peak RSS {fl['peak_rss_mib']:.0f} MiB, "
-          f"steal {fl['steal_pct']:.0f} %")
-    rows = []
-    for jobs, fusion in runs:
+
+    def ingest_run(jobs: int, fusion: str) -> dict[str, float]:
         out = work / f"ds_j{jobs}"
         shutil.rmtree(out, ignore_errors=True)
         extra = ["--config", str(gnss_only)] if fusion == "gnss" else []
         r = child([py, "-m", "thermalbench", "-q", "ingest", str(bag), "--calib", str(src / "calib.yaml"),
                    "--out", str(out), "--sequence", "s", "--jobs", str(jobs), "--no-depth", *extra])
         shutil.rmtree(out, ignore_errors=True)
+        return r
+
+    # --repeat rounds, each the floor then every run, so a slow spell of the host falls on all of them alike
+    floors: list[dict[str, float]] = []
+    samples: list[list[dict[str, float]]] = [[] for _ in runs]
+    for _ in range(args.repeat):
+        floors.append(child([py, __file__, "--_floor", str(bag)]))
+        for k, (jobs, fusion) in enumerate(runs):
+            samples[k].append(ingest_run(jobs, fusion))
+    fl = _median(floors)
+    print(f"machine: {describe()}; {n} thermal frames at {args.width}x{args.height} "
+          f"(+ RGB 30 Hz, LiDAR, GNSS), bag {bag.stat().st_size / 1e6:.0f} MB; the median of {args.repeat} rounds")
+    print(f"floor (read + decode all; PNG-encode thermal and matched RGB; serialise sweeps): {fl['wall_s']:.2f} s, "
+          f"{n / fl['wall_s']:.1f} frames/s, {fl['cpu_s']:.1f} CPU s, peak RSS {fl['peak_rss_mib']:.0f} MiB, "
+          f"steal {fl['steal_pct']:.0f} %")
+    rows = []
+    for (jobs, fusion), got in zip(runs, samples):
+        r = _median(got)
         r |= {"jobs": jobs, "fusion": fusion, "frames_per_s": round(n / r["wall_s"], 2),
-              "vs_floor": round(fl["wall_s"] / r["wall_s"], 3)}
+              "vs_floor": round(fl["wall_s"] / r["wall_s"], 3),
+              "vs_floor_per_round": [round(f["wall_s"] / g["wall_s"], 3) for f, g in zip(floors, got)],
+              "wall_s_per_round": [g["wall_s"] for g in got]}
         rows.append(r)
         print(f"ingest --jobs {jobs}, gnss.fusion {fusion}: {r['wall_s']:.2f} s, {r['frames_per_s']:.1f} frames/s, "
-              f"{r['vs_floor']:.2f}x the floor, {r['cpu_s']:.1f} CPU s, peak RSS {r['peak_rss_mib']:.0f} MiB (main "
-              f"process), steal {r['steal_pct']:.0f} %")
+              f"{r['vs_floor']:.2f}x the floor (rounds: {', '.join(f'{v:.2f}' for v in r['vs_floor_per_round'])}), "
+              f"{r['cpu_s']:.1f} CPU s, peak RSS {r['peak_rss_mib']:.0f} MiB (main process), steal "
+              f"{r['steal_pct']:.0f} %")
     if args.json:
         doc = {"machine": describe(), "frames": n, "width": args.width, "height": args.height,
-               "bag_bytes": bag.stat().st_size, "floor": fl | {"frames_per_s": round(n / fl["wall_s"], 2)},
+               "bag_bytes": bag.stat().st_size, "repeat": args.repeat,
+               "floor": fl | {"frames_per_s": round(n / fl["wall_s"], 2), "wall_s_per_round": [f["wall_s"] for f in floors]},
                "runs": rows}
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
     if args.work is None:

@@ -115,27 +115,43 @@ def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | No
 _SPARSE = 0.2  # read message by message below this share of the chunks' bytes (:func:`_share`)
 
 
+class _Ros1Layout:
+    """Where each indexed message of a ROS1 bag starts and how far it reaches (to the next record its chunk indexes,
+    or the chunk's end), from the index alone; built once per file."""
+
+    def __init__(self, reader: Rosbag1Reader) -> None:
+        chunk_at = np.array(sorted(reader.chunks), np.int64)
+        span = np.array([(reader.chunks[int(c)].datapos, reader.chunks[int(c)].datasize) for c in chunk_at],
+                        np.int64).reshape(-1, 2)
+        self.size: dict[int, int] = {}  # connection id -> bytes of its messages
+        self.chunks: dict[int, NDArray[np.int64]] = {}  # connection id -> chunks holding its messages (positions)
+        if not len(chunk_at):
+            self.chunk_bytes: dict[int, int] = {}
+            return
+        starts: dict[int, NDArray[np.int64]] = {}
+        for c in reader.connections:
+            ix = np.array(reader.indexes[c.id], np.int64).reshape(-1, 3)
+            starts[c.id] = span[np.minimum(np.searchsorted(chunk_at, ix[:, 1]), len(chunk_at) - 1), 0] + ix[:, 2]
+            self.chunks[c.id] = np.unique(ix[:, 1])
+        every = np.unique(np.concatenate([span.sum(1), *starts.values()]))
+        for cid, pos in starts.items():
+            nxt = every[np.minimum(np.searchsorted(every, pos, "right"), len(every) - 1)]
+            self.size[cid] = int(np.clip(nxt - pos, 0, None).sum())
+        self.chunk_bytes = {int(c): int(n) for c, n in zip(chunk_at, span[:, 1])}
+
+    def share(self, conns: list[Connection]) -> float:
+        """The share of ``conns``' messages in the bytes of the chunks that hold them."""
+        ids = [c.id for c in conns if c.id in self.size]
+        if not ids:
+            return 1.0
+        held = np.unique(np.concatenate([self.chunks[i] for i in ids]))
+        total = sum(self.chunk_bytes.get(int(c), 0) for c in held)
+        return sum(self.size[i] for i in ids) / total if total else 1.0
+
+
 def _share(reader: Rosbag1Reader, conns: list[Connection]) -> float:
-    """The share of ``conns``' messages in the bytes of the chunks that hold them, from the index alone: a message
-    reaches to the next record its chunk indexes, or the chunk's end."""
-    index = {c.id: np.array(reader.indexes[c.id], np.int64).reshape(-1, 3) for c in reader.connections}
-    chunk_at = np.array(sorted(reader.chunks), np.int64)
-    span = np.array([(reader.chunks[int(c)].datapos, reader.chunks[int(c)].datasize) for c in chunk_at],
-                    np.int64).reshape(-1, 2)
-    wanted = [index[c.id] for c in conns if c.id in index]
-    if not len(chunk_at) or not sum(len(w) for w in wanted):
-        return 1.0
-
-    def positions(ix: NDArray[np.int64]) -> NDArray[np.int64]:
-        return np.asarray(span[np.minimum(np.searchsorted(chunk_at, ix[:, 1]), len(chunk_at) - 1), 0] + ix[:, 2],
-                          np.int64)
-
-    every = np.unique(np.concatenate([span.sum(1), *(positions(ix) for ix in index.values())]))
-    mine = np.concatenate([positions(w) for w in wanted])
-    nxt = every[np.minimum(np.searchsorted(every, mine, "right"), len(every) - 1)]
-    held = np.isin(chunk_at, np.concatenate([w[:, 1] for w in wanted]))
-    total = int(span[held, 1].sum())
-    return float(np.clip(nxt - mine, 0, None).sum() / total) if total else 1.0
+    """The share of ``conns``' messages in the bytes of the chunks that hold them (:class:`_Ros1Layout`)."""
+    return _Ros1Layout(reader).share(conns)
 
 
 def _ros1_stamps(reader: Rosbag1Reader, conns: list[Connection], where: str
@@ -223,7 +239,7 @@ class BagReader(RecordingReader):
             raise RecordingError(f"{names}: cannot read: {exc} (truncated, not indexed or not a bag?)") from exc
         self._topics: list[TopicInfo] | None = None
         self._direct: dict[int, bool] = {}  # id(rosbag1 reader) -> every chunk uncompressed: read message by message
-        self._shares: dict[tuple[int, frozenset[int]], float] = {}  # (id(rosbag1 reader), connection ids) -> _share
+        self._layouts: dict[int, _Ros1Layout] = {}  # id(rosbag1 reader) -> its messages' extents
 
     def topics(self) -> list[TopicInfo]:
         if self._topics is None:
@@ -294,11 +310,10 @@ class BagReader(RecordingReader):
         return streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda x: x[1])
 
     def _sparse(self, reader: Rosbag1Reader, conns: list[Connection]) -> bool:
-        """Whether ``conns`` hold under :data:`_SPARSE` of their chunks' bytes (computed once per set)."""
-        key = (id(reader), frozenset(c.id for c in conns))
-        if key not in self._shares:
-            self._shares[key] = _share(reader, conns)
-        return self._shares[key] < _SPARSE
+        """Whether ``conns`` hold under :data:`_SPARSE` of their chunks' bytes (the layout built once per file)."""
+        if id(reader) not in self._layouts:
+            self._layouts[id(reader)] = _Ros1Layout(reader)
+        return self._layouts[id(reader)].share(conns) < _SPARSE
 
     def _deserialize(self, raw: bytes, msgtype: str) -> object:
         try:
