@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import compileall
+import dataclasses
 import json
 import os
 import shutil
@@ -55,6 +56,24 @@ def floor(recording: Path) -> int:
     return n
 
 
+def stages(bag: Path, calib: Path, out: Path, jobs: int, config: Path) -> None:
+    """One ingestion in this process (a child of the benchmark): print its stages' wall seconds as JSON, the imports
+    (the interpreter's start to the library loaded) first."""
+    from thermalbench.ingest import IngestConfig, ingest
+
+    imported = _process_age_s()
+    res = ingest([bag], calib, out, "s", dataclasses.replace(IngestConfig.load(config), depth_gt=False), jobs=jobs)
+    took = {"imports": round(imported, 2)} | {k: round(v, 3) for k, v in res.stages.items()}
+    print(json.dumps({"jobs": jobs, "stages_s": took, "total_s": round(_process_age_s(), 2)}))
+
+
+def _process_age_s() -> float:
+    """Seconds since this process started (Linux: /proc, to the clock tick)."""
+    start_ticks = int(Path("/proc/self/stat").read_text().rpartition(")")[2].split()[19])
+    uptime = float(Path("/proc/uptime").read_text().split()[0])
+    return uptime - start_ticks / os.sysconf("SC_CLK_TCK")
+
+
 def child(argv: list[str]) -> dict[str, float]:
     """Run ``argv`` as a child process: wall seconds, its peak RSS (MiB; the main process, not its workers), the CPU
     seconds of it and its workers, and the steal over the run (%)."""
@@ -91,10 +110,17 @@ def main() -> None:
     ap.add_argument("--runs", default="1:gnss,2:gnss,2:lidar-gnss", help="JOBS:FUSION pairs, comma-separated")
     ap.add_argument("--json", type=Path, help="write the figures here")
     ap.add_argument("--repeat", type=int, default=3, help="rounds of the floor and every run; medians are reported")
+    ap.add_argument("--stages", action="store_true",
+                    help="then one ingestion per --runs job count (gnss.fusion: gnss), in-process, timed per stage")
     ap.add_argument("--_floor", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--_stages", nargs=5, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._floor:
         floor(args._floor)
+        return
+    if args._stages:
+        b, c, o, j, g = args._stages
+        stages(Path(b), Path(c), Path(o), int(j), Path(g))
         return
     runs = parse_runs(args.runs)
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_ingest_"))
@@ -150,11 +176,23 @@ def main() -> None:
               f"{r['vs_floor']:.2f}x the floor (rounds: {', '.join(f'{v:.2f}' for v in r['vs_floor_per_round'])}), "
               f"{r['cpu_s']:.1f} CPU s, peak RSS {r['peak_rss_mib']:.0f} MiB (main process), steal "
               f"{r['steal_pct']:.0f} %")
+    stage_rows = []
+    if args.stages:
+        for jobs in sorted({j for j, _ in runs}):
+            out = work / f"ds_stages_j{jobs}"
+            shutil.rmtree(out, ignore_errors=True)
+            got = subprocess.run([py, __file__, "--_stages", str(bag), str(src / "calib.yaml"), str(out), str(jobs),
+                                  str(gnss_only)], check=True, capture_output=True, text=True).stdout
+            shutil.rmtree(out, ignore_errors=True)
+            row = json.loads(got.strip().splitlines()[-1])
+            stage_rows.append(row)
+            print(f"stages, --jobs {jobs} (s): " + ", ".join(f"{k} {v:.2f}" for k, v in row["stages_s"].items())
+                  + f"; in all {row['total_s']:.2f}")
     if args.json:
         doc = {"machine": describe(), "frames": n, "width": args.width, "height": args.height,
                "bag_bytes": bag.stat().st_size, "repeat": args.repeat,
                "floor": fl | {"frames_per_s": round(n / fl["wall_s"], 2), "wall_s_per_round": [f["wall_s"] for f in floors]},
-               "runs": rows}
+               "runs": rows, "stages": stage_rows}
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)

@@ -377,6 +377,9 @@ def test_small_bag_ingests(tmp_path):
     r = ingest([bag], _calib(tmp_path), tmp_path / "ds", "s")
     assert r.frames == 40 and r.gnss["valid_poses"] > 25
     assert verify(tmp_path / "ds").ok
+    # every stage timed, in order, and together the whole run
+    assert list(r.stages) == ["open", "pass_one", "ground_truth", "plan", "pass_two", "fusion", "finish"]
+    assert all(v >= 0 for v in r.stages.values()) and sum(r.stages.values()) == pytest.approx(r.elapsed_s, abs=0.01)
 
 
 def test_truncated_bag(tmp_path, capsys):

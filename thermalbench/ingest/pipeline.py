@@ -96,6 +96,9 @@ class IngestResult:
     skipped: int
     elapsed_s: float
     warnings: list[str] = field(default_factory=list)
+    # wall seconds of each stage, in order: open (the recording, its topics, the calibration), pass_one,
+    # ground_truth, plan (the frame table, the enhancement's fit), pass_two, fusion, finish (+ depth ground truth)
+    stages: dict[str, float] = field(default_factory=dict)
 
     @property
     def fps(self) -> float:
@@ -859,6 +862,11 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
             nothing under ``out/sequence`` then looks complete (the manifest is written last).
     """
     t0 = time.perf_counter()
+    stages: dict[str, float] = {}
+
+    def lap(name: str) -> None:
+        stages[name] = time.perf_counter() - t0 - sum(stages.values())
+
     cfg = config or IngestConfig()
     if jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
@@ -879,7 +887,9 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         resuming = root.exists() and any(root.iterdir())
         if resuming and not resume:
             raise DatasetError(f"{root} already exists; pass --resume to continue it or remove it")
+        lap("open")
         sc = _scan(reader, topics, cfg, calib, progress)
+        lap("pass_one")
         # a resumed run must see the same inputs: identified by path, size and mtime here (the sha256
         # is still being computed; it goes into the manifest)
         plan_key = {"sources": [_identity(p) for p in reader.paths], "config": cfg.to_dict(),
@@ -899,6 +909,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         method = _fusion_method(cfg, topics, plan, sc.lidar_has_time, warnings)  # before anything is written
         gt = ground_truth(sc.fixes, plan.stamps, calib, cfg.gnss, off["gnss"], sc.attitudes or None,
                           attitude_topic=str(topics["attitude"]), attitude_required=cfg.topics.attitude is not None)
+        lap("ground_truth")
         if gt.attitude is not None and not gt.attitude["adopted"]:
             warnings.append(str(gt.attitude["reason"]))
         if not gt.valid.any():  # before anything is written: a sequence without ground truth benchmarks nothing
@@ -916,7 +927,9 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         writer = SequenceWriter(root, config=cfg.to_dict(), enu_origin=gt.origin.to_dict())
         atomic_write_json(root / PLAN_FILE, plan_key)
         spec, records = _pass_two_spec(root, sources, frame_timestamps, topics, plan, sc, enhancer, resume)
+        lap("plan")
         written, skipped, dropped = _write_frames(spec, records, reader, writer, jobs, progress, len(plan))
+        lap("pass_two")
         if dropped:
             warnings.append(f"{topics['lidar']}: {dropped} points with a return but a NaN or infinite intensity, ring "
                             "or per-point time were dropped")
@@ -927,6 +940,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         if fused is not None:
             gt, fusion_record = fused
             table = frame_table(plan, gt)
+    lap("fusion")
     writer.source_records = [{"path": p.name, "sha256": h.result()} for p, h in zip(reader.paths, hashes)]
     info = {"topics": topics, "enhancement": enhancer.to_dict(), "hr": hr, "warnings": warnings, "decoded": decoded,
             "fusion": fusion_record}
@@ -934,10 +948,12 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
                                         progress)
     if register:
         _register(out, sequence)
+    lap("finish")
     for w in warnings:
         log.warning("%s", w)
+    log.debug("ingest stages (s): %s", ", ".join(f"{k} {v:.3f}" for k, v in stages.items()))
     return IngestResult(root, len(plan), topics, flags, matched, gnss_info, hr, written, skipped,
-                        time.perf_counter() - t0, warnings)
+                        time.perf_counter() - t0, warnings, stages)
 
 
 def _fit_to_rig(cfg: IngestConfig, calib: Calib, topics: dict[str, str | None], warnings: list[str]) -> IngestConfig:
