@@ -620,6 +620,19 @@ def test_uncompressed_ros1_is_read_message_by_message_with_the_same_bytes(small_
         assert set(r._direct.values()) == {False}  # compressed chunks: rosbags decompresses them whole
 
 
+def test_direct_ros1_reading_parses_one_record_header_field_by_field_per_layout(small_drives, monkeypatch):
+    from thermalbench.io import bag as bag_io
+
+    parsed = []
+    real = bag_io._record_header
+    monkeypatch.setattr(bag_io, "_record_header", lambda *a: parsed.append(1) or real(*a))
+    with open_recording([small_drives["ros1"].recording]) as r:
+        whole = _rosbags(r)
+        parsed.clear()
+        assert _direct(r) == whole and len(whole) > 200  # byte for byte, through the checked one-read path
+        assert len(parsed) <= 3  # the first record, and any that follows a connection record in its chunk
+
+
 def test_direct_ros1_reading_names_a_truncated_bag_and_a_corrupt_index(small_drives, tmp_path):
     bag = tmp_path / "d.bag"
     bag.write_bytes(small_drives["ros1"].recording.read_bytes())

@@ -71,6 +71,39 @@ def _record_header(f: BinaryIO, where: str, end: int) -> dict[str, bytes]:
     return fields
 
 
+def _message_layout(tpl: bytes) -> tuple[int, int, list[tuple[int, int]]] | None:
+    """Where a message data record's ``conn`` and ``time`` values lie in its first bytes ``tpl`` (the header length,
+    then the header), and the byte ranges that must be the same in every record of the same layout (lengths, names,
+    the op); None unless the header is exactly op (message data), conn (4 bytes) and time (8 bytes)."""
+    if len(tpl) < 4:
+        return None
+    (head_len,) = struct.unpack_from("<I", tpl)
+    if len(tpl) != 4 + head_len:
+        return None
+    at, values = 4, {}
+    while at + 4 <= len(tpl):
+        (n,) = struct.unpack_from("<I", tpl, at)
+        name, eq, value = tpl[at + 4: at + 4 + n].partition(b"=")
+        if not eq or at + 4 + n > len(tpl):
+            return None
+        values[name] = (at + 4 + len(name) + 1, value)
+        at += 4 + n
+    if (at != len(tpl) or set(values) != {b"op", b"conn", b"time"} or values[b"op"][1] != _OP_MSGDATA
+            or len(values[b"conn"][1]) != 4 or len(values[b"time"][1]) != 8):
+        return None
+    conn_at, time_at = values[b"conn"][0], values[b"time"][0]
+    varying = sorted([(conn_at, conn_at + 4), (time_at, time_at + 8)])
+    same, start = [], 0
+    for a, b in varying:
+        same.append((start, a))
+        start = b
+    same.append((start, len(tpl)))
+    return conn_at, time_at, [(a, b) for a, b in same if b > a]
+
+
+_U32, _U32x2 = struct.Struct("<I"), struct.Struct("<II")
+
+
 def _uncompressed(reader: Rosbag1Reader) -> bool:
     none = decompressors[Compression.NONE.value]
     return all(c.decompressor is none for c in reader.chunks.values())
@@ -86,6 +119,9 @@ def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | No
     if bio is None:
         raise RecordingError(f"{where}: the bag is closed")
     connmap = {c.id: c for c in reader.connections}
+    # the layout of the first message record read field by field: later records of the same layout are read with
+    # one read and checked against it (3x less Python per message); any other record is read field by field
+    fast: tuple[int, bytes, int, int, list[tuple[int, int]]] | None = None
     for entry in heapq.merge(*(reader.indexes[c.id] for c in conns)):
         if start is not None and entry.time < start:
             continue
@@ -93,12 +129,27 @@ def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | No
             return
         chunk = reader.chunks[entry.chunk_pos]
         end = chunk.datapos + chunk.datasize
-        bio.seek(chunk.datapos + entry.offset)
+        pos = chunk.datapos + entry.offset
+        bio.seek(pos)
+        if fast is not None:
+            width, tpl, conn_at, time_at, same = fast
+            raw = bio.read(width + 4)
+            if len(raw) == width + 4 and all(raw[a:b] == tpl[a:b] for a, b in same):
+                (conn_id,) = _U32.unpack_from(raw, conn_at)
+                sec, nsec = _U32x2.unpack_from(raw, time_at)
+                (size,) = _U32.unpack_from(raw, width)
+                if sec * 1_000_000_000 + nsec == entry.time and conn_id in connmap and pos + width + 4 + size <= end:
+                    data = _exactly(bio, min(size, _HEAD_BYTES) if conn_id in head_only else size, where, "message")
+                    yield connmap[conn_id], entry.time, data
+                    continue
+            bio.seek(pos)
+        first = True
         while True:  # a chunk may hold a connection record before the message
             head = _record_header(bio, where, end)
             size = _length(bio, where, "record", end)
             if head.get("op") != _OP_CONNECTION:
                 break
+            first = False
             bio.seek(size, os.SEEK_CUR)
         if head.get("op") != _OP_MSGDATA or len(head.get("conn", b"")) != 4 or len(head.get("time", b"")) != 8:
             raise RecordingError(f"{where}: no message record at offset {entry.offset} of the chunk at byte "
@@ -108,6 +159,11 @@ def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | No
         if sec * 1_000_000_000 + nsec != entry.time or conn_id not in connmap:
             raise RecordingError(f"{where}: the message at offset {entry.offset} of the chunk at byte "
                                  f"{entry.chunk_pos} is not the one its index record names (corrupt index?)")
+        if fast is None and first:
+            width = bio.tell() - 4 - pos  # the header length's 4 bytes and the header
+            tpl = os.pread(bio.fileno(), width, pos)
+            if (layout := _message_layout(tpl)) is not None:
+                fast = (width, tpl, *layout)
         data = _exactly(bio, min(size, _HEAD_BYTES) if conn_id in head_only else size, where, "message")
         yield connmap[conn_id], entry.time, data
 
@@ -181,37 +237,25 @@ def _ros1_stamps(reader: Rosbag1Reader, conns: list[Connection], where: str
     (head_len,) = struct.unpack("<I", os.pread(fd, 4, int(pos[0])).ljust(4, b"\0"))
     if not 0 < head_len <= 256:
         return None
-    bio.seek(int(pos[0]))
-    fields = _record_header(bio, where, int(end[0]))
     width = 4 + head_len + 4 + _HEAD_BYTES  # header length, the header, data length, the Header's seq, sec, nsec
     raw = b"".join(os.pread(fd, width, int(p)).ljust(width, b"\0") for p in pos)
     rec = np.frombuffer(raw, np.uint8).reshape(len(pos), width)
-    tpl = bytes(rec[0, :4 + head_len])
-    # where each field's value lies in the template: the places that may differ from record to record
-    vary = np.zeros(width, bool)
-    at, values = 4, {}
-    while at + 4 <= 4 + head_len:
-        (n,) = struct.unpack_from("<I", tpl, at)
-        name, eq, _ = tpl[at + 4: at + 4 + n].partition(b"=")
-        if not eq:
-            return None
-        values[name] = at + 4 + len(name) + 1
-        vary[values[name]: at + 4 + n] = True
-        at += 4 + n
-    if fields.get("op") != _OP_MSGDATA or set(values) != {b"op", b"conn", b"time"} or at != 4 + head_len:
+    if (layout := _message_layout(bytes(rec[0, :4 + head_len]))) is None:
         return None
-    vary[4 + head_len:] = True
+    conn_at, time_at, fixed = layout
+    keep = np.zeros(width, bool)  # the places every record of this layout has the same as the first
+    for a, b in fixed:
+        keep[a:b] = True
 
     def u32(col: int) -> NDArray[np.int64]:
         return np.asarray(rec[:, col: col + 4].copy().view("<u4")[:, 0], np.int64)
 
-    same = (rec[:, ~vary] == rec[0, ~vary]).all(1)
-    op_ok = rec[:, values[b"op"]] == _OP_MSGDATA[0]
-    conn_ok = np.isin(u32(values[b"conn"]), [c.id for c in conns])
-    time_ok = u32(values[b"time"]) * 1_000_000_000 + u32(values[b"time"] + 4) == times
+    same = (rec[:, keep] == rec[0, keep]).all(1)
+    conn_ok = np.isin(u32(conn_at), [c.id for c in conns])
+    time_ok = u32(time_at) * 1_000_000_000 + u32(time_at + 4) == times
     size = u32(4 + head_len)
     fits = (pos + width <= end) & (pos + 8 + head_len + size <= end) & (size >= _HEAD_BYTES)
-    if not (same & op_ok & conn_ok & time_ok & fits).all():
+    if not (same & conn_ok & time_ok & fits).all():
         return None
     data = 8 + head_len  # the message: seq, then the stamp's sec and nsec
     stamp = u32(data + 4) * 1_000_000_000 + u32(data + 8)
