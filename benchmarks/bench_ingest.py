@@ -6,7 +6,7 @@ fusion, whose cost is the difference. The floor reads, decodes and PNG-encodes t
 (thermal raw and an 8-bit copy stretched per frame, which compresses like the enhanced frames; the matched RGB;
 each sweep decoded and serialised) and does nothing else. Each measurement runs in its own child process, so its
 peak RSS is its own; CPU seconds include the worker processes. ``--repeat`` rounds (default 3) each run the floor
-and then every run; the figures are the medians, and each round's ratio is printed too. Usage::
+and then every run; the figures are the medians, the ratio the median of each round's ratio (printed too). Usage::
 
     python benchmarks/bench_ingest.py --frames 1000 [--width 640 --height 480] [--runs 1:gnss,2:gnss] [--work DIR]
         [--repeat N] [--json OUT]
@@ -167,9 +167,11 @@ def main() -> None:
     rows = []
     for (jobs, fusion), got in zip(runs, samples):
         r = _median(got)
+        ratios = [f["wall_s"] / g["wall_s"] for f, g in zip(floors, got)]
+        # the ratio is the median of each round's own ratio (the floor and the run a minute apart), not the ratio of
+        # the medians: a drift of the host between rounds then cancels
         r |= {"jobs": jobs, "fusion": fusion, "frames_per_s": round(n / r["wall_s"], 2),
-              "vs_floor": round(fl["wall_s"] / r["wall_s"], 3),
-              "vs_floor_per_round": [round(f["wall_s"] / g["wall_s"], 3) for f, g in zip(floors, got)],
+              "vs_floor": round(float(np.median(ratios)), 3), "vs_floor_per_round": [round(v, 3) for v in ratios],
               "wall_s_per_round": [g["wall_s"] for g in got]}
         rows.append(r)
         print(f"ingest --jobs {jobs}, gnss.fusion {fusion}: {r['wall_s']:.2f} s, {r['frames_per_s']:.1f} frames/s, "
