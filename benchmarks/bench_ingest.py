@@ -23,6 +23,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from collections import deque
 from pathlib import Path
 
@@ -34,12 +35,15 @@ from thermalbench.io import open_recording
 from thermalbench.io.decode import decode_cloud, decode_image
 
 
-def floor(recording: Path) -> int:
+def floor(recording: Path, took: dict[str, float] | None = None) -> int:
     """Read and decode every thermal and RGB frame and LiDAR sweep; PNG-encode each thermal frame
     twice (16 bit, and 8 bit stretched to its own min-max) and one RGB frame per thermal frame (what
-    ingestion keeps of the 30 Hz stream); serialise each sweep's points. Nothing is written."""
+    ingestion keeps of the 30 Hz stream); serialise each sweep's points. Nothing is written. ``took``: the wall
+    seconds of opening the recording and of the loop go there."""
     n = rgb = 0
+    t = time.perf_counter()
     with open_recording([recording]) as r:
+        opened = time.perf_counter()
         for m in r.messages(["/magnity/image_raw", "/camera/color/image_raw", "/rslidar_points"]):
             if m.topic == "/rslidar_points":
                 decode_cloud(m).points.tobytes()
@@ -53,6 +57,8 @@ def floor(recording: Path) -> int:
                 if rgb % 3 == 0:
                     cv2.imencode(".png", img)
                 rgb += 1
+    if took is not None:
+        took |= {"open": round(opened - t, 3), "loop": round(time.perf_counter() - opened, 3)}
     return n
 
 
@@ -111,12 +117,19 @@ def main() -> None:
     ap.add_argument("--json", type=Path, help="write the figures here")
     ap.add_argument("--repeat", type=int, default=3, help="rounds of the floor and every run; medians are reported")
     ap.add_argument("--stages", action="store_true",
-                    help="then one ingestion per --runs job count (gnss.fusion: gnss), in-process, timed per stage")
+                    help="then the floor and one ingestion per --runs job count (gnss.fusion: gnss), each timed per stage")
     ap.add_argument("--_floor", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--_stages", nargs=5, help=argparse.SUPPRESS)
+    ap.add_argument("--_floor_stages", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._floor:
         floor(args._floor)
+        return
+    if args._floor_stages:
+        imported = _process_age_s()
+        took = {"imports": round(imported, 2)}
+        floor(args._floor_stages, took)
+        print(json.dumps({"stages_s": took, "total_s": round(_process_age_s(), 2)}))
         return
     if args._stages:
         b, c, o, j, g = args._stages
@@ -180,6 +193,12 @@ def main() -> None:
               f"{r['steal_pct']:.0f} %")
     stage_rows = []
     if args.stages:
+        got = subprocess.run([py, __file__, "--_floor_stages", str(bag)], check=True, capture_output=True,
+                             text=True).stdout
+        row = json.loads(got.strip().splitlines()[-1]) | {"jobs": 0}
+        stage_rows.append(row)
+        print("stages, the floor (s): " + ", ".join(f"{k} {v:.2f}" for k, v in row["stages_s"].items())
+              + f"; in all {row['total_s']:.2f}")
         for jobs in sorted({j for j, _ in runs}):
             out = work / f"ds_stages_j{jobs}"
             shutil.rmtree(out, ignore_errors=True)
