@@ -234,7 +234,8 @@ def _ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, 
     p, _, _ = _poly_at(tf, enu, t, lo, hi, 2)
     _, v, acc = _poly_at(tf, enu, t, *_windows(tf, t, np.minimum(cfg.heading_window_s, room)), 3)
     _, vz, _ = _poly_at(tf, enu[:, 2:3], t, *_windows(tf, t, np.minimum(cfg.pitch_window_s, room)), 1)
-    moving = np.hypot(v[:, 0], v[:, 1]) >= cfg.min_speed_mps
+    speed = np.hypot(v[:, 0], v[:, 1])
+    moving = (speed >= cfg.min_speed_mps) & (speed > 0)  # a heading needs some motion, whatever the config says
     yaw_m, pitch_m = fit.headings(v[moving], acc[moving], vz[moving])
     # a frame standing still holds the heading of the last moving frame before it; none before: no pose
     last = np.maximum.accumulate(np.where(moving, np.cumsum(moving) - 1, -1))
