@@ -176,9 +176,10 @@ class _Ros1Layout:
     or the chunk's end), from the index alone; built once per file."""
 
     def __init__(self, reader: Rosbag1Reader) -> None:
-        chunk_at = np.array(sorted(reader.chunks), np.int64)
-        span = np.array([(reader.chunks[int(c)].datapos, reader.chunks[int(c)].datasize) for c in chunk_at],
-                        np.int64).reshape(-1, 2)
+        # the chunks by file position, and each one's data position and size
+        self.chunk_at = chunk_at = np.array(sorted(reader.chunks), np.int64)
+        self.span = span = np.array([(reader.chunks[int(c)].datapos, reader.chunks[int(c)].datasize)
+                                     for c in chunk_at], np.int64).reshape(-1, 2)
         self.size: dict[int, int] = {}  # connection id -> bytes of its messages
         self.chunks: dict[int, NDArray[np.int64]] = {}  # connection id -> chunks holding its messages (positions)
         if not len(chunk_at):
@@ -210,7 +211,7 @@ def _share(reader: Rosbag1Reader, conns: list[Connection]) -> float:
     return _Ros1Layout(reader).share(conns)
 
 
-def _ros1_stamps(reader: Rosbag1Reader, conns: list[Connection], where: str
+def _ros1_stamps(reader: Rosbag1Reader, conns: list[Connection], where: str, layout: _Ros1Layout | None = None
                  ) -> tuple[list[int], list[int]] | None:
     """Record times and header stamps of every message of ``conns`` (one topic, messages whose first field is a
     std_msgs/Header) in an uncompressed ROS1 bag: the record time from the index, the stamp from the first bytes of
@@ -227,8 +228,10 @@ def _ros1_stamps(reader: Rosbag1Reader, conns: list[Connection], where: str
         return [], []
     index = index[np.argsort(index[:, 0], kind="stable")]  # (time, chunk_pos, offset) by time, as messages()
     times = index[:, 0]
-    chunk_at = np.array(sorted(reader.chunks), np.int64)
-    span = np.array([(reader.chunks[int(c)].datapos, reader.chunks[int(c)].datasize) for c in chunk_at], np.int64)
+    layout = layout or _Ros1Layout(reader)
+    chunk_at, span = layout.chunk_at, layout.span
+    if not len(chunk_at):
+        return None
     k = np.searchsorted(chunk_at, index[:, 1])
     if (k >= len(chunk_at)).any() or (chunk_at[np.minimum(k, len(chunk_at) - 1)] != index[:, 1]).any():
         return None  # an index record names no chunk: message by message names it
@@ -240,9 +243,9 @@ def _ros1_stamps(reader: Rosbag1Reader, conns: list[Connection], where: str
     width = 4 + head_len + 4 + _HEAD_BYTES  # header length, the header, data length, the Header's seq, sec, nsec
     raw = b"".join(os.pread(fd, width, int(p)).ljust(width, b"\0") for p in pos)
     rec = np.frombuffer(raw, np.uint8).reshape(len(pos), width)
-    if (layout := _message_layout(bytes(rec[0, :4 + head_len]))) is None:
+    if (found := _message_layout(bytes(rec[0, :4 + head_len]))) is None:
         return None
-    conn_at, time_at, fixed = layout
+    conn_at, time_at, fixed = found
     keep = np.zeros(width, bool)  # the places every record of this layout has the same as the first
     for a, b in fixed:
         keep[a:b] = True
@@ -324,7 +327,7 @@ class BagReader(RecordingReader):
         reader = conns[0].owner if len(owners) == 1 else None
         if (isinstance(reader, Rosbag1Reader) and conns[0].msgtype in HEADER_FIRST
                 and self._direct.setdefault(id(reader), _uncompressed(reader))):
-            got = _ros1_stamps(reader, conns, ", ".join(p.name for p in self.paths))
+            got = _ros1_stamps(reader, conns, ", ".join(p.name for p in self.paths), self._layout(reader))
             if got is not None:
                 return got
         return super().stamps(topic)
@@ -353,11 +356,15 @@ class BagReader(RecordingReader):
                 streams.append(reader.messages(connections=mine, start=start, stop=stop))
         return streams[0] if len(streams) == 1 else heapq.merge(*streams, key=lambda x: x[1])
 
-    def _sparse(self, reader: Rosbag1Reader, conns: list[Connection]) -> bool:
-        """Whether ``conns`` hold under :data:`_SPARSE` of their chunks' bytes (the layout built once per file)."""
+    def _layout(self, reader: Rosbag1Reader) -> _Ros1Layout:
+        """``reader``'s message extents, built once per file."""
         if id(reader) not in self._layouts:
             self._layouts[id(reader)] = _Ros1Layout(reader)
-        return self._layouts[id(reader)].share(conns) < _SPARSE
+        return self._layouts[id(reader)]
+
+    def _sparse(self, reader: Rosbag1Reader, conns: list[Connection]) -> bool:
+        """Whether ``conns`` hold under :data:`_SPARSE` of their chunks' bytes."""
+        return self._layout(reader).share(conns) < _SPARSE
 
     def _deserialize(self, raw: bytes, msgtype: str) -> object:
         try:

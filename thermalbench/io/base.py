@@ -106,14 +106,15 @@ class RecordingReader(abc.ABC):
         stamps are None for a type without a header. This reader reads each message's header
         (:meth:`messages` with ``header_only``); a bag reader that can takes them from the index and a few bytes
         of each message."""
+        from thermalbench.io.decode import header_ns
+
         record: list[int] = []
         header: list[int] = []
         has_header = True
         for m in self.messages([topic], header_only=[topic]):
             record.append(int(m.record_ns))
             if has_header and hasattr(m.msg, "header"):
-                st = m.msg.header.stamp
-                header.append(int(st.sec) * 1_000_000_000 + int(st.nanosec))
+                header.append(header_ns(m.msg))
             else:
                 has_header = False
         return record, header if has_header else None
