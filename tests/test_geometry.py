@@ -212,6 +212,21 @@ def test_enu_round_trip_and_scale():
     assert north[1] == pytest.approx(110_800, rel=0.002) and abs(north[0]) < 1e-6
 
 
+def test_closed_form_geodetic_to_ecef_equals_pyproj():
+    # the forward conversion is the closed-form WGS84 formula; PROJ (EPSG:4979 -> EPSG:4978) is the reference
+    from pyproj import Transformer
+
+    from thermalbench.geodesy import geodetic_to_ecef
+
+    rng = np.random.default_rng(0)
+    lla = np.c_[rng.uniform(-90, 90, 2000), rng.uniform(-180, 180, 2000), rng.uniform(-500, 9000, 2000)]
+    lla[:4] = [[90.0, 0.0, 0.0], [-90.0, 10.0, 100.0], [0.0, 180.0, -100.0], [28.22, 112.99, 45.0]]
+    to_ecef = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
+    ref = np.stack(to_ecef.transform(lla[:, 1], lla[:, 0], lla[:, 2]), -1)
+    np.testing.assert_allclose(geodetic_to_ecef(lla), ref, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(geodetic_to_ecef([0.0, 0.0, 0.0]), [[6378137.0, 0.0, 0.0]], atol=1e-9)
+
+
 def test_nearest_stamps_within_tolerance_and_unsorted_reference():
     from thermalbench.geometry import nearest_stamps
 

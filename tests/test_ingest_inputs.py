@@ -140,6 +140,34 @@ def test_decode_errors_name_topic():
         decode_image(_raw("sensor_msgs/msg/Image", short))
 
 
+def _imu(q, cov):
+    V3, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    return T["sensor_msgs/msg/Imu"](header=_header(5 * 10**9 + 7), orientation=Q(x=q[0], y=q[1], z=q[2], w=q[3]),
+                                    orientation_covariance=np.asarray(cov, np.float64),
+                                    angular_velocity=V3(x=0.0, y=0.0, z=0.0), angular_velocity_covariance=np.zeros(9),
+                                    linear_acceleration=V3(x=0.0, y=0.0, z=0.0),
+                                    linear_acceleration_covariance=np.zeros(9))
+
+
+def test_decode_imu_attitude_and_its_errors():
+    from thermalbench.io.decode import decode_attitude
+
+    imu = "sensor_msgs/msg/Imu"
+    att = decode_attitude(_raw(imu, _imu((0.0, 0.0, 0.6, 0.8 * 2), np.diag([1e-4, 4e-4, -1.0]).reshape(9))))
+    assert att.stamp_ns == 5 * 10**9 + 7 and not att.heading_only
+    np.testing.assert_allclose(att.q_xyzw, np.array([0.0, 0.0, 0.6, 1.6]) / np.hypot(0.6, 1.6), rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(att.std_rad, [0.01, 0.02, 0.0])  # a negative variance is clipped to 0
+    unknown = decode_attitude(_raw(imu, _imu((0.0, 0.0, 0.0, 1.0), [np.nan] + [0.0] * 8)))
+    assert np.isnan(unknown.std_rad).all() and unknown.q_xyzw.tolist() == [0.0, 0.0, 0.0, 1.0]
+    for q in ((np.nan, 0.0, 0.0, 1.0), (np.inf, 0.0, 0.0, 1.0), (0.0, 0.1, 0.0, 0.2)):
+        with pytest.raises(RecordingError, match=r"/t: invalid orientation quaternion \["):
+            decode_attitude(_raw(imu, _imu(q, np.zeros(9))))
+    with pytest.raises(RecordingError, match=r"/t: the Imu messages carry no orientation \(covariance\[0\] = -1\)"):
+        decode_attitude(_raw(imu, _imu((0.0, 0.0, 0.0, 1.0), [-1.0] + [0.0] * 8)))
+    with pytest.raises(RecordingError, match=r"/t: sensor_msgs/msg/NavSatFix is not sensor_msgs/Imu"):
+        decode_attitude(_raw("sensor_msgs/msg/NavSatFix", _fix(0, 28.0, 113.0)))
+
+
 def _cloud(points, fields, step, bigendian=False):
     PF = T["sensor_msgs/msg/PointField"]
     dt = np.dtype({"names": [f[0] for f in fields], "formats": [(">" if bigendian else "<") + f[2] for f in fields],

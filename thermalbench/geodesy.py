@@ -1,6 +1,8 @@
 """WGS84 geodetic coordinates to and from a local East-North-Up frame.
 
-Geodetic <-> ECEF uses pyproj (EPSG:4979 <-> EPSG:4978); ECEF <-> ENU is the exact
+Geodetic -> ECEF is the closed-form WGS84 formula (what PROJ's ``cart`` conversion computes; checked against
+pyproj's EPSG:4979 -> EPSG:4978 in the tests: importing pyproj took 50 ms of every ingestion);
+ECEF -> geodetic uses pyproj (EPSG:4978 -> EPSG:4979), an iterative inverse. ECEF <-> ENU is the exact
 rotation at the origin. Heights are ellipsoidal (what NavSatFix ``altitude`` holds).
 """
 
@@ -12,14 +14,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+WGS84_A_M = 6378137.0  # the WGS84 ellipsoid: semi-major axis and flattening
+WGS84_F = 1.0 / 298.257223563
+
 
 @functools.cache
-def _transformers():  # type: ignore[no-untyped-def]
+def _to_geodetic():  # type: ignore[no-untyped-def]
     from pyproj import Transformer
 
-    to_ecef = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
-    to_geo = Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
-    return to_ecef, to_geo
+    return Transformer.from_crs("EPSG:4978", "EPSG:4979", always_xy=True)
 
 
 @dataclass(frozen=True)
@@ -48,16 +51,17 @@ class EnuOrigin:
 def geodetic_to_ecef(lla: ArrayLike) -> NDArray[np.float64]:
     """``(N, 3)`` [lat_deg, lon_deg, height_m] to ``(N, 3)`` ECEF metres."""
     lla = np.asarray(lla, dtype=np.float64).reshape(-1, 3)
-    to_ecef, _ = _transformers()
-    x, y, z = to_ecef.transform(lla[:, 1], lla[:, 0], lla[:, 2])
-    return np.stack([x, y, z], -1)
+    lat, lon, h = np.radians(lla[:, 0]), np.radians(lla[:, 1]), lla[:, 2]
+    e2 = WGS84_F * (2.0 - WGS84_F)
+    sl, cl = np.sin(lat), np.cos(lat)
+    n = WGS84_A_M / np.sqrt(1.0 - e2 * sl * sl)  # the prime vertical radius of curvature
+    return np.stack([(n + h) * cl * np.cos(lon), (n + h) * cl * np.sin(lon), (n * (1.0 - e2) + h) * sl], -1)
 
 
 def ecef_to_geodetic(xyz: ArrayLike) -> NDArray[np.float64]:
     """``(N, 3)`` ECEF metres to ``(N, 3)`` [lat_deg, lon_deg, height_m]."""
     xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-    _, to_geo = _transformers()
-    lon, lat, h = to_geo.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
+    lon, lat, h = _to_geodetic().transform(xyz[:, 0], xyz[:, 1], xyz[:, 2])
     return np.stack([lat, lon, h], -1)
 
 

@@ -6,6 +6,7 @@ Every decoder takes a :class:`~thermalbench.io.base.RawMessage` and raises
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -244,10 +245,13 @@ def decode_attitude(m: RawMessage) -> Attitude:
     msg = m.msg
     if not has_orientation(msg):
         raise RecordingError(f"{m.topic}: the Imu messages carry no orientation (covariance[0] = -1)")
+    # scalar math on the four components and the covariance's diagonal: numpy's per-call cost on arrays this
+    # small was most of the decoding (20 -> 9 us a deserialised message)
     o = msg.orientation
-    q = np.array([o.x, o.y, o.z, o.w], np.float64)
-    if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 0.5:
-        raise RecordingError(f"{m.topic}: invalid orientation quaternion {q.tolist()}")
-    cov = np.asarray(msg.orientation_covariance, np.float64).reshape(3, 3)
-    std = np.sqrt(np.clip(np.diag(cov), 0, None)) if np.all(np.isfinite(cov)) else np.full(3, np.nan)
-    return Attitude(header_ns(msg), q / np.linalg.norm(q), std)
+    xyzw = (float(o.x), float(o.y), float(o.z), float(o.w))
+    norm = math.hypot(*xyzw)
+    if not math.isfinite(norm) or norm < 0.5:
+        raise RecordingError(f"{m.topic}: invalid orientation quaternion {list(xyzw)}")
+    cov = [float(v) for v in np.asarray(msg.orientation_covariance, np.float64).reshape(9)]
+    std = [math.sqrt(max(cov[i], 0.0)) for i in (0, 4, 8)] if all(map(math.isfinite, cov)) else [math.nan] * 3
+    return Attitude(header_ns(msg), np.array([c / norm for c in xyzw]), np.array(std))
