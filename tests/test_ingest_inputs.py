@@ -767,3 +767,26 @@ def test_the_real_husky_imu_is_not_taken_as_the_heading_unless_told_to():
     with pytest.raises(GroundTruthError, match=r"attitude topic /imu/data: its yaw differs .* by \d+\.\d deg "
                                                r"\(median over \d+ moving frames; gnss.attitude_max_yaw_deg 10\)"):
         ground_truth(fixes, stamps, calib, cfg, 0, imu, attitude_topic="/imu/data", attitude_required=True)
+
+
+@pytest.mark.parametrize("spare_core", [True, False])
+def test_source_hash_is_niced_only_where_a_core_is_spare(tmp_path, spare_core):
+    import hashlib
+    import os
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from thermalbench.ingest.pipeline import _background_sha256
+
+    src = tmp_path / "a.bag"
+    src.write_bytes(b"x" * 5000)
+    seen = {}
+
+    def run():
+        digest = _background_sha256(src, spare_core)
+        seen["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        return digest
+
+    with ThreadPoolExecutor(1) as pool:
+        assert pool.submit(run).result() == hashlib.sha256(b"x" * 5000).hexdigest()
+    assert seen["nice"] == (19 if spare_core else os.getpriority(os.PRIO_PROCESS, 0))

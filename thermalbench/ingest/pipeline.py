@@ -11,10 +11,13 @@ temporary files a killed run left.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
 import logging
+import os
+import threading
 import time
 from collections import deque
 from collections.abc import Generator, Iterator, Sequence
@@ -882,7 +885,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         cfg = _fit_to_rig(cfg, calib, topics, warnings)
         # hash the sources in a thread while the first pass reads them (hashlib releases the GIL)
         hasher = ThreadPoolExecutor(1)
-        hashes = [hasher.submit(_background_sha256, p) for p in reader.paths]
+        hashes = [hasher.submit(_background_sha256, p, jobs < _cores()) for p in reader.paths]
         hasher.shutdown(wait=False)
         resuming = root.exists() and any(root.iterdir())
         if resuming and not resume:
@@ -983,16 +986,20 @@ def _span(stamps_ns: list[int]) -> str:
     return f"{min(stamps_ns) / 1e9:.3f}..{max(stamps_ns) / 1e9:.3f} s"
 
 
-def _background_sha256(path: Path) -> str:
-    """sha256 of an input, computed in a thread at the lowest CPU priority (Linux: threads have their
-    own nice value), so that on a busy machine it takes only what decoding and encoding leave."""
-    import contextlib
-    import os
-    import threading
+def _cores() -> int:
+    """The CPU cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
-    # not Linux, or not permitted: the hash runs at normal priority
-    with contextlib.suppress(AttributeError, OSError):
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+
+def _background_sha256(path: Path, spare_core: bool) -> str:
+    """sha256 of an input, computed in a thread. Where pass two leaves a core spare (fewer jobs than cores), at the
+    lowest CPU priority (Linux: threads have their own nice value), so that it takes only what decoding and
+    encoding leave (160x120, --jobs 1 on 2 cores: about 0.06 s sooner done). Else at normal priority: the manifest
+    waits for it, and a niced hash starves beside the workers and then runs alone (640x480, --jobs 2 on 2 cores:
+    about 0.25 s later done)."""
+    if spare_core:  # not Linux, or not permitted: the hash runs at normal priority
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
     return sha256_tree(path)
 
 
