@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
 import os
@@ -11,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -194,6 +196,58 @@ def test_same_input_same_bytes_and_jobs_do_not_matter(drive, tmp_path):
     b = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "b", "s", _config_for(drive), jobs=2)
     assert a.frames == b.frames
     assert _tree_digest(tmp_path / "a" / "s") == _tree_digest(tmp_path / "b" / "s")
+
+
+
+@pytest.mark.parametrize("cores", [1, 4])
+def test_frames_are_the_same_bytes_whichever_thread_encodes(drive, tmp_path, monkeypatch, cores):
+    """With a second core (--jobs 1 on 2 or more) the I/O thread encodes frames beside the decoding thread;
+    without, the decoding thread encodes every frame. The files are the same bytes either way."""
+    import threading
+
+    from thermalbench.ingest import pipeline
+
+    main = threading.get_ident()
+    encoded_on = []
+    frame_files = pipeline._frame_files
+
+    def spy(*a):
+        encoded_on.append(threading.get_ident() == main)
+        return frame_files(*a)
+
+    base = _config_for(drive)  # pass two is what is tested: no fusion, no depth
+    cfg = dataclasses.replace(base, gnss=dataclasses.replace(base.gnss, fusion="gnss"), depth_gt=False)
+    monkeypatch.setattr(pipeline, "_cores", lambda: cores)
+    monkeypatch.setattr(pipeline, "_frame_files", spy)
+    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "a", "s", cfg)
+    if cores == 1:
+        assert all(encoded_on)
+    else:
+        assert not all(encoded_on)  # the I/O thread took some (the decoding thread may take others)
+    monkeypatch.setattr(pipeline, "_cores", lambda: 1)
+    monkeypatch.setattr(pipeline, "_frame_files", frame_files)
+    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "b", "s", cfg)
+    assert _tree_digest(tmp_path / "a" / "s") == _tree_digest(tmp_path / "b" / "s")
+
+
+def test_an_encoding_error_fails_the_ingest_whichever_thread_encodes(drive, tmp_path, monkeypatch):
+    from thermalbench import dataset
+    from thermalbench.ingest import pipeline
+
+    png_bytes = dataset.png_bytes
+
+    def failing(img, what):
+        if what.startswith("thermal/raw/") and int(Path(what).stem) == 40:
+            raise DatasetError(f"{what}: PNG encoding failed")
+        return png_bytes(img, what)
+
+    base = _config_for(drive)
+    cfg = dataclasses.replace(base, gnss=dataclasses.replace(base.gnss, fusion="gnss"), depth_gt=False)
+    monkeypatch.setattr(pipeline, "_cores", lambda: 2)
+    monkeypatch.setattr(dataset, "png_bytes", failing)
+    with pytest.raises(DatasetError, match=r"thermal/raw/0*40\.png: PNG encoding failed"):
+        ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "ds", "s", cfg)
+    assert not (tmp_path / "ds" / "s" / "manifest.json").exists()
 
 
 def test_resume_after_kill_9(drive, tmp_path):

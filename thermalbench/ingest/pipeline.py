@@ -410,14 +410,28 @@ def _open_worker_reader(sources: list[str], frame_timestamps: str | None) -> Non
     _WORKER_READER = open_recording(sources, frame_timestamps=frame_timestamps)
 
 
+def _encode_and_write(root: Path, files: FileBytes, items: list[tuple[str, int, Any]],
+                      enhancer: Enhancer) -> dict[str, str]:
+    """Write encoded ``files`` and encode and write decoded frames (``(sensor, frame index, payload)``); every
+    written file's sha256."""
+    files = list(files)
+    for sensor, idx, payload in items:
+        files.extend(_frame_files(sensor, idx, payload, enhancer))
+    return write_files(root, files)
+
+
 def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = None,
-                  tick: Any = None) -> tuple[dict[str, str], int, int, int]:
+                  tick: Any = None, encode_beside: bool = False) -> tuple[dict[str, str], int, int, int]:
     """Decode and write the frames of one window (in a worker process, on the reader its initializer opened,
     or in-process on ``reader``). Returns the written files' sha256, frames written, skipped, and
     the LiDAR points with a return dropped for a non-finite intensity, ring or time.
 
-    Decoding and encoding run here; writing and hashing the files run in one I/O thread beside
-    it (both release the GIL), a few frames behind."""
+    Reading and decoding run here; writing and hashing the files run in one I/O thread beside it (both release
+    the GIL), a few frames behind. ``encode_beside`` (where this process has a second core, see
+    :func:`_write_frames`): the I/O thread also encodes each frame (PNG encoding, half of a 160x120 drive's
+    work, releases the GIL too) while it keeps up, and this thread encodes those that come while it is two
+    hand-overs behind, so that neither waits long for the other; else every frame is encoded here. Either
+    way the files are the same bytes."""
     reader = reader or _WORKER_READER
     own = reader is None
     if reader is None:
@@ -429,7 +443,9 @@ def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = N
     by_topic = {v: k for k, v in spec.topics.items()}
     io_thread = ThreadPoolExecutor(1)
     pending: deque[Future[dict[str, str]]] = deque()
-    batch: FileBytes = []
+    batch: FileBytes = []  # encoded here
+    items: list[tuple[str, int, Any]] = []  # decoded, for the I/O thread to encode
+    queued = 0  # files in batch and items
     try:
         for m in reader.messages(list(by_topic), start_ns=win.start_ns, stop_ns=win.stop_ns):
             sensor = by_topic[m.topic]
@@ -454,18 +470,24 @@ def _write_window(spec: _Pass2, win: _Window, reader: RecordingReader | None = N
             else:
                 cloud = decode_cloud(m)
                 payload, dropped = cloud.points, dropped + cloud.dropped_bad
-            batch.extend(_frame_files(sensor, idx, payload, spec.enhancer))
-            if len(batch) >= _IO_BATCH:  # a few messages' files per hand-over: fewer futures, fewer GIL switches
-                pending.append(io_thread.submit(write_files, root, batch))
-                batch = []
+            while pending and pending[0].done():
+                hashes.update(pending.popleft().result())
+            if encode_beside and len(pending) < 2:
+                items.append((sensor, idx, payload))
+            else:
+                batch.extend(_frame_files(sensor, idx, payload, spec.enhancer))
+            queued += 2 if sensor == "thermal" else 1
+            if queued >= _IO_BATCH:  # a few messages' files per hand-over: fewer futures, fewer GIL switches
+                pending.append(io_thread.submit(_encode_and_write, root, batch, items, spec.enhancer))
+                batch, items, queued = [], [], 0
                 while len(pending) > 2:
                     hashes.update(pending.popleft().result())
             if sensor == "thermal":
                 written += 1
                 if tick is not None:
                     tick()
-        if batch:
-            pending.append(io_thread.submit(write_files, root, batch))
+        if queued:
+            pending.append(io_thread.submit(_encode_and_write, root, batch, items, spec.enhancer))
         while pending:
             hashes.update(pending.popleft().result())
     finally:
@@ -611,10 +633,15 @@ def _write_frames(spec: _Pass2, records: dict[str, list[int]], reader: Recording
     written = skipped = dropped = 0
     try:
         windows = _windows(records, 4 * jobs) if jobs > 1 else []
+        workers = min(jobs, len(windows)) if len(windows) > 1 else 1
+        # each process's I/O thread encodes too where every process has two cores (--jobs 1 on 2 cores: 160x120
+        # 0.83x -> 1.04x the single-core floor, benchmarks/README.md); with a core per process it gained nothing
+        # (640x480 --jobs 2: 1.53x against 1.52x) and took 10 MiB more
+        beside = 2 * workers <= _cores()
         if len(windows) > 1:
-            with ProcessPoolExecutor(min(jobs, len(windows)), initializer=_open_worker_reader,
+            with ProcessPoolExecutor(workers, initializer=_open_worker_reader,
                                      initargs=(spec.sources, spec.frame_timestamps)) as pool:
-                futures = [pool.submit(_write_window, spec, w) for w in windows]
+                futures = [pool.submit(_write_window, spec, w, None, None, beside) for w in windows]
                 try:
                     for f in futures:
                         h, w_, s_, d_ = f.result()
@@ -628,7 +655,8 @@ def _write_frames(spec: _Pass2, records: dict[str, list[int]], reader: Recording
                     raise
         else:
             h, written, skipped, dropped = _write_window(spec, _Window(None, None, {s: 0 for s in spec.index_of}), reader,
-                                                tick=(lambda: bar.update(1)) if bar is not None else None)
+                                                tick=(lambda: bar.update(1)) if bar is not None else None,
+                                                encode_beside=beside)
             writer.hashes.update(h)
     finally:
         if bar is not None:
