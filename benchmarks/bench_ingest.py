@@ -35,20 +35,35 @@ from thermalbench.io import open_recording
 from thermalbench.io.decode import decode_cloud, decode_image
 
 
-def floor(recording: Path, took: dict[str, float] | None = None) -> int:
+def floor(recording: Path, took: dict[str, float] | None = None, parts: dict[str, float] | None = None) -> int:
     """Read and decode every thermal and RGB frame and LiDAR sweep; PNG-encode each thermal frame
     twice (16 bit, and 8 bit stretched to its own min-max) and one RGB frame per thermal frame (what
     ingestion keeps of the 30 Hz stream); serialise each sweep's points. Nothing is written. ``took``: the wall
-    seconds of opening the recording and of the loop go there."""
+    seconds of opening the recording and of the loop go there; ``parts``: the loop's wall seconds by part (read,
+    decode_cloud, decode_image, png_encode with the 8-bit stretch, other), timed around each call."""
     n = rgb = 0
-    t = time.perf_counter()
+    clock = time.perf_counter
+    t = clock()
+    spent = dict.fromkeys(("read", "decode_cloud", "decode_image", "png_encode"), 0.0)
+    timed = parts is not None
     with open_recording([recording]) as r:
-        opened = time.perf_counter()
-        for m in r.messages(["/magnity/image_raw", "/camera/color/image_raw", "/rslidar_points"]):
+        opened = clock()
+        messages = r.messages(["/magnity/image_raw", "/camera/color/image_raw", "/rslidar_points"])
+        while True:
+            t0 = clock() if timed else 0.0
+            m = next(messages, None)
+            if m is None:
+                break
+            t1 = clock() if timed else 0.0
             if m.topic == "/rslidar_points":
-                decode_cloud(m).points.tobytes()
+                points = decode_cloud(m).points
+                if timed:
+                    spent["read"] += t1 - t0
+                    spent["decode_cloud"] += clock() - t1
+                points.tobytes()
                 continue
             _, img = decode_image(m)
+            t2 = clock() if timed else 0.0
             if img.ndim == 2:
                 cv2.imencode(".png", img)
                 cv2.imencode(".png", cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX, cv2.CV_8U))
@@ -57,8 +72,15 @@ def floor(recording: Path, took: dict[str, float] | None = None) -> int:
                 if rgb % 3 == 0:
                     cv2.imencode(".png", img)
                 rgb += 1
+            if timed:
+                spent["read"] += t1 - t0
+                spent["decode_image"] += t2 - t1
+                spent["png_encode"] += clock() - t2
+    loop = clock() - opened
     if took is not None:
-        took |= {"open": round(opened - t, 3), "loop": round(time.perf_counter() - opened, 3)}
+        took |= {"open": round(opened - t, 3), "loop": round(loop, 3)}
+    if parts is not None:
+        parts |= {k: round(v, 3) for k, v in spent.items()} | {"other": round(loop - sum(spent.values()), 3)}
     return n
 
 
@@ -128,8 +150,9 @@ def main() -> None:
     if args._floor_stages:
         imported = _process_age_s()
         took = {"imports": round(imported, 2)}
-        floor(args._floor_stages, took)
-        print(json.dumps({"stages_s": took, "total_s": round(_process_age_s(), 2)}))
+        parts: dict[str, float] = {}
+        floor(args._floor_stages, took, parts)
+        print(json.dumps({"stages_s": took, "loop_parts_s": parts, "total_s": round(_process_age_s(), 2)}))
         return
     if args._stages:
         b, c, o, j, g = args._stages
@@ -199,6 +222,7 @@ def main() -> None:
         stage_rows.append(row)
         print("stages, the floor (s): " + ", ".join(f"{k} {v:.2f}" for k, v in row["stages_s"].items())
               + f"; in all {row['total_s']:.2f}")
+        print("  the floor's loop by part (s): " + ", ".join(f"{k} {v:.2f}" for k, v in row["loop_parts_s"].items()))
         for jobs in sorted({j for j, _ in runs}):
             out = work / f"ds_stages_j{jobs}"
             shutil.rmtree(out, ignore_errors=True)
