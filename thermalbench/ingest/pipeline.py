@@ -1022,7 +1022,9 @@ def _cores() -> int:
 def _background_sha256(path: Path, spare_core: bool) -> str:
     """sha256 of an input, computed in a thread. Where pass two leaves a core spare (fewer jobs than cores), at the
     lowest CPU priority (Linux: threads have their own nice value), so that it takes only what decoding and
-    encoding leave (160x120, --jobs 1 on 2 cores: about 0.06 s sooner done). Else at normal priority: the manifest
+    encoding leave (160x120, --jobs 1 on 2 cores: about 0.06 s sooner done while the decoding thread encoded every
+    frame; with the I/O thread encoding too, 1.12x and 1.14x the floor against 1.11x and 1.10x at normal priority,
+    two alternated 3-round runs each: no worse). Else at normal priority: the manifest
     waits for it, and a niced hash starves beside the workers and then runs alone (640x480, --jobs 2 on 2 cores:
     about 0.25 s later done)."""
     if spare_core:  # not Linux, or not permitted: the hash runs at normal priority
