@@ -14,7 +14,27 @@ from dataclasses import dataclass
 
 
 def describe() -> str:
-    return f"{platform.machine()}, {os.cpu_count()} cores"
+    """``x86_64, 2 cores, AMD EPYC (family 23 model 49)``: the CPU's model too, where /proc/cpuinfo gives it. A
+    virtual machine's host can change between runs, and so can what its cores do per cycle: ``bench_darkslam.py``'s
+    int8 encoders ran 1.7-1.9x as fast on the development VM's host of 2026-12-17 as on that of 2026-12-18, at the
+    same fp32 speed and with the same flags (benchmarks/README.md)."""
+    base = f"{platform.machine()}, {os.cpu_count()} cores"
+    info: dict[str, str] = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if not line.strip():
+                    break  # the first CPU's block is enough
+                k, _, v = line.partition(":")
+                info.setdefault(k.strip(), v.strip())
+    except OSError:
+        return base
+    name = info.get("model name")
+    if not name:
+        return base
+    if "cpu family" in info and "model" in info:
+        name += f" (family {info['cpu family']} model {info['model']})"
+    return f"{base}, {name}"
 
 
 def _steal() -> tuple[int, int]:

@@ -20,6 +20,11 @@ frames (their speed does not depend on the calibration either).
 - ``depth``: DepthNet's full-resolution disparity on each frame.
 - floors, in the same backend and precision: ``floor-pose`` the bare ResNet-18 encoder on a pair, ``floor-depth``
   the bare depth encoder on a frame; each workload's ``ratio_to_floor`` is its rate over its floor's.
+- ``peak``: the backend's convolution throughput, four 3x3 convolutions of 512 to 512 channels at 80x60 (45.3
+  GMAC a call, whatever the resolution): what its kernels reach on a large regular convolution. Each workload's
+  ``gmac_per_frame`` (its networks' multiply-accumulates, :func:`baselines.nn.macs.count_macs`) over the peak's
+  GMAC/s gives ``frames_per_s_at_peak``, the most frames/s that backend and precision could give on this machine
+  were every layer as regular, and ``ratio_to_peak`` its GMAC/s over the peak's.
 
 A bf16 combination on a CPU without native bf16 falls back to fp32 (``precision_ran``) and is not timed again.
 
@@ -50,7 +55,10 @@ from typing import Any
 from _machine import Meter, describe
 
 SCHEMA = "bench_darkslam/1"
-WORKLOADS = ("floor-pose", "pose", "pose+loop", "floor-depth", "depth")
+WORKLOADS = ("peak", "floor-pose", "pose", "pose+loop", "floor-depth", "depth")
+PEAK_INPUT = (1, 512, 60, 80)  # the peak workload's input, (B, C, H, W)
+KEYFRAME_EVERY = 15  # pose+loop embeds every 15th frame
+PEAK_CALLS = 3  # timed calls of the peak workload
 DEFAULT_COMBOS = ("torch:fp32", "torch:bf16", "onnxruntime:fp32", "onnxruntime:int8", "openvino:fp32",
                   "openvino:bf16", "openvino:int8")
 PRESET_OF = {(640, 480): "paper", (96, 64): "cpu-small"}
@@ -89,7 +97,8 @@ def _networks(width: int, height: int, names: tuple[str, ...] | None = None) -> 
     make = {"posenet": (lambda: PoseNet(1, cfg.eca, cfg.rot_scale, cfg.trans_scale), ("tgt", "src")),
             "depthnet": (lambda: FullDisparity(DepthNet(1, cfg.ska, cfg.depth_encoder)), ("image",)),
             "loopnet": (lambda: LoopNet(1), ("image",)), "floor-pose": (Pair, ("tgt", "src")),
-            "floor-depth": (lambda: Last(resnet50(1) if cfg.depth_encoder == "resnet50" else resnet18(1)), ("image",))}
+            "floor-depth": (lambda: Last(resnet50(1) if cfg.depth_encoder == "resnet50" else resnet18(1)), ("image",)),
+            "peak": (lambda: nn.Sequential(*[nn.Conv2d(512, 512, 3, padding=1) for _ in range(4)]), ("x",))}
     out: dict[str, Any] = {"_preset": preset}
     for name in names or tuple(make):
         torch.manual_seed(0)
@@ -97,31 +106,42 @@ def _networks(width: int, height: int, names: tuple[str, ...] | None = None) -> 
     return out
 
 
-NETS_OF = {"floor-pose": ("floor-pose",), "pose": ("posenet",), "pose+loop": ("posenet", "loopnet"),
+NETS_OF = {"peak": ("peak",), "floor-pose": ("floor-pose",), "pose": ("posenet",), "pose+loop": ("posenet", "loopnet"),
            "floor-depth": ("floor-depth",), "depth": ("depthnet",)}
 
 
-def _prepare(width: int, height: int, work: Path, exported: bool) -> str:
+def _prepare(width: int, height: int, work: Path, exported: bool) -> tuple[str, dict[str, float]]:
     """Save the networks' weights (the torch workers load them) and, with ``exported``, their ONNX and int8
-    models into ``work``; returns the preset whose architecture they have."""
+    models into ``work``; returns the preset whose architecture they have and each network's GMAC per call."""
     import numpy as np
     import torch
 
     from baselines.darkslam.export import INT8_SCOPE
     from baselines.nn.engines import export_onnx, quantize_int8
+    from baselines.nn.macs import count_macs
 
     nets = _networks(width, height)
     preset = nets.pop("_preset")
     work.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(1)
+    gmac: dict[str, float] = {}
     for name, (net, inputs) in nets.items():
         torch.save(net.state_dict(), work / f"{name}.pt")
+        shape = PEAK_INPUT if name == "peak" else (1, 1, height, width)
+        gmac[name] = sum(count_macs(net, *[torch.zeros(shape) for _ in inputs]).values()) / 1e9
         if exported:
-            shape = (1, 1, height, width)
             export_onnx(net, [torch.zeros(shape) for _ in inputs], inputs, work / f"{name}.onnx")
             cal = [{k: rng.random(shape, dtype=np.float32) for k in inputs} for _ in range(4)]
             quantize_int8(work / f"{name}.onnx", work / f"{name}.int8.onnx", cal, INT8_SCOPE.get(name))
-    return preset
+    return preset, gmac
+
+
+def workload_gmac(workload: str, gmac: dict[str, float], frames: int) -> float:
+    """GMAC per frame of ``workload`` from its networks' GMAC per call (``pose+loop``: PoseNet on every pair,
+    LoopNet on the keyframes of ``frames`` timed frames)."""
+    if workload == "pose+loop":
+        return gmac["posenet"] + gmac["loopnet"] * len(range(0, frames, KEYFRAME_EVERY)) / frames
+    return sum(gmac[n] for n in NETS_OF[workload])
 
 
 def _worker(spec: dict[str, Any]) -> dict[str, Any]:
@@ -143,14 +163,15 @@ def _worker(spec: dict[str, Any]) -> dict[str, Any]:
     if spec["precision"] not in ran:
         return {"precision_ran": "/".join(ran), "skipped": f"{spec['precision']} fell back to {'/'.join(ran)}"}
     rng = np.random.default_rng(0)
-    imgs = [rng.random((1, 1, h, w), dtype=np.float32) for _ in range(4)]  # cycled: reading is not the workload
+    shape = PEAK_INPUT if spec["workload"] == "peak" else (1, 1, h, w)
+    imgs = [rng.random(shape, dtype=np.float32) for _ in range(4)]  # cycled: reading is not the workload
     detector = LoopDetector(LoopSearchConfig(threshold=0.99))
 
     def work_on(i: int) -> None:
         prev, cur = imgs[i % 4], imgs[(i + 1) % 4]
         if spec["workload"] in ("floor-pose", "pose", "pose+loop"):
             engines[NETS_OF[spec["workload"]][0]](prev, cur)
-            if "loopnet" in engines and i % 15 == 0:
+            if "loopnet" in engines and i % KEYFRAME_EVERY == 0:
                 detector.add(i, engines["loopnet"](cur)[0])
         else:
             engines[NETS_OF[spec["workload"]][0]](cur)
@@ -177,8 +198,10 @@ def _profile(spec: dict[str, Any]) -> dict[str, Any]:
 
     import numpy as np
     import onnxruntime as ort
+    import torch
 
     from baselines.nn.engines import model_file, threads
+    from baselines.nn.macs import count_macs
 
     w, h = spec["resolution"]
     so = ort.SessionOptions()
@@ -204,7 +227,22 @@ def _profile(spec: dict[str, Any]) -> dict[str, Any]:
             key = ("/".join(parts[:2]) if parts[0] == "encoder" else parts[0]) if len(parts) > 1 else "(other nodes)"
             groups[key] += e["dur"] / 1000.0
     per_frame = {k: v / spec["frames"] for k, v in sorted(groups.items(), key=lambda kv: -kv[1])}
-    return {"ms_per_frame_wall": 1000 * wall, "ms_per_frame_nodes": sum(per_frame.values()), "modules": per_frame}
+    net, inputs = _networks(w, h, (spec["network"],))[spec["network"]]
+    gmac = {k: v / 1e9 for k, v in count_macs(net, *[torch.zeros(1, 1, h, w) for _ in inputs], key=_module_key).items()}
+    rate = {k: gmac[k] / (ms / 1000) for k, ms in per_frame.items() if k in gmac and ms > 0}
+    return {"ms_per_frame_wall": 1000 * wall, "ms_per_frame_nodes": sum(per_frame.values()), "modules": per_frame,
+            "gmac": gmac, "gmac_per_s": rate}
+
+
+def _module_key(name: str) -> str:
+    """The profile's module of a layer's dotted name, as ONNX names it: ``encoder/layer1`` for the encoder's stages,
+    else the top-level module with its list index (``fuse.2``, ``squeeze``); DepthNet's export wrapper left out."""
+    parts = name.split(".")
+    if parts[0] == "depth" and len(parts) > 1:
+        parts = parts[1:]
+    if parts[0] == "encoder" and len(parts) > 1:
+        return f"encoder/{parts[1]}"
+    return parts[0] + (f".{parts[1]}" if len(parts) > 1 and parts[1].isdigit() else "")
 
 
 def _train_worker(preset: str, device: str, steps: int) -> dict[str, Any]:
@@ -381,17 +419,19 @@ def main() -> None:
           f"{', '.join(machine['versions'].values())}; {machine['torch_threads']} threads")
     doc: dict[str, Any] = {"schema": SCHEMA, "machine": machine, "settings": {
         "frames": a.frames, "depth_frames": a.depth_frames, "combos": [":".join(c) for c in combos],
-        "resolutions": [f"{w}x{h}" for w, h in resolutions]}, "speed": [], "accuracy": [], "train": [], "profile": []}
+        "resolutions": [f"{w}x{h}" for w, h in resolutions]}, "speed": [], "gmac": {}, "accuracy": [], "train": [], "profile": []}
     with Meter() as total, tempfile.TemporaryDirectory(prefix="bench-darkslam-") as tmp:
         for w, h in resolutions:
             work = Path(tmp) / f"{w}x{h}"
             with Meter() as m:
-                preset = _prepare(w, h, work, any(b != "torch" for b, _ in combos))
-            print(f"{w}x{h} ({preset} architecture): weights and exports in {m.span}")
+                preset, gmac = _prepare(w, h, work, any(b != "torch" for b, _ in combos))
+            print(f"{w}x{h} ({preset} architecture): weights and exports in {m.span}; GMAC per call: "
+                  + ", ".join(f"{k} {v:.2f}" for k, v in gmac.items()))
+            doc["gmac"][f"{w}x{h}"] = gmac
             for backend, precision in combos:
                 got: dict[str, float] = {}
                 for wl in workloads:
-                    n = a.depth_frames if "depth" in wl else a.frames
+                    n = PEAK_CALLS if wl == "peak" else a.depth_frames if "depth" in wl else a.frames
                     spec = {"workload": wl, "backend": backend, "precision": precision, "resolution": [w, h],
                             "work": str(work), "device": a.device, "frames": n}
                     res, err, span = _child(["--worker", json.dumps(spec), "--device", a.device])
@@ -412,9 +452,19 @@ def main() -> None:
                     floor = FLOOR.get(wl)
                     if floor in got:
                         row["floor"], row["ratio_to_floor"] = floor, row["frames_per_s"] / got[floor]
+                    row["gmac_per_frame"] = workload_gmac(wl, gmac, n)
+                    row["gmac_per_s"] = row["frames_per_s"] * row["gmac_per_frame"]
+                    if "peak" in got and wl != "peak":
+                        peak = got["peak"] * gmac["peak"]
+                        row["ratio_to_peak"] = row["gmac_per_s"] / peak
+                        row["frames_per_s_at_peak"] = peak / row["gmac_per_frame"]
                     ratio = f", {row['ratio_to_floor']:.2f}x {floor}" if "ratio_to_floor" in row else ""
+                    arith = (f"; {row['gmac_per_frame']:.2f} GMAC a {'call' if wl == 'peak' else 'frame'}, "
+                             f"{row['gmac_per_s']:.1f} GMAC/s"
+                             + (f" ({row['ratio_to_peak']:.2f}x the peak; at the peak "
+                                f"{row['frames_per_s_at_peak']:.2f} frames/s)" if "ratio_to_peak" in row else ""))
                     print(f"{w}x{h} {backend:11s} {precision} {wl:11s}: {row['frames_per_s']:6.2f} frames/s ({n} in "
-                          f"{row['seconds']:.1f} s){ratio}; peak RSS {row['peak_rss_mib']:.0f} MiB [{span}]")
+                          f"{row['seconds']:.1f} s){ratio}{arith}; peak RSS {row['peak_rss_mib']:.0f} MiB [{span}]")
             for precision in ("fp32", "int8") if a.profile else ():
                 for net in ("posenet", "loopnet", "depthnet"):
                     n = a.depth_frames if net == "depthnet" else a.frames
@@ -425,7 +475,9 @@ def main() -> None:
                         continue
                     doc["profile"].append({"backend": "onnxruntime", "precision": precision, "resolution": f"{w}x{h}",
                                            "network": net, **res})
-                    top = ", ".join(f"{k} {v:.1f}" for k, v in list(res["modules"].items())[:8])
+                    top = ", ".join(f"{k} {v:.1f}" + (f" ({res['gmac'][k]:.2f} GMAC, {res['gmac_per_s'][k]:.0f} GMAC/s)"
+                                                      if k in res["gmac_per_s"] else "")
+                                    for k, v in list(res["modules"].items())[:8])
                     print(f"profile {w}x{h} onnxruntime {precision} {net}: {res['ms_per_frame_wall']:.1f} ms/frame wall, "
                           f"{res['ms_per_frame_nodes']:.1f} in nodes; ms per frame by module: {top}")
         if a.weights:
