@@ -78,6 +78,24 @@ def test_selective_kernel_weights_sum_to_one_over_branches():
     assert torch.allclose(m.last_weights.sum(1), torch.ones(3, 64), atol=1e-6)
 
 
+@pytest.mark.parametrize("train", [False, True])
+def test_selective_kernel_is_the_softmax_weighted_sum_of_its_stacked_branches(train):
+    # Li et al.'s formulation, written out with the (B, 2, C, H, W) stack the module no longer builds (it sums and
+    # weights branch by branch, which the CPU backends run faster): the same output bit for bit, and the same grads
+    torch.manual_seed(3)
+    m = SelectiveKernel(48, groups=8).train(train)
+    x = torch.rand(2, 48, 10, 12, requires_grad=True)
+    us = torch.stack([br(x) for br in m.branches], 1)
+    z = m.fc(us.sum(1).mean((2, 3)))
+    a = torch.softmax(torch.stack([fc(z) for fc in m.fcs], 1), dim=1)
+    ref = (us * a[:, :, :, None, None]).sum(1)
+    (g_ref,) = torch.autograd.grad(ref.square().sum(), x)
+    y = m(x)
+    (g,) = torch.autograd.grad(y.square().sum(), x)
+    assert torch.equal(y, ref) and torch.equal(m.last_weights, a.detach())
+    assert torch.equal(g, g_ref)
+
+
 def test_switches_remove_the_attention_modules():
     assert not any(isinstance(mod, ECA) for mod in PoseNet(eca=False).modules())
     assert sum(isinstance(mod, ECA) for mod in PoseNet(eca=True).modules()) == 2

@@ -53,9 +53,19 @@ class SelectiveKernel(nn.Module):
         self.last_weights: Tensor | None = None
 
     def forward(self, x: Tensor) -> Tensor:
-        us = torch.stack([br(x) for br in self.branches], 1)  # (B, 2, C, H, W)
-        s = us.sum(1).mean((2, 3))  # (B, C)
+        # the branches are summed and weighted one by one, not stacked into a (B, 2, C, H, W) tensor: the same
+        # outputs and gradients bit for bit in eager torch, and no stack copy or 5-D reductions in the export:
+        # bench_darkslam's 640x480 depth on 2 AVX2 cores, paired runs, openvino int8 1.16 -> 1.31-1.34 frames/s,
+        # openvino fp32 1.16-1.17 -> 1.28-1.31, onnxruntime int8 1.13 -> 1.25
+        us = [br(x) for br in self.branches]  # each (B, C, H, W)
+        total = us[0]
+        for u in us[1:]:
+            total = total + u
+        s = total.mean((2, 3))  # (B, C)
         z = self.fc(s) if s.shape[0] > 1 or not self.training else self.fc[2](self.fc[0](s))
         a = torch.softmax(torch.stack([fc(z) for fc in self.fcs], 1), dim=1)  # (B, 2, C)
         self.last_weights = a.detach()
-        return (us * a[:, :, :, None, None]).sum(1)
+        out = us[0] * a[:, 0, :, None, None]
+        for i in range(1, len(us)):
+            out = out + us[i] * a[:, i, :, None, None]
+        return out
