@@ -168,7 +168,15 @@ def _direct_ros1(reader: Rosbag1Reader, conns: list[Connection], start: int | No
         yield connmap[conn_id], entry.time, data
 
 
-_SPARSE = 0.2  # read message by message below this share of the chunks' bytes (:func:`_share`)
+# read message by message below this share of the chunks' bytes (:func:`_share`). Reading and decoding each message
+# (images: decode_image; sweeps: decode_cloud and the points' bytes), chunk by chunk against message by message, s,
+# on benchmarks/bench_ingest.py's drives (2026-12-18, 2 AVX2 cores):
+#   160x120: share 0.034 (thermal, fixes) 0.20 / 0.08; 0.15 (RGB) 0.26 / 0.16; 0.85 (thermal, sweeps) 1.20 /
+#            1.14-1.30; 1.0 (thermal, RGB, sweeps) 1.37 / 1.71-1.97
+#   640x480: share 0.26 (thermal, fixes, attitudes: pass one) 0.13-0.14 / 0.05; 0.62 (thermal, sweeps) 0.51-0.59 /
+#            0.39-0.40; 0.78 (RGB) 0.24 / 0.16-0.17; 1.0 0.70 / 0.54-0.56
+# Under a half, one by one was faster in every case; above, it depends on the messages' sizes.
+_SPARSE = 0.5
 
 
 class _Ros1Layout:
@@ -337,7 +345,7 @@ class BagReader(RecordingReader):
         """``(connection, record time, bytes)`` of ``conns`` merged by time over the files, as rosbags'
         ``AnyReader.messages`` gives them. Where some are header-only, an uncompressed ROS1 file is read message by
         message (:func:`_direct_ros1`), a header-only message's first 12 bytes only: pass one of ingestion reads
-        0.18 of a 1.3 GB bag's bytes so, 5x faster. So is one whose wanted messages are under a fifth of the bytes
+        0.18 of a 1.3 GB bag's bytes so, 5x faster. So is one whose wanted messages are under half of the bytes
         of the chunks that hold them (:func:`_share`; the thermal frames and fixes beside the LiDAR and RGB).
         Whole messages of most of the bag come faster chunk by chunk (rosbags): a fresh allocation per message
         makes glibc return memory to the system and fault it back in, 1.5x slower in
