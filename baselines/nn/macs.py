@@ -4,9 +4,10 @@ What a frame costs in arithmetic, independent of the backend: with a backend's m
 (``benchmarks/bench_darkslam.py``'s ``peak`` workload) it bounds the frames/s that backend can reach.
 Only :class:`torch.nn.Conv1d`, :class:`~torch.nn.Conv2d` and :class:`~torch.nn.Linear` are counted (a
 ``k x k`` convolution with ``C_in / groups`` inputs per output element costs ``C_in / groups * k * k`` MACs per
-output element, a linear layer ``in_features``); normalisation, activations, pooling, resampling and the
-attention's elementwise products are left out (one operation or a few per activation, against hundreds to
-thousands of MACs per output element of a convolution).
+output element, a linear layer ``in_features``). Left out: normalisation, activations, pooling, resampling and
+the attention's elementwise products, each one operation or a few per element of its tensor. Their share is not
+measured: it is largest beside thin convolutions (DepthNet's full-resolution Selective Kernel: 18 MACs per output
+element), so the count is a lower bound of the work, not all of it.
 """
 
 from __future__ import annotations
