@@ -545,7 +545,7 @@ def plan_frames(thermal_stamps: NDArray[np.int64], frozen: NDArray[np.bool_], bl
     rgb_st = np.asarray(rgb_stamps, np.int64) + offsets["rgb"]
     if rgb and len(rgb_st):
         tol = (cfg.time.rgb_tolerance_ms * 1e6 if cfg.time.rgb_tolerance_ms is not None
-               else 0.5 * float(np.median(np.diff(np.sort(rgb_st)))) if len(rgb_st) > 1 else 5e7)
+               else 0.5 * float(np.median(np.diff(np.sort(rgb_st)).astype(np.float64))) if len(rgb_st) > 1 else 5e7)
         rgb_idx = nearest_stamps(stamps, rgb_st, tol)
     lidar_idx = np.full(n, -1, np.int64)
     lidar_st = np.asarray(lidar_stamps, np.int64) + offsets["lidar"]

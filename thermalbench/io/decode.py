@@ -182,7 +182,8 @@ def _relative_seconds(t: NDArray[Any], kind: str, stamp_ns: int) -> NDArray[np.f
         t = t.astype(np.float64)
         if np.nanmax(np.abs(t)) > 1e8:
             sec, nsec = divmod(stamp_ns, 1_000_000_000)
-            return (t - sec) - nsec * 1e-9
+            rel: NDArray[np.float64] = (t - sec) - nsec * 1e-9
+            return rel
         return t
     ti = t.astype(np.int64)
     if np.abs(ti).max() > 10**15:
