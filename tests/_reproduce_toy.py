@@ -27,3 +27,13 @@ def write(out: Path, inputs: dict[str, Path], params: dict[str, Any]) -> dict[st
 def crash(out: Path, inputs: dict[str, Path], params: dict[str, Any]) -> dict[str, Any]:
     """A bug: an exception that is not a ThermalBenchError."""
     return {"value": 1 // 0}
+
+
+def report(out: Path, inputs: dict[str, Path], params: dict[str, Any]) -> dict[str, Any]:
+    """A stage that logs a progress line (as a training does) and then works ``params["sleep_s"]`` seconds."""
+    from thermalbench.progress import Progress
+
+    Progress("toy work", 4, "step", interval_s=0.0).update(1, loss=0.5)
+    time.sleep(params["sleep_s"])
+    (out / "value.txt").write_text("1")
+    return {"value": 1}

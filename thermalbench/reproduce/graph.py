@@ -34,6 +34,8 @@ from typing import Any
 
 from thermalbench.errors import ConfigError, ThermalBenchError
 from thermalbench.fileio import atomic_write_text
+from thermalbench.progress import LOGGER as PROGRESS_LOGGER
+from thermalbench.progress import format_duration
 
 log = logging.getLogger(__name__)
 STAGE_JSON = "stage.json"
@@ -129,6 +131,11 @@ def _call(fn: str, out: str, inputs: dict[str, str], params: dict[str, Any], thr
     tmp = Path(tmp_root) / f".tmp-{final.name}-{os.getpid()}-{time.time_ns()}"
     tmp.mkdir(parents=True)
     t0 = time.perf_counter()
+    handler = _ProgressFile(progress_path(Path(tmp_root), name))
+    plog = logging.getLogger(PROGRESS_LOGGER)
+    plog.addHandler(handler)
+    if plog.getEffectiveLevel() > logging.INFO:
+        plog.setLevel(logging.INFO)
     try:
         module, attr = fn.split(":")
         result = getattr(importlib.import_module(module), attr)(tmp, {k: Path(v) for k, v in inputs.items()}, params)
@@ -151,6 +158,29 @@ def _call(fn: str, out: str, inputs: dict[str, str], params: dict[str, Any], thr
         shutil.rmtree(tmp, ignore_errors=True)
         tb = traceback.format_exc(limit=-3).strip().splitlines()
         raise StageError(f"{name}: {type(exc).__name__}: {exc} ({' | '.join(x.strip() for x in tb[-4:-1])})") from None
+    finally:
+        plog.removeHandler(handler)
+        handler.path.unlink(missing_ok=True)
+
+
+def progress_path(store: Path, name: str) -> Path:
+    """Where the worker running stage ``name`` keeps its latest progress line (removed when the stage ends)."""
+    return store / f".progress-{name}"
+
+
+class _ProgressFile(logging.Handler):
+    """The latest line of the ``thermalbench.progress`` logger (training steps, frames run), kept in a file that
+    the driver reads for its heartbeat: a stage in a worker process or a Ray task has no terminal of its own."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(logging.INFO)
+        self.path = path
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            atomic_write_text(self.path, record.getMessage() + "\n")
+        except OSError:  # a full disk or a removed store: progress is not worth failing the stage for
+            pass
 
 
 @dataclass
@@ -202,8 +232,8 @@ class _Local:
     def submit(self, stage: Stage, args: tuple[Any, ...]) -> Any:
         return self.pool.submit(_call, *args)
 
-    def wait(self, pending: list[Any]) -> list[Any]:
-        done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+    def wait(self, pending: list[Any], timeout: float | None = None) -> list[Any]:
+        done, _ = cf.wait(pending, timeout=timeout, return_when=cf.FIRST_COMPLETED)
         return list(done)
 
     @staticmethod
@@ -234,8 +264,8 @@ class _Ray:
         gpus = 1 if stage.gpu and self.gpus >= 1 else 0
         return self.remote.options(num_cpus=args[4], num_gpus=gpus, max_retries=0).remote(*args)
 
-    def wait(self, pending: list[Any]) -> list[Any]:
-        done, _ = self.ray.wait(pending, num_returns=1)
+    def wait(self, pending: list[Any], timeout: float | None = None) -> list[Any]:
+        done, _ = self.ray.wait(pending, num_returns=1, timeout=timeout)
         return list(done)
 
     def outcome(self, handle: Any) -> dict[str, Any]:
@@ -284,9 +314,13 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int | None = None,
               ray_address: str | None = None, progress: Progress | None = None,
-              code: str | Callable[[str], str] | None = None) -> GraphResult:
+              code: str | Callable[[str], str] | None = None, heartbeat_s: float = 25.0) -> GraphResult:
     """Run every stage not already in ``store`` (see the module docstring), ``jobs`` at a time, each with ``threads``
     intra-op threads (default: the cores over ``jobs``; on Ray, the CPUs each task asks for).
+
+    ``progress`` gets a line when a stage starts, ends or fails, and, while stages run, at least every
+    ``heartbeat_s`` seconds a line per running stage: its time so far and its own latest progress line (a training's
+    step, loss and time left), which the worker keeps in ``store/.progress-NAME``.
 
     Raises:
         ConfigError: a malformed graph, ``jobs`` < 1, or a Ray address that does not answer (before anything ran).
@@ -307,6 +341,8 @@ def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int |
     store.mkdir(parents=True, exist_ok=True)
     for stale in store.glob(".tmp-*"):  # a stage killed mid-way: nothing of it is kept
         shutil.rmtree(stale, ignore_errors=True)
+    for stale in store.glob(".progress-*"):
+        stale.unlink(missing_ok=True)
     by_name = {s.name: s for s in stages}
     path = {s.name: store / f"{s.name}-{keys[s.name][:16]}" for s in stages}
     outcomes: dict[str, StageOutcome] = {}
@@ -316,7 +352,12 @@ def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int |
             doc = json.loads(doc_path.read_text())
             outcomes[s.name] = StageOutcome(s.name, s.kind, keys[s.name], "cached", doc.get("seconds"), None,
                                             doc.get("result"), path[s.name])
-    say = progress or (lambda line: log.info("%s", line))
+    report = progress or (lambda line: log.info("%s", line))
+    last_line = [time.perf_counter()]
+
+    def say(line: str) -> None:
+        last_line[0] = time.perf_counter()
+        report(line)
     todo = [s.name for s in stages if s.name not in outcomes]
     say(f"{len(stages)} stages: {len(outcomes)} cached, {len(todo)} to run")
     running: dict[Any, str] = {}
@@ -360,7 +401,11 @@ def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int |
                 if len(todo) == before and todo:  # nothing can start and nothing runs: a graph this module cannot order
                     raise ConfigError(f"stages {', '.join(todo)} wait on each other")
                 continue
-            for handle in runner.wait(list(running)):
+            wait_s = max(0.1, heartbeat_s - (time.perf_counter() - last_line[0]))
+            finished = runner.wait(list(running), timeout=wait_s)
+            if not finished:
+                _heartbeat(say, store, running, started)
+            for handle in finished:
                 name = running.pop(handle)
                 s = by_name[name]
                 try:
@@ -379,6 +424,17 @@ def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int |
     finally:
         runner.close()
     return GraphResult({s.name: outcomes[s.name] for s in stages}, time.perf_counter() - t_start)
+
+
+def _heartbeat(say: Progress, store: Path, running: dict[Any, str], started: dict[str, float]) -> None:
+    """A line per running stage: ``...  train.darkslam 2m10s: train darkslam: step 150/300 (50%), ...``."""
+    now = time.perf_counter()
+    for name in sorted(running.values(), key=lambda n: started[n]):
+        try:
+            latest = progress_path(store, name).read_text().strip()
+        except OSError:  # none yet (a stage that reports no progress, or has not reached its first line)
+            latest = ""
+        say(f"...  {name} {format_duration(now - started[name])}" + (f": {latest}" if latest else ": running"))
 
 
 def _eta(stages: dict[str, Stage], outcomes: dict[str, StageOutcome], todo: list[str], running: dict[Any, str],
