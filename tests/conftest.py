@@ -12,46 +12,28 @@ import pytest
 
 from thermalbench.synth import SynthConfig, synthesize
 
+from .helpers import REPO, SLOW_FIXTURES, SMALL, fast_ingest, oracle_submission, release_source
+
 # the checksum cache of scoring's ground-truth checks: one per test run, not the user's, removed when the run ends
 # (they were left behind, one per run, before 2026-12-17)
 if "THERMALBENCH_CACHE" not in os.environ:
     os.environ["THERMALBENCH_CACHE"] = tempfile.mkdtemp(prefix="tb-cache-")
     atexit.register(shutil.rmtree, os.environ["THERMALBENCH_CACHE"], True)
-REPO = Path(__file__).resolve().parents[1]
-REALDATA = REPO.parent / "shared" / "realdata"
-
-# Small but complete drives: every sensor, FFC freezes, GNSS degradation and outage.
-SMALL = dict(duration_s=4.0, width=160, height=120, seed=3)
 
 
-def without_point_time(bag: Path, out: Path, until_s: float | None = None) -> Path:
-    """``bag`` (ROS1) rewritten as a LiDAR driver without per-point time would record it: the sweeps' ``timestamp``
-    field dropped; thermal frames after ``until_s`` seconds left out when given."""
-    from rosbags.rosbag1 import Reader
-    from rosbags.rosbag1 import Writer as Ros1Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    ts = get_typestore(Stores.ROS1_NOETIC)
-    with Reader(bag) as rd, Ros1Writer(out) as w:
-        conns = {}
-        for c, t, raw in rd.messages():
-            if until_s is not None and c.topic == "/magnity/image_raw" and t > rd.start_time + until_s * 1e9:
-                continue
-            msg = ts.deserialize_ros1(raw, c.msgtype)
-            if c.topic == "/rslidar_points":
-                msg.fields = [f for f in msg.fields if f.name != "timestamp"]
-            if c.topic not in conns:
-                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts)
-            w.write(conns[c.topic], t, ts.serialize_ros1(msg, c.msgtype))
-    return out
-
-
-def realdata(sub: str) -> Path:
-    """Path of a real fixture under ../shared/realdata, or skip the test when it is absent."""
-    path = REALDATA / sub
-    if not path.exists():
-        pytest.skip(f"real data {sub} not found at {path} (../shared/realdata is absent)")
-    return path
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The fast tier stays fast: a test that is not marked ``slow`` but reaches a fixture of ``SLOW_FIXTURES``
+    (directly or through another fixture) is a collection error that names both."""
+    bad = []
+    for item in items:
+        if item.get_closest_marker("slow") is not None:
+            continue
+        reached = sorted(SLOW_FIXTURES.intersection(getattr(item, "fixturenames", ())))
+        if reached:
+            bad.append(f"{item.nodeid} (uses {', '.join(reached)})")
+    if bad:
+        raise pytest.UsageError("tests not marked slow use a slow fixture (mark them @pytest.mark.slow, or give them a "
+                                "fast fixture): " + "; ".join(bad))
 
 
 @pytest.fixture(scope="session")
@@ -75,12 +57,12 @@ def warp_drive(tmp_path_factory: pytest.TempPathFactory):
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
     """A dataset of one 3 s synthetic sequence ``s`` (no RGB, no depth ground truth): (root, sequence)."""
-    from thermalbench.ingest import IngestConfig, ingest
+    from thermalbench.ingest import ingest
 
     src = tmp_path_factory.mktemp("tiny_src")
     synthesize(src, SynthConfig(duration_s=3.0, width=96, height=64, seed=2))
     root = tmp_path_factory.mktemp("tiny_ds")
-    ingest([src / "recording.bag"], src / "calib.yaml", root, "s", IngestConfig(write_rgb=False, depth_gt=False))
+    ingest([src / "recording.bag"], src / "calib.yaml", root, "s", fast_ingest(write_rgb=False, depth_gt=False))
     return root, "s"
 
 
@@ -187,3 +169,19 @@ def store_db(request, tmp_path):
     if request.param == "sqlite":
         return tmp_path / "server.sqlite"
     return request.getfixturevalue("pg_cluster")()
+
+
+@pytest.fixture(scope="session")
+def served(tmp_path_factory):
+    """(private ground truth, a good submission archive, one with a trajectory of a sequence the test split lacks)."""
+    from thermalbench.release import release
+
+    root = tmp_path_factory.mktemp("served")
+    src = release_source(root / "src")
+    release(src, root / "public", root / "gt")
+    sub = oracle_submission(src, root / "s")
+    (sub / "trajectories" / "train1.tum").unlink()
+    good = shutil.make_archive(str(root / "good"), "zip", sub)
+    shutil.copy(sub / "trajectories" / "traj2.tum", sub / "trajectories" / "train7.tum")
+    bad = shutil.make_archive(str(root / "bad"), "zip", sub)
+    return root / "gt", good, bad

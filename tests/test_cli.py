@@ -14,6 +14,8 @@ from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.synth import generate as generate_mod
 from thermalbench.synth.recorder import Recorder
 
+from .helpers import REPO
+
 TINY = ["--duration", "1", "--width", "64", "--height", "48", "--jobs", "1"]
 
 
@@ -154,7 +156,6 @@ def test_the_readme_command_block_matches_the_parser():
     import argparse
     import re
 
-    from .conftest import REPO
 
     _, verbs = _verbs()
     readme = (REPO / "README.md").read_text()
@@ -182,7 +183,6 @@ def test_the_quickstart_commands_parse():
 
     from thermalbench.cli import build_parser
 
-    from .conftest import REPO
 
     parser = build_parser()
     text = (REPO / "docs" / "quickstart.md").read_text()

@@ -12,12 +12,14 @@ import numpy as np
 import pytest
 import yaml
 
+from .helpers import fast_ingest
+
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for training")
 
 from baselines.darkslam.config import PRESETS  # noqa: E402
 from thermalbench.cli import main  # noqa: E402
 from thermalbench.errors import ConfigError  # noqa: E402
-from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
+from thermalbench.ingest import ingest  # noqa: E402
 from thermalbench.synth import SynthConfig, synthesize  # noqa: E402
 
 SMALL = {"height": 64, "width": 96, "batch": 1, "sources": [1], "depth_encoder": "resnet18", "val_every": 3,
@@ -29,7 +31,7 @@ def tiny(tmp_path_factory):
     src = tmp_path_factory.mktemp("train_src")
     synthesize(src, SynthConfig(duration_s=5.0, width=128, height=96, seed=4))
     ds = tmp_path_factory.mktemp("train_ds")
-    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", IngestConfig(write_rgb=False))
+    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", fast_ingest(write_rgb=False))
     return ds
 
 
@@ -39,6 +41,7 @@ def meta_frames(ds):
     return len(Dataset(ds).sequence("s"))
 
 
+@pytest.mark.slow  # trains a network (the fast twin: test_train_loopnet_writes_weights_that_run_darkslam_takes, 3 steps)
 def test_train_writes_config_checkpoint_and_log_and_resumes(tiny, tmp_path, capsys, monkeypatch):
     cfg = tmp_path / "small.yaml"
     cfg.write_text(yaml.safe_dump(SMALL))
@@ -122,6 +125,7 @@ def test_train_loopnet_writes_weights_that_run_darkslam_takes(tiny, tmp_path, ca
     assert "holds a LoopNet run already" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # trains a network (the fast twin: test_train_loopnet_writes_weights_that_run_darkslam_takes, 3 steps)
 def test_run_writes_a_submission_that_validates_and_scores(tiny, tmp_path, capsys):
     cfg = tmp_path / "small.yaml"
     cfg.write_text(yaml.safe_dump(SMALL))
@@ -194,6 +198,7 @@ def test_mixed_precision_and_two_process_ddp_on_cpu(tiny, tmp_path):
     assert torch.load(tmp_path / "ddp" / "checkpoint.pt", weights_only=False)["step"] == 3
 
 
+@pytest.mark.slow  # trains a network (the fast twin: test_train_loopnet_writes_weights_that_run_darkslam_takes, 3 steps)
 def test_run_rejects_other_architectures_short_sequences_and_logs_a_resize(tiny, tmp_path, capsys, caplog):
     cfg = tmp_path / "small.yaml"
     cfg.write_text(yaml.safe_dump(SMALL))
@@ -241,7 +246,7 @@ def test_run_rejects_other_architectures_short_sequences_and_logs_a_resize(tiny,
     from thermalbench.ingest.config import GnssConfig
 
     ingest([src / "recording.bag"], src / "calib.yaml", tmp_path / "short", "s",
-           IngestConfig(write_rgb=False, gnss=GnssConfig(edge_margin_s=0.0)))
+           fast_ingest(write_rgb=False, gnss=GnssConfig(edge_margin_s=0.0)))
     assert main(["run", "darkslam", "--dataset", str(tmp_path / "short"), "--sequence", "s", "--preset", "odometry",
                  "--weights", str(run / "checkpoint.pt"), "--out", str(tmp_path / "e")]) == 2
     assert "fewer than one keyframe interval (15 frames)" in capsys.readouterr().err
@@ -346,6 +351,7 @@ def test_calibrate_loops_writes_a_threshold_that_run_takes_and_refuses_test_sequ
     assert (tmp_path / "split" / "loops" / "s.csv").is_file()
 
 
+@pytest.mark.slow  # trains a network (the fast twin: test_train_loopnet_writes_weights_that_run_darkslam_takes, 3 steps)
 def test_sc_sfmlearner_trains_runs_and_its_checkpoint_is_its_own(tiny, tmp_path, capsys):
     cfg = tmp_path / "small.yaml"
     cfg.write_text(yaml.safe_dump(SMALL))
@@ -384,6 +390,7 @@ def test_sc_sfmlearner_trains_runs_and_its_checkpoint_is_its_own(tiny, tmp_path,
     assert "checkpoint.pt: a checkpoint of sc-sfmlearner, not of darkslam" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # trains a network (the fast twin: test_train_loopnet_writes_weights_that_run_darkslam_takes, 3 steps)
 def test_shin2022_trains_on_raw_frames_and_runs(tiny, tmp_path, capsys):
     cfg = tmp_path / "small.yaml"
     cfg.write_text(yaml.safe_dump(SMALL | {"sources": [-5, 5]}))

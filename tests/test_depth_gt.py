@@ -18,16 +18,30 @@ from thermalbench.ingest import IngestConfig, ingest
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.verify import verify
 
-from .conftest import without_point_time
+from .helpers import REALDATA, fast_ingest, fast_ingest_yaml, realdata, without_point_time
 
 
 @pytest.fixture(scope="module")
-def drive(tmp_path_factory):
+def depth_src(tmp_path_factory):
     src = tmp_path_factory.mktemp("depth_src")
     synthesize(src, SynthConfig(duration_s=6.0, width=320, height=240, seed=21, truth_depth_every=5))
+    return src
+
+
+@pytest.fixture(scope="module")
+def drive(depth_src, tmp_path_factory):
+    """(source, dataset): the drive ingested with GNSS alone (the depth pipeline's tests score it with the true poses)."""
     ds = tmp_path_factory.mktemp("depth_ds")
-    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", IngestConfig(write_rgb=False))
-    return src, ds
+    ingest([depth_src / "recording.bag"], depth_src / "calib.yaml", ds, "s", fast_ingest(write_rgb=False))
+    return depth_src, ds
+
+
+@pytest.fixture(scope="module")
+def drive_fused(depth_src, tmp_path_factory):
+    """The same drive ingested with the LiDAR-GNSS fusion, as a user gets it: slow (SLOW_FIXTURES)."""
+    ds = tmp_path_factory.mktemp("depth_ds_fused")
+    ingest([depth_src / "recording.bag"], depth_src / "calib.yaml", ds, "s", IngestConfig(write_rgb=False))
+    return depth_src, ds
 
 
 def _evaluate(src, ds, cfg):
@@ -90,9 +104,9 @@ def _evaluate_products(src, seq):
 
 
 @pytest.mark.slow  # a second ingestion of the drive, without its attitude topic
-def test_depth_from_the_ingested_poses_with_and_without_the_attitude_topic(drive, tmp_path):
+def test_depth_from_the_ingested_poses_with_and_without_the_attitude_topic(drive_fused, tmp_path):
     """The products as ingestion writes them, from its LiDAR-GNSS poses: what a user gets."""
-    src, ds = drive
+    src, ds = drive_fused
     with_att = _evaluate_products(src, Dataset(ds).sequence("s"))
     ingest([src / "recording.bag"], src / "calib.yaml", tmp_path / "ds", "noatt",
            IngestConfig.from_dict({"write_rgb": False, "topics": {"attitude": "none"}}))
@@ -188,7 +202,6 @@ def test_kitti_velodyne_raw_is_reproduced_by_the_same_code():
     import sys
     from pathlib import Path
 
-    from .conftest import REALDATA, realdata
 
     realdata("kitti_raw_0001_f5")
     tool = Path(__file__).resolve().parents[1] / "tools" / "check_kitti_depth.py"
@@ -204,7 +217,8 @@ def test_ingest_makes_depth_unless_disabled(drive, tmp_path):
     src, ds = drive
     assert any((ds / "s" / "depth").glob("*.png"))  # the fixture's ingest ran depth-gt
     assert main(["-q", "ingest", str(src / "recording.bag"), "--calib", str(src / "calib.yaml"), "--out",
-                 str(tmp_path / "nd"), "--sequence", "s", "--no-depth"]) == 0
+                 str(tmp_path / "nd"), "--sequence", "s", "--no-depth",
+                 "--config", str(fast_ingest_yaml(tmp_path / "fast.yaml"))]) == 0
     assert not (tmp_path / "nd" / "s" / "depth").exists()
     assert verify(tmp_path / "nd").ok
 

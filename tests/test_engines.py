@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 import yaml
 
+from .helpers import fast_ingest
+
 torch = pytest.importorskip("torch", reason="torch (the 'learn' extra) is needed for DarkSLAM")
 
 from baselines.darkslam.config import SlamConfig  # noqa: E402
@@ -22,7 +24,7 @@ from baselines.nn.engines import TOLERANCE, make_engine, relative_difference  # 
 from thermalbench.cli import main  # noqa: E402
 from thermalbench.dataset import Dataset  # noqa: E402
 from thermalbench.errors import ConfigError, OutputError  # noqa: E402
-from thermalbench.ingest import IngestConfig, ingest  # noqa: E402
+from thermalbench.ingest import ingest  # noqa: E402
 from thermalbench.synth import SynthConfig, synthesize  # noqa: E402
 
 SMALL = {"height": 64, "width": 96, "batch": 2, "sources": [1], "depth_encoder": "resnet18", "val_every": 100,
@@ -42,7 +44,7 @@ def exported(tmp_path_factory):
     src = tmp_path_factory.mktemp("eng_src")
     synthesize(src, SynthConfig(duration_s=4.0, width=128, height=96, seed=4))
     ds = tmp_path_factory.mktemp("eng_ds")
-    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", IngestConfig(write_rgb=False, depth_gt=False))
+    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", fast_ingest(write_rgb=False, depth_gt=False))
     d = tmp_path_factory.mktemp("eng_runs")
     (d / "small.yaml").write_text(yaml.safe_dump(SMALL))
     (d / "loop.yaml").write_text(yaml.safe_dump({"height": 64, "width": 96, "batch": 4, "steps": 3}))
@@ -67,6 +69,7 @@ def _inputs(exported):
             "loopnet": (loop, [(raw[0],), (raw[2],)])}
 
 
+@pytest.mark.slow  # the exported fixture: DarkSLAM and LoopNet trained, then exported with int8 (SLOW_FIXTURES)
 def test_the_export_folder_holds_each_network_its_int8_model_and_what_made_it(exported):
     names = sorted(p.name for p in exported["models"].iterdir())
     assert names == ["depthnet.int8.onnx", "depthnet.onnx", "loopnet.int8.onnx", "loopnet.onnx", "model.json",
@@ -79,6 +82,7 @@ def test_the_export_folder_holds_each_network_its_int8_model_and_what_made_it(ex
 
 
 @pytest.mark.parametrize("backend,precision", COMBOS)
+@pytest.mark.slow  # the exported fixture: DarkSLAM and LoopNet trained, then exported with int8 (SLOW_FIXTURES)
 def test_each_backend_and_precision_is_within_its_tolerance_of_fp32_torch(exported, backend, precision, caplog):
     if not _installed(backend):
         pytest.skip(f"{backend} is not installed (its extra: {engines.EXTRAS[backend][1]})")
@@ -101,6 +105,7 @@ def test_each_backend_and_precision_is_within_its_tolerance_of_fp32_torch(export
         caplog.clear()
 
 
+@pytest.mark.slow  # the exported fixture: DarkSLAM and LoopNet trained, then exported with int8 (SLOW_FIXTURES)
 def test_a_slam_run_on_exported_int8_models_follows_the_fp32_run(exported, tmp_path):
     common = ["run", "darkslam", "--dataset", str(exported["ds"]), "--sequence", "s", "--weights",
               str(exported["run"]), "--set", f"loop_weights={exported['loop']}", "--set", "depth_every=5"]
@@ -120,6 +125,7 @@ def test_a_slam_run_on_exported_int8_models_follows_the_fp32_run(exported, tmp_p
     assert "onnxruntime int8" in meta["description"]
 
 
+@pytest.mark.slow  # the exported fixture: DarkSLAM and LoopNet trained, then exported with int8 (SLOW_FIXTURES)
 def test_an_export_of_another_input_spec_or_checkpoint_is_refused(exported, tmp_path):
     import shutil
 
@@ -144,6 +150,7 @@ def test_an_export_of_another_input_spec_or_checkpoint_is_refused(exported, tmp_
         SlamRunner(cfg)
 
 
+@pytest.mark.slow  # the exported fixture: DarkSLAM and LoopNet trained, then exported with int8 (SLOW_FIXTURES)
 def test_a_backend_that_is_not_installed_fails_naming_its_extra(exported, tmp_path, monkeypatch, capsys):
     real = importlib.import_module
 
@@ -184,6 +191,7 @@ def test_small_grouped_convolutions_are_exported_dense_with_the_same_function():
     assert all(m.groups == 8 for m in dense_grouped_convs(wide).modules() if isinstance(m, torch.nn.Conv2d))
 
 
+@pytest.mark.slow  # the exported fixture: DarkSLAM and LoopNet trained, then exported with int8 (SLOW_FIXTURES)
 def test_config_and_export_errors(exported, tmp_path):
     with pytest.raises(ConfigError, match="precision int8 runs on backend onnxruntime or openvino"):
         SlamConfig(weights="w", precision="int8")

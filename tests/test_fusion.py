@@ -22,7 +22,7 @@ from thermalbench.io.decode import Fix
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.synth.rig import Rig
 
-from .conftest import without_point_time
+from .helpers import without_point_time
 
 
 def _street(roll_deg: float, pitch_deg: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -95,6 +95,7 @@ def _drive(n: int = 200, dt: float = 0.1):
     return (t * 1e9).astype(np.int64) + 1_000_000_000, make_transform(R, np.c_[x, y, np.full(n, 1.9)])
 
 
+@pytest.mark.slow  # the fused-ingest acceptance: KISS-ICP on a drive's every sweep (the unit tests above are its fast twins)
 def test_the_graph_recovers_roll_pitch_and_heading_that_gnss_alone_cannot():
     rng = np.random.default_rng(2)
     calib = Rig.from_config(SynthConfig(width=64, height=48)).calib()

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import yaml
 
-from .test_harness import _oracle, make_bench
+from .helpers import make_bench, oracle_submission, write_bag, write_calib
 
 EXTREMES = ["1e308", "-1e308", "1e-320", "nan", "inf", "-inf", "1e20", "-1", "0", "-0", "", "abc", "0x10",
             "99999999999999999999", "1e999999", "true", "null", "[]", "{}", "[1, 2]", "*a", "&a x", "'", '"',
@@ -80,12 +80,11 @@ def _run(argv: list[str]) -> tuple[int, str, float]:
 
 def _cases(root: Path) -> list[tuple[str, Path, list[list[str]]]]:
     """(target, file to mutate, the command lines that read it), on fresh copies under ``root``."""
-    from .test_ingest_inputs import _calib, write_bag
 
     bench = make_bench(root / "bench")
-    sub = _oracle(bench, root / "o")
+    sub = oracle_submission(bench, root / "o")
     (root / "cfg").mkdir()
-    calib = _calib(root / "cfg")
+    calib = write_calib(root / "cfg")
     bag = write_bag(root / "cfg" / "d.bag", n=12)
     (root / "cfg" / "ingest.yaml").write_text(yaml.safe_dump({"time": {"gap_factor": 1.5, "lidar_tolerance_ms": 51.0},
                                                               "gnss": {"min_status": 0, "origin": [28.2, 113.0, 40.0],

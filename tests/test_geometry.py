@@ -26,7 +26,7 @@ from thermalbench.geometry import (
     write_tum,
 )
 
-from .conftest import realdata
+from .helpers import realdata
 
 
 def _random_rotations(n, seed=0):

@@ -12,8 +12,10 @@ import pytest
 from thermalbench.cli import main
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.groundtruth.report import GtReportConfig, gt_report, occlusion_edges, write_report_html
-from thermalbench.ingest import IngestConfig, ingest
+from thermalbench.ingest import ingest
 from thermalbench.synth import SynthConfig, synthesize
+
+from .helpers import fast_ingest
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +24,7 @@ def drive(tmp_path_factory):
     synthesize(src, SynthConfig(duration_s=5.0, width=160, height=120, seed=7, truth_depth_every=5))
     ds = tmp_path_factory.mktemp("gtr_ds")
     # the default origin (the first valid fix) is not the generator's: the report moves the truth into it
-    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", IngestConfig(write_rgb=False))
+    ingest([src / "recording.bag"], src / "calib.yaml", ds, "s", fast_ingest(write_rgb=False))
     return src, ds
 
 
@@ -54,7 +56,11 @@ def test_the_report_scores_the_ingested_ground_truth_against_the_truth(drive, tm
     assert t["pose"]["orientation_median_deg"] < 1.0
     d = t["depth"]
     assert d["frames"] >= 2 and d["all"]["pixels"] == d["edges"]["pixels"] + d["away_from_edges"]["pixels"]
-    assert d["all"]["pixels"] == sum(b["pixels"] for b in d["by_range"].values())
+    # the range bins cover [0, 150) m of true depth: a return that lands on a truth pixel beyond 150 m (the far edge of
+    # the scene) is in "all" and in no bin. Was an equality until 2026-12-22, when the fixture's poses became GNSS-alone
+    # ones (fast_ingest) and one pixel of 15,971 fell there.
+    binned = sum(b["pixels"] for b in d["by_range"].values())
+    assert 0 <= d["all"]["pixels"] - binned <= 0.001 * d["all"]["pixels"]
     assert d["all"]["within_10pct"] > 0.9 and d["all"]["median_abs_m"] < 0.2
     assert d["edges"]["within_3pct"] < d["away_from_edges"]["within_3pct"]  # edges are where depth GT goes wrong
     out = write_report_html(rep, tmp_path / "r.html")

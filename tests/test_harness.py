@@ -6,7 +6,6 @@ from __future__ import annotations
 import io
 import json
 import sqlite3
-import stat
 import zipfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -16,32 +15,25 @@ import pytest
 import yaml
 
 from thermalbench.cli import main
-from thermalbench.dataset import FrameTable, SequenceWriter, write_dataset_json
 from thermalbench.errors import SubmissionError
-from thermalbench.geometry import make_transform, rot_z, write_tum
 from thermalbench.harness.config import load_benchmark_config
-from thermalbench.harness.db import record, submissions
+from thermalbench.harness.db import submissions
 from thermalbench.harness.score import score_submission
-from thermalbench.synth import SynthConfig
-from thermalbench.synth.rig import Rig
 
-W, H = 64, 48
-LAP = 300  # frames per lap of the circle
-META = {"method": "oracle", "version": "1", "authors": ["a tester"],
-        "inputs": {"thermal": True, "rgb": False, "lidar": False, "gnss": False, "external_data": False}}
-
-
-def _circle_poses(n: int, radius: float = 30.0):
-    a = 2 * np.pi * np.arange(n) / LAP
-    pos = np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n)], 1)
-    return make_transform(rot_z(a + np.pi / 2), pos)
-
-
-def _gt_depth(i: int) -> np.ndarray:
-    rng = np.random.default_rng(i)
-    d = rng.uniform(3.0, 70.0, (H, W)).astype(np.float32)
-    d[rng.random((H, W)) < 0.5] = 0  # sparse, as LiDAR ground truth
-    return np.rint(d * 256) / 256  # exactly representable in the PNG
+from .helpers import (
+    LAP,
+    META,
+    expect_refused,
+    gt_depth,
+    make_bench,
+    oracle_submission,
+    realdata,
+    record_one,
+    score_report,
+    submission_with,
+    tum_lines,
+    zip_submission,
+)
 
 
 @pytest.fixture(scope="module")
@@ -49,66 +41,13 @@ def bench(tmp_path_factory):
     return make_bench(tmp_path_factory.mktemp("bench_ds"))
 
 
-def make_bench(root: Path) -> Path:
-    """A dataset of two sequences: two laps of a circle (one same-direction loop event) with depth
-    ground truth on 10 frames and 5 frames without a pose, and a straight line without loops."""
-    calib = Rig.from_config(SynthConfig(width=W, height=H)).calib()
-    specs = {"traj1": _circle_poses(2 * LAP), "traj2": make_transform(
-        np.broadcast_to(np.eye(3), (200, 3, 3)), np.stack([np.arange(200.0), np.zeros(200), np.zeros(200)], 1))}
-    for name, poses in specs.items():
-        n = len(poses)
-        stamps = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 100_000_000
-        valid = np.ones(n, bool)
-        if name == "traj1":
-            valid[50:55] = False
-        w = SequenceWriter(root / name)
-        w.frames(FrameTable.from_records({"index": i, "thermal_stamp_ns": int(stamps[i]), "pose_valid": bool(valid[i])}
-                                         for i in range(n)))
-        w.calib(calib)
-        w.poses(stamps[valid], poses[valid])
-        if name == "traj1":
-            for i in range(0, 100, 10):
-                w.depth(i, _gt_depth(i))
-        w.finish()
-    write_dataset_json(root, list(specs), {"test": list(specs)})
-    return root
 
 
-def _oracle(bench: Path, out: Path, depth: str | None = "npy", loops: bool = True) -> Path:
-    from thermalbench.dataset import Dataset
-
-    sub = out / "sub"
-    sub.mkdir(parents=True)
-    (sub / "meta.yaml").write_text(yaml.safe_dump(META))
-    ds = Dataset(bench)
-    S = make_transform(rot_z(np.radians(40.0)), [3.0, -2.0, 0.5])
-    (sub / "trajectories").mkdir()
-    for name in ds.sequences:
-        gt = ds.sequence(name).poses()
-        est = gt.poses.copy()
-        est[:, :3, 3] *= 0.5
-        write_tum(sub / "trajectories" / f"{name}.tum", gt.stamps_ns, S @ est)
-    if depth:
-        (sub / "depth" / "traj1").mkdir(parents=True)
-        for i in range(0, 100, 10):
-            d = 2.0 * _gt_depth(i)
-            d[d == 0] = 10.0  # a dense prediction
-            if depth == "npy":
-                np.save(sub / "depth" / "traj1" / f"{i:06d}.npy", d.astype(np.float32))
-            else:
-                import cv2
-
-                cv2.imwrite(str(sub / "depth" / "traj1" / f"{i:06d}.png"), np.rint(d * 256).astype(np.uint16))
-    if loops:
-        (sub / "loops").mkdir()
-        # 400 and 100 are the same place one lap apart; 400 and 250 are opposite sides of the circle
-        (sub / "loops" / "traj1.csv").write_text("query,match,score\n400,100,0.9\n400,250,0.5\n")
-    return sub
 
 
 # ------------------------------------------------------------------ golden
 def test_oracle_submission_golden_values(bench, tmp_path):
-    sub = _oracle(bench, tmp_path)
+    sub = oracle_submission(bench, tmp_path)
     res = score_submission(sub, bench, "ltd-v1", db=tmp_path / "r.sqlite", json_out=tmp_path / "r.json").result
     t = res["trajectory"]["traj1"]
     # Sim(3) undoes the half scale, rotation and shift: no error beyond the TUM file's 9 decimals,
@@ -141,7 +80,7 @@ def test_oracle_submission_golden_values(bench, tmp_path):
 
 
 def test_png_depth_zip_and_cli(bench, tmp_path, capsys):
-    sub = _oracle(bench, tmp_path, depth="png", loops=False)
+    sub = oracle_submission(bench, tmp_path, depth="png", loops=False)
     archive = tmp_path / "sub.zip"
     with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as zf:
         for f in sorted(sub.rglob("*")):
@@ -155,14 +94,14 @@ def test_png_depth_zip_and_cli(bench, tmp_path, capsys):
 
 
 def test_metric_depth_is_not_median_scaled(bench, tmp_path):
-    sub = _oracle(bench, tmp_path, loops=False)
+    sub = oracle_submission(bench, tmp_path, loops=False)
     meta = dict(META, depth_is_metric=True)
     (sub / "meta.yaml").write_text(yaml.safe_dump(meta))
     d = score_submission(sub, bench).result["depth"]["traj1"]
     # predictions twice the truth, unscaled, clamped to 80 m: the metrics computed here by hand
     want_abs, want_a1 = [], []
     for i in range(0, 100, 10):
-        g = _gt_depth(i).astype(np.float64)
+        g = gt_depth(i).astype(np.float64)
         g = g[(g > 1e-3) & (g < 80)]
         p = np.minimum(2 * g, 80.0)
         want_abs.append(np.mean(np.abs(p - g) / g))
@@ -173,69 +112,31 @@ def test_metric_depth_is_not_median_scaled(bench, tmp_path):
 
 
 # ------------------------------------------------------------- bad input
-def _expect(bench, sub, match, tmp_path, capsys):
-    db = tmp_path / "bad.sqlite"
-    with pytest.raises(SubmissionError, match=match):
-        score_submission(sub, bench, db=db)
-    assert main(["score", str(sub), "--dataset", str(bench), "--db", str(db)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and err.startswith("thermalbench: error:") and "Traceback" not in err
-    assert not db.exists() or submissions(db) == []  # no row
 
 
-def _zip(path: Path, entries: list[tuple[str, bytes]], symlink: str | None = None) -> Path:
-    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("meta.yaml", yaml.safe_dump(META))
-        for name, data in entries:
-            zf.writestr(name, data)
-        if symlink:
-            info = zipfile.ZipInfo(symlink)
-            info.external_attr = (stat.S_IFLNK | 0o777) << 16
-            zf.writestr(info, "/etc/passwd")
-    return path
 
 
 def test_archive_attacks(bench, tmp_path, capsys):
-    _expect(bench, _zip(tmp_path / "a.zip", [("../evil.txt", b"x")]), "points outside the submission", tmp_path, capsys)
-    _expect(bench, _zip(tmp_path / "b.zip", [("/abs/evil.txt", b"x")]), "points outside the submission", tmp_path, capsys)
-    _expect(bench, _zip(tmp_path / "c.zip", [], symlink="trajectories/traj1.tum"), "is a symlink", tmp_path, capsys)
-    _expect(bench, _zip(tmp_path / "d.zip", [("trajectories/traj1.tum", b"\0" * 20_000_000)]), "zip bomb", tmp_path, capsys)
+    expect_refused(bench, zip_submission(tmp_path / "a.zip", [("../evil.txt", b"x")]), "points outside the submission", tmp_path, capsys)
+    expect_refused(bench, zip_submission(tmp_path / "b.zip", [("/abs/evil.txt", b"x")]), "points outside the submission", tmp_path, capsys)
+    expect_refused(bench, zip_submission(tmp_path / "c.zip", [], symlink="trajectories/traj1.tum"), "is a symlink", tmp_path, capsys)
+    expect_refused(bench, zip_submission(tmp_path / "d.zip", [("trajectories/traj1.tum", b"\0" * 20_000_000)]), "zip bomb", tmp_path, capsys)
     assert not (tmp_path / "evil.txt").exists() and not Path("/abs/evil.txt").exists()
-    good = _zip(tmp_path / "e.zip", [("trajectories/traj1.tum", b"1 0 0 0 0 0 0 1\n")])
+    good = zip_submission(tmp_path / "e.zip", [("trajectories/traj1.tum", b"1 0 0 0 0 0 0 1\n")])
     data = good.read_bytes()
     (tmp_path / "trunc.zip").write_bytes(data[: len(data) // 2])
-    _expect(bench, tmp_path / "trunc.zip", "not a zip archive or a folder", tmp_path, capsys)
+    expect_refused(bench, tmp_path / "trunc.zip", "not a zip archive or a folder", tmp_path, capsys)
     # the file-count limit, from a config file
     cfg = yaml.safe_load((Path(__file__).parents[1] / "thermalbench" / "configs" / "ltd-v1.yaml").read_text())
     cfg["submission"]["max_files"] = 2
     (tmp_path / "tight.yaml").write_text(yaml.safe_dump(cfg))
-    many = _zip(tmp_path / "f.zip", [(f"loops/x{i}.csv", b"query,match,score\n") for i in range(3)])
+    many = zip_submission(tmp_path / "f.zip", [(f"loops/x{i}.csv", b"query,match,score\n") for i in range(3)])
     with pytest.raises(SubmissionError, match="more than the limit of 2"):
         score_submission(many, bench, str(tmp_path / "tight.yaml"))
 
 
-def _sub_with(tmp_path, files: dict[str, str | bytes], meta=None) -> Path:
-    sub = tmp_path / "s"
-    sub.mkdir()
-    (sub / "meta.yaml").write_text(yaml.safe_dump(meta or META))
-    for rel, data in files.items():
-        (sub / rel).parent.mkdir(parents=True, exist_ok=True)
-        (sub / rel).write_bytes(data if isinstance(data, bytes) else data.encode())
-    return sub
 
 
-def _tum_lines(bench, name="traj1", n=None, transform=None):
-    from thermalbench.dataset import Dataset
-
-    gt = Dataset(bench).sequence(name).poses()
-    out = io.StringIO()
-    for k, (s, P) in enumerate(zip(gt.stamps_ns[:n], gt.poses[:n])):
-        from thermalbench.geometry import rot_to_quat
-
-        q = rot_to_quat(P[:3, :3])
-        line = [f"{s // 10**9}.{s % 10**9:09d}", *(f"{v:.6f}" for v in P[:3, 3]), *(f"{v:.9f}" for v in q)]
-        out.write(" ".join(transform(k, line) if transform else line) + "\n")
-    return out.getvalue()
 
 
 @pytest.mark.parametrize("case,match", [
@@ -259,17 +160,17 @@ def test_bad_submissions(bench, tmp_path, capsys, case, match):
     files: dict[str, str | bytes] = {}
     meta = None
     if case == "nan":
-        files["trajectories/traj1.tum"] = _tum_lines(bench, n=5, transform=lambda k, l: l[:1] + ["nan"] + l[2:] if k == 2 else l)
+        files["trajectories/traj1.tum"] = tum_lines(bench, n=5, transform=lambda k, l: l[:1] + ["nan"] + l[2:] if k == 2 else l)
     elif case == "quat":
-        files["trajectories/traj1.tum"] = _tum_lines(
+        files["trajectories/traj1.tum"] = tum_lines(
             bench, n=5, transform=lambda k, l: l[:4] + [str(2 * float(x)) for x in l[4:]] if k == 1 else l)
     elif case == "stamp":
         from decimal import Decimal
 
-        files["trajectories/traj1.tum"] = _tum_lines(  # 5 ms after the frame: beyond the 1 ms tolerance
+        files["trajectories/traj1.tum"] = tum_lines(  # 5 ms after the frame: beyond the 1 ms tolerance
             bench, n=5, transform=lambda k, l: [str(Decimal(l[0]) + Decimal("0.005"))] + l[1:] if k == 3 else l)
     elif case == "unsorted":
-        lines = _tum_lines(bench, n=5).splitlines()
+        lines = tum_lines(bench, n=5).splitlines()
         lines[1], lines[2] = lines[2], lines[1]
         files["trajectories/traj1.tum"] = "\n".join(lines) + "\n"
     elif case == "too_many":
@@ -295,7 +196,7 @@ def test_bad_submissions(bench, tmp_path, capsys, case, match):
     elif case == "meta":
         meta = {k: v for k, v in META.items() if k != "inputs"}
         files["loops/traj1.csv"] = "query,match,score\n"
-    _expect(bench, _sub_with(tmp_path, files, meta), match, tmp_path, capsys)
+    expect_refused(bench, submission_with(tmp_path, files, meta), match, tmp_path, capsys)
 
 
 def test_a_trajectory_with_under_3_matched_poses_is_scored_untracked(bench, tmp_path, capsys):
@@ -303,7 +204,7 @@ def test_a_trajectory_with_under_3_matched_poses_is_scored_untracked(bench, tmp_
     # 120 s drive); the paper's tables show such runs as "-"
     from thermalbench.harness.leaderboard import write_leaderboard
 
-    sub = _sub_with(tmp_path, {"trajectories/traj1.tum": _tum_lines(bench, n=2), "trajectories/traj2.tum": ""})
+    sub = submission_with(tmp_path, {"trajectories/traj1.tum": tum_lines(bench, n=2), "trajectories/traj2.tum": ""})
     res = score_submission(sub, bench, db=tmp_path / "r.sqlite", json_out=tmp_path / "r.json")
     t = res.result["trajectory"]
     assert t["traj1"]["failed"].startswith("only 2 estimated poses within 10 ms") and "ate_rmse_m" not in t["traj1"]
@@ -318,9 +219,9 @@ def test_a_trajectory_with_under_3_matched_poses_is_scored_untracked(bench, tmp_
     board = write_leaderboard(tmp_path / "b.md", "md", db=tmp_path / "r.sqlite").path.read_text()
     assert "| oracle 1 | - | - | - | - | - | - |" in board, board
     # a run untracked on traj2 averages over traj1 alone: not compared (bolded) with one over both
-    both = _oracle(bench, tmp_path / "both", depth=None, loops=False)
+    both = oracle_submission(bench, tmp_path / "both", depth=None, loops=False)
     score_submission(both, bench, db=tmp_path / "r2.sqlite")
-    (tmp_path / "s" / "trajectories" / "traj1.tum").write_text(_tum_lines(bench))
+    (tmp_path / "s" / "trajectories" / "traj1.tum").write_text(tum_lines(bench))
     score_submission(sub, bench, db=tmp_path / "r2.sqlite")
     rows = write_leaderboard(tmp_path / "b2.md", "md", db=tmp_path / "r2.sqlite").path.read_text().splitlines()
     traj1_only = next(ln for ln in rows if ln.startswith("| oracle 1 | 0.000") and "| - | - |" in ln)
@@ -335,31 +236,21 @@ def test_unknown_config_is_an_error(bench, tmp_path):
 
 
 # ------------------------------------------------------------------- db
-def _report(k):
-    from thermalbench.harness.meta import SubmissionMeta
-    from thermalbench.harness.report import ScoreReport, TrajectoryScore
-
-    t = TrajectoryScore(*[float(k)] * 8, None, None, 1.0, 1.0, 10, "sim3")
-    return ScoreReport("ltd-v2", "x", "x", "d", "now", SubmissionMeta.from_mapping(dict(META, method=f"m{k}"), "meta"),
-                       f"{k:064d}", {}, ["trajectory"], [], {"s": t}, average={"trajectory": {"ate_rmse_m": float(k)}})
 
 
-def _record_one(args):
-    db, k = args
-    return record(db, _report(k)).id
 
 
 def test_concurrent_scorers_lose_nothing(tmp_path):
     db = tmp_path / "c.sqlite"
     with ProcessPoolExecutor(4) as pool:
-        ids = list(pool.map(_record_one, [(db, k) for k in range(16)]))
+        ids = list(pool.map(record_one, [(db, k) for k in range(16)]))
     assert sorted(ids) == list(range(1, 17))
     rows = submissions(db)
     assert sorted(r.report.meta.method for r in rows) == sorted(f"m{k}" for k in range(16))
     from thermalbench.harness.db import _flatten
 
     con = sqlite3.connect(db)
-    assert con.execute("SELECT COUNT(*) FROM metrics").fetchone()[0] == 16 * len(_flatten(_report(0)))
+    assert con.execute("SELECT COUNT(*) FROM metrics").fetchone()[0] == 16 * len(_flatten(score_report(0)))
 
 
 def test_a_database_another_scorer_is_creating_is_not_refused(tmp_path):
@@ -381,7 +272,7 @@ def test_a_database_locked_past_the_timeout_says_so(tmp_path):
     from thermalbench.harness.db import ResultsDbError, connect
 
     db = tmp_path / "l.sqlite"
-    _record_one((db, 0))
+    record_one((db, 0))
     holder = sqlite3.connect(db, isolation_level=None)
     holder.execute("BEGIN EXCLUSIVE")  # another writer that does not let go
     try:
@@ -400,7 +291,6 @@ def test_a_database_locked_past_the_timeout_says_so(tmp_path):
 
 @pytest.mark.realdata
 def test_eval_traj_cli_kitti_and_json(tmp_path, capsys):
-    from .conftest import realdata
 
     root = realdata("kitti_odom_eval")
     out = tmp_path / "m.json"
@@ -417,7 +307,6 @@ def test_eval_traj_cli_kitti_and_json(tmp_path, capsys):
 def test_plots_of_trajectories_pr_curves_and_depth_ranges(bench, tmp_path, capsys):
     import cv2
 
-    from .conftest import realdata
 
     root = realdata("kitti_odom_eval")
     out = tmp_path / "traj.png"
@@ -425,7 +314,7 @@ def test_plots_of_trajectories_pr_curves_and_depth_ranges(bench, tmp_path, capsy
                  "--out", str(out)]) == 0
     img = cv2.imread(str(out))
     assert img is not None and img.shape[0] > 300 and img.std() > 10  # a drawn figure, not a blank one
-    sub = _oracle(bench, tmp_path)
+    sub = oracle_submission(bench, tmp_path)
     res_json = tmp_path / "r.json"
     score_submission(sub, bench, json_out=res_json)
     assert json.loads(res_json.read_text())["loops"]["traj1"]["pr_curve"]["precision"] == [1.0, 0.5]
@@ -458,7 +347,7 @@ def test_scoring_reads_loops_csv_made_with_the_protocol_and_refuses_another(benc
 
     ds = tmp_path / "ds"
     shutil.copytree(bench, ds)
-    sub = _oracle(ds, tmp_path, depth=None)
+    sub = oracle_submission(ds, tmp_path, depth=None)
     fresh = score_submission(sub, ds).result["loops"]["traj1"]  # no loops.csv: labelled from poses.tum
     assert main(["loops", str(ds / "traj1")]) == 0  # the default config's protocol
     assert score_submission(sub, ds).result["loops"]["traj1"] == fresh

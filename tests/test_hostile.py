@@ -19,7 +19,19 @@ from thermalbench.cli import main
 from thermalbench.errors import ConfigError
 from thermalbench.geometry import PoseFileError, read_kitti, read_tum, write_tum
 
-from .test_harness import META, _expect, _sub_with, _tum_lines, make_bench
+from .helpers import (
+    META,
+    cloud_msg,
+    expect_refused,
+    make_bench,
+    raw_message,
+    record_one,
+    submission_with,
+    tum_lines,
+    write_bag,
+    write_calib,
+    zip_submission,
+)
 
 
 @pytest.fixture(scope="module")
@@ -40,9 +52,9 @@ def _one_line_error(capsys, *needles: str) -> str:
 def test_a_huge_coordinate_is_refused_before_the_alignment(bench, tmp_path, capsys, col):
     # tx = 1e308 hung score in the Umeyama SVD (the covariance overflowed); ty = 1e308 gave NaN metrics
     # that were recorded as valid
-    tum = _tum_lines(bench, n=20, transform=lambda k, l: l[:col] + ["1e308"] + l[col + 1:] if k == 7 else l)
-    sub = _sub_with(tmp_path, {"trajectories/traj1.tum": tum})
-    _expect(bench, sub, r"traj1.tum:8: coordinate 1e\+308 m is outside the physical range", tmp_path, capsys)
+    tum = tum_lines(bench, n=20, transform=lambda k, l: l[:col] + ["1e308"] + l[col + 1:] if k == 7 else l)
+    sub = submission_with(tmp_path, {"trajectories/traj1.tum": tum})
+    expect_refused(bench, sub, r"traj1.tum:8: coordinate 1e\+308 m is outside the physical range", tmp_path, capsys)
     assert main(["validate", str(sub), "--dataset", str(bench)]) == 2
     _one_line_error(capsys, "traj1.tum:8")
 
@@ -75,14 +87,14 @@ def _png_header_only(w: int, h: int) -> bytes:
 
 def test_a_depth_map_larger_than_the_camera_is_refused_from_its_header(bench, tmp_path, capsys):
     # a 600 KB PNG of 20000x15000 was decoded with 8.6 GB peak memory before its size was checked
-    sub = _sub_with(tmp_path, {"depth/traj1/000000.png": _png_header_only(20000, 15000)})
-    _expect(bench, sub, r"000000.png: shape 20000x15000 is larger than the camera's 64x48 \(refused before decoding\)",
+    sub = submission_with(tmp_path, {"depth/traj1/000000.png": _png_header_only(20000, 15000)})
+    expect_refused(bench, sub, r"000000.png: shape 20000x15000 is larger than the camera's 64x48 \(refused before decoding\)",
             tmp_path, capsys)
     big = io.BytesIO()
     np.lib.format.write_array_header_1_0(big, {"descr": "<f4", "fortran_order": False, "shape": (150000, 200000)})
     (tmp_path / "n").mkdir()
-    sub = _sub_with(tmp_path / "n", {"depth/traj1/000000.npy": big.getvalue()})
-    _expect(bench, sub, r"000000.npy: shape 200000x150000 is larger than the camera's", tmp_path, capsys)
+    sub = submission_with(tmp_path / "n", {"depth/traj1/000000.npy": big.getvalue()})
+    expect_refused(bench, sub, r"000000.npy: shape 200000x150000 is larger than the camera's", tmp_path, capsys)
 
 
 @pytest.mark.parametrize("where", ["meta", "calib", "ingest-config"])
@@ -92,9 +104,9 @@ def test_yaml_alias_bombs_are_refused(bench, tmp_path, capsys, where):
     bomb = "a: &a [x,x,x,x,x,x,x,x,x]\n" + "".join(
         f"{c}: &{c} [*{p},*{p},*{p},*{p},*{p},*{p},*{p},*{p},*{p}]\n" for p, c in zip("abcdefgh", "bcdefghi"))
     if where == "meta":
-        sub = _sub_with(tmp_path, {"loops/traj1.csv": "query,match,score\n"})
+        sub = submission_with(tmp_path, {"loops/traj1.csv": "query,match,score\n"})
         (sub / "meta.yaml").write_text(yaml.safe_dump(META) + bomb)
-        _expect(bench, sub, r"meta.yaml: not valid YAML: .*alias \*a is not allowed", tmp_path, capsys)
+        expect_refused(bench, sub, r"meta.yaml: not valid YAML: .*alias \*a is not allowed", tmp_path, capsys)
     elif where == "calib":
         from thermalbench.calib import Calib
         from thermalbench.errors import CalibError
@@ -151,8 +163,8 @@ def test_every_format_escapes_what_a_submission_names_itself(tmp_path):
 
 def test_a_submission_cannot_call_itself_reported(bench, tmp_path, capsys):
     # version "(reported)" was labelled and styled exactly like the paper's reported rows
-    sub = _sub_with(tmp_path, {"loops/traj1.csv": "query,match,score\n"}, meta={**META, "version": "(reported)"})
-    _expect(bench, sub, r"meta.yaml: version may not contain '\(reported\)'", tmp_path, capsys)
+    sub = submission_with(tmp_path, {"loops/traj1.csv": "query,match,score\n"}, meta={**META, "version": "(reported)"})
+    expect_refused(bench, sub, r"meta.yaml: version may not contain '\(reported\)'", tmp_path, capsys)
     from thermalbench.harness.leaderboard import Row, build_tables, render_tables
 
     row = Row("m (reported)", False, None, "ltd-v2", "d", "1", {"T1": {"ate_rmse_m": 1.0, "rpe_rot_deg_rmse": 1.0}})
@@ -168,8 +180,8 @@ def test_a_submission_cannot_call_itself_reported(bench, tmp_path, capsys):
     ("resolution", "9" * 400 + "x1", "resolution must be WIDTHxHEIGHT"),
 ])
 def test_meta_fields_are_bounded(bench, tmp_path, capsys, key, value, match):
-    sub = _sub_with(tmp_path, {"loops/traj1.csv": "query,match,score\n"}, meta={**META, key: value})
-    _expect(bench, sub, match, tmp_path, capsys)
+    sub = submission_with(tmp_path, {"loops/traj1.csv": "query,match,score\n"}, meta={**META, key: value})
+    expect_refused(bench, sub, match, tmp_path, capsys)
 
 
 # ------------------------------------------------------------ 4. documented formats that crash
@@ -250,7 +262,7 @@ def _oracle_sub(tmp_path: Path, ds: Path) -> Path:
 
     gt = Dataset(ds).sequence("traj2").poses()
     write_tum(tmp_path / "t.tum", gt.stamps_ns, gt.poses)
-    return _sub_with(tmp_path, {"trajectories/traj2.tum": (tmp_path / "t.tum").read_text()})
+    return submission_with(tmp_path, {"trajectories/traj2.tum": (tmp_path / "t.tum").read_text()})
 
 
 def _score_fails(capsys, sub: Path, ds: Path, *needles: str, extra: tuple[str, ...] = ()) -> str:
@@ -276,10 +288,10 @@ def test_ground_truth_text_that_is_not_utf8(bench, tmp_path, capsys, rel):
 
 
 def test_submission_text_that_is_not_utf8(bench, tmp_path, capsys):
-    sub = _sub_with(tmp_path, {"loops/traj1.csv": b"query,match,score\n\xff,1,1\n"})
-    _expect(bench, sub, r"traj1.csv: cannot read: .*|traj1.csv: not UTF-8", tmp_path, capsys)
+    sub = submission_with(tmp_path, {"loops/traj1.csv": b"query,match,score\n\xff,1,1\n"})
+    expect_refused(bench, sub, r"traj1.csv: cannot read: .*|traj1.csv: not UTF-8", tmp_path, capsys)
     (sub / "meta.yaml").write_bytes(b"method: \xff\n")
-    _expect(bench, sub, r"meta.yaml: not UTF-8 text \(byte 8\)", tmp_path, capsys)
+    expect_refused(bench, sub, r"meta.yaml: not UTF-8 text \(byte 8\)", tmp_path, capsys)
 
 
 def test_frames_csv_integers_beyond_int64(tmp_path):
@@ -337,22 +349,20 @@ def test_gnss_fix_off_the_earth_is_gated():
     ({"time": [1]}, None, "c.yaml: time must be a mapping"),
 ])
 def test_ingest_config_values_of_the_wrong_type_fail_before_anything_is_written(tmp_path, capsys, section, value, match):
-    from .test_ingest_inputs import _calib, write_bag
 
     (tmp_path / "c.yaml").write_text(yaml.safe_dump(section))
     bag = write_bag(tmp_path / "d.bag", n=10)
-    assert main(["-q", "ingest", str(bag), "--calib", str(_calib(tmp_path)), "--out", str(tmp_path / "ds"),
+    assert main(["-q", "ingest", str(bag), "--calib", str(write_calib(tmp_path)), "--out", str(tmp_path / "ds"),
                  "--sequence", "s", "--config", str(tmp_path / "c.yaml")]) == 2
     _one_line_error(capsys, match)
     assert not (tmp_path / "ds" / "s").exists()  # nothing half-made blocks the rerun
 
 
 def test_a_sequence_name_of_300_characters(tmp_path, capsys):
-    from .test_ingest_inputs import _calib, write_bag
 
     bag = write_bag(tmp_path / "d.bag", n=10)
     for name, why in [("a" * 300, "is 300 characters, more than 100"), ("../up", "may hold only"), ("a b", "may hold only")]:
-        assert main(["-q", "ingest", str(bag), "--calib", str(_calib(tmp_path)), "--out", str(tmp_path / "ds"),
+        assert main(["-q", "ingest", str(bag), "--calib", str(write_calib(tmp_path)), "--out", str(tmp_path / "ds"),
                      "--sequence", name]) == 2
         _one_line_error(capsys, why)
     assert not (tmp_path / "ds").exists() or not any((tmp_path / "ds").iterdir())
@@ -387,17 +397,16 @@ def test_a_malformed_manifest(bench, tmp_path, capsys, edit, match):
 
 
 def test_a_zip_with_a_file_and_a_folder_of_one_name(bench, tmp_path, capsys):
-    from .test_harness import _zip
 
-    z = _zip(tmp_path / "z.zip", [("loops", b"x"), ("loops/traj1.csv", b"query,match,score\n")])
-    _expect(bench, z, r"z.zip: entry 'loops' is both a file and a folder", tmp_path, capsys)
+    z = zip_submission(tmp_path / "z.zip", [("loops", b"x"), ("loops/traj1.csv", b"query,match,score\n")])
+    expect_refused(bench, z, r"z.zip: entry 'loops' is both a file and a folder", tmp_path, capsys)
 
 
 def test_an_empty_depth_npy(bench, tmp_path, capsys):
     buf = io.BytesIO()
     np.save(buf, np.zeros((0, 64), np.float32))
-    sub = _sub_with(tmp_path, {"depth/traj1/000000.npy": buf.getvalue()})
-    _expect(bench, sub, r"000000.npy: a depth map is a non-empty 2-D image, got shape \(0, 64\)", tmp_path, capsys)
+    sub = submission_with(tmp_path, {"depth/traj1/000000.npy": buf.getvalue()})
+    expect_refused(bench, sub, r"000000.npy: a depth map is a non-empty 2-D image, got shape \(0, 64\)", tmp_path, capsys)
 
 
 def test_output_paths_that_are_folders(bench, tmp_path, capsys):
@@ -519,10 +528,9 @@ def test_the_leaderboard_reads_without_the_write_lock(tmp_path):
 
     from thermalbench.harness.db import ResultsDbError, submissions
 
-    from .test_harness import _record_one
 
     db = tmp_path / "r.sqlite"
-    _record_one((db, 0))
+    record_one((db, 0))
     writer = sqlite3.connect(db, isolation_level=None)
     writer.execute("BEGIN IMMEDIATE")  # a long write in progress
     writer.execute("INSERT INTO meta VALUES ('x', 'y')")
@@ -539,10 +547,9 @@ def test_the_leaderboard_reads_without_the_write_lock(tmp_path):
 
 
 def test_errors_in_a_zip_name_the_entry_not_the_temporary_folder(bench, tmp_path, capsys):
-    from .test_harness import _zip
 
-    tum = _tum_lines(bench, n=5, transform=lambda k, l: l[:1] + ["nan"] + l[2:] if k == 2 else l)
-    z = _zip(tmp_path / "a.zip", [("trajectories/traj1.tum", tum.encode())])
+    tum = tum_lines(bench, n=5, transform=lambda k, l: l[:1] + ["nan"] + l[2:] if k == 2 else l)
+    z = zip_submission(tmp_path / "a.zip", [("trajectories/traj1.tum", tum.encode())])
     err = _score_fails(capsys, z, bench, "a.zip:trajectories/traj1.tum:3: non-finite value")
     assert "tb-submission" not in err
 
@@ -554,7 +561,6 @@ def test_stale_extraction_folders_are_removed_and_sigterm_cleans_up(bench, tmp_p
     import sys
     import time
 
-    from .test_harness import _zip
 
     tmp = tmp_path / "tmp"
     tmp.mkdir()
@@ -569,8 +575,8 @@ def test_stale_extraction_folders_are_removed_and_sigterm_cleans_up(bench, tmp_p
         buf = io.BytesIO()
         np.save(buf, np.full((48, 64), 5.0, np.float32))
         entries.append((f"depth/traj1/{i:06d}.npy", buf.getvalue()))
-    entries += [("trajectories/traj1.tum", _tum_lines(bench).encode())]
-    z = _zip(tmp_path / "slow.zip", entries)
+    entries += [("trajectories/traj1.tum", tum_lines(bench).encode())]
+    z = zip_submission(tmp_path / "slow.zip", entries)
     env = {**os.environ, "TMPDIR": str(tmp)}
     proc = subprocess.Popen([sys.executable, "-m", "thermalbench", "score", str(z), "--dataset", str(bench)], env=env,
                             stderr=subprocess.PIPE, text=True)
@@ -594,9 +600,8 @@ def test_an_ingest_without_one_ground_truth_pose_is_an_error(tmp_path, capsys):
 
     from thermalbench.calib import Calib
 
-    from .test_ingest_inputs import _calib, write_bag
 
-    c = Calib.load(_calib(tmp_path))
+    c = Calib.load(write_calib(tmp_path))
     replace(c, time_offsets_ns={**c.time_offsets_ns, "gnss": 3600 * 10**9}).save(tmp_path / "late.yaml")  # an hour off
     bag = write_bag(tmp_path / "d.bag", n=20)
     assert main(["-q", "ingest", str(bag), "--calib", str(tmp_path / "late.yaml"), "--out", str(tmp_path / "ds"),
@@ -608,7 +613,6 @@ def test_an_ingest_without_one_ground_truth_pose_is_an_error(tmp_path, capsys):
 def test_lidar_points_with_a_non_finite_time_are_dropped_and_counted():
     from thermalbench.io.decode import decode_cloud
 
-    from .test_ingest_inputs import _cloud, _raw
 
     n = 10
     pts = {"x": np.arange(n, dtype=float), "y": np.ones(n), "z": np.ones(n), "t": np.linspace(0, 0.09, n)}
@@ -616,7 +620,7 @@ def test_lidar_points_with_a_non_finite_time_are_dropped_and_counted():
     pts["t"][6] = np.inf
     pts["x"][8] = np.nan  # no return: dropped, not a defect
     layout = [("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4"), ("t", 16, "f8")]
-    cl = decode_cloud(_raw("sensor_msgs/msg/PointCloud2", _cloud(pts, layout, 24)))
+    cl = decode_cloud(raw_message("sensor_msgs/msg/PointCloud2", cloud_msg(pts, layout, 24)))
     assert len(cl.points) == 7 and cl.dropped_nan == 1 and cl.dropped_bad == 2 and np.isfinite(cl.points).all()
 
 

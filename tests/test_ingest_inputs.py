@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from rosbags.rosbag1 import Writer as Ros1Writer
-from rosbags.typesys import Stores, get_typestore
 
 from thermalbench.cli import main
 from thermalbench.dataset import Dataset
@@ -15,87 +14,32 @@ from thermalbench.ingest.config import EnhanceConfig, GnssConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
 from thermalbench.ingest.gnss import GroundTruthError
 from thermalbench.io import open_recording
-from thermalbench.io.base import RawMessage
 from thermalbench.io.decode import decode_cloud, decode_fix, decode_image
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.synth.rig import Rig
 from thermalbench.verify import verify
 
-from .conftest import realdata
-
-TS = get_typestore(Stores.ROS1_NOETIC)
-T = TS.types
-W, H = 64, 48
-
-
-def _header(ns, seq=0, frame="f"):
-    return T["std_msgs/msg/Header"](seq=seq, stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
-                                     frame_id=frame)
-
-
-def _image(ns, img, encoding, bigendian=0, pad=0):
-    h, w = img.shape[:2]
-    data = img.astype(img.dtype.newbyteorder(">" if bigendian else "<")).tobytes()
-    row = len(data) // h
-    if pad:
-        data = b"".join(data[r * row:(r + 1) * row] + b"\0" * pad for r in range(h))
-    return T["sensor_msgs/msg/Image"](header=_header(ns), height=h, width=w, encoding=encoding, is_bigendian=bigendian,
-                                      step=row + pad, data=np.frombuffer(data, np.uint8))
-
-
-def _fix(ns, lat, lon, status=2, std=0.02):
-    return T["sensor_msgs/msg/NavSatFix"](header=_header(ns), status=T["sensor_msgs/msg/NavSatStatus"](status=status, service=1),
-                                          latitude=lat, longitude=lon, altitude=45.0,
-                                          position_covariance=np.diag([std**2, std**2, std**2]).reshape(-1),
-                                          position_covariance_type=2)
-
-
-def _raw(msgtype, msg, topic="/t"):
-    return RawMessage(topic, msgtype, 0, msg, "test")
-
-
-def write_bag(path, n=40, thermal=None, fixes=True, encoding="mono16", fix_status=2, nan_fix=False, order=None):
-    """A tiny ROS1 bag: 10 Hz thermal frames and 10 Hz fixes along a straight eastward drive at 8 m/s."""
-    t0 = 1_700_000_000_000_000_000
-    rng = np.random.default_rng(0)
-    msgs = []
-    for k in range(n):
-        ns = t0 + k * 100_000_000
-        img = thermal(k) if thermal else rng.integers(7000, 9000, (H, W)).astype(np.uint16)
-        if encoding == "rgb8":
-            img = np.repeat((img >> 8).astype(np.uint8)[..., None], 3, 2)
-        msgs.append(("/thermal", "sensor_msgs/msg/Image", ns, _image(ns, img, encoding)))
-        if fixes:
-            lat = np.nan if nan_fix and k in (10, 11) else 28.22
-            msgs.append(("/fix", "sensor_msgs/msg/NavSatFix", ns + 3_000_000,
-                         _fix(ns + 3_000_000, lat, 112.99 + k * 0.8 / 98_000, fix_status)))
-    record = [ns + 20_000_000 for _, _, ns, _ in msgs]
-    if order is not None:  # messages arrive in this order, their header stamps unchanged
-        msgs = [msgs[i] for i in order(len(msgs))]
-    with Ros1Writer(path) as w:
-        conns = {}
-        for (topic, mt, _, msg), t_rec in zip(msgs, record):
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, mt, typestore=TS)
-            w.write(conns[topic], t_rec, TS.serialize_ros1(msg, mt))
-    return path
-
-
-def _calib(tmp_path, w=W, h=H):
-    c = Rig.from_config(SynthConfig(width=w, height=h)).calib()
-    offsets = {"thermal": 0, "rgb": 0, "lidar": 0, "gnss": 0}
-    from dataclasses import replace
-
-    c = replace(c, time_offsets_ns=offsets)
-    c.save(tmp_path / "calib.yaml")
-    return tmp_path / "calib.yaml"
+from .helpers import (
+    TS,
+    H,
+    T,
+    W,
+    cloud_msg,
+    fix_msg,
+    header_msg,
+    image_msg,
+    raw_message,
+    realdata,
+    write_bag,
+    write_calib,
+)
 
 
 # --------------------------------------------------------------- decoders
 @pytest.mark.parametrize("encoding, bigendian, pad", [("mono16", 0, 0), ("16UC1", 1, 0), ("mono16", 0, 6)])
 def test_decode_16bit_endianness_and_stride(encoding, bigendian, pad):
     img = np.arange(W * H, dtype=np.uint16).reshape(H, W) * 7
-    stamp, out = decode_image(_raw("sensor_msgs/msg/Image", _image(123, img, encoding, bigendian, pad)))
+    stamp, out = decode_image(raw_message("sensor_msgs/msg/Image", image_msg(123, img, encoding, bigendian, pad)))
     assert stamp == 123 and out.dtype == np.uint16
     np.testing.assert_array_equal(out, img)
 
@@ -111,7 +55,7 @@ def test_decode_8bit_encodings(encoding):
         src = np.concatenate([rgb[..., ::-1], np.full((H, W, 1), 255, np.uint8)], 2)
     else:
         src = rgb[..., 0]
-    _, out = decode_image(_raw("sensor_msgs/msg/Image", _image(0, np.ascontiguousarray(src), encoding)))
+    _, out = decode_image(raw_message("sensor_msgs/msg/Image", image_msg(0, np.ascontiguousarray(src), encoding)))
     np.testing.assert_array_equal(out, rgb if encoding != "mono8" else rgb[..., 0])
 
 
@@ -120,29 +64,29 @@ def test_decode_compressed_png16_and_jpeg():
 
     img16 = np.random.default_rng(2).integers(6000, 9000, (H, W)).astype(np.uint16)
     ok, png = cv2.imencode(".png", img16)
-    msg = T["sensor_msgs/msg/CompressedImage"](header=_header(5), format="png", data=np.frombuffer(png.tobytes(), np.uint8))
-    _, out = decode_image(_raw("sensor_msgs/msg/CompressedImage", msg))
+    msg = T["sensor_msgs/msg/CompressedImage"](header=header_msg(5), format="png", data=np.frombuffer(png.tobytes(), np.uint8))
+    _, out = decode_image(raw_message("sensor_msgs/msg/CompressedImage", msg))
     np.testing.assert_array_equal(out, img16)
     ok, jpg = cv2.imencode(".jpg", np.full((H, W, 3), (10, 200, 30), np.uint8))  # BGR
-    msg = T["sensor_msgs/msg/CompressedImage"](header=_header(5), format="jpeg", data=np.frombuffer(jpg.tobytes(), np.uint8))
-    _, out = decode_image(_raw("sensor_msgs/msg/CompressedImage", msg))
+    msg = T["sensor_msgs/msg/CompressedImage"](header=header_msg(5), format="jpeg", data=np.frombuffer(jpg.tobytes(), np.uint8))
+    _, out = decode_image(raw_message("sensor_msgs/msg/CompressedImage", msg))
     assert abs(int(out[0, 0, 0]) - 30) < 4 and abs(int(out[0, 0, 2]) - 10) < 4  # RGB order
 
 
 def test_decode_errors_name_topic():
-    bad = _image(0, np.zeros((H, W), np.uint16), "mono16")
+    bad = image_msg(0, np.zeros((H, W), np.uint16), "mono16")
     bad.encoding = "32FC1"
     with pytest.raises(RecordingError, match=r"/t: unsupported image encoding '32FC1'"):
-        decode_image(_raw("sensor_msgs/msg/Image", bad))
-    short = _image(0, np.zeros((H, W), np.uint16), "mono16")
+        decode_image(raw_message("sensor_msgs/msg/Image", bad))
+    short = image_msg(0, np.zeros((H, W), np.uint16), "mono16")
     short.data = short.data[:100]
     with pytest.raises(RecordingError, match=r"/t: image 64x48 mono16 needs 128 bytes per row"):
-        decode_image(_raw("sensor_msgs/msg/Image", short))
+        decode_image(raw_message("sensor_msgs/msg/Image", short))
 
 
 def _imu(q, cov):
     V3, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
-    return T["sensor_msgs/msg/Imu"](header=_header(5 * 10**9 + 7), orientation=Q(x=q[0], y=q[1], z=q[2], w=q[3]),
+    return T["sensor_msgs/msg/Imu"](header=header_msg(5 * 10**9 + 7), orientation=Q(x=q[0], y=q[1], z=q[2], w=q[3]),
                                     orientation_covariance=np.asarray(cov, np.float64),
                                     angular_velocity=V3(x=0.0, y=0.0, z=0.0), angular_velocity_covariance=np.zeros(9),
                                     linear_acceleration=V3(x=0.0, y=0.0, z=0.0),
@@ -153,34 +97,21 @@ def test_decode_imu_attitude_and_its_errors():
     from thermalbench.io.decode import decode_attitude
 
     imu = "sensor_msgs/msg/Imu"
-    att = decode_attitude(_raw(imu, _imu((0.0, 0.0, 0.6, 0.8 * 2), np.diag([1e-4, 4e-4, -1.0]).reshape(9))))
+    att = decode_attitude(raw_message(imu, _imu((0.0, 0.0, 0.6, 0.8 * 2), np.diag([1e-4, 4e-4, -1.0]).reshape(9))))
     assert att.stamp_ns == 5 * 10**9 + 7 and not att.heading_only
     np.testing.assert_allclose(att.q_xyzw, np.array([0.0, 0.0, 0.6, 1.6]) / np.hypot(0.6, 1.6), rtol=0, atol=1e-15)
     np.testing.assert_array_equal(att.std_rad, [0.01, 0.02, 0.0])  # a negative variance is clipped to 0
-    unknown = decode_attitude(_raw(imu, _imu((0.0, 0.0, 0.0, 1.0), [np.nan] + [0.0] * 8)))
+    unknown = decode_attitude(raw_message(imu, _imu((0.0, 0.0, 0.0, 1.0), [np.nan] + [0.0] * 8)))
     assert np.isnan(unknown.std_rad).all() and unknown.q_xyzw.tolist() == [0.0, 0.0, 0.0, 1.0]
     for q in ((np.nan, 0.0, 0.0, 1.0), (np.inf, 0.0, 0.0, 1.0), (0.0, 0.1, 0.0, 0.2)):
         with pytest.raises(RecordingError, match=r"/t: invalid orientation quaternion \["):
-            decode_attitude(_raw(imu, _imu(q, np.zeros(9))))
+            decode_attitude(raw_message(imu, _imu(q, np.zeros(9))))
     with pytest.raises(RecordingError, match=r"/t: the Imu messages carry no orientation \(covariance\[0\] = -1\)"):
-        decode_attitude(_raw(imu, _imu((0.0, 0.0, 0.0, 1.0), [-1.0] + [0.0] * 8)))
+        decode_attitude(raw_message(imu, _imu((0.0, 0.0, 0.0, 1.0), [-1.0] + [0.0] * 8)))
     with pytest.raises(RecordingError, match=r"/t: sensor_msgs/msg/NavSatFix is not sensor_msgs/Imu"):
-        decode_attitude(_raw("sensor_msgs/msg/NavSatFix", _fix(0, 28.0, 113.0)))
+        decode_attitude(raw_message("sensor_msgs/msg/NavSatFix", fix_msg(0, 28.0, 113.0)))
 
 
-def _cloud(points, fields, step, bigendian=False):
-    PF = T["sensor_msgs/msg/PointField"]
-    dt = np.dtype({"names": [f[0] for f in fields], "formats": [(">" if bigendian else "<") + f[2] for f in fields],
-                   "offsets": [f[1] for f in fields], "itemsize": step})
-    n = len(points["x"])
-    arr = np.zeros(n, dt)
-    for name in dt.names:
-        arr[name] = points[name]
-    codes = {"f4": 7, "f8": 8, "u2": 4, "u4": 6, "u1": 2}
-    return T["sensor_msgs/msg/PointCloud2"](header=_header(10**18), height=1, width=n,
-                                            fields=[PF(name=nm, offset=o, datatype=codes[k], count=1) for nm, o, k in fields],
-                                            is_bigendian=bigendian, point_step=step, row_step=step * n,
-                                            data=np.frombuffer(arr.tobytes(), np.uint8), is_dense=False)
 
 
 @pytest.mark.parametrize("layout, bigendian", [
@@ -198,7 +129,7 @@ def test_decode_pointcloud_layouts(layout, bigendian):
     pts["t"] = (rel * 1e9).astype(np.uint32)
     pts["x"][3] = np.nan
     step = max(o for _, o, _ in layout) + 8
-    cl = decode_cloud(_raw("sensor_msgs/msg/PointCloud2", _cloud(pts, layout, step, bigendian)))
+    cl = decode_cloud(raw_message("sensor_msgs/msg/PointCloud2", cloud_msg(pts, layout, step, bigendian)))
     assert cl.dropped_nan == 1 and len(cl.points) == n - 1
     keep = np.isfinite(pts["x"])
     np.testing.assert_allclose(cl.points[:, 0], pts["x"][keep], rtol=1e-6)
@@ -387,7 +318,7 @@ def test_real_gpx_track_as_gnss_and_bogus_1901_times(tmp_path):
 
 # ---------------------------------------------------------- bad input
 def _ingest_cli(tmp_path, bag, calib=None, capsys=None, extra=()):
-    calib = calib or _calib(tmp_path)
+    calib = calib or write_calib(tmp_path)
     rc = main(["-q", "ingest", str(bag), "--calib", str(calib), "--out", str(tmp_path / "ds"), "--sequence", "s", *extra])
     err = capsys.readouterr().err.strip() if capsys else ""
     return rc, err
@@ -402,7 +333,7 @@ def _not_complete(tmp_path):
 
 def test_small_bag_ingests(tmp_path):
     bag = write_bag(tmp_path / "d.bag")
-    r = ingest([bag], _calib(tmp_path), tmp_path / "ds", "s")
+    r = ingest([bag], write_calib(tmp_path), tmp_path / "ds", "s")
     assert r.frames == 40 and r.gnss["valid_poses"] > 25
     assert verify(tmp_path / "ds").ok
     # every stage timed, in order, and together the whole run
@@ -427,12 +358,12 @@ def test_no_gnss_at_all(tmp_path, capsys):
 
 def test_status_minus_one_everywhere(tmp_path):
     with pytest.raises(GroundTruthError, match=r"no usable GNSS fix among 40 \(rejected: non_finite 0, status 40"):
-        ingest([write_bag(tmp_path / "d.bag", fix_status=-1)], _calib(tmp_path), tmp_path / "ds", "s")
+        ingest([write_bag(tmp_path / "d.bag", fix_status=-1)], write_calib(tmp_path), tmp_path / "ds", "s")
     assert _not_complete(tmp_path)
 
 
 def test_nan_coordinates_are_gated_and_flagged(tmp_path):
-    r = ingest([write_bag(tmp_path / "d.bag", nan_fix=True)], _calib(tmp_path), tmp_path / "ds", "s")
+    r = ingest([write_bag(tmp_path / "d.bag", nan_fix=True)], write_calib(tmp_path), tmp_path / "ds", "s")
     assert r.gnss["gated"]["non_finite"] == 2 and r.gnss["fixes_valid"] == 38
     seq = Dataset(tmp_path / "ds").sequence("s")
     assert np.isfinite(seq.poses().positions).all()
@@ -441,7 +372,7 @@ def test_nan_coordinates_are_gated_and_flagged(tmp_path):
 def test_all_zero_images_are_flagged(tmp_path):
     bag = write_bag(tmp_path / "d.bag", thermal=lambda k: np.zeros((H, W), np.uint16) if k in (5, 6) else
                     np.random.default_rng(k).integers(7000, 9000, (H, W)).astype(np.uint16))
-    r = ingest([bag], _calib(tmp_path), tmp_path / "ds", "s")
+    r = ingest([bag], write_calib(tmp_path), tmp_path / "ds", "s")
     seq = Dataset(tmp_path / "ds").sequence("s")
     assert r.flags["blank"] == 2 and seq.frames["blank"][[5, 6]].all() and not seq.frames["blank"][4]
     assert seq.frames["frozen"][6]  # the second blank frame also repeats the first
@@ -458,14 +389,14 @@ def test_unsorted_stamps_are_sorted_and_reported(tmp_path):
         order[20], order[22] = order[22], order[20]  # two thermal messages out of order
         return order
 
-    r = ingest([write_bag(tmp_path / "d.bag", order=swap)], _calib(tmp_path), tmp_path / "ds", "s")
+    r = ingest([write_bag(tmp_path / "d.bag", order=swap)], write_calib(tmp_path), tmp_path / "ds", "s")
     assert r.flags["reordered"] == 2 and any("out of stamp order" in w for w in r.warnings)
     st = Dataset(tmp_path / "ds").sequence("s").stamps_ns
     assert np.all(np.diff(st) > 0)
 
 
 def test_calib_missing_a_key(tmp_path, capsys):
-    calib = _calib(tmp_path)
+    calib = write_calib(tmp_path)
     calib.write_text(calib.read_text().replace("  T_thermal_gnss:", "  T_other:"))
     rc, err = _ingest_cli(tmp_path, write_bag(tmp_path / "d.bag"), calib=calib, capsys=capsys)
     assert rc == 2 and "missing key 'extrinsics.T_thermal_gnss'" in err and "calib.yaml" in err
@@ -483,13 +414,13 @@ def test_unreadable_or_missing_file(tmp_path, capsys):
 
 
 def test_resolution_mismatch_with_calib(tmp_path, capsys):
-    rc, err = _ingest_cli(tmp_path, write_bag(tmp_path / "d.bag"), calib=_calib(tmp_path, 640, 480), capsys=capsys)
+    rc, err = _ingest_cli(tmp_path, write_bag(tmp_path / "d.bag"), calib=write_calib(tmp_path, 640, 480), capsys=capsys)
     assert rc == 2 and "frames are 64x48 but the calibration says 640x480" in err
 
 
 def test_split_drive_over_several_bags(tmp_path):
     a = write_bag(tmp_path / "a.bag", n=40)
-    r_all = ingest([a], _calib(tmp_path), tmp_path / "one", "s")
+    r_all = ingest([a], write_calib(tmp_path), tmp_path / "one", "s")
     # the same drive cut in two files at the 20th frame
     from rosbags.rosbag1 import Reader
 
@@ -502,7 +433,7 @@ def test_split_drive_over_several_bags(tmp_path):
                 if topic not in conns:
                     conns[topic] = w.add_connection(topic, mt, typestore=TS)
                 w.write(conns[topic], t, raw)
-    r_split = ingest([tmp_path / "p1.bag", tmp_path / "p2.bag"], _calib(tmp_path), tmp_path / "two", "s")
+    r_split = ingest([tmp_path / "p1.bag", tmp_path / "p2.bag"], write_calib(tmp_path), tmp_path / "two", "s")
     assert r_split.frames == r_all.frames
     assert (tmp_path / "one/s/poses.tum").read_text() == (tmp_path / "two/s/poses.tum").read_text()
 
@@ -510,7 +441,7 @@ def test_split_drive_over_several_bags(tmp_path):
 def _two_drive_plan(tmp_path):
     write_bag(tmp_path / "a.bag")
     write_bag(tmp_path / "b.bag", n=30)
-    _calib(tmp_path)
+    write_calib(tmp_path)
     (tmp_path / "plan.yaml").write_text(
         "calib: calib.yaml\n"
         "drives:\n"

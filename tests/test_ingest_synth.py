@@ -25,19 +25,37 @@ from thermalbench.ingest.config import GnssConfig
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.verify import verify
 
+from .helpers import fast_ingest, fast_ingest_yaml
 
-def _config_for(src):
+
+def _config_for(src, fusion: str | None = None):
     o = json.loads((src / "truth" / "settings.json").read_text())["enu_origin"]
-    return IngestConfig(gnss=GnssConfig(origin=[o["lat_deg"], o["lon_deg"], o["height_m"]]))
+    return IngestConfig(gnss=GnssConfig(origin=[o["lat_deg"], o["lon_deg"], o["height_m"]], fusion=fusion))
 
 
 @pytest.fixture(scope="session", params=["ros1", "ros2", "mcap"])
-def ingested(request, tmp_path_factory):
-    fmt = request.param
-    src = tmp_path_factory.mktemp(f"drive_{fmt}")
-    res = synthesize(src, SynthConfig(format=fmt, duration_s=30.0, width=64, height=48, seed=11))
-    out = tmp_path_factory.mktemp(f"ds_{fmt}")
-    r = ingest([res.recording], src / "calib.yaml", out, "seq", _config_for(src))
+def drive30(request, tmp_path_factory):
+    """(folder, recording) of a 30 s drive at 64x48 in each format: every sensor and the rig's imperfections."""
+    src = tmp_path_factory.mktemp(f"drive_{request.param}")
+    res = synthesize(src, SynthConfig(format=request.param, duration_s=30.0, width=64, height=48, seed=11))
+    return src, res.recording
+
+
+@pytest.fixture(scope="session")
+def ingested(drive30, tmp_path_factory):
+    """``drive30`` ingested with the LiDAR-GNSS fusion (the default where a LiDAR is written): slow (SLOW_FIXTURES)."""
+    src, recording = drive30
+    out = tmp_path_factory.mktemp("ds_fused")
+    r = ingest([recording], src / "calib.yaml", out, "seq", _config_for(src))
+    return src, out, r
+
+
+@pytest.fixture(scope="session")
+def ingested_gnss(drive30, tmp_path_factory):
+    """``drive30`` ingested with GNSS alone (``gnss.fusion: gnss``): everything but the fusion, in seconds."""
+    src, recording = drive30
+    out = tmp_path_factory.mktemp("ds_gnss")
+    r = ingest([recording], src / "calib.yaml", out, "seq", _config_for(src, fusion="gnss"))
     return src, out, r
 
 
@@ -69,8 +87,8 @@ def test_ground_truth_accuracy_and_stamps(ingested):
     assert np.median(ang) < 0.2
 
 
-def test_every_dropped_duplicated_and_frozen_frame_is_flagged(ingested):
-    src, out, r = ingested
+def test_every_dropped_duplicated_and_frozen_frame_is_flagged(ingested_gnss):
+    src, out, r = ingested_gnss
     seq = Dataset(out).sequence("seq")
     truth = _truth_frames(src)
     published = [t for t in truth if t["published"] != "0"]
@@ -93,6 +111,7 @@ def test_every_dropped_duplicated_and_frozen_frame_is_flagged(ingested):
     assert len(by_stamp) == len(published)
 
 
+@pytest.mark.slow  # the LiDAR-GNSS fusion of three drives; the fast twin below checks the masking with GNSS alone
 def test_degraded_and_outage_stretches_are_masked_or_bridged_by_the_lidar(ingested):
     """The degraded fixes never make a pose; inside those stretches only the LiDAR-GNSS graph gives poses, while
     its position sigma stays under fusion.max_position_sigma_m, and they are right to a few sigma."""
@@ -122,8 +141,26 @@ def test_degraded_and_outage_stretches_are_masked_or_bridged_by_the_lidar(ingest
     assert not seq.frames["orientation_derived"][seq.frames["pose_valid"]].any()  # from the attitude topic
 
 
-def test_association_and_files(ingested):
-    src, out, r = ingested
+def test_degraded_and_outage_stretches_are_masked_with_gnss_alone(ingested_gnss):
+    """The fast twin of the test above: without the fusion no frame inside a degraded or outage stretch has a pose,
+    the RTK stretch before them has one everywhere, and the orientation comes from the attitude topic."""
+    src, out, r = ingested_gnss
+    s = json.loads((src / "truth" / "settings.json").read_text())
+    seq = Dataset(out).sequence("seq")
+    assert seq.manifest.config["ingest"]["gnss"]["method"] == "gnss"
+    t = (seq.stamps_ns - s["start_ns"]) / 1e9
+    valid = seq.frames["pose_valid"]
+    for lo, hi in (s["gnss_degraded_s"], s["gnss_outage_s"]):
+        inside = (t >= lo + 0.3) & (t < hi - 0.3)
+        assert inside.sum() > 5 and not valid[inside].any()
+    rtk = (t > 2) & (t < s["gnss_degraded_s"][0] - 1)
+    assert valid[rtk].all()
+    assert (seq.frames["gnss_status"][valid] == 2).all()
+    assert not seq.frames["orientation_derived"][valid].any()
+
+
+def test_association_and_files(ingested_gnss):
+    src, out, r = ingested_gnss
     seq = Dataset(out).sequence("seq")
     rgb = seq.frames["rgb_stamp_ns"]
     has = rgb != np.iinfo(np.int64).min
@@ -167,7 +204,7 @@ def test_without_attitude_the_orientation_is_derived_from_the_track(tmp_path):
 def test_gps_time_offset_is_applied(tmp_path):
     src = tmp_path / "src"
     res = synthesize(src, SynthConfig(duration_s=8.0, width=64, height=48, gps_time=True))
-    r = ingest([res.recording], src / "calib.yaml", tmp_path / "ds", "s", _config_for(src))
+    r = ingest([res.recording], src / "calib.yaml", tmp_path / "ds", "s", _config_for(src, "gnss"))
     assert r.gnss["valid_poses"] > 15  # 8 s: the degraded stretch and the outage mask the rest
     truth = read_tum(src / "truth" / "poses.tum")
     est = Dataset(tmp_path / "ds").sequence("s").poses()
@@ -191,9 +228,10 @@ def drive(tmp_path_factory):
     return src
 
 
-def test_same_input_same_bytes_and_jobs_do_not_matter(drive, tmp_path):
-    a = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "a", "s", _config_for(drive))
-    b = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "b", "s", _config_for(drive), jobs=2)
+@pytest.mark.parametrize("fusion", ["gnss", pytest.param("lidar-gnss", marks=pytest.mark.slow)])
+def test_same_input_same_bytes_and_jobs_do_not_matter(drive, tmp_path, fusion):
+    a = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "a", "s", _config_for(drive, fusion))
+    b = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "b", "s", _config_for(drive, fusion), jobs=2)
     assert a.frames == b.frames
     assert _tree_digest(tmp_path / "a" / "s") == _tree_digest(tmp_path / "b" / "s")
 
@@ -215,8 +253,7 @@ def test_frames_are_the_same_bytes_whichever_thread_encodes(drive, tmp_path, mon
         encoded_on.append(threading.get_ident() == main)
         return frame_files(*a)
 
-    base = _config_for(drive)  # pass two is what is tested: no fusion, no depth
-    cfg = dataclasses.replace(base, gnss=dataclasses.replace(base.gnss, fusion="gnss"), depth_gt=False)
+    cfg = dataclasses.replace(_config_for(drive, "gnss"), depth_gt=False)  # pass two is what is tested
     monkeypatch.setattr(pipeline, "_cores", lambda: cores)
     monkeypatch.setattr(pipeline, "_frame_files", spy)
     ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "a", "s", cfg)
@@ -241,8 +278,7 @@ def test_an_encoding_error_fails_the_ingest_whichever_thread_encodes(drive, tmp_
             raise DatasetError(f"{what}: PNG encoding failed")
         return png_bytes(img, what)
 
-    base = _config_for(drive)
-    cfg = dataclasses.replace(base, gnss=dataclasses.replace(base.gnss, fusion="gnss"), depth_gt=False)
+    cfg = dataclasses.replace(_config_for(drive, "gnss"), depth_gt=False)
     monkeypatch.setattr(pipeline, "_cores", lambda: 2)
     monkeypatch.setattr(dataset, "png_bytes", failing)
     with pytest.raises(DatasetError, match=r"thermal/raw/0*40\.png: PNG encoding failed"):
@@ -252,8 +288,10 @@ def test_an_encoding_error_fails_the_ingest_whichever_thread_encodes(drive, tmp_
 
 def test_resume_after_kill_9(drive, tmp_path):
     out = tmp_path / "ds"
+    fast = fast_ingest()
     cmd = [sys.executable, "-m", "thermalbench", "-q", "ingest", str(drive / "recording.bag"), "--calib",
-           str(drive / "calib.yaml"), "--out", str(out), "--sequence", "s"]
+           str(drive / "calib.yaml"), "--out", str(out), "--sequence", "s", "--config",
+           str(fast_ingest_yaml(tmp_path / "fast.yaml"))]
     proc = subprocess.Popen(cmd)
     raw = out / "s" / "thermal" / "raw"
     deadline = time.time() + 120
@@ -265,18 +303,19 @@ def test_resume_after_kill_9(drive, tmp_path):
     assert not verify_ok(out)
     done_before = len(list(raw.glob("*.png")))
     with pytest.raises(DatasetError, match="pass --resume"):
-        ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s")
-    r = ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s", resume=True)
+        ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s", fast)
+    r = ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s", fast, resume=True)
     assert r.skipped >= done_before - 1 and r.written + r.skipped == r.frames
     assert verify(out).ok
-    clean = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "clean", "s")
+    clean = ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "clean", "s", fast)
     assert clean.frames == r.frames
     assert _tree_digest(out / "s") == _tree_digest(tmp_path / "clean" / "s")
 
 
 def test_resume_removes_the_temporary_files_a_killed_writer_left(drive, tmp_path):
     # what a SIGKILL between open() and os.replace() leaves: a final name missing, its .partial beside it
-    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "clean", "s")
+    fast = fast_ingest()
+    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path / "clean", "s", fast)
     out = tmp_path / "ds"
     shutil.copytree(tmp_path / "clean", out)
     seq = out / "s"
@@ -288,7 +327,7 @@ def test_resume_removes_the_temporary_files_a_killed_writer_left(drive, tmp_path
     shutil.copy(leftover, planted)
     assert any(f"{planted}: temporary file of an interrupted write" in p for p in verify(tmp_path / "clean").problems)
     planted.unlink()
-    r = ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s", resume=True)
+    r = ingest([drive / "recording.bag"], drive / "calib.yaml", out, "s", fast, resume=True)
     assert r.written == 1 and not leftover.exists()
     assert _tree_digest(seq) == _tree_digest(tmp_path / "clean" / "s")
 
@@ -301,14 +340,14 @@ def verify_ok(out):
 
 
 def test_resume_refuses_changed_config(drive, tmp_path):
-    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path, "s")
-    changed = IngestConfig(write_lidar=False)
+    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path, "s", fast_ingest())
+    changed = fast_ingest(write_lidar=False)
     with pytest.raises(DatasetError, match="cannot resume: the inputs, config"):
         ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path, "s", changed, resume=True)
 
 
 def test_verify_names_what_is_wrong(drive, tmp_path):
-    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path, "s")
+    ingest([drive / "recording.bag"], drive / "calib.yaml", tmp_path, "s", fast_ingest())
     seq = tmp_path / "s"
     (seq / "thermal" / "raw" / "000003.png").write_bytes(b"corrupt")
     (seq / "rgb" / "000004.png").unlink()

@@ -15,7 +15,7 @@ from thermalbench.ingest import ingest
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.verify import verify
 
-from .conftest import realdata
+from .helpers import realdata
 
 
 def _kitti_enu(path):

@@ -15,7 +15,7 @@ from thermalbench.metrics.trajectory import (
     evaluate_trajectory,
 )
 
-from .conftest import realdata
+from .helpers import realdata
 
 
 def _kitti(path):

@@ -16,7 +16,7 @@ from thermalbench.io import open_recording
 from thermalbench.io.decode import decode_attitude, decode_fix
 from thermalbench.io.nmea import NMEA_FIX, NMEA_HEADING, SENTENCE, SENTENCE_DEF, decode_sentences, read_log
 
-from .conftest import realdata
+from .helpers import realdata
 
 
 def _line(body: str) -> str:

@@ -10,7 +10,7 @@ from thermalbench.calib import TEMPLATE, Calib
 from thermalbench.cli import main
 from thermalbench.errors import CalibError
 
-from .conftest import realdata
+from .helpers import realdata, write_bag
 
 
 def _fill_thermal(text: str, **cam: object) -> dict:
@@ -84,7 +84,6 @@ def test_a_thermal_and_gnss_rig_ingests_from_the_template(tmp_path):
     from thermalbench.ingest import ingest
     from thermalbench.verify import verify
 
-    from .test_ingest_inputs import write_bag
 
     (tmp_path / "calib.yaml").write_text(yaml.safe_dump(_fill_thermal(TEMPLATE)))
     r = ingest([write_bag(tmp_path / "d.bag", n=30)], tmp_path / "calib.yaml", tmp_path / "ds", "s")
@@ -93,7 +92,6 @@ def test_a_thermal_and_gnss_rig_ingests_from_the_template(tmp_path):
 
 
 def test_topics_lists_every_topic_and_what_ingest_reads_it_as(tmp_path, capsys):
-    from .test_ingest_inputs import write_bag
 
     bag = write_bag(tmp_path / "d.bag", n=5)
     assert main(["topics", str(bag)]) == 0

@@ -7,63 +7,21 @@ import csv
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from thermalbench.cli import main
-from thermalbench.dataset import GROUND_TRUTH_COLUMNS, Dataset, FrameTable, SequenceWriter, write_dataset_json
+from thermalbench.dataset import GROUND_TRUTH_COLUMNS, Dataset, FrameTable
 from thermalbench.errors import ConfigError, DatasetError, OutputError
-from thermalbench.geometry import make_transform
 from thermalbench.harness.score import score_submission
 from thermalbench.release import release
-from thermalbench.synth import SynthConfig
-from thermalbench.synth.rig import Rig
 from thermalbench.verify import verify
 
-from .test_harness import LAP, H, W, _circle_poses, _gt_depth, _oracle
-
-HELD_OUT = ("traj1", "traj2")
-
-
-def _line(n: int) -> np.ndarray:
-    return make_transform(np.broadcast_to(np.eye(3), (n, 3, 3)), np.stack([np.arange(n, dtype=float), np.zeros(n),
-                                                                         np.zeros(n)], 1))
-
-
-def _source(root: Path) -> Path:
-    """A dataset as ingestion writes one: thermal frames, LiDAR sweeps, GNSS columns; traj1 (two laps of a circle,
-    depth ground truth on 10 frames) and traj2 (a line) in the test split, train1 in the train split."""
-    calib = Rig.from_config(SynthConfig(width=W, height=H)).calib()
-    rng = np.random.default_rng(0)
-    raw = rng.integers(7000, 9000, (H, W), dtype=np.uint16)
-    enhanced = (raw // 40).astype(np.uint8)
-    for k, (name, poses) in enumerate({"traj1": _circle_poses(2 * LAP), "traj2": _line(200),
-                                       "train1": _line(30)}.items()):
-        n = len(poses)
-        stamps = 1_700_000_000_000_000_000 + k * 10**12 + np.arange(n, dtype=np.int64) * 100_000_000
-        valid = np.ones(n, bool)
-        valid[5:8] = False
-        w = SequenceWriter(root / name, config={"ingest": {"note": "made by the test"}})
-        w.frames(FrameTable.from_records(
-            {"index": i, "thermal_stamp_ns": int(stamps[i]), "pose_valid": bool(valid[i]), "gnss_status": 2,
-             "pos_std_m": 0.02, "lidar_stamp_ns": int(stamps[i]) - 1000 if i % 50 == 0 else None} for i in range(n)))
-        w.calib(calib)
-        w.poses(stamps[valid], poses[valid])
-        for i in range(n):
-            w.thermal(i, raw, enhanced)
-            if i % 50 == 0:
-                w.lidar(i, rng.normal(0, 10, (100, 6)).astype(np.float32))
-        if name == "traj1":
-            for i in range(0, 100, 10):
-                w.depth(i, _gt_depth(i))
-        w.finish()
-    write_dataset_json(root, ["traj1", "traj2", "train1"], {"test": list(HELD_OUT), "train": ["train1"]})
-    return root
+from .helpers import HELD_OUT, oracle_submission, release_source
 
 
 @pytest.fixture(scope="module")
 def source(tmp_path_factory):
-    return _source(tmp_path_factory.mktemp("release_src"))
+    return release_source(tmp_path_factory.mktemp("release_src"))
 
 
 def _files(root: Path) -> set[str]:
@@ -105,7 +63,7 @@ def test_the_public_release_has_no_ground_truth_and_the_private_one_scores_the_s
     poses = {(source / n / "poses.tum").read_bytes()[:200] for n in HELD_OUT}
     assert not any(any(p in f.read_bytes() for p in poses) for f in pub.rglob("*") if f.is_file())
 
-    sub = _oracle(source, tmp_path / "s")
+    sub = oracle_submission(source, tmp_path / "s")
     (sub / "trajectories" / "train1.tum").unlink()  # a submission is for the held-out sequences
     assert main(["validate", str(sub), "--dataset", str(pub)]) == 0  # the public dataset alone validates it
     full = score_submission(sub, source).report
@@ -181,7 +139,7 @@ def test_a_frames_csv_without_ground_truth_outside_a_release_is_named_by_verify(
     no release, verify says what is missing instead of pointing at a release that does not exist."""
     import csv
 
-    src = _source(tmp_path / "src")
+    src = release_source(tmp_path / "src")
     frames = src / "traj1" / "frames.csv"
     rows = list(csv.DictReader(frames.open()))
     keep = [c for c in rows[0] if c not in GROUND_TRUTH_COLUMNS]

@@ -18,19 +18,11 @@ import pytest
 from thermalbench.errors import ConfigError
 from thermalbench.reproduce.graph import Stage, run_graph, stage_keys
 
-TOY = "tests._reproduce_toy:"
+from .helpers import TOY, toy_graph
+
 REPO = Path(__file__).resolve().parents[1]
 
 
-def toy_graph(calls: Path, **extra: dict) -> list[Stage]:
-    """a -> b -> d, c -> d (d sums them: a 1, b 1 + 2, c 4, d 8 + 3 + 4 = 15)."""
-    def p(name: str, value: int) -> dict:
-        return {"name": name, "value": value, "calls": str(calls), **extra.get(name, {})}
-
-    return [Stage("a", TOY + "write", p("a", 1), kind="synthesise"),
-            Stage("b", TOY + "write", p("b", 2), ("a",), kind="train"),
-            Stage("c", TOY + "write", p("c", 4), kind="train"),
-            Stage("d", TOY + "write", p("d", 8), ("b", "c"), kind="tables")]
 
 
 def calls_of(calls: Path) -> list[str]:
@@ -77,6 +69,24 @@ def test_a_rerun_skips_what_is_done(tmp_path: Path) -> None:
     assert doc["params"]["value"] == 8 and doc["seconds"] >= 0 and doc["inputs"].keys() == {"b", "c"}
 
 
+def test_a_running_stage_is_reported_with_its_own_progress_line_at_every_heartbeat(tmp_path: Path) -> None:
+    """No stretch without a line: while a stage runs in its worker, the driver prints its elapsed time and the latest
+    line of its own progress (a training's step and loss) every ``heartbeat_s``; the file that carried it is gone
+    once the stage is done."""
+    lines: list[str] = []
+    t0 = time.perf_counter()
+    out = run_graph([Stage("t", TOY + "report", {"sleep_s": 2.5}, kind="train")], tmp_path / "store", jobs=1,
+                    code="c", progress=lambda line: lines.append(f"{time.perf_counter() - t0:.2f} {line}"),
+                    heartbeat_s=0.4)
+    assert out.outcomes["t"].status == "done"
+    beats = [ln for ln in lines if "...  t " in ln]
+    assert len(beats) >= 3, lines
+    assert any(": toy work: step 1/4 (25%), loss 0.5" in ln for ln in beats), beats
+    stamps = [float(ln.split()[0]) for ln in lines]
+    assert max(b - a for a, b in zip(stamps, stamps[1:])) < 0.4 + 1.5, lines  # the heartbeat, plus slack for a loaded machine
+    assert not list((tmp_path / "store").glob(".progress-*"))
+
+
 def test_a_failed_stage_skips_its_readers_and_the_others_go_on(tmp_path: Path) -> None:
     calls = tmp_path / "calls"
     g = toy_graph(calls, b={"fail": True})
@@ -100,7 +110,7 @@ _KILL_SCRIPT = """
 import sys
 from pathlib import Path
 sys.path.insert(0, {repo!r})
-from tests.test_reproduce_graph import toy_graph
+from tests.helpers import toy_graph
 from thermalbench.reproduce.graph import run_graph
 if __name__ == "__main__":  # the workers are spawned: they import this file again
     calls = Path(sys.argv[1])

@@ -22,7 +22,7 @@ from thermalbench.harness.score import score_submission
 from thermalbench.server.app import COOKIE, without_ground_truth
 from thermalbench.server.store import open_store
 
-from .test_server_worker import _scores, served  # noqa: F401 - the fixture
+from .helpers import served_scores, zip_submission
 
 pytest.importorskip("fastapi")
 pytest.importorskip("uvicorn")
@@ -128,7 +128,7 @@ def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees
         by_team: dict[int, list[int]] = {}
         for team, uid in sent:
             by_team.setdefault(team, []).append(uid)
-        cli = _scores(without_ground_truth(score_submission(good, gt).report.to_json()))  # as served: no gt track
+        cli = served_scores(without_ground_truth(score_submission(good, gt).report.to_json()))  # as served: no gt track
         for team, ids in by_team.items():
             got = _wait_scored(srv.url, tokens[team], ids)
             assert all(g["state"] == "scored" and g["attempts"] == 1 for g in got.values())
@@ -290,13 +290,12 @@ def _replaced(archive: str | Path, out: Path, name: str, body: bytes) -> Path:
 def test_the_hostile_archives_of_validate_are_refused_with_its_messages(served, tmp_path):  # noqa: F811
     """The archive attacks of tests/test_harness.py, posted: each is 422 with validate's message, and nothing is kept
     (no file in the server's storage, no row in its database)."""
-    from .test_harness import _zip
 
     gt, good, _ = served
-    cases = [(_zip(tmp_path / "a.zip", [("../evil.txt", b"x")]), "points outside the submission"),
-             (_zip(tmp_path / "b.zip", [("/abs/evil.txt", b"x")]), "points outside the submission"),
-             (_zip(tmp_path / "c.zip", [], symlink="trajectories/traj1.tum"), "is a symlink"),
-             (_zip(tmp_path / "d.zip", [("trajectories/traj1.tum", b"\0" * 20_000_000)]), "zip bomb")]
+    cases = [(zip_submission(tmp_path / "a.zip", [("../evil.txt", b"x")]), "points outside the submission"),
+             (zip_submission(tmp_path / "b.zip", [("/abs/evil.txt", b"x")]), "points outside the submission"),
+             (zip_submission(tmp_path / "c.zip", [], symlink="trajectories/traj1.tum"), "is a symlink"),
+             (zip_submission(tmp_path / "d.zip", [("trajectories/traj1.tum", b"\0" * 20_000_000)]), "zip bomb")]
     data = Path(good).read_bytes()
     (tmp_path / "trunc.zip").write_bytes(data[: len(data) // 2])
     cases.append((tmp_path / "trunc.zip", "not a zip archive or a folder"))

@@ -7,37 +7,14 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
-import shutil
 import signal
 import time
 
-import pytest
-
 from thermalbench.harness.score import score_submission
-from thermalbench.release import release
 from thermalbench.server.store import open_store
 from thermalbench.server.worker import WorkerConfig, score_next
 
-from .test_harness import _oracle
-from .test_release import _source
-
-
-@pytest.fixture(scope="module")
-def served(tmp_path_factory):
-    """(private ground truth, a good submission archive, one with a trajectory of a sequence the test split lacks)."""
-    root = tmp_path_factory.mktemp("served")
-    src = _source(root / "src")
-    release(src, root / "public", root / "gt")
-    sub = _oracle(src, root / "s")
-    (sub / "trajectories" / "train1.tum").unlink()
-    good = shutil.make_archive(str(root / "good"), "zip", sub)
-    shutil.copy(sub / "trajectories" / "traj2.tum", sub / "trajectories" / "train7.tum")
-    bad = shutil.make_archive(str(root / "bad"), "zip", sub)
-    return root / "gt", good, bad
-
-
-def _scores(doc: dict) -> dict:
-    return {k: doc[k] for k in ("trajectory", "depth", "loops", "average", "benchmark_config", "metric_version")}
+from .helpers import served_scores
 
 
 def _queue(db, served, n: int, teams: int = 5, bad_every: int = 0) -> None:
@@ -68,14 +45,14 @@ def test_20_uploads_from_5_teams_are_scored_once_with_the_clis_scores(served, tm
     for p in procs:
         p.join(600)
         assert p.exitcode == 0
-    cli = _scores(score_submission(good, gt).report.to_json())
+    cli = served_scores(score_submission(good, gt).report.to_json())
     with open_store(db) as st:
         ups = st.uploads()
         assert st.counts() == {"queued": 0, "scoring": 0, "scored": 16, "failed": 4}
     assert {u.attempts for u in ups} == {1}
     for u in ups:
         if u.path == good:
-            assert _scores(json.loads(u.score_json)) == cli and u.error is None
+            assert served_scores(json.loads(u.score_json)) == cli and u.error is None
         else:
             assert u.score_json is None and "unknown sequence(s) train7" in u.error
 
@@ -112,9 +89,9 @@ def test_a_worker_killed_mid_queue_loses_nothing_and_scores_nothing_twice(served
         assert st.counts() == {"queued": 3, "scoring": 1, "scored": 0, "failed": 0}
     time.sleep(1.1)  # the dead worker's lease runs out
     _drain(str(gt), str(db), 600.0)  # the restarted server's worker
-    cli = _scores(score_submission(good, gt).report.to_json())
+    cli = served_scores(score_submission(good, gt).report.to_json())
     with open_store(db) as st:
         ups = st.uploads()
         assert st.counts() == {"queued": 0, "scoring": 0, "scored": 4, "failed": 0}
     assert [u.attempts for u in ups] == [2, 1, 1, 1]
-    assert all(_scores(json.loads(u.score_json)) == cli for u in ups)
+    assert all(served_scores(json.loads(u.score_json)) == cli for u in ups)

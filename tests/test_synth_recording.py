@@ -14,7 +14,7 @@ from rosbags.typesys import Stores, get_typestore
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.synth.config import TOPIC_ATTITUDE, TOPIC_GNSS, TOPIC_LIDAR, TOPIC_RGB, TOPIC_THERMAL
 
-from .conftest import SMALL
+from .helpers import SMALL
 
 TYPES = {
     TOPIC_THERMAL: "sensor_msgs/msg/Image",

@@ -197,7 +197,7 @@ def test_the_both_tour_turns_left_and_right_and_still_revisits():
         Route(60.0, 10.0, np.random.default_rng(0), turns="x")
 
 
-@pytest.mark.parametrize("blocks", [1, 2, 4])
+@pytest.mark.parametrize("blocks", [1, 2, pytest.param(4, marks=pytest.mark.slow)])  # 4 blocks: an 18 s drive
 def test_the_blocks_tour_has_one_same_direction_revisit_per_block(blocks):
     """The tour of the reproduction's test trajectories: their loop counts (2 / 1 / 4 / 1 / 3) are its blocks."""
     from thermalbench.groundtruth.loops import label_loops
