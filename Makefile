@@ -44,9 +44,10 @@ $(STAMP): pyproject.toml $(LOCK)
 install: $(STAMP)
 
 ## demo: a small reproduction (thermalbench reproduce --preset demo): synthesise the drives (ROS1 bags), ingest them,
-## label loops, train DarkSLAM and the baselines that train in minutes (300 steps), run and score them on one test
+## label loops, train DarkSLAM and the baselines that train in minutes (100 steps), run and score them on one test
 ## trajectory and one depth sequence beside the constant-velocity floor; a progress line per stage, then its own
-## table and what it says (about 10 minutes on 2 idle cores; a rerun reuses every finished stage in demo/stages)
+## table and what it says (under 10 minutes on 2 idle cores: 348 s on 2026-12-22's host; a line at least every 25 s;
+## a rerun reuses every finished stage in demo/stages)
 demo: $(STAMP)
 	$(BIN)/thermalbench reproduce --benchmark synthetic-ltd --preset demo --out $(DEMO) --jobs 2
 

@@ -28,10 +28,12 @@ BENCHMARKS = ("synthetic-ltd",)
 TEST_TRAJECTORIES = {"Trajectory1": 2, "Trajectory2": 1, "Trajectory3": 4, "Trajectory4": 1, "Trajectory5": 3}
 DEPTH_SEQUENCES = ("path1", "path2", "path3")
 S = "thermalbench.reproduce.stages:"
-# seconds a training step takes at 96x64 on one core, for the order of the stages (the longest first) and the ETA:
-# measured by the demo preset, 2026-12-17 (DarkSLAM 273 s and SC-SfM-Learner 219 s for 300 steps; Shin et al. 2.8 s a
-# step: two source frames and the shared encoder run per frame; LoopNet 39 s for 100 steps)
-STEP_S = {"darkslam": 0.91, "sc-sfmlearner": 0.73, "shin2022": 2.8, "loopnet": 0.39}
+# seconds a training step takes at 96x64 on one core, for the order of the stages (the longest first) and the first ETA
+# (the stages' own progress lines give theirs as they run): measured by the demo preset on the slowest host seen,
+# 2026-12-22, AMD EPYC family 23 model 1, two trainings at once (DarkSLAM 224 s and SC-SfM-Learner 159 s for 100 steps,
+# LoopNet 60 s for 50; 2026-12-17's host took 0.91, 0.73 and 0.39 s a step); Shin et al. 2.8 s a step on 2026-12-17's
+# host (two source frames and the shared encoder run per frame)
+STEP_S = {"darkslam": 2.24, "sc-sfmlearner": 1.59, "shin2022": 2.8, "loopnet": 1.2}
 
 
 @dataclass(frozen=True)
@@ -69,13 +71,16 @@ PRESETS = {
     "tiny": Preset("tiny", 64, 48, 30.0, ((11, "day", 30.0), (12, "night", 30.0)), 50.0, 10.0, 96, 64, 20, 20, 5,
                    "gnss", variants=False, description="the whole graph on toy drives (64x48 frames, 20 training steps at 96x64): minutes, "
                                        "for the test suite; its figures mean nothing"),
-    "demo": Preset("demo", 128, 96, 30.0, ((11, "day", 30.0), (12, "night", 30.0)), 50.0, 20.0, 96, 64, 300, 100, 10,
+    # 100 steps (300 before 2026-12-22): the promise is 10 minutes on the slowest 2-core host these machines come as,
+    # where DarkSLAM trained at 0.37 steps/s beside SC-SfM-Learner's 0.53 (AMD EPYC family 23 model 1; 1.1 steps/s on
+    # 2026-12-17's host), so 300 steps took 13.5 minutes on their own
+    "demo": Preset("demo", 128, 96, 30.0, ((11, "day", 30.0), (12, "night", 30.0)), 50.0, 20.0, 96, 64, 100, 50, 10,
                    "gnss", variants=False, trajectories=("Trajectory2",), depth_sequences=("path1",),
                    # Shin et al. is left out: its 300 steps took over 10 minutes on one core (its per-snippet loss
                    # image), DarkSLAM's 273 s and SC-SfM-Learner's 219 s (2026-12-17)
                    methods=("darkslam", "sc-sfmlearner", "classical-vo", "constant-velocity"),
                    description="make demo: one test trajectory and one depth sequence, DarkSLAM and the baselines that "
-                               "train in minutes (300 steps), the floor; under 10 minutes on 2 cores"),
+                               "train in minutes (100 steps), the floor; under 10 minutes on 2 cores"),
     "cpu-small": Preset("cpu-small", 128, 96, 40.0, ((11, "day", 40.0), (13, "day", 40.0), (14, "night", 40.0),
                                                       (15, "night", 40.0)),
                         80.0, 30.0, 96, 64, 1500, 400, 10, "lidar-gnss",
