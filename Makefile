@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet pip==$(PIP_VERSION) uv==$(UV_VERSION)
 	$(BIN)/uv pip install --quiet --python $(BIN)/python --no-deps --require-hashes --compile-bytecode \
-		$(if $(FIND_LINKS),--find-links $(FIND_LINKS)) -r $(LOCK)
+		$(foreach d,$(FIND_LINKS),--find-links $(d)) -r $(LOCK)
 	$(BIN)/uv pip install --quiet --python $(BIN)/python --no-deps --no-build-isolation --compile-bytecode -e .
 	$(BIN)/uv pip check --python $(BIN)/python
 	@# Debian's chromium renders the leaderboard page in a test (which skips, saying so, without it);
