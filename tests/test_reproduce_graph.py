@@ -281,3 +281,18 @@ def test_the_time_left_scales_each_kind_only_by_its_own_stages():
     line = _eta(stages, outcomes, ["synth.b", "train.x"], {}, {}, jobs=1)
     # synth.b at the ratio of its kind, (49 + 1) / (10 + 1) = 4.5x: 45 s; train.x at its own 600 s
     assert line == "1 done, 2 to go, about 11 min left"
+
+
+def test_a_progress_line_that_cannot_be_written_is_said_once_and_the_stage_goes_on(tmp_path: Path, caplog) -> None:
+    import logging
+
+    from thermalbench.reproduce.graph import _ProgressFile
+
+    (tmp_path / "a-file").write_text("")  # the store is a file: no folder can be made there
+    handler = _ProgressFile(tmp_path / "a-file" / ".progress-t")
+    record = logging.LogRecord("thermalbench.progress", logging.INFO, __file__, 1, "step 1/4", None, None)
+    with caplog.at_level(logging.WARNING, logger="thermalbench.reproduce.graph"):
+        handler.emit(record)
+        handler.emit(record)
+    said = [r.getMessage() for r in caplog.records if "cannot keep the progress line" in r.getMessage()]
+    assert len(said) == 1 and ".progress-t" in said[0]

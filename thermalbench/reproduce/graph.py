@@ -175,12 +175,16 @@ class _ProgressFile(logging.Handler):
     def __init__(self, path: Path) -> None:
         super().__init__(logging.INFO)
         self.path = path
+        self.failed = False
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
             atomic_write_text(self.path, record.getMessage() + "\n")
-        except OSError:  # a full disk or a removed store: progress is not worth failing the stage for
-            pass
+        except OSError as exc:  # a full disk or a removed store: progress is not worth failing the stage for
+            if not self.failed:  # said once: the heartbeat then reads "running" for this stage
+                self.failed = True
+                log.warning("%s: cannot keep the progress line (%s); the heartbeat shows the stage as running",
+                            self.path, exc.strerror or exc)
 
 
 @dataclass
