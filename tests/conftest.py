@@ -12,7 +12,7 @@ import pytest
 
 from thermalbench.synth import SynthConfig, synthesize
 
-from .helpers import REPO, SLOW_FIXTURES, SMALL, fast_ingest, oracle_submission, release_source
+from .helpers import LAP, REPO, SLOW_FIXTURES, SMALL, dense_depth, fast_ingest, oracle_submission, release_source
 
 # the checksum cache of scoring's ground-truth checks: one per test run, not the user's, removed when the run ends
 # (they were left behind, one per run, before 2026-12-17)
@@ -181,6 +181,7 @@ def served(tmp_path_factory):
     release(src, root / "public", root / "gt")
     sub = oracle_submission(src, root / "s")
     (sub / "trajectories" / "train1.tum").unlink()
+    dense_depth(sub, "traj1", 2 * LAP)  # the server scores a sequence's depth only where it covers 90 % of it
     good = shutil.make_archive(str(root / "good"), "zip", sub)
     shutil.copy(sub / "trajectories" / "traj2.tum", sub / "trajectories" / "train7.tum")
     bad = shutil.make_archive(str(root / "bad"), "zip", sub)

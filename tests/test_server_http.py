@@ -19,10 +19,11 @@ from pathlib import Path
 import pytest
 
 from thermalbench.harness.score import score_submission
-from thermalbench.server.app import COOKIE, without_ground_truth
+from thermalbench.server.app import COOKIE
+from thermalbench.server.policy import PUBLIC_KEYS, public_scores
 from thermalbench.server.store import open_store
 
-from .helpers import served_scores, zip_submission
+from .helpers import zip_submission
 
 pytest.importorskip("fastapi")
 pytest.importorskip("uvicorn")
@@ -40,8 +41,10 @@ class Server:
     PostgreSQL ``db``); ``api=False``: the scoring workers alone (``--no-api``)."""
 
     def __init__(self, gt: Path, db: Path | str, workers: int = 2, daily_limit: int = 10, storage: Path | None = None,
-                 api: bool = True) -> None:
+                 api: bool = True, daily_refusals: int = 100, max_upload_mb: float = 1.0,
+                 tmpdir: Path | None = None) -> None:
         self.gt, self.db, self.workers, self.daily_limit = gt, db, workers, daily_limit
+        self.daily_refusals, self.max_upload_mb, self.tmpdir = daily_refusals, max_upload_mb, tmpdir
         self.storage, self.api = storage, api
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
@@ -50,9 +53,10 @@ class Server:
     def start(self) -> Server:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "thermalbench", "-q", "serve", "--gt", str(self.gt), "--db", str(self.db), "--port",
-             str(self.port), "--workers", str(self.workers), "--max-upload-mb", "1", "--daily-limit",
-             str(self.daily_limit), *(["--storage", str(self.storage)] if self.storage else []),
-             *([] if self.api else ["--no-api"])], start_new_session=True)
+             str(self.port), "--workers", str(self.workers), "--max-upload-mb", f"{self.max_upload_mb:g}",
+             "--daily-limit", str(self.daily_limit), "--daily-refusals", str(self.daily_refusals),
+             *(["--storage", str(self.storage)] if self.storage else []), *([] if self.api else ["--no-api"])],
+            start_new_session=True, env=os.environ | ({"TMPDIR": str(self.tmpdir)} if self.tmpdir else {}))
         if not self.api:
             return self
         deadline = time.time() + 120
@@ -128,7 +132,7 @@ def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees
         by_team: dict[int, list[int]] = {}
         for team, uid in sent:
             by_team.setdefault(team, []).append(uid)
-        cli = served_scores(without_ground_truth(score_submission(good, gt).report.to_json()))  # as served: no gt track
+        cli = public_scores(score_submission(good, gt, "ltd-v3").report.to_json())  # as served: the public metrics
         for team, ids in by_team.items():
             got = _wait_scored(srv.url, tokens[team], ids)
             assert all(g["state"] == "scored" and g["attempts"] == 1 for g in got.values())
@@ -154,12 +158,12 @@ def test_uploads_from_5_teams_over_http_are_scored_once_and_only_their_team_sees
         assert [b["id"] for b in board] == [by_team[2][0]] and board[0]["team"] == "team2"
         page = requests.get(srv.url + "/", timeout=10)
         assert page.status_code == 200 and "(team2)" in page.text and "<table" in page.text
-        # the ground-truth track that the harness's score JSON keeps for plots is not served: no "gt" in any served
-        # track, no ground-truth line in the page's plots (the oracle's aligned estimate is the ground truth's
-        # shape, as any perfect estimate's is: that is the team's own output)
+        # the aligned track that the harness's score JSON keeps for plots is not served (its alignment places the
+        # estimate on the ground truth), nor are the counts that depend on which frames have ground truth
         served = board + [requests.get(f"{srv.url}/api/submissions/{i}", headers=_auth(tokens[t]), timeout=10).json()
                           for t, ids in by_team.items() for i in ids]
-        assert all(set(m["track"]) == {"est"} for b in served for m in b["scores"]["trajectory"].values())
+        assert all(set(m) <= PUBLIC_KEYS[task] for b in served for task in ("trajectory", "depth", "loops")
+                   for m in b["scores"][task].values())  # no track, no matched poses or completeness
         assert b"ground truth</text>" not in page.content
         # every route, every method: no byte of the private ground truth's files
         secret = [(gt / s / "poses.tum").read_bytes()[:120] for s in ("traj1", "traj2")]
@@ -393,5 +397,164 @@ def test_a_database_that_cannot_be_read_is_503_and_its_reason_is_logged_not_serv
         assert r.status_code == 503 and r.json()["detail"] == ("the server's database cannot be read at the moment; "
                                                                "try again later")
         assert str(tmp_path) not in r.text  # the reason, with the server's paths, goes to the server's log
+    finally:
+        srv.stop()
+
+
+def _three_pose_archive(path: Path, gt: Path, frames: dict[str, list[int]]) -> Path:
+    """The attack's upload: for each sequence, 3 poses at ``frames``, anywhere (here: far from everything), identity
+    rotations. Scored, their Sim(3) alignment would put their centroid on the ground truth's of those frames."""
+    from thermalbench.dataset import Dataset
+
+    ds = Dataset(gt)
+    entries = []
+    for seq, idx in frames.items():
+        stamps = ds.sequence(seq).stamps_ns[idx]
+        rows = [f"{st // 10**9}.{st % 10**9:09d} {5000.0 + 7 * k} {-3000.0 + k * k} 0 0 0 0 1" for k, st in enumerate(stamps)]
+        entries.append((f"trajectories/{seq}.tum", ("\n".join(rows) + "\n").encode()))
+    return zip_submission(path, entries)
+
+
+def _guess(scores: dict | None, seq: str):
+    """What the attack reads off a score: the centroid of the aligned estimate, where the score has one."""
+    import numpy as np
+
+    track = ((scores or {}).get("trajectory", {}).get(seq) or {}).get("track") or {}
+    return np.mean(track["est"], 0) if track.get("est") else None
+
+
+def test_the_3_pose_inference_attack_over_http_recovers_no_ground_truth_position(served, tmp_path):  # noqa: F811
+    """4 uploads of 3 poses per test sequence: against the harness's own score JSON (what the server served before
+    ltd-v3's policy) the aligned centroid lands within centimetres of the ground truth's; the server refuses each
+    (coverage), so nothing is recovered, and a scored full upload shows aggregates only: no position at all."""
+    import numpy as np
+
+    from thermalbench.dataset import Dataset
+
+    gt, good, _ = served
+    ds = Dataset(gt)
+    db = tmp_path / "server.sqlite"
+    (token,) = _teams(db, 1)
+    attacks = [{"traj1": [10 + 90 * k, 40 + 90 * k, 70 + 90 * k], "traj2": [10 + 40 * k, 20 + 40 * k, 30 + 40 * k]}
+               for k in range(4)]
+    archives = [_three_pose_archive(tmp_path / f"attack{k}.zip", gt, a) for k, a in enumerate(attacks)]
+    truth = {}
+    for k, a in enumerate(attacks):
+        for seq, idx in a.items():
+            frames = ds.sequence(seq).frames
+            valid = np.flatnonzero(frames["pose_valid"])
+            truth[k, seq] = ds.sequence(seq).poses().positions[np.searchsorted(valid, idx)].mean(0)
+    # the attack is real: on the unredacted score JSON it recovers each ground-truth centroid to within 1 cm
+    doc = score_submission(archives[0], gt, "ltd-v3").report.to_json()
+    assert all(np.linalg.norm(_guess(doc, s) - truth[0, s]) < 0.01 for s in ("traj1", "traj2"))
+    srv = Server(gt, db, workers=1).start()
+    try:
+        for k, archive in enumerate(archives):
+            r = requests.post(srv.url + "/api/submissions", data=archive.read_bytes(), headers=_auth(token), timeout=30)
+            assert r.status_code == 422 and "3 poses cover 0.5 % of the sequence's 600 frames" in r.json()["detail"]
+            assert "matched" not in r.json()["detail"]  # the refusal counts frames, not ground-truth poses
+            for seq in ("traj1", "traj2"):
+                got = _guess(r.json().get("scores"), seq)
+                assert got is None or np.linalg.norm(got - truth[k, seq]) > 10.0
+        r = requests.post(srv.url + "/api/submissions", data=Path(good).read_bytes(), headers=_auth(token), timeout=30)
+        assert r.status_code == 202, r.text
+        (scored,) = _wait_scored(srv.url, token, [r.json()["id"]]).values()
+        text = json.dumps(scored)
+        assert scored["state"] == "scored" and "track" not in text and "matched_poses" not in text
+        assert all(_guess(scored["scores"], s) is None for s in ("traj1", "traj2"))
+        numbers = [float(x) for x in __import__("re").findall(r"-?\d+\.\d+", text)]
+        near = [truth[0, s] for s in ("traj1", "traj2")]  # no served number is a ground-truth coordinate
+        assert not any(abs(v - c) < 1e-3 for v in numbers for p in near for c in p[:2] if abs(c) > 1.0)
+    finally:
+        srv.stop()
+    with open_store(db) as st:
+        assert len(st.uploads()) == 1
+
+
+def _bomb(path: Path, entries: int = 100, size: int = 5_000_000) -> Path:
+    """An archive of about 3 MB that unpacks to 500 MB, each entry under the CLI's 200x ratio, of a sequence the
+    test split lacks (the probe's case: refused only after unpacking it all)."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    a = np.zeros(size, np.uint8)
+    idx = rng.integers(0, size, size // 900)
+    a[idx] = rng.integers(1, 256, len(idx))
+    block = a.tobytes()
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("meta.yaml", b"method: x\nversion: '1'\n")
+        for k in range(entries):
+            z.writestr(f"trajectories/train7_{k:03d}.tum", block)
+    return path
+
+
+def _written(pid: int) -> int:
+    """Bytes the process has passed to write() so far (``wchar``: files, sockets, whatever the disk)."""
+    for line in Path(f"/proc/{pid}/io").read_text().splitlines():
+        if line.startswith("wchar:"):
+            return int(line.split()[1])
+    raise AssertionError("no wchar in /proc/PID/io")
+
+
+def test_a_refused_3_mb_archive_that_unpacks_to_500_mb_writes_a_few_mb_and_counts_as_a_refusal(served, tmp_path):  # noqa: F811
+    gt, good, _ = served
+    bomb = _bomb(tmp_path / "bomb.zip")
+    with zipfile.ZipFile(bomb) as z:
+        unpacked = sum(i.file_size for i in z.infolist())
+    assert bomb.stat().st_size < 3.5 * 2**20 and unpacked >= 500_000_000
+    db = tmp_path / "server.sqlite"
+    (token,) = _teams(db, 1)
+    (tmp_path / "tmp").mkdir()
+    srv = Server(gt, db, workers=0, daily_refusals=2, max_upload_mb=8, tmpdir=tmp_path / "tmp").start()
+    try:
+        assert srv.proc is not None
+        before = _written(srv.proc.pid)
+        r = requests.post(srv.url + "/api/submissions", data=bomb.read_bytes(), headers=_auth(token), timeout=60)
+        written = _written(srv.proc.pid) - before
+        assert r.status_code == 422 and "unknown sequence(s) train7_000" in r.json()["detail"]
+        # its body (a temporary file of the upload folder), the refusal's row: nothing unpacked
+        assert written < bomb.stat().st_size + 2 * 2**20, written
+        print(f"refused a {bomb.stat().st_size} B archive of {unpacked} B: the server wrote {written} B")
+        assert not list((tmp_path / "tmp").iterdir()) and not list((tmp_path / "uploads").rglob("*.zip*"))
+        r = requests.post(srv.url + "/api/submissions", data=bomb.read_bytes(), headers=_auth(token), timeout=60)
+        assert r.status_code == 422
+        # two refusals today, the limit is 2: the next upload, good or not, is 429 before its body is read
+        before = _written(srv.proc.pid)
+        r = requests.post(srv.url + "/api/submissions", data=Path(good).read_bytes(), headers=_auth(token), timeout=60)
+        assert r.status_code == 429 and r.json()["detail"] == ("team 'team0': 2 refused uploads in the last 24 hours, "
+                                                               "the daily limit is 2")
+        assert _written(srv.proc.pid) - before < 64 * 1024
+    finally:
+        srv.stop()
+    with open_store(db) as st:
+        assert st.uploads() == []
+
+
+def test_the_probes_requests_are_4xx_with_one_line(served, tmp_path):  # noqa: F811
+    """Each was HTTP 500 before: an upload id beyond int64, a 5000-digit TUM stamp, a zip whose top folder holds a
+    folder of its own name."""
+    gt, good, _ = served
+    db = tmp_path / "server.sqlite"
+    (token,) = _teams(db, 1)
+    with zipfile.ZipFile(good) as z:
+        tum = z.read("trajectories/traj2.tum").decode().splitlines()
+    tum[3] = " ".join(["9" * 5000 + ".0", *tum[3].split()[1:]])
+    big_stamp = _replaced(good, tmp_path / "big.zip", "trajectories/traj2.tum", ("\n".join(tum) + "\n").encode())
+    nested = tmp_path / "nested.zip"
+    with zipfile.ZipFile(good) as z, zipfile.ZipFile(nested, "w") as out:
+        for item in z.infolist():
+            if not item.is_dir():
+                out.writestr("trajectories/" + item.filename, z.read(item))
+    srv = Server(gt, db, workers=0).start()
+    try:
+        for path in (f"/api/submissions/{2**63}", f"/api/submissions/{10**30}"):
+            r = requests.get(srv.url + path, headers=_auth(token), timeout=10)
+            assert r.status_code == 404 and r.json()["detail"].startswith("no upload ") and "\n" not in r.text
+        r = requests.post(f"{srv.url}/api/submissions/{10**30}/publish", headers=_auth(token), timeout=10)
+        assert r.status_code == 404
+        r = requests.post(srv.url + "/api/submissions", data=big_stamp.read_bytes(), headers=_auth(token), timeout=30)
+        assert r.status_code == 422 and "traj2.tum:4" in r.json()["detail"] and len(r.json()["detail"]) < 400
+        r = requests.post(srv.url + "/api/submissions", data=nested.read_bytes(), headers=_auth(token), timeout=30)
+        assert r.status_code == 202, r.text  # the archive of a folder named trajectories: its own submission
     finally:
         srv.stop()

@@ -246,7 +246,7 @@ def test_a_store_of_another_version_is_refused_and_left_as_it_is(store_db):
         st.add_team("t")
         with st._write() as con:
             con.execute("UPDATE store_meta SET value = '9' WHERE key = 'store_version'")
-    with pytest.raises(StoreError, match=r"server database version 9; this thermalbench reads 1"):
+    with pytest.raises(StoreError, match=r"server database version 9; this thermalbench reads 2"):
         with open_store(store_db):
             pass
 
@@ -284,3 +284,42 @@ def test_server_settings_that_cannot_work_are_refused_before_anything_starts(tmp
     with pytest.raises(ConfigError, match=r"without the API \(--no-api\) at least one scoring worker is needed"):
         serve(ServerConfig(tmp_path / "gt", tmp_path / "s.sqlite"), workers=0, api=False)
     assert not (tmp_path / "s.sqlite").exists()
+
+
+def test_a_version_1_store_gains_the_refusals_table_and_keeps_its_uploads(store_db):
+    with open_store(store_db) as st:
+        team = st.add_team("t").team
+        st.add_upload(team, "a" * 64, 1, "u/1.zip", "ltd-v2", daily_limit=5)
+        with st._write() as con:  # the store as version 1 left it
+            con.execute("DROP TABLE refusals")
+            con.execute("UPDATE store_meta SET value = '1' WHERE key = 'store_version'")
+    with open_store(store_db) as st:
+        assert [u.sha256 for u in st.uploads()] == ["a" * 64]
+        st.refuse(team, 10, "a reason")
+        with pytest.raises(LimitError, match=r"team 't': 1 refused uploads in the last 24 hours, the daily limit is 1"):
+            st.check_limits(team, daily_limit=5, daily_refusals=1)
+
+
+def test_refusals_and_uploads_have_their_own_daily_limits(store_db):
+    t0 = 1_700_000_000 * SECOND
+    with open_store(store_db) as st:
+        team = st.add_team("t").team
+        for k in range(3):
+            st.refuse(team, 10, f"refused {k}", now_ns=t0 + k * SECOND)
+        st.check_limits(team, daily_limit=1, daily_refusals=4, now_ns=t0 + 10 * SECOND)  # 3 of 4, no upload yet
+        with pytest.raises(LimitError, match=r"3 refused uploads in the last 24 hours, the daily limit is 3"):
+            st.check_limits(team, daily_limit=1, daily_refusals=3, now_ns=t0 + 10 * SECOND)
+        st.check_limits(team, daily_limit=1, daily_refusals=3, now_ns=t0 + 86_401 * SECOND)  # a day later
+        st.add_upload(team, "a" * 64, 1, "u/1.zip", "ltd-v3", daily_limit=5, now_ns=t0)
+        with pytest.raises(LimitError, match=r"1 uploads in the last 24 hours, the daily limit is 1"):
+            st.check_limits(team, daily_limit=1, daily_refusals=10, now_ns=t0 + 10 * SECOND)
+
+
+@pytest.mark.parametrize("upload_id", [0, -1, 2**63, 10**30])
+def test_an_id_no_upload_can_have_is_not_found(store_db, upload_id):
+    with open_store(store_db) as st:
+        team = st.add_team("t").team
+        with pytest.raises(NotFoundError, match=r"^no upload -?\d+$"):
+            st.upload(upload_id)
+        with pytest.raises(NotFoundError, match=r"^no upload"):
+            st.publish(team, upload_id)

@@ -45,7 +45,7 @@ def test_20_uploads_from_5_teams_are_scored_once_with_the_clis_scores(served, tm
     for p in procs:
         p.join(600)
         assert p.exitcode == 0
-    cli = served_scores(score_submission(good, gt).report.to_json())
+    cli = served_scores(score_submission(good, gt, track=False).report.to_json())  # as the workers score
     with open_store(db) as st:
         ups = st.uploads()
         assert st.counts() == {"queued": 0, "scoring": 0, "scored": 16, "failed": 4}
@@ -89,7 +89,7 @@ def test_a_worker_killed_mid_queue_loses_nothing_and_scores_nothing_twice(served
         assert st.counts() == {"queued": 3, "scoring": 1, "scored": 0, "failed": 0}
     time.sleep(1.1)  # the dead worker's lease runs out
     _drain(str(gt), str(db), 600.0)  # the restarted server's worker
-    cli = served_scores(score_submission(good, gt).report.to_json())
+    cli = served_scores(score_submission(good, gt, track=False).report.to_json())  # as the workers score
     with open_store(db) as st:
         ups = st.uploads()
         assert st.counts() == {"queued": 0, "scoring": 0, "scored": 4, "failed": 0}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from thermalbench.harness.config import DEFAULT_CONFIG
+SERVED_CONFIG = "ltd-v3"  # the first config with a server policy
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -24,7 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--storage", help="where uploads are kept (default: uploads/ beside an SQLite database)")
     p.add_argument("--max-upload-mb", type=float, default=512.0, help="the largest archive accepted (default 512)")
     p.add_argument("--daily-limit", type=int, default=5, help="uploads per team per 24 hours (default 5)")
-    p.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config scored with (default {DEFAULT_CONFIG})")
+    p.add_argument("--daily-refusals", type=int, default=10, help="refused uploads per team per 24 hours (default "
+                                                                   "10): a refusal costs the server its checks too")
+    p.add_argument("--config", default=SERVED_CONFIG, help=f"benchmark config scored with, one with a server policy "
+                                                          f"(default {SERVED_CONFIG})")
     p.set_defaults(run=run)
 
 
@@ -32,8 +35,9 @@ def run(args: argparse.Namespace) -> int:
     from thermalbench.errors import ConfigError
     from thermalbench.server.app import ServerConfig, serve
 
-    if args.workers < 0 or args.daily_limit < 1 or args.max_upload_mb <= 0:
-        raise ConfigError("serve: --workers must be >= 0, --daily-limit >= 1 and --max-upload-mb > 0")
+    if args.workers < 0 or args.daily_limit < 1 or args.daily_refusals < 1 or not args.max_upload_mb > 0:
+        raise ConfigError("serve: --workers must be >= 0, --daily-limit and --daily-refusals >= 1 and "
+                          "--max-upload-mb > 0")
     try:
         import fastapi  # noqa: F401
         import uvicorn  # noqa: F401
@@ -44,6 +48,6 @@ def run(args: argparse.Namespace) -> int:
 
     db = args.db if is_postgres(args.db) else Path(args.db)
     cfg = ServerConfig(Path(args.gt), db, Path(args.storage) if args.storage else None, args.max_upload_mb,
-                       args.daily_limit, args.config)
+                       args.daily_limit, args.config, args.daily_refusals)
     serve(cfg, args.host, args.port, args.workers, api=not args.no_api)
     return 0

@@ -2,7 +2,8 @@
 
 Routes (``Authorization: Bearer TOKEN`` where marked *team*)::
 
-    POST /api/submissions              team  body: the submission archive (.zip); 202 {id, sha256, state}
+    POST /api/submissions              team  body: the submission archive (.zip); 202 {id, sha256, state}; 422 with
+                                             the reason where refused (that counts toward --daily-refusals)
     GET  /api/submissions              team  the team's uploads
     GET  /api/submissions/{id}         team  one of them: state, error, scores (403: another team's)
     POST /api/submissions/{id}/publish team  show a scored upload on the leaderboard (?public=false hides it)
@@ -12,9 +13,12 @@ Routes (``Authorization: Bearer TOKEN`` where marked *team*)::
                                              token from the header, or the cookie /login sets)
     GET  /login, POST /login, POST /logout   a form that keeps a token in an HttpOnly cookie, for /team only
 
-An upload is stored (under its sha256) only after the archive checks of ``thermalbench validate`` pass against the
-private ground truth's frame tables; its scoring happens in the worker processes (:mod:`thermalbench.server.worker`),
-never on the request path. No route reads a file of the ground truth or another team's archive.
+An upload is stored (under its sha256) only after the checks of the benchmark config's server policy
+(:mod:`thermalbench.server.policy`: its zip's central directory before anything is unpacked, then its coverage of
+each sequence) and the archive checks of ``thermalbench validate`` pass against the private ground truth's frame
+tables; its scoring happens in the worker processes (:mod:`thermalbench.server.worker`), never on the request path.
+No route reads a file of the ground truth or another team's archive, and a score is shown only as the policy's public
+aggregates (:func:`thermalbench.server.policy.public_scores`): no aligned track, no per-frame counts.
 """
 
 # no ``from __future__ import annotations``: FastAPI reads the routes' annotations (Request, which is imported where
@@ -24,11 +28,13 @@ import json
 import logging
 import os
 import tempfile
+import threading
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 from thermalbench.errors import ConfigError
+from thermalbench.server.policy import public_metrics, public_scores
 from thermalbench.server.sql import is_postgres
 from thermalbench.server.store import (
     DatabaseError,
@@ -49,14 +55,19 @@ class ServerConfig:
     """``gt``: the private ground truth (thermalbench release --private); ``db``: the server's database, an SQLite
     file or a ``postgresql://`` URL; ``storage``: where uploads are kept (default: ``uploads/`` beside an SQLite
     database; required with PostgreSQL); ``max_upload_mb``: the largest archive accepted; ``daily_limit``: uploads
-    per team per 24 hours; ``benchmark_config``: the config scored with."""
+    per team per 24 hours; ``daily_refusals``: refused uploads per team per 24 hours (a team at either limit is
+    refused before its request's body is read); ``concurrent_checks``: uploads unpacked and validated at
+    once (the others wait); ``benchmark_config``: the config scored with, one with a ``server``
+    policy (ltd-v3 and later)."""
 
     gt: Path
     db: str | Path
     storage: Path | None = None
     max_upload_mb: float = 512.0
     daily_limit: int = 5
-    benchmark_config: str = "ltd-v2"
+    benchmark_config: str = "ltd-v3"
+    daily_refusals: int = 10
+    concurrent_checks: int = 2
 
     def __post_init__(self) -> None:
         if self.storage is None and is_postgres(self.db):
@@ -76,24 +87,20 @@ def _public_view(up: Upload, team_name: str | None = None) -> dict[str, Any]:
     return d
 
 
-def without_ground_truth(doc: dict[str, Any]) -> dict[str, Any]:
-    """A score JSON without what reveals the test ground truth: each trajectory's aligned track keeps the
-    submission's estimate and loses the ground-truth positions (``track.gt``), which the harness keeps for plots."""
-    doc = dict(doc)
-    traj = {}
-    for seq, m in (doc.get("trajectory") or {}).items():
-        if isinstance(m, dict) and isinstance(m.get("track"), dict):
-            m = m | {"track": {k: v for k, v in m["track"].items() if k != "gt"}}
-        traj[seq] = m
-    doc["trajectory"] = traj
-    return doc
-
-
 def _scores(up: Upload) -> dict[str, Any] | None:
-    if up.score_json is None:
-        return None
-    doc = without_ground_truth(json.loads(up.score_json))
-    return {k: doc.get(k) for k in ("benchmark_config", "metric_version", "trajectory", "depth", "loops", "average")}
+    return None if up.score_json is None else public_scores(json.loads(up.score_json))
+
+
+def public_row(score_json: str, where: str, label: str) -> Any:
+    """The leaderboard row of a stored score as the server shows it: the public metrics only (no track, so its
+    plots are the loop PR curves alone)."""
+    from thermalbench.harness.leaderboard import row_of
+    from thermalbench.harness.report import ScoreReport
+
+    row = row_of(ScoreReport.from_json(json.loads(score_json), where), label=label)
+    for task in ("trajectory", "depth", "loops"):
+        setattr(row, task, {s: public_metrics(task, m) for s, m in getattr(row, task).items()})
+    return row
 
 
 COOKIE = "thermalbench_token"
@@ -126,17 +133,16 @@ def team_html(team: Team, uploads: list[Upload]) -> str:
     tables and plots of the scored ones (without the ground-truth track, as everywhere on the server)."""
     import html
 
-    from thermalbench.harness.leaderboard import build_tables, render_tables, row_of
-    from thermalbench.harness.report import ScoreReport
+    from thermalbench.harness.leaderboard import build_tables, render_tables
 
     cells = []
     rows = []
     for u in uploads:
         label = ""
         if u.score_json is not None:
-            rep = ScoreReport.from_json(without_ground_truth(json.loads(u.score_json)), f"upload {u.id}")
-            label = f"{rep.meta.method} {rep.meta.version} (upload {u.id})"
-            rows.append(row_of(rep, label=label))
+            meta = json.loads(u.score_json).get("submission", {}).get("meta", {})
+            label = f"{meta.get('method')} {meta.get('version')} (upload {u.id})"
+            rows.append(public_row(u.score_json, f"upload {u.id}", label))
         cls = " class='failed'" if u.state == "failed" else ""
         cells.append(f"<tr{cls}><td>{u.id}</td><td>{html.escape(_utc(u.uploaded_ns))}</td><td>{u.state}</td>"
                      f"<td>{'yes' if u.public else 'no'}</td><td>{html.escape(label)}</td>"
@@ -161,10 +167,20 @@ def create_app(cfg: ServerConfig) -> Any:
     from thermalbench.errors import ThermalBenchError
     from thermalbench.harness.config import load_benchmark_config
     from thermalbench.harness.submission import open_submission, validate_submission
+    from thermalbench.server.policy import check_coverage, entry_budget
 
+    bench = load_benchmark_config(cfg.benchmark_config)
+    if bench.server is None:
+        raise ConfigError(f"benchmark config {bench.name} has no server policy (its 'server' section); the evaluation "
+                          "server serves ltd-v3 or later")
+    policy = bench.server
+    gt = Dataset(cfg.gt)
+    budget = entry_budget(gt, policy)  # from the frame tables and calibrations: no ground-truth file is read
     app = FastAPI(title="thermalbench evaluation server", docs_url=None, redoc_url=None, openapi_url=None)
     limit = int(cfg.max_upload_mb * 2**20)
     cfg.uploads.mkdir(parents=True, exist_ok=True)
+    # uploads being checked at once (each unpacks at most a full submission): the others wait their turn
+    checking = threading.BoundedSemaphore(cfg.concurrent_checks)
     with open_store(cfg.db):  # created with its schema before the first request
         pass
 
@@ -195,14 +211,19 @@ def create_app(cfg: ServerConfig) -> Any:
         return JSONResponse({"detail": str(exc)}, status_code=code)
 
     def keep(tmp: Path, team: Team, digest: str, size: int) -> Upload:
-        """Validate the streamed archive ``tmp`` as ``thermalbench validate`` does (422 with its message), then
-        store it as ``TEAM/SHA256.zip`` and queue it; an upload refused by the daily limit leaves no file."""
+        """Check the streamed archive ``tmp`` against the server policy (its central directory first, so a refusal
+        unpacks nothing), validate it as ``thermalbench validate`` does, check its coverage (422 with the message,
+        recorded as a refusal), then store it as ``TEAM/SHA256.zip`` and queue it; an upload refused by the daily
+        limit leaves no file."""
         try:
-            bench = load_benchmark_config(cfg.benchmark_config)
-            with open_submission(tmp, bench.submission) as root:
-                validate_submission(root, Dataset(cfg.gt), bench.submission)
+            with checking, open_submission(tmp, bench.submission, budget) as root:
+                sub = validate_submission(root, gt, bench.submission)
+                check_coverage(sub, gt, policy, bench.name)
         except ThermalBenchError as exc:
-            raise HTTPException(422, str(exc).replace(str(tmp), "the archive")) from exc
+            reason = str(exc).replace(str(tmp), "the archive")
+            with open_store(cfg.db) as st:
+                st.refuse(team, size, reason)
+            raise HTTPException(422, reason) from exc
         final = cfg.uploads / str(team.id) / f"{digest}.zip"
         final.parent.mkdir(parents=True, exist_ok=True)
         existed = final.exists()  # the same archive uploaded before by this team: one file for both
@@ -221,6 +242,12 @@ def create_app(cfg: ServerConfig) -> Any:
         declared = request.headers.get("content-length")
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             raise HTTPException(413, f"the archive is larger than the server's limit of {cfg.max_upload_mb:g} MB")
+
+        def limits() -> None:
+            with open_store(cfg.db) as st:
+                st.check_limits(team, cfg.daily_limit, cfg.daily_refusals)
+
+        await run_in_threadpool(limits)  # a team at a limit is refused before its body is read
         fd, tmp_name = tempfile.mkstemp(prefix=".upload.", suffix=".zip.partial", dir=cfg.uploads)
         tmp = Path(tmp_name)
         h, size = hashlib.sha256(), 0
@@ -316,13 +343,13 @@ def create_app(cfg: ServerConfig) -> Any:
         return json.dumps([_public_view(u, team) for u, team in published()], separators=(",", ":")).encode()
 
     def board_html_body() -> bytes:
-        from thermalbench.harness.leaderboard import build_tables, render_tables, row_of
-        from thermalbench.harness.report import ScoreReport
+        from thermalbench.harness.leaderboard import build_tables, render_tables
 
         rows = []
         for u, team in published():
-            rep = ScoreReport.from_json(without_ground_truth(json.loads(u.score_json or "{}")), f"upload {u.id}")
-            rows.append(row_of(rep, label=f"{rep.meta.method} {rep.meta.version} ({team})"))
+            meta = json.loads(u.score_json or "{}").get("submission", {}).get("meta", {})
+            rows.append(public_row(u.score_json or "{}", f"upload {u.id}",
+                                   f"{meta.get('method')} {meta.get('version')} ({team})"))
         if not rows:
             return b"<!doctype html><title>thermalbench leaderboard</title><p>No published results yet.</p>"
         return render_tables(build_tables(rows), "html", [], rows).encode()
@@ -392,4 +419,4 @@ def serve(cfg: ServerConfig, host: str = "127.0.0.1", port: int = 8000, workers:
             p.join(10)
 
 
-__all__ = ["COOKIE", "ServerConfig", "create_app", "serve", "team_html", "without_ground_truth"]
+__all__ = ["COOKIE", "ServerConfig", "create_app", "public_row", "serve", "team_html"]

@@ -2,7 +2,7 @@
 URL), through the same code (:mod:`thermalbench.server.sql`): teams, their API tokens (their sha256 only), the
 uploaded submissions and the scoring queue.
 
-Schema (``STORE_VERSION`` 1)::
+Schema (``STORE_VERSION`` 2; a version-1 store gains the ``refusals`` table when opened)::
 
     store_meta(key, value)                          -- 'store_version'
     teams(id, name UNIQUE, created_ns)
@@ -10,6 +10,7 @@ Schema (``STORE_VERSION`` 1)::
     uploads(id, team_id, sha256, size, path, benchmark_config, uploaded_ns,
             state,                                  -- queued | scoring | scored | failed
             lease_owner, lease_until_ns, attempts, error, score_json, scored_ns, public)
+    refusals(id, team_id, refused_ns, size, reason) -- uploads refused before they were stored (their own limit)
 
 A job is claimed in one write transaction (write transactions are serialised: SQLite's ``BEGIN IMMEDIATE``,
 PostgreSQL's advisory lock): the oldest queued upload, or the oldest whose lease
@@ -32,7 +33,7 @@ from typing import Any
 
 from thermalbench.server.sql import Connection, DatabaseError, StoreError, connect, describe
 
-STORE_VERSION = 1
+STORE_VERSION = 2
 DAY_NS = 86_400 * 10**9
 _NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-")
 # {serial}: the dialect's auto-numbered key; BIGINT is a 64-bit integer in both (SQLite: INTEGER affinity)
@@ -50,7 +51,14 @@ CREATE TABLE IF NOT EXISTS uploads (
     public INTEGER NOT NULL DEFAULT 0);
 CREATE INDEX IF NOT EXISTS uploads_state ON uploads(state, id);
 CREATE INDEX IF NOT EXISTS uploads_team ON uploads(team_id, uploaded_ns);
+""" + """
+CREATE TABLE IF NOT EXISTS refusals (
+    id {serial}, team_id BIGINT NOT NULL REFERENCES teams(id), refused_ns BIGINT NOT NULL, size BIGINT NOT NULL,
+    reason TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS refusals_team ON refusals(team_id, refused_ns);
 """
+# what a store of each earlier version needs to become the current one
+_MIGRATIONS = {"1": _SCHEMA[_SCHEMA.index("CREATE TABLE IF NOT EXISTS refusals"):]}
 STATES = ("queued", "scoring", "scored", "failed")
 
 
@@ -59,7 +67,7 @@ class NotFoundError(StoreError):
 
 
 class LimitError(StoreError):
-    """A team reached its daily number of uploads."""
+    """A team reached its daily number of uploads, or of refused uploads."""
 
 
 class ForbiddenError(StoreError):
@@ -123,6 +131,12 @@ def _add_token(con: Connection, team: Team, token: str, now_ns: int) -> None:
     """Record ``token`` for ``team``: its sha256 only."""
     con.execute("INSERT INTO tokens (token_sha256, team_id, created_ns) VALUES (?, ?, ?)",
                 (token_digest(token), team.id, now_ns))
+
+
+def _check_id(upload_id: int) -> None:
+    """An id no upload can have (ids are positive 64-bit integers, as both databases store them) is not found."""
+    if not 0 < upload_id < 2**63:
+        raise NotFoundError(f"no upload {str(upload_id)[:30]}")
 
 
 def _upload(row: Any) -> Upload:
@@ -221,8 +235,31 @@ class Store:
             upload_id = int(row["id"])
         return self.upload(upload_id)
 
+    def check_limits(self, team: Team, daily_limit: int, daily_refusals: int, now_ns: int | None = None) -> None:
+        """Whether ``team`` may upload now: fewer than ``daily_limit`` uploads and ``daily_refusals`` refused uploads
+        in the last 24 hours (checked before a request's body is read, so a team at a limit costs nothing more).
+
+        Raises:
+            LimitError: naming the limit reached.
+        """
+        now = time.time_ns() if now_ns is None else now_ns
+        for table, col, limit, what in (("uploads", "uploaded_ns", daily_limit, "uploads"),
+                                        ("refusals", "refused_ns", daily_refusals, "refused uploads")):
+            n = int(self._con.execute(f"SELECT COUNT(*) AS n FROM {table} WHERE team_id = ? AND {col} > ?",
+                                      (team.id, now - DAY_NS)).fetchone()["n"])
+            if n >= limit:
+                raise LimitError(f"team {team.name!r}: {n} {what} in the last 24 hours, the daily limit is {limit}")
+
+    def refuse(self, team: Team, size: int, reason: str, now_ns: int | None = None) -> None:
+        """Record that an upload of ``team`` was refused (it counts toward the daily limit of refusals)."""
+        now = time.time_ns() if now_ns is None else now_ns
+        with self._write() as con:
+            con.execute("INSERT INTO refusals (team_id, refused_ns, size, reason) VALUES (?, ?, ?, ?)",
+                        (team.id, now, size, reason[:2000]))
+
     def upload(self, upload_id: int) -> Upload:
         """Raises: NotFoundError: no such upload."""
+        _check_id(upload_id)
         row = self._con.execute("SELECT * FROM uploads WHERE id = ?", (upload_id,)).fetchone()
         if row is None:
             raise NotFoundError(f"no upload {upload_id}")
@@ -263,6 +300,7 @@ class Store:
         Raises:
             ForbiddenError: another team's. StoreError: not scored.
         """
+        _check_id(upload_id)
         with self._write() as con:
             row = con.execute("SELECT team_id, state FROM uploads WHERE id = ?", (upload_id,)).fetchone()
             if row is None:
@@ -370,6 +408,13 @@ def open_store(target: str | Path, timeout_s: float = 30.0) -> Iterator[Store]:
                 if version is None:
                     version = str(STORE_VERSION)
                     c.execute("INSERT INTO store_meta VALUES ('store_version', ?)", (version,))
+        if version in _MIGRATIONS:
+            with store._write() as c:
+                if _version(c) == version:  # not migrated meanwhile by another process
+                    for stmt in filter(str.strip, _MIGRATIONS[version].format(serial=c.serial()).split(";")):
+                        c.execute(stmt)
+                    c.execute("UPDATE store_meta SET value = ? WHERE key = 'store_version'", (str(STORE_VERSION),))
+                version = _version(c)
         if version != str(STORE_VERSION):
             raise StoreError(f"{describe(target)}: server database version {version}; this thermalbench reads "
                              f"{STORE_VERSION}")

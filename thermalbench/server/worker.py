@@ -46,7 +46,8 @@ def score_next(store: Store, cfg: WorkerConfig, worker: str) -> Upload | None:
     if job is None:
         return None
     try:
-        report = score_submission(job.path, cfg.gt, job.benchmark_config).report
+        # no aligned track: the server's database never holds the ground truth's positions (nothing shows them)
+        report = score_submission(job.path, cfg.gt, job.benchmark_config, track=False).report
     except SubmissionError as exc:
         store.finish(job.id, worker, error=str(exc))
         log.info("upload %d failed: %s", job.id, exc)
