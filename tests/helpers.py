@@ -165,6 +165,19 @@ def oracle_submission(bench: Path, out: Path, depth: str | None = "npy", loops: 
     return sub
 
 
+def dense_depth(sub: Path, seq: str, frames: int, depth_m: float = 10.0) -> None:
+    """A constant depth PNG for every frame of ``seq`` the submission has no map of (frames without ground-truth
+    depth are not scored: the scores stay those of the maps already there)."""
+    import cv2
+
+    d = sub / "depth" / seq
+    d.mkdir(parents=True, exist_ok=True)
+    img = np.full((H, W), round(depth_m * 256), np.uint16)
+    for i in range(frames):
+        if not any(d.glob(f"{i:06d}.*")):
+            cv2.imwrite(str(d / f"{i:06d}.png"), img)
+
+
 def expect_refused(bench, sub, match, tmp_path, capsys):
     db = tmp_path / "bad.sqlite"
     with pytest.raises(SubmissionError, match=match):
@@ -282,6 +295,21 @@ def write_bag(path, n=40, thermal=None, fixes=True, encoding="mono16", fix_statu
                 conns[topic] = w.add_connection(topic, mt, typestore=TS)
             w.write(conns[topic], t_rec, TS.serialize_ros1(msg, mt))
     return path
+
+
+def two_drive_plan(tmp_path, second_bag: bool = True) -> Path:
+    """A plan of two tiny drives, train_01 (a.bag) and test_01 (b.bag, 30 frames; not written: ``second_bag``
+    False), with their split."""
+    write_bag(tmp_path / "a.bag")
+    if second_bag:
+        write_bag(tmp_path / "b.bag", n=30)
+    write_calib(tmp_path)
+    (tmp_path / "plan.yaml").write_text(
+        "calib: calib.yaml\n"
+        "drives:\n"
+        "  - {sequence: train_01, recordings: [a.bag], split: train}\n"
+        "  - {sequence: test_01, recordings: b.bag, split: test}\n")
+    return tmp_path / "plan.yaml"
 
 
 def write_calib(tmp_path, w=W, h=H):

@@ -30,6 +30,7 @@ from .helpers import (
     image_msg,
     raw_message,
     realdata,
+    two_drive_plan,
     write_bag,
     write_calib,
 )
@@ -438,20 +439,8 @@ def test_split_drive_over_several_bags(tmp_path):
     assert (tmp_path / "one/s/poses.tum").read_text() == (tmp_path / "two/s/poses.tum").read_text()
 
 
-def _two_drive_plan(tmp_path):
-    write_bag(tmp_path / "a.bag")
-    write_bag(tmp_path / "b.bag", n=30)
-    write_calib(tmp_path)
-    (tmp_path / "plan.yaml").write_text(
-        "calib: calib.yaml\n"
-        "drives:\n"
-        "  - {sequence: train_01, recordings: [a.bag], split: train}\n"
-        "  - {sequence: test_01, recordings: b.bag, split: test}\n")
-    return tmp_path / "plan.yaml"
-
-
 def test_plan_converts_several_drives_with_split(tmp_path, capsys):
-    plan = _two_drive_plan(tmp_path)
+    plan = two_drive_plan(tmp_path)
     assert main(["-q", "ingest", "--plan", str(plan), "--out", str(tmp_path / "ds")]) == 0
     ds = Dataset(tmp_path / "ds")
     assert ds.sequences == ["train_01", "test_01"] and ds.split == {"train": ["train_01"], "test": ["test_01"]}
@@ -465,7 +454,7 @@ def test_plan_converts_several_drives_with_split(tmp_path, capsys):
 
 def test_plan_in_array_tasks_then_finish(tmp_path, capsys):
     """--only per drive (as a batch scheduler's array tasks would), then --finish writes the index."""
-    plan = _two_drive_plan(tmp_path)
+    plan = two_drive_plan(tmp_path)
     out = tmp_path / "ds"
     assert main(["-q", "ingest", "--plan", str(plan), "--out", str(out), "--only", "test_01"]) == 0
     assert (out / "test_01" / "manifest.json").exists() and not (out / "dataset.json").exists()
@@ -483,7 +472,7 @@ def test_plan_in_array_tasks_then_finish(tmp_path, capsys):
 
 
 def test_plan_refuses_unknown_keys_and_flags_it_does_not_use(tmp_path, capsys):
-    plan = _two_drive_plan(tmp_path)
+    plan = two_drive_plan(tmp_path)
     (tmp_path / "typo.yaml").write_text("calib: calib.yaml\ndrive: []\ndrives:\n  - {sequence: a, recordings: a.bag}\n")
     assert main(["-q", "ingest", "--plan", str(tmp_path / "typo.yaml"), "--out", str(tmp_path / "x")]) == 2
     assert "typo.yaml: unknown key 'drive' (a plan has calib, config, drives)" in capsys.readouterr().err

@@ -508,7 +508,7 @@ def read_dataset_json(root: Path) -> DatasetInfo:
         raise DatasetError(f"{root}: not a thermalbench dataset (no dataset.json)")
     meta = read_json(meta_path, DatasetError)
     if not isinstance(meta, dict) or meta.get("format") != DATASET_FORMAT:
-        raise DatasetError(f"{meta_path}: 'format' must be {DATASET_FORMAT!r}")
+        raise DatasetError(f"{meta_path}: 'format' must be {DATASET_FORMAT!r} (not a thermalbench dataset's index)")
     if meta.get("version") != FORMAT_VERSION:
         raise DatasetError(f"{meta_path}: unsupported version {meta.get('version')!r} (this tool reads {FORMAT_VERSION})")
     seqs = meta.get("sequences")

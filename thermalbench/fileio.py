@@ -33,10 +33,21 @@ def atomic_path(path: Path, suffix: str | None = None) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
-        os.replace(tmp_path, path)
+        _replace(tmp_path, path)
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def _replace(tmp: str | os.PathLike[str], path: str | os.PathLike[str]) -> None:
+    """``os.replace``, with a folder at ``path`` an OutputError naming it (a rename cannot replace a folder)."""
+    try:
+        os.replace(tmp, path)
+    except (IsADirectoryError, NotADirectoryError) as exc:
+        from thermalbench.errors import OutputError
+
+        what = "is a folder; give a file name" if os.path.isdir(path) else f"cannot be written: {exc.strerror}"
+        raise OutputError(f"{os.fspath(path)}: {what}") from None
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | memoryview) -> str:
@@ -63,7 +74,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | memoryview) -
                 view = view[os.write(fd, view):]
         finally:
             os.close(fd)
-        os.replace(tmp, path)
+        _replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

@@ -266,17 +266,18 @@ def parse_stamp_ns(text: str) -> int:
         ValueError: not a finite decimal number.
     """
     t = text.strip()
+    shown = repr(t) if len(t) <= 40 else f"{t[:40]!r}... ({len(t)} characters)"
     try:
         d = Decimal(t)
     except InvalidOperation:
-        raise ValueError(f"not a timestamp: {text!r}") from None
+        raise ValueError(f"not a timestamp: {shown}") from None
     if not d.is_finite() or t.lower().lstrip("+-").startswith(("nan", "inf", "snan")):
-        raise ValueError(f"not a timestamp: {text!r}")
+        raise ValueError(f"not a timestamp: {shown}")
     if d.adjusted() > 11:  # the decimal exponent alone (no arithmetic, so "1e999999999" costs nothing)
-        raise ValueError(f"timestamp {text!r} is outside the int64 nanosecond range (years 1678..2262)")
+        raise ValueError(f"timestamp {shown} is outside the int64 nanosecond range (years 1678..2262)")
     ns = int(d.scaleb(9).to_integral_value(rounding=ROUND_HALF_EVEN))
     if not STAMP_NS_MIN <= ns <= STAMP_NS_MAX:
-        raise ValueError(f"timestamp {text!r} is outside the int64 nanosecond range (years 1678..2262)")
+        raise ValueError(f"timestamp {shown} is outside the int64 nanosecond range (years 1678..2262)")
     return ns
 
 
@@ -289,6 +290,8 @@ def parse_stamp_ns_or_s(text: str) -> int:
     """
     t = text.strip()
     if t.lstrip("+-").isdigit() and t.isascii():
+        if len(t.lstrip("+-").lstrip("0")) > 19:  # beyond int64 (and int() of thousands of digits raises)
+            raise ValueError(f"stamp {t[:40]!r}... ({len(t)} digits) ns is outside the int64 range")
         ns = int(t)
         if not STAMP_NS_MIN <= ns <= STAMP_NS_MAX:
             raise ValueError(f"stamp {text!r} ns is outside the int64 range")
@@ -322,6 +325,8 @@ def _fast_stamp_ns(text: str) -> int | None:
     for any other form (signs, exponents, more decimals: :func:`parse_stamp_ns` reads those)."""
     sec, dot, frac = text.partition(".")
     if not (sec.isascii() and sec.isdigit()) or len(frac) > 9 or (dot and not (frac.isascii() and frac.isdigit())):
+        return None
+    if len(sec.lstrip("0")) > 11:  # beyond year 5138: out of range, and int() of thousands of digits raises
         return None
     ns = int(sec) * 1_000_000_000 + (int(frac.ljust(9, "0")) if frac else 0)
     return ns if ns <= STAMP_NS_MAX else None

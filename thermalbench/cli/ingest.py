@@ -18,7 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--config", help="ingestion config YAML (see dump-config)")
     p.add_argument("--frame-timestamps", help="timestamps file for a frame folder")
     p.add_argument("--jobs", type=int, default=1, help="worker processes for decoding and PNG encoding")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted ingestion")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted ingestion (a --plan always resumes "
+                                                         "per drive)")
     p.add_argument("--no-depth", action="store_true", help="skip the LiDAR depth ground truth (thermalbench depth-gt)")
     p.add_argument("--only", metavar="SEQ", help="with --plan: ingest this drive alone, no dataset.json (one array task)")
     p.add_argument("--finish", action="store_true",
@@ -62,7 +63,7 @@ def run_ingest(args: argparse.Namespace) -> int:
                               "cannot go with it (put them in the plan)")
         from thermalbench.ingest.plan import ingest_plan
 
-        plan = ingest_plan(args.plan, args.out, jobs=args.jobs, resume=args.resume, progress=not args.quiet,
+        plan = ingest_plan(args.plan, args.out, jobs=args.jobs, progress=not args.quiet,
                            only=args.only, finish=args.finish, ray_address=args.ray)
         if not args.quiet:
             print(plan.summary())

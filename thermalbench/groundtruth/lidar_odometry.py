@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from thermalbench.dataset import Sequence
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.geometry import Trajectory, interpolate_poses, invert
+from thermalbench.io.decode import sane_point_times
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +70,7 @@ def register_sweeps(sweeps: Iterable[tuple[int, int, NDArray[np.float32]]], has_
     stamps, poses, frames = [], [], []
     for i, stamp, pts in tqdm(sweeps, desc=desc, unit="sweep", total=total, disable=not progress):
         xyz = np.ascontiguousarray(pts[:, :3], np.float64)
-        t = pts[:, 5].astype(np.float64)
+        t = sane_point_times(pts[:, 5])
         ok = np.isfinite(xyz).all(1) & np.isfinite(t)
         t = t[ok] if has_time else np.zeros(int(ok.sum()))
         odo.register_frame(xyz[ok], t)
@@ -87,7 +88,7 @@ def deskew_to_end(points: NDArray[np.float32], stamp_ns: int, T_world_lidar: Tra
     ``T_world_lidar`` at its own time (0.5 ms bins), its ``t`` column zeroed; and the last point's stamp. None where
     the trajectory does not cover the sweep.
     """
-    t = points[:, 5].astype(np.float64)
+    t = sane_point_times(points[:, 5])
     fin = np.isfinite(t)
     if not fin.any():
         return None

@@ -42,8 +42,28 @@ def _figure() -> Any:
     return plt
 
 
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _figure_path(out: str | Path) -> Path:
+    """``out`` checked before anything is read or drawn.
+
+    Raises:
+        OutputError: a suffix other than .png, .pdf or .svg, or a folder.
+    """
+    from thermalbench.errors import OutputError
+
+    p = Path(out)
+    if p.is_dir():
+        raise OutputError(f"{p}: is a folder; give the figure's file name (.png, .pdf or .svg)")
+    if p.suffix.lower() not in FIGURE_SUFFIXES:
+        raise OutputError(f"{p}: a figure is written as .png, .pdf or .svg (by --out's suffix), not "
+                          f"{p.suffix or 'a name without a suffix'}")
+    return p
+
+
 def _save(fig: Any, out: Path) -> None:
-    atomic_write_with(out, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight", format=out.suffix[1:] or "png"))
+    atomic_write_with(out, lambda tmp: fig.savefig(tmp, dpi=120, bbox_inches="tight", format=out.suffix[1:].lower()))
 
 
 def label_of(path: str | Path) -> str:
@@ -79,6 +99,7 @@ def plot_trajectory(gt_path: str | Path, est_paths: list[str | Path], out: str |
     of the ground truth's two widest axes (x-y for ENU poses, x-z for KITTI camera poses). Each file's format is
     ``fmt`` (``auto``: detected by its column count); legends are ``labels``, else each estimate's submission
     name (:func:`label_of`), with its ATE; lines break at the ground truth's gaps."""
+    out = _figure_path(out)
     from thermalbench.metrics.trajectory import TrajectoryConfig, evaluate_trajectory
 
     gt, gt_key = read_pose_file(gt_path, fmt)
@@ -119,6 +140,7 @@ def _load_result(path: str | Path) -> ScoreReport:
 
 def plot_pr(result_paths: list[str | Path], out: str | Path) -> PlotResult:
     """Precision-recall curves of the loop detections of one or more score JSONs, one line per sequence."""
+    out = _figure_path(out)
     plt = _figure()
     fig, ax = plt.subplots(figsize=(6, 5))
     n = 0
@@ -144,6 +166,7 @@ def plot_pr(result_paths: list[str | Path], out: str | Path) -> PlotResult:
 
 def plot_depth_by_range(result_paths: list[str | Path], out: str | Path, metric: str = "abs_rel") -> PlotResult:
     """A depth metric per ground-truth range bin, one group of bars per method and sequence."""
+    out = _figure_path(out)
     plt = _figure()
     fig, ax = plt.subplots(figsize=(7, 4))
     series: list[tuple[str, dict[str, float]]] = []

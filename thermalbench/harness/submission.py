@@ -17,7 +17,7 @@ import stat
 import tempfile
 import zipfile
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
@@ -40,10 +40,16 @@ TOP_LEVEL = SubmissionLayout.TOP_LEVEL
 
 
 # ----------------------------------------------------------------- opening
+EntryCheck = Callable[[str, list[zipfile.ZipInfo]], None]
+
+
 @contextmanager
-def open_submission(path: str | Path, limits: SubmissionLimits | None = None) -> Iterator[Path]:
+def open_submission(path: str | Path, limits: SubmissionLimits | None = None,
+                    check_entries: EntryCheck | None = None) -> Iterator[Path]:
     """Yield the submission's folder: ``path`` itself, or a ``.zip`` extracted into a private temporary
-    folder (removed afterwards) after checking every entry.
+    folder (removed afterwards) after checking every entry. ``check_entries(archive, infos)``: a further check of
+    the zip's central directory, run before anything is unpacked (the evaluation server's
+    :func:`thermalbench.server.policy.entry_budget`).
 
     Raises:
         SubmissionError: missing path, truncated or invalid zip, an entry with ``..`` or an absolute
@@ -62,7 +68,7 @@ def open_submission(path: str | Path, limits: SubmissionLimits | None = None) ->
     remove_stale_work_folders()
     work = Path(tempfile.mkdtemp(prefix=f"{WORK_PREFIX}{os.getpid()}-"))
     try:
-        _extract(p, work, limits)
+        _extract(p, work, limits, check_entries)
         try:
             yield work
         except SubmissionError as exc:  # name the archive's entry, not the temporary folder
@@ -112,7 +118,7 @@ def _check_folder(root: Path, limits: SubmissionLimits) -> None:
                 raise SubmissionError(f"{root}: more than {limits.max_total_bytes} bytes")
 
 
-def _extract(archive: Path, work: Path, limits: SubmissionLimits) -> None:
+def _extract(archive: Path, work: Path, limits: SubmissionLimits, check_entries: EntryCheck | None) -> None:
     try:
         zf = zipfile.ZipFile(archive)
     except (zipfile.BadZipFile, OSError) as exc:
@@ -143,6 +149,8 @@ def _extract(archive: Path, work: Path, limits: SubmissionLimits) -> None:
             if f in folders or f in seen:
                 raise SubmissionError(f"{archive}: entry {str(f)!r} is both a file and a folder, or twice in the archive")
             seen.add(f)
+        if check_entries is not None:
+            check_entries(str(archive), infos)
         root = work.resolve()
         for info in infos:
             target = (work / info.filename).resolve()
@@ -165,9 +173,10 @@ def _extract(archive: Path, work: Path, limits: SubmissionLimits) -> None:
     # archives made by zipping the folder itself hold one top-level folder: use it
     entries = [e for e in work.iterdir() if e.name != "__MACOSX"]
     if len(entries) == 1 and entries[0].is_dir() and (entries[0] / SubmissionLayout.META).exists():
-        for e in entries[0].iterdir():
+        top = entries[0].rename(work / f".top-{os.getpid()}")  # so that it may hold a folder of its own name
+        for e in top.iterdir():
             e.rename(work / e.name)
-        entries[0].rmdir()
+        top.rmdir()
 
 
 # -------------------------------------------------------------- validation

@@ -575,6 +575,22 @@ def frame_table(plan: FramePlan, gt: GroundTruth) -> FrameTable:
 
 
 # ----------------------------------------------------------------- resume
+def _check_output(out: Path, root: Path) -> None:
+    """Before anything is read or written: ``out`` is a folder (or absent) and, where it has a ``dataset.json``, a
+    thermalbench dataset's; ``root`` (its sequence) is a folder or absent.
+
+    Raises:
+        DatasetError: naming the path that is not what it must be.
+    """
+    from thermalbench.dataset import read_dataset_json
+
+    for p, what in ((out, "the dataset folder"), (root, "the sequence's folder")):
+        if p.exists() and not p.is_dir():
+            raise DatasetError(f"{p}: not a folder; ingest --out is {what} (a new one, or a thermalbench dataset)")
+    if (out / "dataset.json").exists():
+        read_dataset_json(out)  # another program's dataset.json: its error names it, before a frame is written
+
+
 def _check_resume(root: Path, plan_key: dict[str, Any]) -> None:
     """A resumed run must see the same inputs, config, calibration and tool; the temporary files a killed
     writer left (``.<name>.<pid>.partial``, never renamed now) are removed (a clean run's tree has none).
@@ -906,6 +922,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
     calib = Calib.load(calib_path)
     out = Path(out)
     root = out / sequence
+    _check_output(out, root)
     sources = [Path(p) for p in recordings]
     warnings: list[str] = []
     with open_recording(sources, frame_timestamps=frame_timestamps) as reader:

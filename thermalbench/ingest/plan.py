@@ -139,13 +139,15 @@ def finish_plan(plan: dict[str, Any], out: Path) -> dict[str, list[str]]:
 
 
 def ingest_plan(plan_path: str | os.PathLike[str], out: str | os.PathLike[str], *, jobs: int = 1,
-                resume: bool = False, progress: bool = False, only: str | None = None, finish: bool = False,
+                progress: bool = False, only: str | None = None, finish: bool = False,
                 ray_address: str | None = None) -> PlanResult:
-    """Ingest the plan's drives into ``out`` (see the module docstring).
+    """Ingest the plan's drives into ``out`` (see the module docstring). Each drive resumes where an earlier run of
+    the plan stopped: a rerun after a failure or a kill goes on, and a finished drive is checked and kept.
 
     Raises:
         ConfigError: a bad plan, an ``only`` that names no drive of it (its drives listed), ``only`` with ``finish``
-            or ``ray``, a Ray address that does not answer; the ingestion's own errors.
+            or ``ray``, a Ray address that does not answer, a recording or calibration that does not exist (before
+            any drive is ingested); the ingestion's own errors.
     """
     plan = load_plan(plan_path)
     cfg = IngestConfig.load(plan.get("config")).to_dict()
@@ -161,15 +163,32 @@ def ingest_plan(plan_path: str | os.PathLike[str], out: str | os.PathLike[str], 
         if not drives:
             raise ConfigError(f"--only {only}: not a drive of {plan_path}; its drives: "
                               f"{', '.join(d['sequence'] for d in plan['drives'])}")
+    _check_inputs(plan_path, plan, drives)
+    # per drive, a rerun goes on where the last one stopped: a finished drive is checked against its inputs (the
+    # same recordings, config and calibration) and kept, a half-written one resumed (``resume`` is implied)
     if ray_address:
-        done = _ray_drives(drives, str(out), cfg, jobs, resume, ray_address)
+        done = _ray_drives(drives, str(out), cfg, jobs, True, ray_address)
     else:
-        done = [ingest_drive(d, str(out), cfg, jobs, resume, progress) for d in drives]
+        done = [ingest_drive(d, str(out), cfg, jobs, True, progress) for d in drives]
     loops = {r.sequence_dir.name: n for r, n in done if n >= 0}
     if only is not None:
         return PlanResult(out, [r for r, _ in done], {}, loops, indexed=False)
     split = finish_plan(plan, out)
     return PlanResult(out, [r for r, _ in done], split, loops)
+
+
+def _check_inputs(plan_path: str | os.PathLike[str], plan: dict[str, Any], drives: list[dict[str, Any]]) -> None:
+    """Every recording and calibration of ``drives`` exists, before the first drive is ingested.
+
+    Raises:
+        ConfigError: naming the plan, the drive and the missing file; nothing was ingested.
+    """
+    for d in drives:
+        k = plan["drives"].index(d)
+        for path in [*d["recordings"], d["calib"]]:
+            if not Path(path).exists():
+                raise ConfigError(f"{plan_path}: drives[{k}] ({d['sequence']}): {path} does not exist; no drive was "
+                                  "ingested")
 
 
 def _ray_drives(drives: list[dict[str, Any]], out: str, cfg: dict[str, Any], jobs: int, resume: bool,

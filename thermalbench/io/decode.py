@@ -172,23 +172,39 @@ def _rows_finite(a: NDArray[np.float32]) -> NDArray[np.bool_]:
     return finite
 
 
+MAX_POINT_DT_S = 1.0  # a point's time within its sweep: a 10 Hz sweep spans 0.1 s; beyond 1 s it is no time
+
+
+def sane_point_times(t: NDArray[Any]) -> NDArray[np.float64]:
+    """Per-point times in seconds after the sweep's stamp, NaN (no time) where not finite or further than
+    :data:`MAX_POINT_DT_S` from it: garbage bytes in a payload cannot move a sweep's stamp or its deskew."""
+    out = np.asarray(t, np.float64).copy()
+    with np.errstate(invalid="ignore"):
+        out[~(np.abs(out) <= MAX_POINT_DT_S)] = np.nan
+    return out
+
+
 def _relative_seconds(t: NDArray[Any], kind: str, stamp_ns: int) -> NDArray[np.float64]:
-    """Per-point times to seconds after the header stamp, whatever the driver's convention.
+    """Per-point times to seconds after the header stamp, whatever the driver's convention
+    (:func:`sane_point_times`: NaN where it is none).
 
     Floats above 1e8 are absolute seconds (RoboSense, Velodyne), below it relative seconds;
     integers above 1e15 are absolute nanoseconds, below it relative nanoseconds (Ouster, Livox).
     """
     if kind.startswith("f"):
         t = t.astype(np.float64)
-        if np.nanmax(np.abs(t)) > 1e8:
-            sec, nsec = divmod(stamp_ns, 1_000_000_000)
-            rel: NDArray[np.float64] = (t - sec) - nsec * 1e-9
-            return rel
-        return t
+        with np.errstate(invalid="ignore", over="ignore"):
+            # the convention from the median of a sample of the finite times: one garbage value cannot flip it
+            sample = t[:: max(1, len(t) // 256)]
+            sample = np.abs(sample[np.isfinite(sample)])
+            if len(sample) and float(np.median(sample)) > 1e8:
+                sec, nsec = divmod(stamp_ns, 1_000_000_000)
+                return sane_point_times((t - sec) - nsec * 1e-9)
+        return sane_point_times(t)
     ti = t.astype(np.int64)
-    if np.abs(ti).max() > 10**15:
-        return (ti - stamp_ns).astype(np.float64) * 1e-9
-    return ti.astype(np.float64) * 1e-9
+    if len(ti) and float(np.median(np.abs(ti[:: max(1, len(ti) // 256)]))) > 1e15:
+        return sane_point_times((ti - stamp_ns).astype(np.float64) * 1e-9)
+    return sane_point_times(ti.astype(np.float64) * 1e-9)
 
 
 @dataclass(frozen=True)
