@@ -70,6 +70,13 @@ def test_the_public_release_has_no_ground_truth_and_the_private_one_scores_the_s
     private = score_submission(sub, priv).report
     assert _scores(private) == _scores(full) and set(full.trajectory) == set(HELD_OUT) and full.depth
     assert main(["score", str(sub), "--gt", str(priv), "--json", str(tmp_path / "r.json")]) == 0
+    # every file is its own: a write to the public calib.yaml leaves the private bundle's and the source's as they were
+    inodes = [{f.stat().st_ino for f in root.rglob("*") if f.is_file()} for root in (source, pub, priv)]
+    assert not (inodes[0] & inodes[1] or inodes[0] & inodes[2] or inodes[1] & inodes[2])
+    calib = (priv / "traj1" / "calib.yaml").read_bytes()
+    with open(pub / "traj1" / "calib.yaml", "r+b") as f:  # in place, as an editor that keeps the inode writes
+        f.write(b"# edited\n")
+    assert (priv / "traj1" / "calib.yaml").read_bytes() == calib == (source / "traj1" / "calib.yaml").read_bytes()
 
 
 def test_a_track_may_allow_the_lidar(source, tmp_path):

@@ -11,8 +11,8 @@ The **private** bundle holds, for each held-out sequence, what scoring reads: th
 manifest (the sha256 of every file), so ``thermalbench verify GT`` checks it and ``thermalbench score SUBMISSION
 --gt GT`` scores against it, with the same numbers as against the whole dataset.
 
-Files are hard-linked from the source dataset where the file system allows it (dataset files are never rewritten in
-place), else copied. Both outputs are written under temporary names and renamed at the end: a failed release leaves
+Files are copied, never hard-linked: a file shared by the public and the private part (``calib.yaml``) is two files,
+so an in-place write to the public copy cannot change the private bundle or the source. Both outputs are written under temporary names and renamed at the end: a failed release leaves
 neither.
 """
 
@@ -75,11 +75,11 @@ def _check_outputs(src: Path, outs: Iterable[Path]) -> None:
 
 
 def _put(src: Path, dst: Path) -> None:
+    """A copy, never a hard link: the public tree, the private bundle and the source are each their own files, so a
+    write to one (a participant's edit of the public ``calib.yaml``) cannot change another. ``shutil.copy2`` uses the
+    kernel's ``copy_file_range``, which file systems with reflinks (XFS, Btrfs) serve without copying the data."""
     dst.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        os.link(src, dst)
-    except OSError:  # another file system, or one without hard links
-        shutil.copy2(src, dst)
+    shutil.copy2(src, dst)
 
 
 def _copy_sequence(src: Path, dst: Path, m: Manifest, keep: Any, config: dict[str, Any], enu_origin: Any,

@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                                     "its held-out sequences as the whole dataset would")
     s.add_argument("--config", default=DEFAULT_CONFIG, help=f"benchmark config name or YAML file (default {DEFAULT_CONFIG})")
     s.add_argument("--db", help="results database (SQLite) to record the result in")
+    s.add_argument("--no-track", dest="track", action="store_false",
+                   help="leave each trajectory's aligned track (and with it the ground truth's positions) out of the "
+                        "JSON and the database; the boards then draw no trajectory")
     s.add_argument("--json", dest="json_out", help="write the result JSON here")
     s.add_argument("--replace", action="store_true",
                    help="with --db: replace the row of an earlier score of the same submission, config and metric version "
@@ -102,7 +105,7 @@ def run_score(args: argparse.Namespace) -> int:
     from thermalbench.harness.score import score_submission
 
     res = score_submission(args.submission, args.gt or args.dataset, args.config, db=args.db, json_out=args.json_out,
-                           overwrite=args.overwrite, replace=args.replace)
+                           overwrite=args.overwrite, replace=args.replace, track=args.track)
     if not args.quiet:
         print(res.summary())
     return 0

@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -119,10 +119,19 @@ def _average(per_seq: dict[str, dict[str, Any]]) -> dict[str, float | None]:
     return out
 
 
-def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dict[str, Any]:
+def held_out(dataset: Dataset, names: Iterable[str]) -> list[str]:
+    """Which of ``names`` are held-out sequences: of the dataset's ``test`` split, or a release's private ground
+    truth (whose aligned track is the test set's ground truth)."""
+    from thermalbench.release import release_part
+
+    test = set(dataset.split.get("test", []))
+    return sorted(n for n in names if n in test or release_part(dataset.sequence(n).manifest) == "private")
+
+
+def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig, track: bool = True) -> dict[str, Any]:
     """Metrics of a validated submission per task and sequence (``trajectory``: :class:`TrajectoryScore`,
     ``depth``: :class:`DepthScore`, ``loops``: :class:`LoopMetrics`) and their ``average``; no I/O besides
-    reading its depth maps and the ground truth."""
+    reading its depth maps and the ground truth. ``track``: keep each trajectory's aligned track (for plots)."""
     out: dict[str, Any] = {"trajectory": {}, "depth": {}, "loops": {}, "untracked": {}}
     for name, traj in sorted(sub.trajectories.items()):
         gt = _gt_trajectory(dataset, name)
@@ -134,7 +143,8 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
             continue
         except MetricError as exc:
             raise SubmissionError(f"trajectories/{name}: {exc}") from exc
-        out["trajectory"][name] = TrajectoryScore(**m.to_dict(), track=aligned_track(gt, traj, cfg.trajectory))
+        out["trajectory"][name] = TrajectoryScore(**m.to_dict(),
+                                                  track=aligned_track(gt, traj, cfg.trajectory) if track else {})
     metric = bool(sub.meta.get("depth_is_metric", False))
     dcfg = DepthConfig(cfg.depth.min_depth_m, cfg.depth.max_depth_m, "none" if metric else cfg.depth.scaling,
                        cfg.depth.range_bins_m)
@@ -173,9 +183,11 @@ def score_parsed(sub: Submission, dataset: Dataset, cfg: BenchmarkConfig) -> dic
 
 def score_submission(submission: str | Path, dataset_root: str | Path, config: str = DEFAULT_CONFIG, *,
                      db: str | Path | None = None, json_out: str | Path | None = None,
-                     overwrite: bool = False, replace: bool = False) -> ScoreResult:
+                     overwrite: bool = False, replace: bool = False, track: bool = True) -> ScoreResult:
     """Validate and score a submission (folder or ``.zip``) against a dataset; optionally record it in
-    the results database and write the JSON.
+    the results database and write the JSON. ``track``: keep each trajectory's aligned track, with the ground truth's
+    positions, for plots (``--no-track``: without it); a JSON or database that keeps that of a held-out sequence is
+    said in one warning, for it is that sequence's ground truth.
 
     ``json_out`` is refused (before scoring) when it is a folder, inside a dataset, or an existing file that is
     not a score JSON, unless ``overwrite``; ``db`` when it is a file that is not a results database.
@@ -194,7 +206,12 @@ def score_submission(submission: str | Path, dataset_root: str | Path, config: s
     dataset = Dataset(dataset_root, verified=True)  # ground truth checked against the manifests
     with open_submission(submission, cfg.submission) as root:
         sub = validate_submission(root, dataset, cfg.submission)
-        metrics = score_parsed(sub, dataset, cfg)
+        metrics = score_parsed(sub, dataset, cfg, track)
+    secret = held_out(dataset, metrics["trajectory"]) if track and (json_out is not None or db is not None) else []
+    if secret:
+        log.warning("the score's %s holds the aligned ground-truth track of held-out sequence(s) %s: keep it private "
+                    "(--no-track leaves it out)", "JSON and database" if json_out is not None and db is not None else
+                    "JSON" if json_out is not None else "database (and the boards built from it)", ", ".join(secret))
     report = ScoreReport(
         cfg.name, METRIC_VERSION, __version__, dataset.root.name,
         _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), sub.meta, sha256_tree(Path(submission)),
@@ -240,6 +257,9 @@ def eval_traj(gt_path: str | Path, est_path: str | Path, *, align: str = "sim3",
         PoseFileError, MetricError, ConfigError: naming the file and line or the problem (a KITTI file without
             times paired with a TUM file, say).
     """
+    if not (isinstance(max_time_diff_ms, (int, float)) and 0 <= max_time_diff_ms <= 1e9):  # NaN fails too
+        raise ConfigError(f"--max-time-diff-ms {max_time_diff_ms!r}: the stamp tolerance is a number of milliseconds, "
+                          "0 to 1e9")
     if json_out is not None:
         guard_output(json_out, "metrics JSON", json_with_keys("ate_rmse_m", "metric_version"), overwrite)
     gt, gt_key = read_pose_file(gt_path, gt_format or fmt, gt_times)
@@ -256,4 +276,4 @@ def eval_traj(gt_path: str | Path, est_path: str | Path, *, align: str = "sim3",
     return EvalTrajResult(m)
 
 
-__all__ = ["EvalTrajResult", "ScoreResult", "eval_traj", "score_parsed", "score_submission"]
+__all__ = ["EvalTrajResult", "ScoreResult", "eval_traj", "held_out", "score_parsed", "score_submission"]
