@@ -13,7 +13,7 @@ def write(out: Path, inputs: dict[str, Path], params: dict[str, Any]) -> dict[st
     with open(params["calls"], "a") as fh:
         fh.write(f"{params['name']}\n")
     if params.get("sleep_s"):
-        (Path(params["calls"]).parent / f"started.{params['name']}").touch()
+        (Path(params["calls"]).parent / f"started.{params['name']}").write_text(str(os.getpid()))
         time.sleep(params["sleep_s"])
     if params.get("fail"):
         from thermalbench.errors import ConfigError

@@ -296,3 +296,57 @@ def test_a_progress_line_that_cannot_be_written_is_said_once_and_the_stage_goes_
         handler.emit(record)
     said = [r.getMessage() for r in caplog.records if "cannot keep the progress line" in r.getMessage()]
     assert len(said) == 1 and ".progress-t" in said[0]
+
+
+_TERM_SCRIPT = """
+import signal
+import sys
+from pathlib import Path
+sys.path.insert(0, {repo!r})
+from tests.helpers import toy_graph
+from thermalbench.reproduce.graph import run_graph
+
+
+def stop(signum, frame):  # as the CLI does: the signal unwinds the driver like an exception
+    raise SystemExit(128 + signum)
+
+
+if __name__ == "__main__":  # the workers are spawned: they import this file again
+    signal.signal(signal.SIGTERM, stop)
+    calls = Path(sys.argv[1])
+    run_graph(toy_graph(calls, b={{"sleep_s": 120.0}}), Path(sys.argv[2]), jobs=1, code="c")
+"""
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_driver_and_its_running_stage_within_5_s_and_a_rerun_reuses_the_finished(tmp_path, signum):
+    script = tmp_path / "run.py"
+    script.write_text(_TERM_SCRIPT.format(repo=str(REPO)))
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path / "calls"), str(tmp_path / "store")],
+                            start_new_session=True)
+    try:
+        deadline = time.time() + 90
+        while not (tmp_path / "started.b").exists():
+            assert time.time() < deadline and proc.poll() is None, "stage b never started"
+            time.sleep(0.05)
+        worker = int((tmp_path / "started.b").read_text())
+        t0 = time.perf_counter()
+        os.kill(proc.pid, signum)  # the driver alone, as a scheduler's stop or a kill does
+        proc.wait(30)
+        took = time.perf_counter() - t0
+        gone = False
+        while time.perf_counter() - t0 < 5.0 and not gone:
+            try:
+                os.kill(worker, 0)
+                time.sleep(0.05)
+            except ProcessLookupError:
+                gone = True
+        assert took < 5.0 and gone, (took, gone)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    res = run_graph(toy_graph(tmp_path / "calls"), tmp_path / "store", jobs=1, code="c")
+    assert {n: o.status for n, o in res.outcomes.items()} == {"a": "cached", "b": "done", "c": "done", "d": "done"} \
+        or res.outcomes["a"].status == "cached"
+    assert res.outcomes["d"].result["value"] == 15 and calls_of(tmp_path / "calls").count("a") == 1
+    assert not list((tmp_path / "store").glob(".tmp-*"))

@@ -245,8 +245,23 @@ class _Local:
         result: dict[str, Any] = handle.result()
         return result
 
-    def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+    def close(self, abort: list[Any] | None = None) -> None:
+        """Shut the pool down; ``abort`` (the handles still running: the driver was interrupted): its workers are
+        stopped at once (SIGTERM, then SIGKILL after 3 s), not waited for; their stages' temporary folders are
+        removed by the next run."""
+        if abort is None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            return
+        # no public way to stop a ProcessPoolExecutor's workers before Python 3.14's terminate_workers()
+        workers = list((getattr(self.pool, "_processes", None) or {}).values())
+        for w in workers:
+            w.terminate()
+        for w in workers:
+            w.join(3.0)
+            if w.is_alive():
+                w.kill()
+                w.join(1.0)
+        self.pool.shutdown(wait=False, cancel_futures=True)
 
 
 class _Ray:
@@ -280,7 +295,13 @@ class _Ray:
             raise StageError(str(cause)) from None
         return result
 
-    def close(self) -> None:
+    def close(self, abort: list[Any] | None = None) -> None:
+        """Disconnect; ``abort``: cancel those tasks first (the driver was interrupted), so the cluster stops them."""
+        for ref in abort or []:
+            try:
+                self.ray.cancel(ref, force=True)
+            except Exception as exc:  # a task that ended meanwhile: nothing to stop
+                log.debug("ray.cancel: %s", exc)
         self.ray.shutdown()
 
 
@@ -366,6 +387,7 @@ def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int |
     say(f"{len(stages)} stages: {len(outcomes)} cached, {len(todo)} to run")
     running: dict[Any, str] = {}
     started: dict[str, float] = {}
+    interrupted = True  # until the loop ends: a signal (SIGTERM, Ctrl-C) or an error stops the running stages
     try:
         while todo or running:
             before = len(todo)
@@ -425,8 +447,9 @@ def run_graph(stages: list[Stage], store: Path, *, jobs: int = 1, threads: int |
                     outcomes[name] = StageOutcome(name, s.kind, keys[name], "failed",
                                                   time.perf_counter() - started[name], f"{name}: {type(exc).__name__}: {exc}")
                     say(f"FAIL {name}: {type(exc).__name__}: {exc}")
+        interrupted = False
     finally:
-        runner.close()
+        runner.close(abort=list(running) if interrupted else None)
     return GraphResult({s.name: outcomes[s.name] for s in stages}, time.perf_counter() - t_start)
 
 
