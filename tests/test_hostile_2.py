@@ -202,3 +202,21 @@ def test_a_zip_whose_top_folder_holds_a_folder_of_its_own_name(bench, tmp_path, 
         zf.writestr("trajectories/trajectories/traj2.tum", tum_lines(bench, "traj2"))
     assert main(["validate", str(z), "--dataset", str(bench)]) == 0
     assert "1 trajectory" in capsys.readouterr().out
+
+
+def test_lidar_odometry_over_sweeps_with_garbage_point_times_keeps_their_stamps():
+    """register_sweeps (the fusion's KISS-ICP pass) raised OverflowError on a huge finite point time."""
+    from thermalbench.groundtruth.lidar_odometry import register_sweeps
+
+    rng = np.random.default_rng(3)
+    sweeps = []
+    for k in range(3):
+        pts = np.zeros((2000, 6), np.float32)
+        pts[:, :3] = rng.uniform(-30, 30, (2000, 3))
+        pts[:, 5] = np.linspace(0, 0.099, 2000)
+        pts[17, 5] = 3.0e38  # finite, and no time a point of a sweep can have
+        sweeps.append((k, 10**18 + k * 100_000_000, pts))
+    odo = register_sweeps(sweeps, has_time=True)
+    assert odo.stamps_ns.tolist() == [10**18 + k * 100_000_000 + round(float(np.float32(0.099)) * 1e9)
+                                      for k in range(3)]
+    assert np.isfinite(odo.poses).all()

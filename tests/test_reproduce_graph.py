@@ -342,6 +342,8 @@ def test_a_signal_stops_the_driver_and_its_running_stage_within_5_s_and_a_rerun_
             except ProcessLookupError:
                 gone = True
         assert took < 5.0 and gone, (took, gone)
+        print(f"signal {int(signum)}: the driver exited in {took:.2f} s, its worker gone in "
+              f"{time.perf_counter() - t0:.2f} s")
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
