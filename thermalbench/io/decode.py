@@ -178,7 +178,7 @@ MAX_POINT_DT_S = 1.0  # a point's time within its sweep: a 10 Hz sweep spans 0.1
 def sane_point_times(t: NDArray[Any]) -> NDArray[np.float64]:
     """Per-point times in seconds after the sweep's stamp, NaN (no time) where not finite or further than
     :data:`MAX_POINT_DT_S` from it: garbage bytes in a payload cannot move a sweep's stamp or its deskew."""
-    out = np.asarray(t, np.float64).copy()
+    out: NDArray[np.float64] = np.array(t, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         out[~(np.abs(out) <= MAX_POINT_DT_S)] = np.nan
     return out
