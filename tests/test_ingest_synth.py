@@ -396,8 +396,10 @@ def test_an_attitude_topic_is_used_only_when_its_yaw_agrees_with_the_track(inges
 
 
 @pytest.mark.slow  # an ingest per format of the session fixture's drives
-def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(ingested, tmp_path):
-    # the drive's NavSatFix and attitude rewritten as a receiver's log (GGA + RMC + HDT at the fix stamps)
+@pytest.mark.parametrize("gst", [False, True])
+def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(ingested, tmp_path, gst):
+    # the drive's NavSatFix and attitude rewritten as a receiver's log (GGA + RMC + HDT at the fix stamps; gst: and
+    # GST with the NavSatFix's sigmas, so its degraded stretch, RTK float or plain GPS, is gated by them)
     import pynmea2
 
     from thermalbench.geometry import quat_to_rot
@@ -429,6 +431,9 @@ def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(
         text.append(line(f"GNRMC,{hms},A,{dm(f.lat, 'N', 'S', 2)},{dm(f.lon, 'E', 'W', 3)},0.0,0.0,{ddmmyy},,,D"))
         text.append(line(f"GNGGA,{hms},{dm(f.lat, 'N', 'S', 2)},{dm(f.lon, 'E', 'W', 3)},{quality[f.status]},12,0.8,"
                          f"{f.alt:.4f},M,0.0,M,1.0,0000"))
+        if gst and f.cov_type > 0:
+            text.append(line(f"GNGST,{hms},1.0,,,,{np.sqrt(f.cov[4]):.3f},{np.sqrt(f.cov[0]):.3f},"
+                             f"{np.sqrt(f.cov[8]):.3f}"))
         k = int(np.argmin(np.abs(att_t - f.stamp_ns)))
         if abs(att_t[k] - f.stamp_ns) < 50_000_000:  # the attitude of the same epoch, as a true heading
             R = quat_to_rot(att[k].q_xyzw[None])[0]
@@ -461,3 +466,11 @@ def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(
     # heading from HDT and pitch from the track (roll 0) against the full attitude: position RMSE within 2 cm of
     # the NavSatFix run's, the heading as good
     assert errors["nmea"][0] < errors["navsatfix"][0] + 0.02 and errors["nmea"][1] < errors["navsatfix"][1] + 0.05, errors
+    # every valid frame of the NMEA run (not only the RTK ones): the fixes without an accuracy are gated by their
+    # quality (RTK fixed only), those with GST by its sigmas as NavSatFix fixes by their covariance: at most 3 cm
+    est = b.poses()
+    T = truth.poses[np.clip(np.searchsorted(truth.stamps_ns, est.stamps_ns - 500_000), 0, len(truth) - 1)]
+    rmse = float(np.sqrt(np.mean(np.sum((est.poses[:, :3, 3] - T[:, :3, 3]) ** 2, 1))))
+    assert rmse <= 0.03, (rmse, res.gnss["gated"])
+    assert res.gnss["gated"]["unknown_accuracy" if not gst else "std"] > 0
+    assert any("passed on their quality alone" in w for w in res.warnings) == (not gst)

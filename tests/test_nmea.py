@@ -125,3 +125,53 @@ def test_real_receiver_logs_decode_as_gpsd_decodes_them(name):
            for rep in reports if rep.get("class") == "ATT" and "time" in rep}  # gpsd's heading per epoch
     assert {h.stamp_ns for h in heads} == set(att)
     assert all(h.heading_deg == pytest.approx(att[h.stamp_ns], abs=1e-6) for h in heads)
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("name", ["skytraq-dgps.log", "ublox-zed-f9p-nmea.log"])
+def test_gst_sigmas_of_real_logs_are_the_fixes_accuracy_as_gpsd_decodes_them(name):
+    path = realdata(f"gpsd_nmea/{name}")
+    fixes, _, counts = read_log(path)
+    reports = [json.loads(ln) for ln in path.with_name(name + ".chk").read_text().splitlines() if ln.startswith("{")]
+    gst = {}
+    for rep in reports:  # gpsd's GST per epoch (it reports each twice in places)
+        if rep.get("class") == "GST" and "time" in rep:
+            gst.setdefault(np.datetime64(rep["time"].rstrip("Z"), "ns").astype(np.int64), rep)
+    with_std = [f for f in fixes if np.isfinite(f.std_m[0])]
+    assert len(with_std) == counts.accuracies > 0 and counts.unpaired_accuracy == 0
+    assert {f.stamp_ns for f in with_std} <= set(gst)
+    for f in with_std:
+        g = gst[f.stamp_ns]
+        assert f.std_m == pytest.approx((g["lat"], g["lon"], g["alt"]), abs=1e-9)
+    m = [decode_fix(_raw(f)) for f in with_std[:3]]
+    assert all(x.cov_type == 2 and not x.quality_only for x in m)
+    assert m[0].cov[[0, 4, 8]] == pytest.approx([with_std[0].std_m[1] ** 2, with_std[0].std_m[0] ** 2,
+                                                 with_std[0].std_m[2] ** 2])  # ENU: east is the longitude's
+
+
+def _raw(fix):
+    from thermalbench.io.base import RawMessage
+
+    return RawMessage("/nmea/fix", NMEA_FIX, fix.stamp_ns, fix, "test")
+
+
+def test_a_gga_without_gst_is_gated_by_its_quality_and_one_with_gst_by_its_sigmas():
+    from thermalbench.ingest.config import GnssConfig
+    from thermalbench.ingest.gnss import gate
+
+    lines = [_line(RMC.format(t="003832.000", d="290322"))]
+    for k, q in enumerate((4, 5, 2, 1)):  # RTK fixed, float, DGPS, GPS: no GST
+        lines.append(_line(GGA.format(t=f"00383{2 + k}.000", q=q)))
+    lines += [_line("GPGST,003836.000,1.2,,,,0.02,0.03,0.05"), _line(GGA.format(t="003836.000", q=1)),  # GST first
+              _line(GGA.format(t="003837.000", q=4)), _line("GPGST,003837.000,1.2,,,,0.9,1.1,2.0"),
+              _line("GPGST,003850.000,1.2,,,,0.9,1.1,2.0")]  # no GGA of that time
+    fixes, _, counts = decode_sentences((ln, None) for ln in lines)
+    assert counts.accuracies == 2 and counts.unpaired_accuracy == 1
+    decoded = [decode_fix(_raw(f)) for f in fixes]
+    assert [d.quality_only for d in decoded] == [True, True, True, True, False, False]
+    ok, reasons = gate(decoded, GnssConfig())
+    # no accuracy: RTK fixed alone passes; GST 2-3 cm passes whatever its quality, GST 0.9-1.1 m fails the std gate
+    assert ok.tolist() == [True, False, False, False, True, False]
+    assert reasons == {"non_finite": 0, "status": 0, "std": 1, "unknown_accuracy": 3}
+    ok, _ = gate(decoded, GnssConfig(nmea_min_status_without_accuracy=1))
+    assert ok.tolist() == [True, True, True, False, True, False]

@@ -49,7 +49,10 @@ class GnssConfig:
     """GNSS to ground truth: gating, smoothing and interpolation."""
 
     min_status: int = 0  # NavSatFix status at least this (-1 no fix, 0 fix, 1 SBAS, 2 GBAS/RTK)
-    max_horizontal_std_m: float = 0.25  # from the covariance; fixes without covariance pass
+    max_horizontal_std_m: float = 0.25  # from the covariance (NMEA: GST's sigmas); fixes without covariance pass
+    # an NMEA fix without GST (no accuracy reported) passes only with at least this status: 2 RTK fixed, 1 also RTK
+    # float and DGPS, 0 also plain GPS (GGA quality -> status: thermalbench.io.nmea)
+    nmea_min_status_without_accuracy: int = 2
     window_s: float = 0.5  # half-width of the local quadratic fit of the position at each thermal stamp
     heading_window_s: float = 0.8  # half-width of the cubic fit that gives heading and yaw rate
     pitch_window_s: float = 2.0  # half-width of the linear fit of height that gives the climb

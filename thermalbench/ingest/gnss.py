@@ -59,7 +59,7 @@ class GroundTruth:
 def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str, int]]:
     """Per-fix validity and the counts of each reason for rejection."""
     ok = np.ones(len(fixes), bool)
-    reasons = {"non_finite": 0, "status": 0, "std": 0}
+    reasons = {"non_finite": 0, "status": 0, "std": 0, "unknown_accuracy": 0}
     for i, f in enumerate(fixes):
         # "non_finite" counts the fixes off the Earth too: |lat| > 90, |lon| > 180, or a height (a NaN one reads as 0)
         # outside -10 km..100 km (1e300 overflowed the ENU conversion)
@@ -73,6 +73,9 @@ def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str
         elif f.cov_type > 0 and np.isfinite(f.cov[0]) and np.sqrt(max(f.cov[0], f.cov[4])) > cfg.max_horizontal_std_m:
             ok[i] = False
             reasons["std"] += 1
+        elif f.quality_only and f.status < cfg.nmea_min_status_without_accuracy:
+            ok[i] = False
+            reasons["unknown_accuracy"] += 1
     return ok, reasons
 
 
@@ -96,6 +99,10 @@ def _usable_fixes(fixes: list[Fix], cfg: GnssConfig, gnss_offset_ns: int
         if reasons["status"]:
             advice.append(f"{reasons['status']} fixes have a status below gnss.min_status ({cfg.min_status}; -1 is no "
                           "fix): lower it only for a receiver that reports no status")
+        if reasons["unknown_accuracy"]:
+            advice.append(f"{reasons['unknown_accuracy']} NMEA fixes report no accuracy (no GST sentence) and a quality "
+                          "below RTK fixed: gnss.nmea_min_status_without_accuracy 1 takes RTK float and DGPS, 0 plain "
+                          "GPS, knowing their accuracy is then unknown")
         if reasons["non_finite"]:
             advice.append(f"{reasons['non_finite']} fixes are NaN or off the Earth (check the GNSS topic)")
         raise GroundTruthError(f"no usable GNSS fix among {len(fixes)} (rejected: "

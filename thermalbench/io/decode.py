@@ -27,6 +27,7 @@ FIX = "sensor_msgs/msg/NavSatFix"
 IMU = "sensor_msgs/msg/Imu"
 IMAGE_TYPES = (IMAGE, COMPRESSED, FRAME_MSGTYPE)
 FIX_TYPES = (FIX, GPX_MSGTYPE, NMEA_FIX)
+COVARIANCE_TYPE_DIAGONAL_KNOWN = 2  # sensor_msgs/NavSatFix
 ATTITUDE_TYPES = (IMU, NMEA_HEADING)  # a full orientation, or a dual-antenna receiver's heading only
 
 # encoding -> (numpy dtype, channels, conversion to the output layout)
@@ -218,15 +219,22 @@ class Fix:
     alt: float
     cov: NDArray[np.float64]
     cov_type: int
+    # the receiver said nothing of its accuracy and the status is all there is (an NMEA GGA without a GST): the
+    # gate lets it pass on its status (gnss.nmea_min_status_without_accuracy)
+    quality_only: bool = False
 
 
 def decode_fix(m: RawMessage) -> Fix:
     if m.msgtype == GPX_MSGTYPE:
         g = m.msg
         return Fix(g.stamp_ns, 0, g.latitude, g.longitude, g.altitude, np.full(9, np.nan), 0)
-    if m.msgtype == NMEA_FIX:  # GGA: the quality mapped to a status (thermalbench.io.nmea), no covariance
+    if m.msgtype == NMEA_FIX:  # GGA: the quality mapped to a status (thermalbench.io.nmea); GST's sigmas, if any
         n = m.msg
-        return Fix(n.stamp_ns, n.status, n.latitude, n.longitude, n.altitude, np.full(9, np.nan), 0)
+        s_lat, s_lon, s_alt = n.std_m
+        if s_lat > 0 and s_lon > 0:  # ENU, as a NavSatFix's: east (longitude), north (latitude), up
+            cov = np.diag([s_lon**2, s_lat**2, s_alt**2 if s_alt > 0 else np.nan]).reshape(9)
+            return Fix(n.stamp_ns, n.status, n.latitude, n.longitude, n.altitude, cov, COVARIANCE_TYPE_DIAGONAL_KNOWN)
+        return Fix(n.stamp_ns, n.status, n.latitude, n.longitude, n.altitude, np.full(9, np.nan), 0, quality_only=True)
     if m.msgtype != FIX:
         raise RecordingError(f"{m.topic}: {m.msgtype} is not sensor_msgs/NavSatFix")
     msg = m.msg

@@ -6,7 +6,10 @@ Sentences are parsed by pynmea2 (checksums checked). What is read:
   and 5 (RTK float) -> 1, 1 (GPS) and 3 (PPS) -> 0, anything else (0 invalid, 6 dead reckoning, 7 manual,
   8 simulator) -> -1; the height above the WGS84 ellipsoid is the antenna altitude plus the geoid separation
   (the altitude alone when the separation is empty). HDOP, satellites and the age of the corrections are kept.
-  GGA carries no covariance: the fixes pass ``gnss.max_horizontal_std_m`` (as NavSatFix fixes without one do).
+- **GST**: the receiver's 1-sigma latitude, longitude and height errors (m) of the GGA of the same epoch (the same
+  UTC time of day), which become that fix's covariance (:func:`thermalbench.io.decode.decode_fix`), so the
+  covariance gate (``gnss.max_horizontal_std_m``) treats an NMEA fix as a NavSatFix. A GGA without a GST has no
+  known accuracy: its quality alone decides (``gnss.nmea_min_status_without_accuracy``, RTK fixed by default).
 - **RMC** and **ZDA**: the date of the sentences that follow (GGA has the time of day only).
 - **HDT** and **THS** (mode ``A`` only): a dual-antenna receiver's true heading, an attitude source of
   heading only (roll and pitch come from the track).
@@ -26,7 +29,7 @@ from __future__ import annotations
 import datetime as dt
 import heapq
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +66,16 @@ class NmeaFix:
     hdop: float
     satellites: int
     age_s: float
+    std_m: tuple[float, float, float] = (float("nan"),) * 3  # GST's latitude, longitude, height 1-sigma (NaN: none)
+    utc_ns: int = -1  # the sentence's own UTC time of day (ns), which pairs it with its epoch's GST
+
+
+@dataclass(frozen=True)
+class NmeaAccuracy:
+    """A GST sentence: the UTC time of day (ns) of the fix it is about and its 1-sigma errors (m)."""
+
+    utc_ns: int
+    std_m: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -86,6 +99,8 @@ class NmeaCounts:
     unparsable: int = 0
     invalid_heading: int = 0
     untimed_heading: int = 0
+    accuracies: int = 0  # GST sentences paired with their epoch's GGA
+    unpaired_accuracy: int = 0  # GST sentences without a GGA of the same time of day next to them
 
     def to_dict(self) -> dict[str, int]:
         return dict(vars(self))
@@ -94,6 +109,8 @@ class NmeaCounts:
         """The counts as a reader's :class:`~thermalbench.io.base.DecodeReport`."""
         d = self.to_dict()
         kept = {"fixes": d.pop("fixes"), "headings": d.pop("headings")}
+        if (acc := d.pop("accuracies")) > 0:  # the fixes given their GST accuracy
+            kept["accuracies"] = acc
         read = d.pop("sentences")
         return DecodeReport("NMEA sentences", read, kept, {k: v for k, v in d.items() if v})
 
@@ -124,7 +141,7 @@ class NmeaDecoder:
     _last_stamp: int | None = None
     _pending: list[tuple[pynmea2.NMEASentence, int | None]] = field(default_factory=list)
 
-    def feed(self, text: str, header_ns: int | None = None) -> list[NmeaFix | NmeaHeading]:
+    def feed(self, text: str, header_ns: int | None = None) -> list[NmeaFix | NmeaHeading | NmeaAccuracy]:
         """Decode one sentence. Log files (``header_ns`` None): sentences before the first date are held and
         come out with it."""
         self.counts.sentences += 1
@@ -173,14 +190,21 @@ class NmeaDecoder:
         t = getattr(s, "timestamp", None)
         if not isinstance(t, dt.time) or self._date is None:
             return None
-        tod = ((t.hour * 60 + t.minute) * 60 + t.second) * 1_000_000_000 + t.microsecond * 1000
+        tod = _tod_ns(t)
         if self._last_tod_ns is not None and tod < self._last_tod_ns - _DAY_NS // 2:
             self._day_shift += 1  # past midnight since the last dated sentence
         self._last_tod_ns = tod
         day = dt.datetime(self._date.year, self._date.month, self._date.day, tzinfo=dt.timezone.utc)
         return int(day.timestamp()) * 1_000_000_000 + self._day_shift * _DAY_NS + tod
 
-    def _decode(self, s: Any, header_ns: int | None) -> list[NmeaFix | NmeaHeading]:
+    def _decode(self, s: Any, header_ns: int | None) -> list[NmeaFix | NmeaHeading | NmeaAccuracy]:
+        if isinstance(s, pynmea2.types.GST):
+            t = getattr(s, "timestamp", None)
+            std = (_float(s.std_dev_latitude), _float(s.std_dev_longitude), _float(s.std_dev_altitude))
+            if not isinstance(t, dt.time) or not (std[0] > 0 and std[1] > 0):  # NaN fails too
+                self.counts.empty_field += 1
+                return []
+            return [NmeaAccuracy(_tod_ns(t), std)]
         if isinstance(s, (pynmea2.types.HDT, THS)):
             heading = _float(s.heading)
             if isinstance(s, THS) and s.mode != "A":
@@ -220,16 +244,42 @@ class NmeaDecoder:
         quality = _int(s.gps_qual)
         self.counts.fixes += 1
         return [NmeaFix(stamp, lat, lon, alt + sep if sep == sep else alt, quality, _QUALITY_TO_STATUS.get(quality, -1),
-                        _float(s.horizontal_dil), _int(s.num_sats), _float(s.age_gps_data))]
+                        _float(s.horizontal_dil), _int(s.num_sats), _float(s.age_gps_data), utc_ns=_tod_ns(s.timestamp))]
+
+
+def _tod_ns(t: dt.time) -> int:
+    return ((t.hour * 60 + t.minute) * 60 + t.second) * 1_000_000_000 + t.microsecond * 1000
+
+
+_PAIR_WINDOW = 8  # sentences either side: an epoch's GGA and GST are a few sentences apart
+
+
+def with_accuracy(records: list[Any], counts: NmeaCounts) -> list[Any]:
+    """``records`` in order, each GST (:class:`NmeaAccuracy`) given to the GGA of the same UTC time of day nearest
+    to it within a few records (before or after: receivers send GST after GGA, some before), and dropped."""
+    out = list(records)
+    for k, r in enumerate(records):
+        if not isinstance(r, NmeaAccuracy):
+            continue
+        near = [j for j in range(max(0, k - _PAIR_WINDOW), min(len(out), k + _PAIR_WINDOW + 1))
+                if isinstance(out[j], NmeaFix) and out[j].utc_ns == r.utc_ns]
+        if near:
+            j = min(near, key=lambda j: abs(j - k))
+            out[j] = replace(out[j], std_m=r.std_m)
+            counts.accuracies += 1
+        else:
+            counts.unpaired_accuracy += 1
+    return [r for r in out if not isinstance(r, NmeaAccuracy)]
 
 
 def decode_sentences(lines: Iterable[tuple[str, int | None]]) -> tuple[list[NmeaFix], list[NmeaHeading], NmeaCounts]:
     """All fixes and headings of ``(sentence, header_ns)`` pairs, each list sorted by stamp."""
     dec = NmeaDecoder()
-    out: list[NmeaFix | NmeaHeading] = []
+    out: list[NmeaFix | NmeaHeading | NmeaAccuracy] = []
     for text, header in lines:
         out.extend(dec.feed(text, header))
     dec.finish()
+    out = with_accuracy(out, dec.counts)
     fixes = sorted((r for r in out if isinstance(r, NmeaFix)), key=lambda r: r.stamp_ns)
     heads = sorted((r for r in out if isinstance(r, NmeaHeading)), key=lambda r: r.stamp_ns)
     return fixes, heads, dec.counts
@@ -304,7 +354,9 @@ class SentenceTopics(RecordingReader):
             dec, out = NmeaDecoder(), []
             for m in self.inner.messages([topic]):
                 out += [(m.record_ns, r) for r in dec.feed(str(m.msg.sentence), header_ns(m.msg))]
-            self._decoded[topic] = (out, dec.counts)
+            paired = with_accuracy([r for _, r in out], dec.counts)  # the same order, the GSTs taken out
+            kept = [rec for rec, r in out if not isinstance(r, NmeaAccuracy)]
+            self._decoded[topic] = (list(zip(kept, paired)), dec.counts)
         return self._decoded[topic]
 
     def decode_report(self, topic: str) -> DecodeReport | None:
@@ -344,5 +396,5 @@ class SentenceTopics(RecordingReader):
         self.inner.close()
 
 
-__all__ = ["NMEA_FIX", "NMEA_HEADING", "SENTENCE", "NmeaCounts", "NmeaDecoder", "NmeaFix", "NmeaHeading",
+__all__ = ["NMEA_FIX", "NMEA_HEADING", "SENTENCE", "NmeaAccuracy", "NmeaCounts", "NmeaDecoder", "NmeaFix", "NmeaHeading",
            "NmeaLogReader", "SentenceTopics", "decode_sentences", "read_log"]
