@@ -112,3 +112,50 @@ def test_bad_input_is_a_one_line_error_naming_the_folder(drive, tmp_path, capsys
     assert main(["gt-report", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "not a converted sequence" in err and err.count("\n") == 1
+
+
+def test_any_pose_file_is_a_reference_placed_by_its_origin_or_aligned(drive, tmp_path, capsys):
+    """The truth folder's poses.tum alone, as a user's INS trajectory would be: placed by its ENU origin the figures
+    are the folder's; without the origin it is SE(3)-aligned; a KITTI file by frame index; true depth by frame."""
+    from thermalbench.groundtruth.report import synthetic_reference
+
+    src, ds = drive
+    folder = gt_report(ds / "s", src / "truth").truth
+    o = json.loads((src / "truth" / "settings.json").read_text())["enu_origin"]
+    origin = (o["lat_deg"], o["lon_deg"], o["height_m"])
+    placed = gt_report(ds / "s", src / "truth" / "poses.tum", truth_origin=origin).truth
+    assert placed["frame"] == "enu origin" and placed["pose"]["frames"] == folder["pose"]["frames"]
+    # interpolated at the frames' stamps instead of taken at the matched capture times: the same to a millimetre
+    assert abs(placed["pose"]["position_rmse_m"] - folder["pose"]["position_rmse_m"]) < 0.001
+    assert abs(placed["pose"]["orientation_median_deg"] - folder["pose"]["orientation_median_deg"]) < 0.01
+    assert placed["depth"]["frames"] == 0  # no true depth given
+    aligned = gt_report(ds / "s", src / "truth" / "poses.tum").truth
+    assert aligned["frame"] == "se3 aligned" and aligned["pose"]["position_rmse_m"] <= folder["pose"]["position_rmse_m"]
+    # KITTI rows keyed by frame index, and the true depth maps named by frame
+    from thermalbench.dataset import Dataset
+
+    seq = Dataset(ds).sequence("s")
+    ref = synthetic_reference(seq, src / "truth", GtReportConfig())
+    idx = np.flatnonzero(ref.ok)
+    kitti = tmp_path / "ref.txt"
+    kitti.write_text("".join(f"{i} " + " ".join(f"{v:.9f}" for v in ref.poses[i][:3].reshape(-1)) + "\n"
+                             for i in idx))  # 13 columns: the frame index, then the 3x4 pose
+    (tmp_path / "depth").mkdir()
+    for frame, path in ref.depth.items():
+        shutil.copy(path, tmp_path / "depth" / f"{frame:06d}.png")
+    by_index = gt_report(ds / "s", kitti, truth_depth=tmp_path / "depth").truth
+    assert by_index["pose"]["frames"] == folder["pose"]["frames"] and by_index["depth"] == folder["depth"]
+    # the CLI, and its errors
+    assert main(["-q", "gt-report", str(ds / "s"), "--truth", str(src / "truth" / "poses.tum"), "--truth-origin",
+                 ",".join(map(str, origin)), "--json", str(tmp_path / "r.json")]) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["truth"]["pose"] == placed["pose"]
+    for extra, needle in ((["--truth-offset-ms", "3600000"], "no frame of"),
+                          (["--truth-origin", "1,2"], "--truth-origin '1,2': LAT,LON,HEIGHT"),
+                          (["--truth-offset-ms", "nan"], "--truth-offset-ms nan: milliseconds within a day")):
+        assert main(["-q", "gt-report", str(ds / "s"), "--truth", str(src / "truth" / "poses.tum"), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and needle in err, err
+    assert main(["-q", "gt-report", str(ds / "s"), "--truth-depth", str(tmp_path / "depth")]) == 2
+    assert "go with --truth POSES" in capsys.readouterr().err
+    with pytest.raises(DatasetError, match=r"nowhere: no such truth folder or pose file"):
+        gt_report(ds / "s", tmp_path / "nowhere")

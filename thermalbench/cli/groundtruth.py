@@ -40,7 +40,17 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                                    "(a synthetic recording's truth/ folder) the pose and depth errors, by range bin and "
                                    "at occlusion edges (docs/ground-truth.md).")
     r.add_argument("sequence", help="DATASET/SEQUENCE folder")
-    r.add_argument("--truth", help="the synthetic recording's truth/ folder (poses.tum, thermal_frames.csv, depth/)")
+    r.add_argument("--truth", help="what to compare against: a synthetic recording's truth/ folder (poses.tum, "
+                                   "thermal_frames.csv, settings.json, depth/), or any pose file (TUM, or KITTI with "
+                                   "--truth-times): an INS trajectory, a survey, another pipeline's poses")
+    r.add_argument("--truth-format", default="auto", choices=("auto", "tum", "kitti"),
+                   help="the pose file's format (auto: by its column count)")
+    r.add_argument("--truth-times", help="a KITTI pose file's times.txt (else its poses pair by frame index)")
+    r.add_argument("--truth-offset-ms", type=float, default=0.0,
+                   help="added to the pose file's stamps: its clock minus the sequence's (default 0)")
+    r.add_argument("--truth-origin", help="LAT,LON,HEIGHT: the pose file's ENU origin, which places it in the "
+                                          "sequence's frame; without it the poses are SE(3)-aligned onto the sequence's")
+    r.add_argument("--truth-depth", help="a folder of true depth maps, <frame:06d>.png (uint16, metres x 256)")
     r.add_argument("--out", help="write the HTML page here (figures inline)")
     r.add_argument("--json", dest="json_out", help="write the figures as JSON here")
     r.add_argument("--lidar", action="store_true",
@@ -86,8 +96,25 @@ def run_gt_report(args: argparse.Namespace) -> int:
     from thermalbench.fileio import atomic_write_text
     from thermalbench.groundtruth.report import GtReportConfig, gt_report, write_report_html
 
+    import math
+
+    from thermalbench.errors import ConfigError
+
+    origin = None
+    if args.truth_origin:
+        try:
+            lat, lon, h = (float(v) for v in args.truth_origin.split(","))
+        except ValueError:
+            raise ConfigError(f"--truth-origin {args.truth_origin!r}: LAT,LON,HEIGHT (degrees, degrees, metres)") from None
+        origin = (lat, lon, h)
+    if not math.isfinite(args.truth_offset_ms) or abs(args.truth_offset_ms) > 86_400_000:
+        raise ConfigError(f"--truth-offset-ms {args.truth_offset_ms!r}: milliseconds within a day")
+    if (args.truth_times or args.truth_depth or args.truth_origin or args.truth_offset_ms) and not args.truth:
+        raise ConfigError("--truth-times, --truth-offset-ms, --truth-origin and --truth-depth go with --truth POSES")
     rep = gt_report(args.sequence, args.truth, GtReportConfig(density_every=args.density_every), lidar=args.lidar,
-                    progress=not args.quiet)
+                    progress=not args.quiet, truth_format=args.truth_format, truth_times=args.truth_times,
+                    truth_offset_ns=int(round(args.truth_offset_ms * 1e6)), truth_origin=origin,
+                    truth_depth=args.truth_depth)
     if args.out:
         write_report_html(rep, args.out)
     if args.json_out:

@@ -12,7 +12,8 @@ motion KISS-ICP registers (:mod:`thermalbench.groundtruth.lidar_odometry`) and t
 sequence's ground truth (``T_world_thermal @ T_thermal_lidar`` at the sweeps' times): translation (m) and
 rotation (deg).
 
-With ``truth`` (a synthetic recording's ``truth/`` folder: ``poses.tum``, ``thermal_frames.csv``, ``depth/``):
+With ``truth`` (a synthetic recording's ``truth/`` folder: ``poses.tum``, ``thermal_frames.csv``, ``depth/``; or
+any trajectory, a TUM or KITTI file, with true depth maps optionally: :class:`Reference`):
 
 - **pose errors** at every frame with a pose: position error (m) and orientation error (deg, the angle of
   ``R_est^T R_true``), against the true pose at the frame's capture time (matched within ``match_ns``);
@@ -194,39 +195,143 @@ def _frame_change(truth: Path, seq: Sequence) -> NDArray[np.float64]:
     so = seq.manifest.enu_origin
     if so is None:
         raise DatasetError(f"{seq.root}: the manifest has no enu_origin to place the truth in")
-    s_origin = EnuOrigin(float(so["lat_deg"]), float(so["lon_deg"]), float(so["height_m"]))
-    R_s, R_t = s_origin.rotation_ecef_to_enu(), t_origin.rotation_ecef_to_enu()
+    return _enu_change(t_origin, EnuOrigin(float(so["lat_deg"]), float(so["lon_deg"]), float(so["height_m"])))
+
+
+def _enu_change(src: Any, dst: Any) -> NDArray[np.float64]:
+    """``T_dst_src`` between two local ENU frames (:class:`thermalbench.geodesy.EnuOrigin`)."""
+    R_d, R_s = dst.rotation_ecef_to_enu(), src.rotation_ecef_to_enu()
     T = np.eye(4)
-    T[:3, :3] = R_s @ R_t.T
-    T[:3, 3] = R_s @ (t_origin.ecef() - s_origin.ecef())
+    T[:3, :3] = R_d @ R_s.T
+    T[:3, 3] = R_d @ (src.ecef() - dst.ecef())
     return T
 
 
-def _truth_errors(seq: Sequence, truth: Path, cfg: GtReportConfig, series: dict[str, list[float]]) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Reference:
+    """What the report compares the ground truth against: ``poses (N, 4, 4)`` in the sequence's ENU frame at its
+    frames, ``ok (N,)`` where the reference has a pose for a frame, and each frame's true depth map (``depth``: frame
+    index -> a uint16 PNG, metres x 256). ``frame``: how the reference was put in the sequence's frame (``enu origin``,
+    ``se3 aligned``, ``as given``)."""
+
+    source: str
+    poses: NDArray[np.float64]
+    ok: NDArray[np.bool_]
+    depth: dict[int, Path]
+    frame: str
+
+
+def synthetic_reference(seq: Sequence, truth: Path, cfg: GtReportConfig) -> Reference:
+    """A synthetic recording's ``truth/`` folder (``poses.tum`` at the true capture times, ``thermal_frames.csv``,
+    ``settings.json``'s ENU origin, ``depth/<capture_ns>.png``): each frame matched to its true capture time within
+    ``cfg.match_ns``, the true pose there.
+
+    Raises:
+        DatasetError: a file of the folder missing or not what it must be; no capture time near the sequence's frames.
+    """
     caps, has_depth = _truth_frames(truth)
     if not len(caps):
         raise DatasetError(f"{truth / 'thermal_frames.csv'}: no frames")
     true_poses = read_tum(truth / "poses.tum")
     T_seq_truth = _frame_change(truth, seq)
-    true_poses = Trajectory(true_poses.stamps_ns, T_seq_truth @ true_poses.poses)
     stamps = seq.stamps_ns
-    k = np.clip(np.searchsorted(caps, stamps), 1, len(caps) - 1)
-    k = np.where(np.abs(caps[k - 1] - stamps) <= np.abs(caps[k] - stamps), k - 1, k)
+    k = np.clip(np.searchsorted(caps, stamps), 1, len(caps) - 1) if len(caps) > 1 else np.zeros(len(stamps), np.int64)
+    if len(caps) > 1:
+        k = np.where(np.abs(caps[k - 1] - stamps) <= np.abs(caps[k] - stamps), k - 1, k)
     matched = np.abs(caps[k] - stamps) <= cfg.match_ns
     if not matched.any():
         raise DatasetError(f"{truth}: no true capture time within {cfg.match_ns / 1e6:g} ms of a frame of {seq.root}: "
                            "not this sequence's truth")
+    tp_index = {int(t): j for j, t in enumerate(true_poses.stamps_ns)}
+    poses = np.broadcast_to(np.eye(4), (len(stamps), 4, 4)).copy()
+    ok = np.zeros(len(stamps), bool)
+    depth: dict[int, Path] = {}
+    for i in np.flatnonzero(matched):
+        cap = int(caps[k[i]])
+        j = tp_index.get(cap)
+        if j is not None:
+            poses[i], ok[i] = T_seq_truth @ true_poses.poses[j], True
+        if has_depth[cap]:
+            depth[int(i)] = truth / "depth" / f"{cap}.png"
+    return Reference(str(truth), poses, ok, depth, "enu origin")
+
+
+def pose_file_reference(seq: Sequence, path: Path, *, fmt: str = "auto", times: Path | None = None,
+                        offset_ns: int = 0, origin: tuple[float, float, float] | None = None,
+                        depth_dir: Path | None = None, max_gap_ns: int = 250_000_000) -> Reference:
+    """Any trajectory as the reference: a TUM file, or KITTI (with its ``times`` file, else matched by frame index);
+    ``offset_ns`` added to its stamps (its clock minus the sequence's); interpolated (SE(3)) at each frame's stamp
+    where its poses around it are at most ``max_gap_ns`` apart. ``origin`` ``(lat, lon, height)``: the reference's
+    ENU origin, which places it in the sequence's frame exactly; without it the reference is SE(3)-aligned (Umeyama,
+    no scale) onto the sequence's valid poses, and the report says so. ``depth_dir``: true depth maps named by the
+    sequence's frame index (``000123.png``, uint16, metres x 256).
+
+    Raises:
+        PoseFileError, DatasetError: the file's own errors; no frame of the sequence within the reference's time
+            span (is the offset right?); too few poses to align.
+    """
+    from thermalbench.geodesy import EnuOrigin
+    from thermalbench.geometry import interpolate_poses, read_pose_file, umeyama
+
+    ref, key = read_pose_file(path, fmt, times)
+    n = len(seq)
+    if key == "index":
+        idx = ref.stamps_ns.astype(np.int64)
+        ok = np.zeros(n, bool)
+        poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+        inside = idx[(idx >= 0) & (idx < n)]
+        ok[inside] = True
+        poses[inside] = ref.poses[(idx >= 0) & (idx < n)]
+    else:
+        shifted = Trajectory(ref.stamps_ns + int(offset_ns), ref.poses)
+        poses, ok = interpolate_poses(shifted, seq.stamps_ns, max_gap_ns)
+    if not ok.any():
+        span = f"{ref.stamps_ns[0] / 1e9:.3f}..{ref.stamps_ns[-1] / 1e9:.3f} s" if len(ref) else "no poses"
+        raise DatasetError(f"{path}: no frame of {seq.root} within its time span ({span}, offset "
+                           f"{offset_ns / 1e6:g} ms; the frames: {seq.stamps_ns[0] / 1e9:.3f}..{seq.stamps_ns[-1] / 1e9:.3f}"
+                           " s): is --truth-offset-ms right?")
+    if origin is not None:
+        so = seq.manifest.enu_origin
+        if so is None:
+            raise DatasetError(f"{seq.root}: the manifest has no enu_origin to place the reference in")
+        frame = "enu origin"
+        T = _enu_change(EnuOrigin(*map(float, origin)), EnuOrigin(float(so["lat_deg"]), float(so["lon_deg"]),
+                                                                   float(so["height_m"])))
+    else:
+        both = ok & np.asarray(seq.frames["pose_valid"], bool)
+        est = seq.poses()
+        mine = est.poses[np.searchsorted(est.stamps_ns, seq.stamps_ns[both])] if both.any() else np.zeros((0, 4, 4))
+        try:
+            _, R, t = umeyama(poses[both, :3, 3], mine[:, :3, 3], with_scale=False)
+        except ConfigError as exc:
+            raise DatasetError(f"{path}: cannot align the reference to {seq.root} without its origin ({exc}); give "
+                               "--truth-origin LAT,LON,HEIGHT") from exc
+        frame = "se3 aligned"
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+    poses = np.where(ok[:, None, None], T @ poses, poses)
+    depth = {}
+    if depth_dir is not None:
+        if not Path(depth_dir).is_dir():
+            raise DatasetError(f"{depth_dir}: not a folder of true depth maps (<frame:06d>.png)")
+        for f in Path(depth_dir).glob("*.png"):
+            if f.stem.isdigit() and int(f.stem) < n:
+                depth[int(f.stem)] = f
+    return Reference(str(path), poses, ok, depth, frame)
+
+
+def _truth_errors(seq: Sequence, ref: Reference, cfg: GtReportConfig, series: dict[str, list[float]]) -> dict[str, Any]:
+    stamps = seq.stamps_ns
     # pose errors
     valid = np.asarray(seq.frames["pose_valid"], bool)
     est = seq.poses()
     pos_err, rot_err, t_err = [], [], []
-    tp_index = {int(s): j for j, s in enumerate(true_poses.stamps_ns)}
     est_index = {int(s): j for j, s in enumerate(est.stamps_ns)}
-    for i in np.flatnonzero(valid & matched):
-        j, e = tp_index.get(int(caps[k[i]])), est_index.get(int(stamps[i]))
-        if j is None or e is None:
+    for i in np.flatnonzero(valid & ref.ok):
+        e = est_index.get(int(stamps[i]))
+        if e is None:
             continue
-        T, P = true_poses.poses[j], est.poses[e]
+        T, P = ref.poses[i], est.poses[e]
         pos_err.append(float(np.linalg.norm(P[:3, 3] - T[:3, 3])))
         rot_err.append(float(np.degrees(rotation_angle(P[:3, :3].T @ T[:3, :3]))))
         t_err.append((int(stamps[i]) - int(stamps[0])) / 1e9)
@@ -241,12 +346,8 @@ def _truth_errors(seq: Sequence, truth: Path, cfg: GtReportConfig, series: dict[
     # depth errors, pooled over every frame's pixels
     pool = _Pooled()
     frames_compared = 0
-    for i in np.flatnonzero(matched):
-        cap = int(caps[k[i]])
-        if not has_depth[cap]:
-            continue
-        pred = seq.depth(int(i))
-        path = truth / "depth" / f"{cap}.png"
+    for frame, path in sorted(ref.depth.items()):
+        pred = seq.depth(frame)
         if pred is None or not path.exists():
             continue
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -267,7 +368,7 @@ def _truth_errors(seq: Sequence, truth: Path, cfg: GtReportConfig, series: dict[
     depth: dict[str, Any] = {"frames": frames_compared,
                              **{n: pool.figures(n) for n in ("all", "edges", "away_from_edges")},
                              "by_range": {_bin_name(lo, hi): pool.figures(_bin_name(lo, hi)) for lo, hi in cfg.range_bins_m}}
-    return {"folder": str(truth), "pose": pose, "depth": depth}
+    return {"folder": ref.source, "frame": ref.frame, "pose": pose, "depth": depth}
 
 
 def _lidar_residuals(seq: Sequence, series: dict[str, list[float]], progress: bool) -> dict[str, Any]:
@@ -295,12 +396,18 @@ def _lidar_residuals(seq: Sequence, series: dict[str, list[float]], progress: bo
 
 
 def gt_report(sequence: str | Path, truth: str | Path | None = None, config: GtReportConfig | None = None, *,
-              lidar: bool = False, progress: bool = False) -> GtReport:
-    """The fidelity report of the converted sequence folder ``sequence`` (``DATASET/SEQUENCE``), against the
-    synthetic ``truth`` folder when given.
+              lidar: bool = False, progress: bool = False, truth_format: str = "auto",
+              truth_times: str | Path | None = None, truth_offset_ns: int = 0,
+              truth_origin: tuple[float, float, float] | None = None,
+              truth_depth: str | Path | None = None) -> GtReport:
+    """The fidelity report of the converted sequence folder ``sequence`` (``DATASET/SEQUENCE``), against ``truth``
+    when given: a synthetic recording's ``truth/`` folder (:func:`synthetic_reference`), or any pose file, TUM or
+    KITTI (:func:`pose_file_reference`, with ``truth_format``, ``truth_times``, ``truth_offset_ns``,
+    ``truth_origin`` and ``truth_depth``).
 
     Raises:
-        DatasetError: not a converted sequence, a truth folder that is not one or belongs to another drive.
+        DatasetError, PoseFileError: not a converted sequence, a truth folder that is not one or belongs to another
+            drive, a pose file that cannot be read or placed.
     """
     cfg = config or GtReportConfig()
     root = Path(sequence)
@@ -326,10 +433,18 @@ def gt_report(sequence: str | Path, truth: str | Path | None = None, config: GtR
     if lidar:
         report.lidar = _lidar_residuals(seq, series, progress)
     if truth is not None:
-        tdir = Path(truth)
-        if not (tdir / "poses.tum").is_file():
-            raise DatasetError(f"{tdir}: not a truth folder (no poses.tum)")
-        report.truth = _truth_errors(seq, tdir, cfg, series)
+        tpath = Path(truth)
+        if tpath.is_dir():
+            if not (tpath / "poses.tum").is_file():
+                raise DatasetError(f"{tpath}: not a truth folder (no poses.tum)")
+            ref = synthetic_reference(seq, tpath, cfg)
+        elif tpath.is_file():
+            ref = pose_file_reference(seq, tpath, fmt=truth_format, times=Path(truth_times) if truth_times else None,
+                                      offset_ns=truth_offset_ns, origin=truth_origin,
+                                      depth_dir=Path(truth_depth) if truth_depth else None)
+        else:
+            raise DatasetError(f"{tpath}: no such truth folder or pose file")
+        report.truth = _truth_errors(seq, ref, cfg, series)
     return report
 
 
