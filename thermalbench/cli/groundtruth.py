@@ -92,13 +92,11 @@ def run_depth(args: argparse.Namespace) -> int:
 
 def run_gt_report(args: argparse.Namespace) -> int:
     import json
-
-    from thermalbench.fileio import atomic_write_text
-    from thermalbench.groundtruth.report import GtReportConfig, gt_report, write_report_html
-
     import math
 
     from thermalbench.errors import ConfigError
+    from thermalbench.fileio import atomic_write_text
+    from thermalbench.groundtruth.report import GtReportConfig, gt_report, write_report_html
 
     origin = None
     if args.truth_origin:
