@@ -22,7 +22,7 @@ from thermalbench.io.decode import Fix
 from thermalbench.synth import SynthConfig, synthesize
 from thermalbench.synth.rig import Rig
 
-from .helpers import without_point_time
+from .helpers import swapped_sweeps, without_point_time
 
 
 def _street(roll_deg: float, pitch_deg: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -207,10 +207,43 @@ def test_ingestion_fuses_lidar_and_gnss_by_default(drive, tmp_path):
     assert (fused.frames["pos_std_m"][valid] <= FusionConfig().max_position_sigma_m).all()
     assert not fused.frames["orientation_derived"][valid].any()
     assert np.isnan(gnss.frames["heading_std_deg"]).all() and gnss.frames["orientation_derived"][gnss.frames["pose_valid"]].all()
+    assert f["self_check"]["stretches"] == [] and f["self_check"]["fallback_frames"] == 0, f["self_check"]
     # the LiDAR bridges part of the GNSS outage; roll and pitch come from the facades and the road
     assert valid.sum() > gnss.frames["pose_valid"].sum()
     e_fused, e_gnss = np.median(_orientation_errors(src, fused)), np.median(_orientation_errors(src, gnss))
     assert e_fused < 0.2 and e_gnss > 2 * e_fused, (e_fused, e_gnss)
+
+
+@pytest.mark.slow  # three ingestions of a 12 s drive
+def test_odometry_corrupted_over_a_stretch_is_caught_and_the_gnss_truth_used_there(drive, tmp_path):
+    """Sweeps 2.5-4.5 s replaced by those 5 s later: the default ingest warns, and over the stretch its truth is the
+    GNSS-only one exactly; gnss.fusion lidar-gnss asked for fails in one line instead."""
+    src, rec = drive
+    bad = swapped_sweeps(rec, tmp_path / "swapped.bag", 2.5, 4.5, 5.0)
+    r = ingest([bad], src / "calib.yaml", tmp_path / "ds", "fused", _cfg(src))
+    ingest([bad], src / "calib.yaml", tmp_path / "ds", "gnss", _cfg(src, gnss={"fusion": "gnss"}))
+    assert r.gnss["method"] == "lidar-gnss"
+    check = r.gnss["fusion"]["self_check"]
+    assert check["stretches"] and check["lidar_outliers"] >= 2, check
+    said = [w for w in r.warnings if w.startswith("gnss.fusion self-check: frames ")]
+    assert len(said) == len(check["stretches"]) and all("the GNSS-only truth is used there" in w for w in said)
+    ds = Dataset(tmp_path / "ds")
+    fused, gnss = ds.sequence("fused"), ds.sequence("gnss")
+    t0 = fused.stamps_ns[0]
+    for st in check["stretches"]:
+        k = np.arange(st["first_frame"], st["last_frame"] + 1)
+        assert np.array_equal(fused.frames["pose_valid"][k], gnss.frames["pose_valid"][k])
+        v = k[fused.frames["pose_valid"][k]]
+        P, Q = fused.poses(), gnss.poses()
+        a = P.poses[np.searchsorted(P.stamps_ns, fused.stamps_ns[v])]
+        b = Q.poses[np.searchsorted(Q.stamps_ns, gnss.stamps_ns[v])]
+        assert np.allclose(a, b, atol=1e-6)
+    covered = {i for st in check["stretches"] for i in range(st["first_frame"], st["last_frame"] + 1)}
+    inside = [i for i in range(len(fused)) if 2.5e9 <= fused.stamps_ns[i] - t0 <= 4.5e9]
+    assert set(inside) <= covered, (inside[0], inside[-1], check["stretches"])
+    with pytest.raises(FusionError, match=r"gnss.fusion self-check: frames \d+-\d+: \d+ LiDAR increments disagree .*"
+                                          r"lidar-gnss was asked for, so nothing is written"):
+        ingest([bad], src / "calib.yaml", tmp_path / "ds2", "s", _cfg(src, gnss={"fusion": "lidar-gnss"}))
 
 
 @pytest.mark.slow

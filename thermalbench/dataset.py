@@ -618,7 +618,9 @@ def lidar_files(index: int, points: NDArray[np.float32]) -> FileBytes:
     pts = np.ascontiguousarray(points, dtype=np.float32)
     if pts.ndim != 2 or pts.shape[1] != len(LIDAR_COLUMNS):
         raise DatasetError(f"frame {index}: lidar points must be (N, {len(LIDAR_COLUMNS)}), got {pts.shape}")
-    return [(SequenceLayout.rel("lidar", index), pts.data.cast("B"))]  # no copy: the write is the copy
+    # no copy: the write is the copy (a sweep of no points, every one dropped, is an empty file: a zero-size view
+    # cannot be cast)
+    return [(SequenceLayout.rel("lidar", index), pts.data.cast("B") if pts.size else b"")]
 
 
 def write_files(root: Path, files: FileBytes) -> dict[str, str]:

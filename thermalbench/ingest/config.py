@@ -114,6 +114,16 @@ class FusionConfig:
     max_gap_s: float = 0.25  # no pose between two sweeps further apart than this
     max_position_sigma_m: float = 0.05  # a frame's horizontal 1-sigma (from the graph's marginals) at most this
     max_heading_sigma_deg: float = 2.0  # the graph's heading sigma is conservative (0.4 deg where the truth is 0.06 off)
+    # the self-check after the solve (thermalbench.ingest.fusion.self_check): a LiDAR between-factor whose whitened
+    # residual (chi-square, 6 dof) is above check_chi2 (22.46: p = 0.001) disagrees with the solved motion; at least
+    # check_min_pairs of them, each within check_join_s of the next, make a stretch where the LiDAR is not trusted:
+    # its frames, and check_margin_s either side, take the GNSS-only poses. Sweeps swapped for others over 2 s gave two
+    # outliers, the jumps in and out (chi-square 157 and 66), and a plausible motion between them, hence the join of
+    # 5 s; the unaltered 12 s drive had none (its 99th percentile 5.9), 2026-12-22
+    check_chi2: float = 22.46
+    check_min_pairs: int = 1
+    check_join_s: float = 5.0
+    check_margin_s: float = 1.0
 
     def __post_init__(self) -> None:
         positive = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("structure",)}

@@ -171,6 +171,9 @@ class FusionResult:
     gt: GroundTruth
     record: dict[str, Any]
     lidar: Trajectory  # the solved T_world_lidar at the sweeps' stamps
+    # (n - 1,) each LiDAR between-factor's whitened squared residual at the solution (chi-square with 6 dof where
+    # the LiDAR's sigmas hold; NaN where no factor links the two sweeps)
+    between_chi2: NDArray[np.float64] | None = None
 
 
 def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: list[Fix],
@@ -333,6 +336,14 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
         by_kind[kind] = by_kind.get(kind, 0.0) + float(graph.at(i).error(result))
     marg = gtsam.Marginals(graph, result)
     T_wl = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
+    # each between-factor's residual, Logmap(measured^-1 solved) as gtsam's own (rotation, translation), whitened
+    # with its covariance but without the Huber kernel: a chi-square of 6 dof where the LiDAR's sigmas hold
+    info = np.linalg.inv(cov)
+    between_chi2 = np.full(max(n - 1, 0), np.nan)
+    for k in range(n - 1):
+        solved = gtsam.Pose3(invert(T_wl[k]) @ T_wl[k + 1])
+        r = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(rel[k]).between(solved)), np.float64)
+        between_chi2[k] = float(r @ info @ r)
     pos_sig = np.empty(n)
     head_sig = np.empty(n)
     for k in range(n):
@@ -358,7 +369,66 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
                                  "frames": int(len(yaw_diff))},
         "valid_poses": int(out.valid.sum()), "valid_poses_gnss_only": int(gnss_gt.valid.sum()),
     }
-    return FusionResult(out, record, Trajectory(t_node, T_wl))
+    return FusionResult(out, record, Trajectory(t_node, T_wl), between_chi2)
+
+
+@dataclass(frozen=True)
+class Stretch:
+    """A stretch of the drive where the LiDAR odometry disagrees with the solved motion: the first and last thermal
+    frame that fall back to the GNSS-only truth, the sweep pairs whose between-factor failed the check, and the
+    largest chi-square among them."""
+
+    first_frame: int
+    last_frame: int
+    pairs: int
+    max_chi2: float
+
+    def describe(self) -> str:
+        return (f"frames {self.first_frame}-{self.last_frame}: {self.pairs} LiDAR increments disagree with the solved "
+                f"motion (chi-square up to {self.max_chi2:.0f}, 6 dof)")
+
+
+def self_check(res: FusionResult, gnss_gt: GroundTruth, stamps_ns: NDArray[np.int64], cfg: FusionConfig
+               ) -> tuple[GroundTruth, list[Stretch]]:
+    """The solved graph checked against itself: where at least ``cfg.check_min_pairs`` LiDAR between-factors, each
+    within ``cfg.check_join_s`` of the next, have a whitened residual above ``cfg.check_chi2`` (the odometry said a
+    motion the GNSS and the rest of the graph do not allow: a corrupted or degenerate registration), the frames of
+    that stretch and ``cfg.check_margin_s`` either side take the GNSS-only truth (its poses, validity, status and
+    sigma), so the fused truth is nowhere built on odometry that failed the check. Returns the ground truth with
+    those frames replaced and the stretches (none: ``res.gt`` unchanged)."""
+    chi2 = res.between_chi2
+    if chi2 is None or not len(chi2):
+        return res.gt, []
+    t = res.lidar.stamps_ns
+    bad = np.flatnonzero(np.nan_to_num(chi2, nan=0.0) > cfg.check_chi2)
+    groups: list[list[int]] = []
+    for k in bad:
+        if groups and (t[k] - t[groups[-1][-1] + 1]) <= cfg.check_join_s * 1e9:
+            groups[-1].append(int(k))
+        else:
+            groups.append([int(k)])
+    stamps = np.asarray(stamps_ns, np.int64)
+    back = np.zeros(len(stamps), bool)
+    stretches = []
+    margin = int(cfg.check_margin_s * 1e9)
+    for g in groups:
+        if len(g) < cfg.check_min_pairs:
+            continue
+        inside = (stamps >= t[g[0]] - margin) & (stamps <= t[g[-1] + 1] + margin)
+        if not inside.any():
+            continue
+        idx = np.flatnonzero(inside)
+        back |= inside
+        stretches.append(Stretch(int(idx[0]), int(idx[-1]), len(g), float(chi2[g].max())))
+    if not stretches:
+        return res.gt, []
+    f = res.gt
+    heading = None if f.heading_std_deg is None else np.where(back, np.nan, f.heading_std_deg)
+    out = GroundTruth(np.where(back[:, None, None], gnss_gt.poses, f.poses), np.where(back, gnss_gt.valid, f.valid),
+                      np.where(back, gnss_gt.status, f.status), np.where(back, gnss_gt.std_m, f.std_m),
+                      np.where(back, gnss_gt.derived, f.derived), f.origin, f.fixes_total, f.fixes_valid, f.gated,
+                      f.attitude, heading_std_deg=heading, method=f.method)
+    return out, stretches
 
 
 def _attitude_sigmas(attitudes: list[Attitude], fallback_rad: float) -> NDArray[np.float64]:
@@ -559,4 +629,4 @@ def _yaw_difference(P: NDArray[np.float64], Q: NDArray[np.float64], calib: Calib
     return np.asarray(np.abs(np.degrees(np.arctan2(np.sin(d), np.cos(d)))))
 
 
-__all__ = ["FusionError", "FusionResult", "StructureObs", "fuse", "structure"]
+__all__ = ["FusionError", "FusionResult", "Stretch", "StructureObs", "fuse", "self_check", "structure"]

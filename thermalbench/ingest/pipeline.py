@@ -785,7 +785,7 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
         FusionError: it fails and ``gnss.fusion: lidar-gnss`` was asked for.
     """
     from thermalbench.groundtruth.lidar_odometry import LidarOdometryConfig, register_sweeps, sweep_frames
-    from thermalbench.ingest.fusion import FusionError, fuse
+    from thermalbench.ingest.fusion import FusionError, fuse, self_check
 
     fc = cfg.fusion
     lid = np.where(plan.lidar_idx >= 0, plan.lidar_stamps[np.maximum(plan.lidar_idx, 0)], MISSING_INT)
@@ -838,9 +838,21 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
             raise FusionError(f"{root}: {msg}")
         warnings.append(msg + "; the ground truth is from the GNSS alone")
         return None
+    checked, stretches = self_check(res, gt, plan.stamps, cfg.fusion)
+    chi2 = res.between_chi2 if res.between_chi2 is not None else np.zeros(0)
+    rec["self_check"] = {"lidar_outliers": int(np.sum(np.nan_to_num(chi2, nan=0.0) > cfg.fusion.check_chi2)),
+                         "chi2_median": round(float(np.nanmedian(chi2)), 3) if np.isfinite(chi2).any() else None,
+                         "stretches": [dataclasses.asdict(st) for st in stretches],
+                         "fallback_frames": int(sum(st.last_frame - st.first_frame + 1 for st in stretches))}
+    for st in stretches:
+        msg = f"gnss.fusion self-check: {st.describe()}"
+        if required:
+            raise FusionError(f"{root}: {msg}; gnss.fusion lidar-gnss was asked for, so nothing is written (the "
+                              "default falls back to the GNSS-only truth there)")
+        warnings.append(msg + "; the GNSS-only truth is used there")
     log.info("lidar-gnss fusion: %d sweeps, %d GNSS factors, %d iterations, %d valid poses (GNSS alone: %d)",
              rec["sweeps"], rec["factors"].get("gnss", 0), rec["iterations"], rec["valid_poses"], rec["valid_poses_gnss_only"])
-    return res.gt, rec
+    return checked, rec
 
 
 def _fusion_pass(root: Path, frames: list[int], lid: NDArray[np.int64], prev: FusionResult,
