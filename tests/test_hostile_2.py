@@ -220,3 +220,12 @@ def test_lidar_odometry_over_sweeps_with_garbage_point_times_keeps_their_stamps(
     assert odo.stamps_ns.tolist() == [10**18 + k * 100_000_000 + round(float(np.float32(0.099)) * 1e9)
                                       for k in range(3)]
     assert np.isfinite(odo.poses).all()
+
+
+def test_a_sweep_whose_every_point_was_dropped_is_an_empty_file():
+    """Every point of a sweep dropped (garbage times): the memoryview of no points could not be cast, and the ingest
+    crashed in its writer."""
+    from thermalbench.dataset import lidar_files
+
+    ((rel, data),) = lidar_files(7, np.zeros((0, 6), np.float32))
+    assert rel.endswith("000007.bin") and bytes(data) == b""
