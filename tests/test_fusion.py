@@ -74,6 +74,34 @@ def test_the_road_plane_is_the_road_not_the_sidewalk_a_kerb_above_it():
     assert np.degrees(np.arccos(abs(through_all @ up))) > 0.3
 
 
+def _corridor(rng: np.random.Generator) -> np.ndarray:
+    """A sweep of a corridor in the world frame: road 1.9 m below, flat walls 6 m left and right, nothing else."""
+    x = rng.uniform(-40, 40, 6000)
+    y = rng.uniform(-6, 6, 6000)
+    road = np.c_[x, y, np.full_like(x, -1.9)]
+    zs = rng.uniform(-1.9, 10, 4000)
+    xs = rng.uniform(-40, 40, 4000)
+    world = np.vstack([road, np.c_[xs, np.full_like(xs, 6.0), zs], np.c_[xs, np.full_like(xs, -6.0), zs]])
+    world += rng.normal(0, 0.01, world.shape)
+    return np.c_[world, np.zeros((len(world), 3))].astype(np.float32)
+
+
+def test_a_corridor_leaves_its_axis_unseen_and_a_street_with_a_facade_ahead_does_not():
+    from thermalbench.ingest.fusion import degenerate_directions
+
+    rng = np.random.default_rng(4)
+    up = np.array([0.0, 0.0, 1.0])
+    R = rot_z(np.radians(30.0))  # the LiDAR yawed 30 deg from the corridor's axis
+    pts = _corridor(rng)
+    pts[:, :3] = pts[:, :3] @ R
+    obs = structure(pts, up, FusionConfig())
+    dirs = degenerate_directions(obs.planes, FusionConfig().lidar_degenerate_ratio)
+    assert dirs.shape == (1, 3) and abs(dirs[0] @ (R.T @ np.array([1.0, 0.0, 0.0]))) > 0.999  # the axis, in the LiDAR frame
+    street, _ = _street(0.0, 0.0, rng)
+    assert degenerate_directions(structure(street, up, FusionConfig()).planes, 0.002).shape == (0, 3)
+    assert degenerate_directions(None, 0.002).shape == (0, 3) and degenerate_directions(np.zeros((3, 3)), 0.002).shape == (0, 3)
+
+
 def test_structure_of_an_empty_or_featureless_sweep_says_nothing():
     cfg = FusionConfig()
     none = structure(np.zeros((10, 6), np.float32), np.array([0.0, 0.0, 1.0]), cfg)
@@ -162,6 +190,57 @@ def _interp(stamps, T, at):
     P, ok = interpolate_poses(Trajectory(stamps, T), at)
     assert ok.all()
     return P
+
+
+@pytest.mark.slow  # two solves of a 200-sweep graph
+def test_in_a_corridor_the_lidar_factors_say_nothing_along_it_and_the_heading_stays_the_gnss_or_better():
+    """A drive weaving +-2 m down a corridor between flat walls, its registration seeing 40 % of the motion along the
+    corridor (as KISS-ICP there): with the degeneracy-aware factors the heading is better than the GNSS track's; with
+    the fixed sigmas (the degeneracy test off) it is worse than the fused heading and no better than the GNSS's."""
+    rng = np.random.default_rng(3)
+    calib = Rig.from_config(SynthConfig(width=64, height=48)).calib()
+    T_lidar_body = invert(calib.T_body_thermal @ calib.T_thermal_lidar)
+    n = 200
+    t = np.arange(n) * 0.1
+    x = 10 * t
+    y = 2.0 * np.sin(2 * np.pi * x / 60)
+    yaw = np.arctan2(np.gradient(y), np.gradient(x))
+    stamps = (t * 1e9).astype(np.int64) + 1_000_000_000
+    T_wl = make_transform(np.array([rot_z(a) for a in yaw]), np.c_[x, y, np.full(n, 1.9)]) @ invert(T_lidar_body)
+    odo = [np.eye(4)]
+    for k in range(n - 1):
+        d = invert(T_wl[k]) @ T_wl[k + 1]
+        axis = T_wl[k][:3, :3].T @ np.array([1.0, 0.0, 0.0])  # the corridor's axis in sweep k's LiDAR frame
+        d[:3, 3] += -0.6 * (d[:3, 3] @ axis) * axis + rng.normal(0, 0.01, 3)
+        odo.append(odo[-1] @ d)
+    lo = LidarOdometry(stamps, np.array(odo), np.arange(n), True)
+    origin = EnuOrigin(28.2, 113.0, 40.0)
+    fixes = []
+    for k in range(n - 1):
+        a = (T_wl[k] @ invert(calib.T_thermal_lidar) @ calib.T_thermal_gnss)[:3, 3]
+        b = (T_wl[k + 1] @ invert(calib.T_thermal_lidar) @ calib.T_thermal_gnss)[:3, 3]
+        lat, lon, h = enu_to_geodetic((0.6 * a + 0.4 * b + rng.normal(0, [0.02, 0.02, 0.03]))[None], origin)[0]
+        fixes.append(Fix(int(stamps[k] + 40_000_000), 2, float(lat), float(lon), float(h),
+                         np.diag([4e-4, 4e-4, 9e-4]).ravel(), 2))
+    gcfg = GnssConfig(origin=[origin.lat_deg, origin.lon_deg, origin.height_m])
+    thermal = stamps[5:-5] + 30_000_000
+    gnss_only = _ground_truth(fixes, thermal, calib, gcfg, 0, None)
+    level = T_lidar_body[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    walls = _corridor(rng)
+    obs = [structure(_tilted(walls, T_wl[k][:3, :3]), level, FusionConfig()) for k in range(n)]
+    true_thermal = _interp(stamps, T_wl, thermal) @ invert(calib.T_thermal_lidar)
+
+    def heading_error(gt) -> float:
+        ok = gt.valid & gnss_only.valid
+        R = np.swapaxes(true_thermal[ok, :3, :3], 1, 2) @ gt.poses[ok, :3, :3]
+        return float(np.median(np.degrees(rotation_angle(R))))
+
+    aware = fuse(lo, obs, fixes, thermal, calib, gcfg, FusionConfig(), 0, gnss_only)
+    fixed = fuse(lo, obs, fixes, thermal, calib, gcfg, FusionConfig(lidar_degenerate_ratio=1e-12), 0, gnss_only)
+    assert aware.record["lidar_between_degenerate"] == n - 1 and fixed.record["lidar_between_degenerate"] == 0
+    e_aware, e_fixed, e_gnss = heading_error(aware.gt), heading_error(fixed.gt), heading_error(gnss_only)
+    # measured 2026-12-22: 0.076 deg aware, 0.354 fixed, 0.094 GNSS alone (with 300 sweeps: 0.062, 0.106, 0.102)
+    assert e_aware < 0.9 * e_gnss and e_aware < 0.8 * e_fixed, (e_aware, e_fixed, e_gnss)
 
 
 # ------------------------------------------------------------------ ingestion

@@ -93,6 +93,11 @@ class FusionConfig:
     lidar_cross_sigma_m: float = 0.03  # translation across and above the direction of travel, per pair
     lidar_along_sigma_m: float = 0.3  # along it (ICP is nearly degenerate there on a street lined with facades)
     lidar_huber_k: float = 3.0
+    # degeneracy: a direction along which a sweep pair's planar normals hold less than this share of their largest
+    # information (a corridor's axis between flat walls: a wall normal's noise of about 1 deg gives 3e-4) gets
+    # lidar_degenerate_sigma_m added to the between-factor's translation sigma there: the registration saw no motion
+    lidar_degenerate_ratio: float = 0.002
+    lidar_degenerate_sigma_m: float = 5.0
     gnss_default_sigma_m: float = 0.05  # fixes without covariance (vertical: 1.5x)
     gnss_huber_k: float = 2.0
     smooth_jerk_mps3: float = 5.0  # the smoothness prior's 1-sigma jerk

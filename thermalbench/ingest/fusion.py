@@ -72,6 +72,10 @@ class StructureObs:
     wall: NDArray[np.float64]
     walls: int
     ground: NDArray[np.float64] | None
+    # the mean n n^T of every planar voxel's normal (LiDAR frame): a point-to-plane registration's information about
+    # the translation, per unit of residual; an eigenvalue near zero is a direction the sweep cannot see motion along
+    # (a corridor's axis between flat walls). None: not measured
+    planes: NDArray[np.float64] | None = None
 
 
 def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionConfig) -> StructureObs:
@@ -89,7 +93,7 @@ def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionC
     xyz = np.asarray(points[:, :3], np.float64)
     r = np.linalg.norm(xyz, axis=1)
     xyz = xyz[np.isfinite(r) & (r >= cfg.structure_min_range_m) & (r <= cfg.structure_max_range_m)]
-    empty = StructureObs(np.zeros((3, 3)), 0, None)
+    empty = StructureObs(np.zeros((3, 3)), 0, None, np.zeros((3, 3)))
     if len(xyz) < 50:
         return empty
     key = np.floor(xyz / cfg.structure_voxel_m).astype(np.int64)
@@ -120,7 +124,20 @@ def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionC
     W -= np.linalg.eigvalsh(W)[0] * np.eye(3)
     g = _road_plane(vox[ground_sel], up, cfg.ground_inlier_m) if ground_sel.sum() >= 20 else None
     nw = int(wall.sum())
-    return StructureObs(W, nw, g) if nw >= 10 else StructureObs(np.zeros((3, 3)), 0, g)
+    P = np.einsum("mi,mj->ij", n[planar], n[planar]) / max(int(planar.sum()), 1)
+    return StructureObs(W, nw, g, P) if nw >= 10 else StructureObs(np.zeros((3, 3)), 0, g, P)
+
+
+def degenerate_directions(planes: NDArray[np.float64] | None, ratio: float) -> NDArray[np.float64]:
+    """The unit directions ``(K, 3)`` along which a sweep's planes (:attr:`StructureObs.planes`) hold less than
+    ``ratio`` of their largest information: where its registration cannot see the motion (K = 0 where it can, or
+    where nothing was measured)."""
+    if planes is None or not np.isfinite(planes).all():
+        return np.zeros((0, 3))
+    lam, vec = np.linalg.eigh(planes)
+    if lam[-1] <= 0:
+        return np.zeros((0, 3))
+    return np.asarray(vec[:, lam < ratio * lam[-1]].T, np.float64)
 
 
 def _road_plane(pts: NDArray[np.float64], up: NDArray[np.float64], inlier_m: float,
@@ -249,10 +266,24 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     cov = np.zeros((6, 6))
     cov[:3, :3] = np.eye(3) * rs**2 + (ys**2 - rs**2) * np.outer(up, up)
     cov[3:, 3:] = np.eye(3) * cs**2 + (al**2 - cs**2) * np.outer(fwd, fwd)
-    between_noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(cfg.lidar_huber_k),
-                                                   gtsam.noiseModel.Gaussian.Covariance(cov))
+    lidar_huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.lidar_huber_k)
+    between_noise = gtsam.noiseModel.Robust.Create(lidar_huber, gtsam.noiseModel.Gaussian.Covariance(cov))
+    # degeneracy: along a direction that both sweeps' planes leave unseen (lidar_degenerate_ratio of their largest
+    # information), the registration's translation says nothing: lidar_degenerate_sigma_m is added there
+    covs = [cov] * max(n - 1, 0)
+    degenerate = 0
     for k in range(n - 1):
-        add("lidar_between", gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(rel[k]), between_noise))
+        if sweep_structure is not None:
+            a, b = sweep_structure[k].planes, sweep_structure[k + 1].planes
+            dirs = degenerate_directions(None if a is None or b is None else (a + b) / 2, cfg.lidar_degenerate_ratio)
+            if len(dirs):
+                c = cov.copy()
+                c[3:, 3:] += cfg.lidar_degenerate_sigma_m**2 * dirs.T @ dirs
+                covs[k] = c
+                degenerate += 1
+        noise = between_noise if covs[k] is cov else gtsam.noiseModel.Robust.Create(
+            lidar_huber, gtsam.noiseModel.Gaussian.Covariance(covs[k]))
+        add("lidar_between", gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(rel[k]), noise))
     # GNSS position factors: the antenna interpolated between the two poses around the fix
     huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.gnss_huber_k)
     enu = _fixes_enu(good, gnss_gt)  # one conversion for every fix, not one per factor
@@ -338,12 +369,11 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     T_wl = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
     # each between-factor's residual, Logmap(measured^-1 solved) as gtsam's own (rotation, translation), whitened
     # with its covariance but without the Huber kernel: a chi-square of 6 dof where the LiDAR's sigmas hold
-    info = np.linalg.inv(cov)
     between_chi2 = np.full(max(n - 1, 0), np.nan)
     for k in range(n - 1):
         solved = gtsam.Pose3(invert(T_wl[k]) @ T_wl[k + 1])
         r = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(rel[k]).between(solved)), np.float64)
-        between_chi2[k] = float(r @ info @ r)
+        between_chi2[k] = float(r @ np.linalg.solve(covs[k], r))
     pos_sig = np.empty(n)
     head_sig = np.empty(n)
     for k in range(n):
@@ -360,7 +390,7 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     yaw_diff = _yaw_difference(out.poses[moving], gnss_gt.poses[moving], calib)
     record: dict[str, Any] = {
         "method": "lidar-gnss", "sweeps": n, "deskewed": odo.deskewed,
-        "factors": {k: kinds.count(k) for k in sorted(set(kinds))},
+        "factors": {k: kinds.count(k) for k in sorted(set(kinds))}, "lidar_between_degenerate": degenerate,
         "iterations": iterations, "converged": converged, "error_initial": round(error0, 3),
         "error_final": round(error1, 3), "error_final_by_factor": {k: round(v, 3) for k, v in sorted(by_kind.items())},
         "position_sigma_m": {"median": _r(np.median(pos_sig)), "max": _r(pos_sig.max())},
@@ -629,4 +659,5 @@ def _yaw_difference(P: NDArray[np.float64], Q: NDArray[np.float64], calib: Calib
     return np.asarray(np.abs(np.degrees(np.arctan2(np.sin(d), np.cos(d)))))
 
 
-__all__ = ["FusionError", "FusionResult", "Stretch", "StructureObs", "fuse", "self_check", "structure"]
+__all__ = ["FusionError", "FusionResult", "Stretch", "StructureObs", "degenerate_directions", "fuse", "self_check",
+           "structure"]
