@@ -397,9 +397,12 @@ def test_an_attitude_topic_is_used_only_when_its_yaw_agrees_with_the_track(inges
 
 @pytest.mark.slow  # an ingest per format of the session fixture's drives
 @pytest.mark.parametrize("gst", [False, True])
-def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(ingested, tmp_path, gst):
+def test_an_nmea_log_with_dual_antenna_heading_gives_the_navsatfix_ground_truth(ingested, tmp_path, gst, request):
     # the drive's NavSatFix and attitude rewritten as a receiver's log (GGA + RMC + HDT at the fix stamps; gst: and
     # GST with the NavSatFix's sigmas, so its degraded stretch, RTK float or plain GPS, is gated by them)
+    if gst and request.node.callspec.params["drive30"] != "ros1":
+        pytest.skip("the GST variant runs on the ros1 drive alone: the NMEA log and its decoding are the same for each "
+                    "format (a fused ingest costs about 110 s)")
     import pynmea2
 
     from thermalbench.geometry import quat_to_rot
