@@ -56,25 +56,17 @@ def fast_ingest_yaml(path: Path, **fields) -> Path:
 
 
 def _rewrite_bag(bag: Path, out: Path, edit) -> Path:
-    """``bag`` (ROS1) rewritten message by message: ``edit(topic, t_ns, start_ns, msg, raw_of)`` returns the message
-    to write (None: left out); ``raw_of(t_ns)`` is the deserialised LiDAR sweep recorded nearest ``t_ns``."""
+    """``bag`` (ROS1) rewritten message by message, one in memory at a time: ``edit(topic, t_ns, start_ns, msg)``
+    returns the message to write (None: left out)."""
     from rosbags.rosbag1 import Reader
     from rosbags.rosbag1 import Writer as Ros1Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS1_NOETIC)
-    with Reader(bag) as rd:
-        sweeps = [(t, raw, c.msgtype) for c, t, raw in rd.messages() if c.topic == "/rslidar_points"]
-    times = np.array([t for t, _, _ in sweeps], np.int64)
-
-    def raw_of(t_ns: int):
-        _, raw, msgtype = sweeps[int(np.argmin(np.abs(times - t_ns)))]
-        return ts.deserialize_ros1(raw, msgtype)
-
     with Reader(bag) as rd, Ros1Writer(out) as w:
         conns = {}
         for c, t, raw in rd.messages():
-            msg = edit(c.topic, t, rd.start_time, ts.deserialize_ros1(raw, c.msgtype), raw_of)
+            msg = edit(c.topic, t, rd.start_time, ts.deserialize_ros1(raw, c.msgtype))
             if msg is None:
                 continue
             if c.topic not in conns:
@@ -86,7 +78,7 @@ def _rewrite_bag(bag: Path, out: Path, edit) -> Path:
 def without_point_time(bag: Path, out: Path, until_s: float | None = None) -> Path:
     """``bag`` (ROS1) rewritten as a LiDAR driver without per-point time would record it: the sweeps' ``timestamp``
     field dropped; thermal frames after ``until_s`` seconds left out when given."""
-    def edit(topic, t, start, msg, raw_of):
+    def edit(topic, t, start, msg):
         if until_s is not None and topic == "/magnity/image_raw" and t > start + until_s * 1e9:
             return None
         if topic == "/rslidar_points":
@@ -99,17 +91,26 @@ def without_point_time(bag: Path, out: Path, until_s: float | None = None) -> Pa
 def swapped_sweeps(bag: Path, out: Path, from_s: float, to_s: float, by_s: float) -> Path:
     """``bag`` with the LiDAR sweeps recorded between ``from_s`` and ``to_s`` (after its start) replaced by those
     ``by_s`` later (their points; the header stamps stay): odometry corrupted on purpose over a stretch."""
-    def edit(topic, t, start, msg, raw_of):
+    from rosbags.rosbag1 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    with Reader(bag) as rd:  # only the sweeps that replace others are kept in memory
+        lo, hi = rd.start_time + (from_s + by_s - 0.2) * 1e9, rd.start_time + (to_s + by_s + 0.2) * 1e9
+        later = [(t, raw, c.msgtype) for c, t, raw in rd.messages() if c.topic == "/rslidar_points" and lo <= t <= hi]
+    times = np.array([t for t, _, _ in later], np.int64)
+
+    def edit(topic, t, start, msg):
         if topic == "/rslidar_points" and start + from_s * 1e9 <= t <= start + to_s * 1e9:
-            other = raw_of(t + int(by_s * 1e9))
+            _, raw, msgtype = later[int(np.argmin(np.abs(times - (t + int(by_s * 1e9)))))]
+            other = ts.deserialize_ros1(raw, msgtype)  # a fresh copy: one sweep may stand in for two
             other.header = msg.header
             # its per-point times (absolute, as the RoboSense driver's) moved with it, so they stay within the sweep
-            fields = {f.name: f for f in other.fields}
-            tf = fields["timestamp"]
+            tf = {f.name: f for f in other.fields}["timestamp"]
             data = np.array(other.data, np.uint8)
-            step = int(other.point_step)
-            view = data.reshape(-1, step)[:, tf.offset:tf.offset + 8].copy().view("<f8")
-            data.reshape(-1, step)[:, tf.offset:tf.offset + 8] = (view - by_s).view(np.uint8)
+            rows = data.reshape(-1, int(other.point_step))
+            stamp = rows[:, tf.offset:tf.offset + 8].copy().view("<f8")
+            rows[:, tf.offset:tf.offset + 8] = (stamp - by_s).view(np.uint8)
             other.data = data
             return other
         return msg

@@ -104,25 +104,31 @@ def test_sentence_topics_in_a_bag_read_as_fix_and_heading_with_header_stamps(tmp
     assert r.decode_report("/nmea_sentence") is None and r.decode_report("/other/fix") is None
 
 
+def _gpsd(log, cls: str) -> dict[int, dict]:
+    """gpsd's decoded reports of class ``cls`` in the ``.chk`` beside ``log``, by their time (int64 ns): the first of
+    each epoch (gpsd reports some twice)."""
+    out: dict[int, dict] = {}
+    for ln in log.with_name(log.name + ".chk").read_text().splitlines():
+        rep = json.loads(ln) if ln.startswith("{") else {}
+        if rep.get("class") == cls and "time" in rep:
+            out.setdefault(int(np.datetime64(rep["time"].rstrip("Z"), "ns").astype(np.int64)), rep)
+    return out
+
+
 @pytest.mark.realdata
 @pytest.mark.parametrize("name", ["nmea-rtk.log", "skytraq-PX1172RH_DS.log"])
 def test_real_receiver_logs_decode_as_gpsd_decodes_them(name):
     path = realdata(f"gpsd_nmea/{name}")
     fixes, heads, counts = read_log(path)
-    reports = [json.loads(ln) for ln in path.with_name(name + ".chk").read_text().splitlines() if ln.startswith("{")]
-    tpv = {}
-    for rep in reports:  # gpsd's position reports with a time, one per epoch
-        if rep.get("class") == "TPV" and "time" in rep:
-            tpv.setdefault(rep["time"], rep)
+    tpv = _gpsd(path, "TPV")  # gpsd's position reports, one per epoch
     assert len(fixes) == len(tpv) and counts.bad_checksum == counts.empty_field == counts.no_date == 0
     gpsd_status = {1: 1, 2: 2, 4: 3, 5: 4}  # GGA quality -> gpsd's status (DGPS 2, RTK fixed 3, RTK float 4)
     for f, (stamp, rep) in zip(fixes, sorted(tpv.items())):
-        assert np.datetime64(stamp.rstrip("Z"), "ns").astype(np.int64) == f.stamp_ns
+        assert stamp == f.stamp_ns
         assert abs(f.latitude - rep["lat"]) < 1e-8 and abs(f.longitude - rep["lon"]) < 1e-8
         assert f.altitude == pytest.approx(rep["altHAE"], abs=1e-3)
         assert gpsd_status[f.quality] == rep["status"]
-    att = {np.datetime64(rep["time"].rstrip("Z"), "ns").astype(np.int64): rep["heading"]
-           for rep in reports if rep.get("class") == "ATT" and "time" in rep}  # gpsd's heading per epoch
+    att = {t: rep["heading"] for t, rep in _gpsd(path, "ATT").items()}  # gpsd's heading per epoch
     assert {h.stamp_ns for h in heads} == set(att)
     assert all(h.heading_deg == pytest.approx(att[h.stamp_ns], abs=1e-6) for h in heads)
 
@@ -132,11 +138,7 @@ def test_real_receiver_logs_decode_as_gpsd_decodes_them(name):
 def test_gst_sigmas_of_real_logs_are_the_fixes_accuracy_as_gpsd_decodes_them(name):
     path = realdata(f"gpsd_nmea/{name}")
     fixes, _, counts = read_log(path)
-    reports = [json.loads(ln) for ln in path.with_name(name + ".chk").read_text().splitlines() if ln.startswith("{")]
-    gst = {}
-    for rep in reports:  # gpsd's GST per epoch (it reports each twice in places)
-        if rep.get("class") == "GST" and "time" in rep:
-            gst.setdefault(np.datetime64(rep["time"].rstrip("Z"), "ns").astype(np.int64), rep)
+    gst = _gpsd(path, "GST")
     with_std = [f for f in fixes if np.isfinite(f.std_m[0])]
     assert len(with_std) == counts.accuracies > 0 and counts.unpaired_accuracy == 0
     assert {f.stamp_ns for f in with_std} <= set(gst)

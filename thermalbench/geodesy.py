@@ -48,6 +48,16 @@ class EnuOrigin:
         return {"lat_deg": self.lat_deg, "lon_deg": self.lon_deg, "height_m": self.height_m}
 
 
+def T_enu_enu(dst: EnuOrigin, src: EnuOrigin) -> NDArray[np.float64]:
+    """``T_dst_src (4, 4)``: positions and orientations in the local ENU frame about ``src`` into the one about
+    ``dst`` (exact: through ECEF)."""
+    R_d, R_s = dst.rotation_ecef_to_enu(), src.rotation_ecef_to_enu()
+    T = np.eye(4)
+    T[:3, :3] = R_d @ R_s.T
+    T[:3, 3] = R_d @ (src.ecef() - dst.ecef())
+    return T
+
+
 def geodetic_to_ecef(lla: ArrayLike) -> NDArray[np.float64]:
     """``(N, 3)`` [lat_deg, lon_deg, height_m] to ``(N, 3)`` ECEF metres."""
     lla = np.asarray(lla, dtype=np.float64).reshape(-1, 3)

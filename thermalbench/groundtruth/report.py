@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from thermalbench.dataset import Dataset, Sequence
 from thermalbench.errors import ConfigError, DatasetError
 from thermalbench.fileio import atomic_write_text
+from thermalbench.geodesy import EnuOrigin, T_enu_enu
 from thermalbench.geometry import Trajectory, read_tum, rotation_angle
 from thermalbench.groundtruth.depth import compare_depth
 from thermalbench.layout import DEPTH_SCALE
@@ -184,35 +185,33 @@ def _frame_change(truth: Path, seq: Sequence) -> NDArray[np.float64]:
     (its manifest's ``enu_origin``); the sequence's origin is its first valid fix unless configured."""
     import json
 
-    from thermalbench.geodesy import EnuOrigin
-
     path = truth / "settings.json"
     try:
         o = json.loads(path.read_text(encoding="utf-8"))["enu_origin"]
         t_origin = EnuOrigin(float(o["lat_deg"]), float(o["lon_deg"]), float(o["height_m"]))
     except (OSError, KeyError, TypeError, ValueError) as exc:
         raise DatasetError(f"{path}: no enu_origin (lat_deg, lon_deg, height_m) of the truth's frame: {exc}") from exc
+    return T_enu_enu(_sequence_origin(seq, "the truth"), t_origin)
+
+
+def _sequence_origin(seq: Sequence, what: str) -> EnuOrigin:
+    """The sequence's ENU origin (its manifest's).
+
+    Raises:
+        DatasetError: the manifest has none.
+    """
     so = seq.manifest.enu_origin
     if so is None:
-        raise DatasetError(f"{seq.root}: the manifest has no enu_origin to place the truth in")
-    return _enu_change(t_origin, EnuOrigin(float(so["lat_deg"]), float(so["lon_deg"]), float(so["height_m"])))
-
-
-def _enu_change(src: Any, dst: Any) -> NDArray[np.float64]:
-    """``T_dst_src`` between two local ENU frames (:class:`thermalbench.geodesy.EnuOrigin`)."""
-    R_d, R_s = dst.rotation_ecef_to_enu(), src.rotation_ecef_to_enu()
-    T = np.eye(4)
-    T[:3, :3] = R_d @ R_s.T
-    T[:3, 3] = R_d @ (src.ecef() - dst.ecef())
-    return T
+        raise DatasetError(f"{seq.root}: the manifest has no enu_origin to place {what} in")
+    return EnuOrigin(float(so["lat_deg"]), float(so["lon_deg"]), float(so["height_m"]))
 
 
 @dataclass(frozen=True)
 class Reference:
     """What the report compares the ground truth against: ``poses (N, 4, 4)`` in the sequence's ENU frame at its
     frames, ``ok (N,)`` where the reference has a pose for a frame, and each frame's true depth map (``depth``: frame
-    index -> a uint16 PNG, metres x 256). ``frame``: how the reference was put in the sequence's frame (``enu origin``,
-    ``se3 aligned``, ``as given``)."""
+    index -> a uint16 PNG, metres x 256). ``frame``: how the reference was put in the sequence's frame (``enu origin`` or
+    ``se3 aligned``)."""
 
     source: str
     poses: NDArray[np.float64]
@@ -270,18 +269,18 @@ def pose_file_reference(seq: Sequence, path: Path, *, fmt: str = "auto", times: 
         PoseFileError, DatasetError: the file's own errors; no frame of the sequence within the reference's time
             span (is the offset right?); too few poses to align.
     """
-    from thermalbench.geodesy import EnuOrigin
-    from thermalbench.geometry import interpolate_poses, read_pose_file, umeyama
+    from thermalbench.geometry import interpolate_poses, read_pose_file
+    from thermalbench.metrics.trajectory import align_poses
 
     ref, key = read_pose_file(path, fmt, times)
     n = len(seq)
     if key == "index":
-        idx = ref.stamps_ns.astype(np.int64)
+        idx = ref.stamps_ns.astype(np.int64)  # KITTI without times: keyed by frame index
+        keep = (idx >= 0) & (idx < n)
         ok = np.zeros(n, bool)
+        ok[idx[keep]] = True
         poses = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
-        inside = idx[(idx >= 0) & (idx < n)]
-        ok[inside] = True
-        poses[inside] = ref.poses[(idx >= 0) & (idx < n)]
+        poses[idx[keep]] = ref.poses[keep]
     else:
         shifted = Trajectory(ref.stamps_ns + int(offset_ns), ref.poses)
         poses, ok = interpolate_poses(shifted, seq.stamps_ns, max_gap_ns)
@@ -291,25 +290,20 @@ def pose_file_reference(seq: Sequence, path: Path, *, fmt: str = "auto", times: 
                            f"{offset_ns / 1e6:g} ms; the frames: {seq.stamps_ns[0] / 1e9:.3f}..{seq.stamps_ns[-1] / 1e9:.3f}"
                            " s): is --truth-offset-ms right?")
     if origin is not None:
-        so = seq.manifest.enu_origin
-        if so is None:
-            raise DatasetError(f"{seq.root}: the manifest has no enu_origin to place the reference in")
         frame = "enu origin"
-        T = _enu_change(EnuOrigin(*map(float, origin)), EnuOrigin(float(so["lat_deg"]), float(so["lon_deg"]),
-                                                                   float(so["height_m"])))
-    else:
+        T = T_enu_enu(_sequence_origin(seq, "the reference"), EnuOrigin(*map(float, origin)))
+        poses = np.where(ok[:, None, None], T @ poses, poses)
+    else:  # onto the sequence's valid poses, by the trajectory metrics' own SE(3) alignment
         both = ok & np.asarray(seq.frames["pose_valid"], bool)
         est = seq.poses()
         mine = est.poses[np.searchsorted(est.stamps_ns, seq.stamps_ns[both])] if both.any() else np.zeros((0, 4, 4))
         try:
-            _, R, t = umeyama(poses[both, :3, 3], mine[:, :3, 3], with_scale=False)
+            poses[both] = align_poses(mine, poses[both], "se3")[0]
         except ConfigError as exc:
             raise DatasetError(f"{path}: cannot align the reference to {seq.root} without its origin ({exc}); give "
                                "--truth-origin LAT,LON,HEIGHT") from exc
+        ok = both  # the frames compared: the aligned ones
         frame = "se3 aligned"
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R, t
-    poses = np.where(ok[:, None, None], T @ poses, poses)
     depth = {}
     if depth_dir is not None:
         if not Path(depth_dir).is_dir():

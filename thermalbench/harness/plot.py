@@ -52,10 +52,9 @@ def _figure_path(out: str | Path) -> Path:
         OutputError: a suffix other than .png, .pdf or .svg, or a folder.
     """
     from thermalbench.errors import OutputError
+    from thermalbench.fileio import guard_output
 
-    p = Path(out)
-    if p.is_dir():
-        raise OutputError(f"{p}: is a folder; give the figure's file name (.png, .pdf or .svg)")
+    p = guard_output(out, "figure", lambda _: True, overwrite=True)  # the folder check every output gets
     if p.suffix.lower() not in FIGURE_SUFFIXES:
         raise OutputError(f"{p}: a figure is written as .png, .pdf or .svg (by --out's suffix), not "
                           f"{p.suffix or 'a name without a suffix'}")

@@ -35,6 +35,7 @@ the LiDAR keeps its poses while they stay certain) and the heading sigma at most
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from typing import Any
@@ -453,11 +454,11 @@ def self_check(res: FusionResult, gnss_gt: GroundTruth, stamps_ns: NDArray[np.in
     if not stretches:
         return res.gt, []
     f = res.gt
-    heading = None if f.heading_std_deg is None else np.where(back, np.nan, f.heading_std_deg)
-    out = GroundTruth(np.where(back[:, None, None], gnss_gt.poses, f.poses), np.where(back, gnss_gt.valid, f.valid),
-                      np.where(back, gnss_gt.status, f.status), np.where(back, gnss_gt.std_m, f.std_m),
-                      np.where(back, gnss_gt.derived, f.derived), f.origin, f.fixes_total, f.fixes_valid, f.gated,
-                      f.attitude, heading_std_deg=heading, method=f.method)
+    out = dataclasses.replace(
+        f, poses=np.where(back[:, None, None], gnss_gt.poses, f.poses), valid=np.where(back, gnss_gt.valid, f.valid),
+        status=np.where(back, gnss_gt.status, f.status), std_m=np.where(back, gnss_gt.std_m, f.std_m),
+        derived=np.where(back, gnss_gt.derived, f.derived),
+        heading_std_deg=None if f.heading_std_deg is None else np.where(back, np.nan, f.heading_std_deg))
     return out, stretches
 
 
@@ -644,8 +645,8 @@ def _at_stamps(T_wl: NDArray[np.float64], t_node: NDArray[np.int64], pos_sig: ND
             status[i] = int(fs[a[i]:b[i]].min())  # the worst fix near the frame
     std = np.where(valid, ps, np.nan)
     head = np.where(valid, hs, np.nan)
-    return GroundTruth(poses, valid, status, std, np.zeros(N, bool), gnss_gt.origin, gnss_gt.fixes_total,
-                       gnss_gt.fixes_valid, gnss_gt.gated, gnss_gt.attitude, heading_std_deg=head, method="lidar-gnss")
+    return dataclasses.replace(gnss_gt, poses=poses, valid=valid, status=status, std_m=std, derived=np.zeros(N, bool),
+                               heading_std_deg=head, method="lidar-gnss")
 
 
 def _yaw_difference(P: NDArray[np.float64], Q: NDArray[np.float64], calib: Calib) -> NDArray[np.float64]:

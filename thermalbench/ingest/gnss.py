@@ -54,6 +54,8 @@ class GroundTruth:
     attitude: dict[str, Any] | None = None
     heading_std_deg: NDArray[np.float64] | None = None  # (N,) from the fused graph (None: GNSS only)
     method: str = "gnss"  # "gnss" (the track fits of this module) or "lidar-gnss" (thermalbench.ingest.fusion)
+    # of the fixes used, those that reported no accuracy (NMEA without GST) and passed on their status alone
+    fixes_unknown_accuracy: int = 0
 
 
 def gate(fixes: list[Fix], cfg: GnssConfig) -> tuple[NDArray[np.bool_], dict[str, int]]:
@@ -277,7 +279,8 @@ def _ground_truth(fixes: list[Fix], stamps_ns: NDArray[np.int64], calib: Calib, 
     out_std[fits] = np.where(finite, np.where(inside & ~np.isnan(s), s, -np.inf).max(1, initial=-np.inf), np.nan)
     check = None if att is None else {"yaw_diff_deg": float(np.median(yaw_diffs)) if len(yaw_diffs) else float("nan"),
                                       "frames_compared": len(yaw_diffs)}
-    return GroundTruth(poses, valid, out_status, out_std, derived, origin, len(fixes), int(ok.sum()), reasons, check)
+    return GroundTruth(poses, valid, out_status, out_std, derived, origin, len(fixes), int(ok.sum()), reasons, check,
+                       fixes_unknown_accuracy=sum(1 for f in good if f.quality_only))
 
 
 def _windows(tf: NDArray[np.float64], t: NDArray[np.float64], half: NDArray[np.float64]

@@ -48,7 +48,7 @@ from thermalbench.fileio import atomic_write_json, sha256_file, sha256_tree
 from thermalbench.geometry import nearest_stamps
 from thermalbench.ingest.config import IngestConfig
 from thermalbench.ingest.enhance import Enhancer, Histogram
-from thermalbench.ingest.gnss import GroundTruth, GroundTruthError, gate, ground_truth
+from thermalbench.ingest.gnss import GroundTruth, GroundTruthError, ground_truth
 from thermalbench.io import RecordingReader, open_recording
 from thermalbench.io.base import TopicInfo
 from thermalbench.io.decode import (
@@ -691,7 +691,7 @@ def _finish(writer: SequenceWriter, root: Path, table: FrameTable, calib: Calib,
     writer.poses(plan.stamps[valid], gt.poses[valid])
     gnss_info = {"fixes_total": gt.fixes_total, "fixes_valid": gt.fixes_valid, "gated": gt.gated,
                  "valid_poses": int(valid.sum()), "origin": gt.origin.to_dict(), "attitude": gt.attitude,
-                 "method": gt.method, "fusion": info["fusion"], "fixes_unknown_accuracy": info["unknown_accuracy"]}
+                 "method": gt.method, "fusion": info["fusion"], "fixes_unknown_accuracy": gt.fixes_unknown_accuracy}
     if info["decoded"]:
         gnss_info["decoded"] = info["decoded"]
     flags = {"frozen": int(plan.frozen.sum()), "duplicate": int(plan.duplicate.sum()),
@@ -972,9 +972,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
         lap("ground_truth")
         if gt.attitude is not None and not gt.attitude["adopted"]:
             warnings.append(str(gt.attitude["reason"]))
-        ok_fixes, _ = gate(sc.fixes, cfg.gnss)
-        unknown = sum(1 for f, k in zip(sc.fixes, ok_fixes) if k and f.quality_only)
-        if unknown:
+        if unknown := gt.fixes_unknown_accuracy:
             warnings.append(f"{topics['gnss']}: {unknown} of the fixes used report no accuracy (NMEA without a GST "
                             "sentence) and passed on their quality alone (gnss.nmea_min_status_without_accuracy): the "
                             "ground truth's accuracy is unknown there")
@@ -1009,7 +1007,7 @@ def ingest(recordings: Sequence[str | Path], calib_path: str | Path, out: str | 
     lap("fusion")
     writer.source_records = [{"path": p.name, "sha256": h.result()} for p, h in zip(reader.paths, hashes)]
     info = {"topics": topics, "enhancement": enhancer.to_dict(), "hr": hr, "warnings": warnings, "decoded": decoded,
-            "fusion": fusion_record, "unknown_accuracy": unknown}
+            "fusion": fusion_record}
     flags, matched, gnss_info = _finish(writer, root, table, calib, plan, gt, info, cfg, sc.lidar_has_time, jobs,
                                         progress)
     if register:

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from thermalbench.errors import ConfigError
+from thermalbench.harness.leaderboard import Row
 from thermalbench.server.policy import public_metrics, public_scores
 from thermalbench.server.sql import is_postgres
 from thermalbench.server.store import (
@@ -91,13 +92,14 @@ def _scores(up: Upload) -> dict[str, Any] | None:
     return None if up.score_json is None else public_scores(json.loads(up.score_json))
 
 
-def public_row(score_json: str, where: str, label: str) -> Any:
-    """The leaderboard row of a stored score as the server shows it: the public metrics only (no track, so its
-    plots are the loop PR curves alone)."""
+def public_row(up: Upload, shown_as: str) -> Row:
+    """The leaderboard row of a scored upload as the server shows it, labelled ``method version (shown_as)``: the
+    public metrics only (no track, so its plots are the loop PR curves alone)."""
     from thermalbench.harness.leaderboard import row_of
     from thermalbench.harness.report import ScoreReport
 
-    row = row_of(ScoreReport.from_json(json.loads(score_json), where), label=label)
+    rep = ScoreReport.from_json(json.loads(up.score_json or "{}"), f"upload {up.id}")
+    row = row_of(rep, label=f"{rep.meta.method} {rep.meta.version} ({shown_as})")
     for task in ("trajectory", "depth", "loops"):
         setattr(row, task, {s: public_metrics(task, m) for s, m in getattr(row, task).items()})
     return row
@@ -140,9 +142,8 @@ def team_html(team: Team, uploads: list[Upload]) -> str:
     for u in uploads:
         label = ""
         if u.score_json is not None:
-            meta = json.loads(u.score_json).get("submission", {}).get("meta", {})
-            label = f"{meta.get('method')} {meta.get('version')} (upload {u.id})"
-            rows.append(public_row(u.score_json, f"upload {u.id}", label))
+            rows.append(public_row(u, f"upload {u.id}"))
+            label = rows[-1].method
         cls = " class='failed'" if u.state == "failed" else ""
         cells.append(f"<tr{cls}><td>{u.id}</td><td>{html.escape(_utc(u.uploaded_ns))}</td><td>{u.state}</td>"
                      f"<td>{'yes' if u.public else 'no'}</td><td>{html.escape(label)}</td>"
@@ -347,9 +348,7 @@ def create_app(cfg: ServerConfig) -> Any:
 
         rows = []
         for u, team in published():
-            meta = json.loads(u.score_json or "{}").get("submission", {}).get("meta", {})
-            rows.append(public_row(u.score_json or "{}", f"upload {u.id}",
-                                   f"{meta.get('method')} {meta.get('version')} ({team})"))
+            rows.append(public_row(u, team))
         if not rows:
             return b"<!doctype html><title>thermalbench leaderboard</title><p>No published results yet.</p>"
         return render_tables(build_tables(rows), "html", [], rows).encode()

@@ -26,6 +26,7 @@ from typing import Any
 from thermalbench.dataset import Dataset
 from thermalbench.errors import SubmissionError
 from thermalbench.harness.config import ServerPolicy
+from thermalbench.harness.submission import Submission
 from thermalbench.layout import SubmissionLayout
 
 # what of each task's per-sequence metrics the server shows (nested mappings lose their count keys too)
@@ -162,8 +163,8 @@ def _layout_folder(rel: PurePosixPath, seqs: dict[str, _Seq]) -> bool:
     return len(p) == 2 and p[0] == SubmissionLayout.DEPTH and p[1] in seqs
 
 
-def check_coverage(sub: Any, dataset: Dataset, policy: ServerPolicy, config_name: str) -> None:
-    """Refuse a validated submission (:class:`thermalbench.harness.submission.Submission`) whose trajectory or depth
+def check_coverage(sub: Submission, dataset: Dataset, policy: ServerPolicy, config_name: str) -> None:
+    """Refuse a validated submission whose trajectory or depth
     of a sequence covers under ``policy.min_coverage`` of its frames.
 
     Raises:
