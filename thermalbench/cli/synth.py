@@ -25,6 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="the tour: every corner a left turn (default), laps turning left and laps turning right, or "
                         "--blocks blocks in a row with one revisit each")
     p.add_argument("--blocks", type=int, default=1, help="blocks of the blocks tour, 1-20 (default 1)")
+    p.add_argument("--scene", default="city",
+                   help="the city's road grid (default), or one straight road where LiDAR odometry is weak: "
+                        "canyon (flat walls), open_road (no facades), sparse, hill (6 %% up, 8 %% down); "
+                        "thermalbench.synth.config.SCENES lists them")
     p.add_argument("--no-lidar", action="store_true", help="no LiDAR topic (a thermal + GNSS rig)")
     p.add_argument("--no-rgb", action="store_true", help="no RGB camera topic")
     p.add_argument("--gps-time", action="store_true", help="stamp GNSS messages in GPS time (18 s ahead of UTC)")
@@ -40,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     cfg = SynthConfig(format=args.format, duration_s=args.duration, seed=args.seed, time_of_day=args.time_of_day,
                       width=args.width, height=args.height, gps_time=args.gps_time,
-                      block_spacing_m=args.block_spacing, turns=args.turns, blocks=args.blocks,
+                      block_spacing_m=args.block_spacing, turns=args.turns, blocks=args.blocks, scene=args.scene,
                       lidar=not args.no_lidar, rgb=not args.no_rgb)
     result = synthesize(args.out, cfg, overwrite=args.overwrite, progress=not args.quiet, jobs=args.jobs)
     if not args.quiet:

@@ -7,9 +7,18 @@ from dataclasses import dataclass
 from typing import Any
 
 from thermalbench.errors import ConfigError
-from thermalbench.synth.route import MAX_BLOCKS, block_spacing
+from thermalbench.synth.route import HILL_BLEND_M, HILL_GRADES, MAX_BLOCKS, StraightRoad, block_spacing
 
 FORMATS = ("ros1", "ros2", "mcap")
+# The scenes: the city's road grid, or one straight road where a LiDAR's odometry is weak (the car weaves +-2 m
+# about its lane on each): between two flat walls, through open land, past sparse structure, over a 6 % / 8 % hill
+SCENES: dict[str, StraightRoad | None] = {
+    "city": None,
+    "canyon": StraightRoad("walls"),
+    "open_road": StraightRoad("none"),
+    "sparse": StraightRoad("sparse"),
+    "hill": StraightRoad("street", grades=HILL_GRADES, grade_blend_m=HILL_BLEND_M),
+}
 TIMES_OF_DAY = ("day", "night")
 
 # Topic names and frame ids of the rig's drivers.
@@ -82,6 +91,9 @@ class SynthConfig:
     # each, then straight on; thermalbench.synth.route)
     turns: str = "left"
     blocks: int = 1
+    # the scene (SCENES): "city" (the road grid and its tour) or a straight road ("canyon", "open_road", "sparse",
+    # "hill"), where the tour does not apply
+    scene: str = "city"
     # which sensors publish: a drive without LiDAR or RGB (a thermal + GNSS rig) has no such topic
     lidar: bool = True
     rgb: bool = True
@@ -117,6 +129,11 @@ class SynthConfig:
             raise ConfigError(f"unknown tour {self.turns!r} (choose left, both or blocks)")
         if isinstance(self.blocks, bool) or not isinstance(self.blocks, int) or not 1 <= self.blocks <= MAX_BLOCKS:
             raise ConfigError(f"blocks must be an integer from 1 to {MAX_BLOCKS}, got {self.blocks!r}")
+        if self.scene not in SCENES:
+            raise ConfigError(f"unknown scene {self.scene!r} (choose one of: {', '.join(SCENES)})")
+        if self.scene != "city" and (self.turns, self.blocks) != ("left", 1):
+            raise ConfigError(f"the tour (turns {self.turns!r}, blocks {self.blocks}) is the city's; the "
+                              f"{self.scene!r} scene is one straight road")
         for name in ("gnss_degraded_start", "gnss_outage_start"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be a fraction of the drive in [0, 1], got {getattr(self, name)}")
@@ -134,6 +151,11 @@ class SynthConfig:
     def spacing_m(self) -> float:
         """The road grid spacing of the drive in metres (``block_spacing_m``, or the duration's default)."""
         return self.block_spacing_m if self.block_spacing_m is not None else block_spacing(self.duration_s)
+
+    @property
+    def straight(self) -> StraightRoad | None:
+        """The scene's straight road, or None for the city."""
+        return SCENES[self.scene]
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -321,7 +321,7 @@ def _write_truth(truth_tmp: Path, out: Path, world: World, origin: EnuOrigin, th
         "min_distance_m", "length_m"])
     revisits = {"same": sum(e.direction == "same" for e in events),
                 "opposite": sum(e.direction == "opposite" for e in events)}
-    if not events:
+    if not events and cfg.scene == "city":
         log.warning("the drive of %.1f s contains no revisit (drives of 25 s or more do)", cfg.duration_s)
     g = world.gnss
     settings = {

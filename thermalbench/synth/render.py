@@ -33,8 +33,8 @@ class World:
         seeds = np.random.SeedSequence(cfg.seed).spawn(9)
         self.rngs = [np.random.default_rng(s) for s in seeds]
         self.spacing = cfg.spacing_m
-        self.route = Route(self.spacing, cfg.duration_s, self.rngs[0], cfg.turns, cfg.blocks)
-        self.scene = Scene(self.spacing, self.rngs[1])
+        self.route = Route(self.spacing, cfg.duration_s, self.rngs[0], cfg.turns, cfg.blocks, cfg.straight)
+        self.scene = Scene(self.spacing, self.rngs[1], cfg.straight, self.route.path_length)
         self.rig = Rig.from_config(cfg)
         self.thermal = ThermalCamera(self.scene, self.route, self.rig.thermal, self.rig.T_body_thermal, cfg, self.rngs[2])
         self.rgb = RgbCamera(self.scene, self.route, self.rig.rgb, self.rig.T_body_rgb, cfg, self.rngs[3])
@@ -45,7 +45,8 @@ class World:
     def route_only(cfg: SynthConfig) -> Route:
         """The drive of ``cfg`` without building the scene (same generator stream as :class:`World`)."""
         seeds = np.random.SeedSequence(cfg.seed).spawn(9)
-        return Route(cfg.spacing_m, cfg.duration_s, np.random.default_rng(seeds[0]), cfg.turns, cfg.blocks)
+        return Route(cfg.spacing_m, cfg.duration_s, np.random.default_rng(seeds[0]), cfg.turns, cfg.blocks,
+                     cfg.straight)
 
     def frame_rng(self, sensor: str, index: int) -> np.random.Generator:
         return np.random.default_rng([self.cfg.seed, SENSOR_STREAM[sensor], index])

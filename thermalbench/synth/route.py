@@ -29,6 +29,7 @@ from thermalbench.errors import SynthError
 from thermalbench.geometry import make_transform, rot_x, rot_y, rot_z
 
 LANE_OFFSET_M = 2.0  # right-hand lane centre from the road centre line
+WHEELBASE_M = 2.7  # the body frame's origin is below the rear axle; the front wheels are this far ahead
 CORNER_RADIUS_M = 10.0
 # The lines and arcs are blended over a Gaussian of this standard deviation (arc length): a driver turns the
 # wheel over a second or so, so the yaw rate ramps into a corner (0.8 s from 10 to 90 % of the corner's rate, at
@@ -48,6 +49,62 @@ _LAP_D = [(0, 0), (0, -1), (-1, -1), (-1, 0)]  # clockwise around D = (-1,-1)-(0
 TOURS = {"left": _LAP_A + _LAP_A + _LAP_B + _LAP_B + _LAP_C, "both": _LAP_A + _LAP_A + _LAP_D + _LAP_D,
          "blocks": []}  # built per drive: _blocks_nodes
 MAX_BLOCKS = 20
+
+
+def _logcosh(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    out: NDArray[np.float64] = np.logaddexp(a, -a) - np.log(2.0)
+    return out
+
+
+@dataclass(frozen=True)
+class StraightRoad:
+    """A straight road along +x (east) from the origin, and how the car drives it.
+
+    The car weaves about the right-hand lane's centre (``y = -LANE_OFFSET_M``) by ``weave_m`` with a period of
+    ``weave_period_m`` of road; the road's grade (rise per metre along x) is ``grades[k][1]`` from
+    ``x = grades[k][0]`` on, each change blended over ``grade_blend_m`` (a tanh of that width: a vertical curve).
+    ``sides`` names what lines the road (:mod:`thermalbench.synth.scene`): ``"walls"`` (two unbroken flat
+    facades), ``"none"`` (the ground alone), ``"sparse"`` (a pole, a tree or a shed now and then) or
+    ``"street"`` (buildings with gaps, trees and poles, as a city street).
+    """
+
+    sides: str
+    weave_m: float = 2.0
+    weave_period_m: float = 120.0
+    grades: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+    grade_blend_m: float = 12.0
+
+    def grade(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The road's rise per metre along x at ``x (N,)``."""
+        x = np.asarray(x, np.float64)
+        g = np.full(x.shape, self.grades[0][1])
+        for (_, g0), (x1, g1) in zip(self.grades, self.grades[1:]):
+            g = g + (g1 - g0) * 0.5 * (1.0 + np.tanh((x - x1) / self.grade_blend_m))
+        return g
+
+    def height(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The road's height (m) at ``x (N,)``, zero at ``x = 0``: the integral of :meth:`grade`."""
+        x = np.asarray(x, np.float64)
+        w = self.grade_blend_m
+        z = self.grades[0][1] * x
+        for (_, g0), (x1, g1) in zip(self.grades, self.grades[1:]):
+            z = z + (g1 - g0) * 0.5 * (x + w * (_logcosh((x - x1) / w) - _logcosh(np.asarray(-x1 / w))))
+        return z
+
+    def lateral(self, x: NDArray[np.float64], phase: float) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                                      NDArray[np.float64]]:
+        """The car's lateral position y(x), dy/dx and d2y/dx2 at ``x (N,)``."""
+        k = 2 * np.pi / self.weave_period_m
+        a = k * np.asarray(x, np.float64) + phase
+        return (-LANE_OFFSET_M + self.weave_m * np.sin(a), self.weave_m * k * np.cos(a),
+                -self.weave_m * k * k * np.sin(a))
+
+
+# The hill: level for 30 m, up at 6 % to x = 170 m (6.9 m up), down at 8 % to x = 300 m, then level; each change of
+# grade a vertical curve of about 100 m (HILL_BLEND_M: the tanh's width; at its sharpest 4.3 m per % of grade)
+HILL_GRADES = ((0.0, 0.0), (30.0, 0.06), (170.0, -0.08), (300.0, 0.0))
+HILL_BLEND_M = 30.0
+SIDES = ("walls", "none", "sparse", "street")
 
 
 def _blocks_nodes(blocks: int, runout_edges: int) -> list[tuple[int, int]]:
@@ -95,26 +152,33 @@ class Route:
         duration_s: how long the drive lasts.
         rng: random generator for the speed profile and suspension phases.
         turns: the tour, ``"left"`` or ``"both"`` (see the module docstring).
+        straight: a straight road instead of the grid (the tour and its spacing then do not apply).
 
     Raises:
         SynthError: an unknown tour.
     """
 
     def __init__(self, spacing: float, duration_s: float, rng: np.random.Generator, turns: str = "left",
-                 blocks: int = 1) -> None:
+                 blocks: int = 1, straight: StraightRoad | None = None) -> None:
         if turns not in TOURS:
             raise SynthError(f"unknown tour {turns!r} (choose one of: {', '.join(TOURS)})")
         if not 1 <= blocks <= MAX_BLOCKS:
             raise SynthError(f"blocks must be 1 to {MAX_BLOCKS}, got {blocks}")
+        if straight is not None and straight.sides not in SIDES:
+            raise SynthError(f"unknown road sides {straight.sides!r} (choose one of: {', '.join(SIDES)})")
         self.spacing = spacing
         self.duration_s = duration_s
         self.turns = turns
         self.blocks = blocks
-        nodes = self._tour_nodes()
-        self._pieces = self._build_path(nodes)
-        self.path_length = self._pieces[-1].s0 + self._pieces[-1].length
-        self._build_table()
+        self.straight = straight
+        if straight is None:
+            self._pieces = self._build_path(self._tour_nodes())
+            self.path_length = self._pieces[-1].s0 + self._pieces[-1].length
         self._phase = rng.uniform(0, 2 * np.pi, size=8)
+        if straight is None:
+            self._build_table()
+        else:
+            self._build_straight_table(straight)
         self._build_timing(rng)
 
     # ----------------------------------------------------------------- path
@@ -195,6 +259,22 @@ class Route:
         self._table_h = np.unwrap(np.concatenate([p[1] for p in parts]))
         self._table_k = np.concatenate([p[2] for p in parts])
 
+    def _build_straight_table(self, road: StraightRoad) -> None:
+        """The table of :meth:`_eval_path` for a straight road: the weave resampled at equal arc lengths."""
+        self.path_length = self.duration_s * V_MAX + 50.0
+        margin = 10.0 * TRANSITION_SIGMA_M
+        x = np.arange(-2 * margin, 1.2 * self.path_length + 2 * margin, _TABLE_STEP_M / 4)
+        y, dy, d2y = road.lateral(x, float(self._phase[7]))
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+        arc -= np.interp(0.0, x, arc)
+        self._table_s0 = -margin
+        grid = np.arange(-margin, self.path_length + margin, _TABLE_STEP_M)
+        xs = np.interp(grid, arc, x)
+        ys, dys, d2ys = road.lateral(xs, float(self._phase[7]))
+        self._table_p = np.stack([xs, ys], -1)
+        self._table_h = np.arctan(dys)
+        self._table_k = d2ys / (1.0 + dys**2) ** 1.5
+
     def _blend(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """The lines and arcs averaged over a Gaussian window of ``TRANSITION_SIGMA_M`` at ``s (N,)``: a straight
         stays where it was; a corner's curvature and the yaw rate ramp in and out, and it is cut by about 0.2 m."""
@@ -254,6 +334,8 @@ class Route:
     def tour_end_s(self) -> float:
         """When the ``blocks`` tour is done, in seconds from the start: half an edge past the last block, its
         revisit over (the drive may last longer, straight on). Raises: SynthError for another tour."""
+        if self.straight is not None:
+            raise SynthError("a straight road has no tour to end; only the blocks tour has an end")
         if self.turns != "blocks":
             raise SynthError(f"the {self.turns!r} tour has no end; only the blocks tour has")
         s = np.arange(0.0, self.path_length, 0.25)
@@ -283,6 +365,23 @@ class Route:
         roll = np.radians(0.4) * np.sin(2 * np.pi * 0.37 * t + ph[2]) + np.radians(0.15) * np.sin(2 * np.pi * 1.3 * t + ph[3])
         pitch = np.radians(0.35) * np.sin(2 * np.pi * 0.29 * t + ph[4]) + np.radians(0.1) * np.sin(2 * np.pi * 1.7 * t + ph[5])
         heave = 0.01 * np.sin(2 * np.pi * 1.1 * t + ph[6])
-        R = rot_z(heading) @ rot_y(pitch) @ rot_x(roll)
-        p = np.concatenate([xy, heave[:, None]], -1)
+        R = self._road_frame(xy, heading) @ rot_y(pitch) @ rot_x(roll)
+        ground = np.zeros(len(t)) if self.straight is None else self.straight.height(xy[:, 0])
+        p = np.concatenate([xy, (ground + heave)[:, None]], -1)
         return make_transform(R, p)
+
+    def _road_frame(self, xy: NDArray[np.float64], heading: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(N, 3, 3)``: the car standing on the road at ``xy`` facing ``heading``: x the heading's direction, tilted
+        as the chord from the rear wheels to the front ones (``WHEELBASE_M`` ahead) climbs; z normal to the road
+        there (on level ground, a turn about z)."""
+        if self.straight is None:
+            out: NDArray[np.float64] = rot_z(heading)
+            return out
+        run = WHEELBASE_M * np.cos(heading)
+        g = (self.straight.height(xy[:, 0] + run) - self.straight.height(xy[:, 0])) / run
+        z = np.stack([-g, np.zeros_like(g), np.ones_like(g)], -1)
+        z /= np.linalg.norm(z, axis=-1, keepdims=True)
+        h = np.stack([np.cos(heading), np.sin(heading), np.zeros_like(g)], -1)
+        x = h - np.einsum("ij,ij->i", h, z)[:, None] * z
+        x /= np.linalg.norm(x, axis=-1, keepdims=True)
+        return np.stack([x, np.cross(z, x), z], -1)

@@ -1,4 +1,6 @@
-"""Procedural urban scene: road grid, sidewalks, buildings, trees, poles, parked and moving cars.
+"""Procedural urban scene: road grid, sidewalks, buildings, trees, poles, parked and moving cars; or one straight
+road (:class:`thermalbench.synth.route.StraightRoad`) between flat walls, through open land, past sparse
+structure or over a hill.
 
 Everything is a triangle mesh ray-cast with open3d's ``RaycastingScene``. Each triangle
 carries a material id (see :data:`MATERIALS`); surface appearance (thermal and visible) is a
@@ -16,6 +18,7 @@ from numpy.typing import NDArray
 
 from thermalbench._open3d import open3d
 from thermalbench.synth import _kernels
+from thermalbench.synth.route import StraightRoad
 
 ROAD_HALF_WIDTH = 5.0
 SIDEWALK_WIDTH = 3.0
@@ -149,29 +152,35 @@ class Scene:
     Args:
         spacing: road grid spacing in metres (see :func:`thermalbench.synth.route.block_spacing`).
         rng: generator for the layout (same seed, same city).
+        straight: one straight road instead of the grid (``length_m`` of it, from x = 0 east), lined as its
+            ``sides`` say; no moving cars.
     """
 
-    def __init__(self, spacing: float, rng: np.random.Generator) -> None:
+    def __init__(self, spacing: float, rng: np.random.Generator, straight: StraightRoad | None = None,
+                 length_m: float = 0.0) -> None:
         o3d = open3d()
         self.spacing = S = spacing
         self.nodes_i = np.arange(-3, 5)
         self.nodes_j = np.arange(-3, 4)
         b = _MeshBuilder()
-        xmin, xmax = self.nodes_i[0] * S - S, self.nodes_i[-1] * S + S
-        ymin, ymax = self.nodes_j[0] * S - S, self.nodes_j[-1] * S + S
-        pad = 400.0
-        ground_v = np.array([[xmin - pad, ymin - pad, 0], [xmax + pad, ymin - pad, 0],
-                             [xmax + pad, ymax + pad, 0], [xmin - pad, ymax + pad, 0]], float)
-        b.add(ground_v, np.array([[0, 1, 2], [0, 2, 3]], np.int32), MATERIAL_ID["asphalt"])
-        self._markings(b)
-        for i in range(int(self.nodes_i[0]) - 1, int(self.nodes_i[-1]) + 1):
-            for j in range(int(self.nodes_j[0]) - 1, int(self.nodes_j[-1]) + 1):
-                self._block(b, i * S, j * S, rng)
+        if straight is None:
+            xmin, xmax = self.nodes_i[0] * S - S, self.nodes_i[-1] * S + S
+            ymin, ymax = self.nodes_j[0] * S - S, self.nodes_j[-1] * S + S
+            pad = 400.0
+            ground_v = np.array([[xmin - pad, ymin - pad, 0], [xmax + pad, ymin - pad, 0],
+                                 [xmax + pad, ymax + pad, 0], [xmin - pad, ymax + pad, 0]], float)
+            b.add(ground_v, np.array([[0, 1, 2], [0, 2, 3]], np.int32), MATERIAL_ID["asphalt"])
+            self._markings(b)
+            for i in range(int(self.nodes_i[0]) - 1, int(self.nodes_i[-1]) + 1):
+                for j in range(int(self.nodes_j[0]) - 1, int(self.nodes_j[-1]) + 1):
+                    self._block(b, i * S, j * S, rng)
+        else:
+            _StraightLayout(b, straight, length_m, rng).build()
         self.vertices, self.triangles, self.tri_material = b.arrays()
         self._material_lut = np.append(self.tri_material, np.uint8(0))
         self._static = o3d.t.geometry.RaycastingScene()
         self._static.add_triangles(o3d.core.Tensor(self.vertices), o3d.core.Tensor(self.triangles.astype(np.uint32)))
-        self.moving_cars = self._moving_cars(rng)
+        self.moving_cars = self._moving_cars(rng) if straight is None else []
         parts = _car_parts()
         self._car_local = []
         for lo, hi, mat in parts:
@@ -380,6 +389,142 @@ class Scene:
             perp2 = np.einsum("ij,ij->i", w, w) - along * along
             hit |= (along > -3.0) & (perp2 < 9.0)
         return np.flatnonzero(hit)
+
+
+class _StraightLayout:
+    """The static mesh along one straight road (x from 0 to ``length``, road centre y = 0): the ground follows the
+    road's height across all y; markings; sidewalks with curbs where the road is lined (``walls``, ``street``);
+    and the sides' structure. Anything standing on the ground reaches 1 m below it, so a slope leaves no gap."""
+
+    PAD_M = 400.0  # ground beyond the road's ends and sides
+    STEP_M = 2.0  # the ground's tessellation along x
+    WALL_Y = ROAD_HALF_WIDTH + SIDEWALK_WIDTH + 0.5  # the facades' line (as the city's: behind the sidewalk)
+
+    def __init__(self, b: _MeshBuilder, road: StraightRoad, length: float, rng: np.random.Generator) -> None:
+        self.b, self.road, self.rng = b, road, rng
+        self.x0, self.x1 = -120.0, length + 120.0  # where the sides' structure stands
+
+    def z(self, x: float | NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.road.height(np.asarray(x, np.float64))
+
+    def build(self) -> None:
+        lined = self.road.sides in ("walls", "street")
+        edge = ROAD_HALF_WIDTH if lined else self.PAD_M
+        xs = np.arange(self.x0 - self.PAD_M, self.x1 + self.PAD_M + self.STEP_M, self.STEP_M)
+        self.strip(xs, -edge, edge, 0.0, MATERIAL_ID["asphalt"])
+        if lined:
+            for sign in (-1.0, 1.0):  # the curb's face, and the sidewalk on to the ground behind the facades
+                self.curb(xs, sign * ROAD_HALF_WIDTH, sign)
+                self.strip(xs, min(sign * ROAD_HALF_WIDTH, sign * self.PAD_M), max(sign * ROAD_HALF_WIDTH, sign * self.PAD_M),
+                           CURB_HEIGHT, MATERIAL_ID["concrete"])
+        self.markings()
+        if self.road.sides == "walls":
+            self.walls()
+        elif self.road.sides == "sparse":
+            self.sparse()
+        elif self.road.sides == "street":
+            self.street()
+
+    # ------------------------------------------------------------ surfaces
+    def strip(self, xs: NDArray[np.float64], y0: float, y1: float, dz: float, mat: int) -> None:
+        """The ground between ``y0 < y1`` at ``dz`` above the road's height, one quad per step of ``xs``."""
+        z = self.z(xs) + dz
+        n = len(xs)
+        v = np.concatenate([np.stack([xs, np.full(n, y0), z], -1), np.stack([xs, np.full(n, y1), z], -1)])
+        k = np.arange(n - 1, dtype=np.int32)
+        f = np.concatenate([np.stack([k, k + 1, n + k + 1], -1), np.stack([k, n + k + 1, n + k], -1)])
+        self.b.add(v, f, mat)
+
+    def curb(self, xs: NDArray[np.float64], y: float, sign: float) -> None:
+        """The curb's vertical face at ``y``, from the road up to the sidewalk, facing the road (-``sign`` y)."""
+        z = self.z(xs)
+        n = len(xs)
+        v = np.concatenate([np.stack([xs, np.full(n, y), z], -1), np.stack([xs, np.full(n, y), z + CURB_HEIGHT], -1)])
+        k = np.arange(n - 1, dtype=np.int32)
+        f = np.concatenate([np.stack([k, k + 1, n + k + 1], -1), np.stack([k, n + k + 1, n + k], -1)])
+        if sign < 0:  # the winding decides the normal: as built towards -y (the left curb's), so turn the right one's
+            f = f[:, ::-1]
+        self.b.add(v, np.ascontiguousarray(f), MATERIAL_ID["concrete"])
+
+    def flat_quad(self, xa: float, xb: float, ya: float, yb: float, dz: float, mat: int) -> None:
+        """A rectangle lying on the road (each corner at the road's height there, plus ``dz``)."""
+        za, zb = self.z(np.array([xa, xb])) + dz
+        v = np.array([[xa, ya, za], [xb, ya, zb], [xb, yb, zb], [xa, yb, za]], float)
+        self.b.add(v, np.array([[0, 1, 2], [0, 2, 3]], np.int32), mat)
+
+    def markings(self) -> None:
+        mat = MATERIAL_ID["marking"]
+        u = self.x0
+        while u < self.x1:  # centre line dashes and both edge lines, in 6 m pieces
+            self.flat_quad(u, u + 3.0, -0.075, 0.075, 0.01, mat)
+            for y in (-(ROAD_HALF_WIDTH - 0.3), ROAD_HALF_WIDTH - 0.3):
+                self.flat_quad(u, u + 8.0, y - 0.075, y + 0.075, 0.01, mat)
+            u += 8.0
+
+    def standing_box(self, lo: list[float], hi: list[float], height: float, mat: int, top_mat: int | None = None) -> None:
+        """A box over the ground footprint ``lo``..``hi`` (x, y), its top ``height`` above the footprint's highest
+        ground, its bottom 1 m below the lowest."""
+        zs = self.z(np.array([lo[0], hi[0]]))
+        self.b.add_box([lo[0], lo[1], float(zs.min()) - 1.0], [hi[0], hi[1], float(zs.max()) + height], mat, top_mat)
+
+    # ----------------------------------------------------------- the sides
+    def walls(self) -> None:
+        """Two unbroken flat facades on the facades' line, in buildings of 20-60 m and 10-30 m height."""
+        for sign in (-1.0, 1.0):
+            u = self.x0
+            while u < self.x1:
+                w = float(self.rng.uniform(20, 60))
+                h = float(self.rng.uniform(10, 30))
+                wall = int(self.rng.choice(WALLS, p=[0.5, 0.3, 0.2]))
+                y_in, y_out = sign * self.WALL_Y, sign * (self.WALL_Y + 15.0)
+                self.standing_box([u, min(y_in, y_out)], [u + w, max(y_in, y_out)], h, wall, MATERIAL_ID["roof"])
+                u += w
+
+    def sparse(self) -> None:
+        """A pole, a tree or a shed now and then: one thing every 25-60 m, on alternating sides."""
+        u, sign = self.x0, 1.0
+        while u < self.x1:
+            kind = self.rng.choice(3, p=[0.4, 0.4, 0.2])
+            if kind == 0:
+                y = sign * (ROAD_HALF_WIDTH + 0.6)
+                self.standing_box([u - 0.1, y - 0.1], [u + 0.1, y + 0.1], 7.0, MATERIAL_ID["metal_pole"])
+            elif kind == 1:
+                self.tree(u, sign * (ROAD_HALF_WIDTH + float(self.rng.uniform(1.5, 4.0))))
+            else:
+                y = sign * float(self.rng.uniform(12, 25))
+                d, w = float(self.rng.uniform(5, 10)), float(self.rng.uniform(6, 12))
+                self.standing_box([u, min(y, y + sign * d)], [u + w, max(y, y + sign * d)],
+                                  float(self.rng.uniform(3, 6)), MATERIAL_ID["wall_brick"], MATERIAL_ID["roof"])
+            u += float(self.rng.uniform(25, 60))
+            sign = -sign
+
+    def street(self) -> None:
+        """A city street: buildings of 10-25 m with gaps of 3-15 m behind each sidewalk, trees and poles on it."""
+        for sign in (-1.0, 1.0):
+            u = self.x0
+            while u < self.x1:
+                w = float(self.rng.uniform(10, 25))
+                h = float(self.rng.choice([self.rng.uniform(6, 14), self.rng.uniform(14, 40)], p=[0.6, 0.4]))
+                wall = int(self.rng.choice(WALLS, p=[0.5, 0.3, 0.2]))
+                y_in, y_out = sign * (self.WALL_Y + float(self.rng.uniform(0.0, 2.0))), sign * (self.WALL_Y + 14.0)
+                self.standing_box([u, min(y_in, y_out)], [u + w, max(y_in, y_out)], h, wall, MATERIAL_ID["roof"])
+                u += w + float(self.rng.uniform(3, 15))
+            u = self.x0 + float(self.rng.uniform(2, 6))
+            while u < self.x1:
+                if self.rng.random() < 0.75:
+                    self.tree(u, sign * (ROAD_HALF_WIDTH + 1.3))
+                else:
+                    y = sign * (ROAD_HALF_WIDTH + 0.4)
+                    self.standing_box([u - 0.1, y - 0.1], [u + 0.1, y + 0.1], 7.0, MATERIAL_ID["metal_pole"])
+                u += float(self.rng.uniform(9, 15))
+
+    def tree(self, x: float, y: float) -> None:
+        th = float(self.rng.uniform(2.2, 3.2))
+        self.standing_box([x - 0.17, y - 0.17], [x + 0.17, y + 0.17], th + 0.5, MATERIAL_ID["trunk"])
+        rad = float(self.rng.uniform(1.6, 2.6))
+        v, f = _crown()
+        scale = np.array([rad, rad, rad * float(self.rng.uniform(0.8, 1.1))])
+        self.b.add(v * scale + [x, y, float(self.z(x)) + th + rad * 0.8], f, MATERIAL_ID["foliage"])
 
 
 @dataclass(frozen=True)
