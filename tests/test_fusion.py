@@ -3,6 +3,7 @@ and ingestion with it: the default where sweeps carry per-point time, each fallb
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -12,7 +13,7 @@ import yaml
 from thermalbench.dataset import Dataset
 from thermalbench.errors import ConfigError
 from thermalbench.geodesy import EnuOrigin, enu_to_geodetic
-from thermalbench.geometry import invert, make_transform, read_tum, rot_x, rot_y, rot_z, rotation_angle
+from thermalbench.geometry import Trajectory, invert, make_transform, read_tum, rot_x, rot_y, rot_z, rotation_angle
 from thermalbench.groundtruth.lidar_odometry import LidarOdometry
 from thermalbench.ingest import IngestConfig, ingest
 from thermalbench.ingest.config import FusionConfig, GnssConfig
@@ -97,9 +98,53 @@ def test_a_corridor_leaves_its_axis_unseen_and_a_street_with_a_facade_ahead_does
     obs = structure(pts, up, FusionConfig())
     dirs = degenerate_directions(obs.planes, FusionConfig().lidar_degenerate_ratio)
     assert dirs.shape == (1, 3) and abs(dirs[0] @ (R.T @ np.array([1.0, 0.0, 0.0]))) > 0.999  # the axis, in the LiDAR frame
+    assert degenerate_directions(obs.turns, FusionConfig().lidar_degenerate_ratio).shape == (0, 3)  # walls see turns
     street, _ = _street(0.0, 0.0, rng)
-    assert degenerate_directions(structure(street, up, FusionConfig()).planes, 0.002).shape == (0, 3)
-    assert degenerate_directions(None, 0.002).shape == (0, 3) and degenerate_directions(np.zeros((3, 3)), 0.002).shape == (0, 3)
+    ratio = FusionConfig().lidar_degenerate_ratio
+    assert degenerate_directions(structure(street, up, FusionConfig()).planes, ratio).shape == (0, 3)
+    assert degenerate_directions(None, ratio).shape == (0, 3) and degenerate_directions(np.zeros((3, 3)), ratio).shape == (0, 3)
+
+
+def test_a_bare_road_leaves_the_horizontal_motion_and_the_turn_about_the_vertical_unseen():
+    from thermalbench.ingest.fusion import degenerate_directions
+
+    rng = np.random.default_rng(8)
+    x, y = rng.uniform(-40, 40, 8000), rng.uniform(-40, 40, 8000)
+    road = np.c_[x, y, np.full_like(x, -1.9)] + rng.normal(0, 0.01, (8000, 3))
+    R = rot_z(np.radians(20.0)) @ rot_x(np.radians(0.5))  # the LiDAR turned and tilted a little
+    pts = road @ R
+    up = R.T @ np.array([0.0, 0.0, 1.0])
+    obs = structure(np.c_[pts, np.zeros((len(pts), 3))].astype(np.float32), np.array([0.0, 0.0, 1.0]), FusionConfig())
+    ratio = FusionConfig().lidar_degenerate_ratio
+    moves = degenerate_directions(obs.planes, ratio)
+    assert moves.shape == (2, 3) and np.abs(moves @ up).max() < 0.01  # both horizontal directions
+    turns = degenerate_directions(obs.turns, ratio)
+    assert turns.shape == (1, 3) and abs(turns[0] @ up) > 0.999  # the turn about the vertical
+
+
+def test_an_increment_the_gnss_motion_does_not_allow_is_found_with_the_direction_it_is_wrong_in():
+    from thermalbench.ingest.fusion import gnss_disagreements
+
+    cfg = FusionConfig()
+    n = 20
+    yaw = np.radians(7.0) * np.sin(np.arange(n) / 3.0)  # weaving
+    T_wl0 = make_transform(np.array([rot_z(a) for a in yaw]), np.c_[np.arange(n) * 1.2, np.zeros(n), np.zeros(n)])
+    rel = [invert(T_wl0[k]) @ T_wl0[k + 1] for k in range(n - 1)]
+    wrong = invert(T_wl0[5])[:3, :3] @ np.array([-1.2, 0.0, 0.0])  # sweep 5 to 6 saw no motion along the road
+    rel[5] = rel[5].copy()
+    rel[5][:3, 3] += wrong
+    cov = np.diag([1e-6] * 3 + [cfg.lidar_along_sigma_m**2, cfg.lidar_cross_sigma_m**2, cfg.lidar_cross_sigma_m**2])
+    have = np.ones(n, bool)
+    found = gnss_disagreements(rel, T_wl0, np.full(n, 0.02), have, [cov] * (n - 1), cfg)
+    # 1.2 m along a 0.3 m sigma: a slide (down-weighted along it), not a failure (dropped)
+    assert [k for k, _, _ in found] == [5] and cfg.lidar_gnss_chi2 < found[0][2] < cfg.lidar_gnss_drop_chi2
+    assert abs(found[0][1] @ wrong) / np.linalg.norm(wrong) > 0.999  # the direction, in the LiDAR frame
+    rel[9] = rel[9].copy()
+    rel[9][:3, 3] += [0.0, 5.0, 0.0]  # a registration that failed: 5 m sideways
+    found = gnss_disagreements(rel, T_wl0, np.full(n, 0.02), have, [cov] * (n - 1), cfg)
+    assert [k for k, _, _ in found] == [5, 9] and found[1][2] > cfg.lidar_gnss_drop_chi2
+    have[6] = have[10] = False  # no GNSS pose at one end: nothing to compare with
+    assert gnss_disagreements(rel, T_wl0, np.full(n, 0.02), have, [cov] * (n - 1), cfg) == []
 
 
 def test_structure_of_an_empty_or_featureless_sweep_says_nothing():
@@ -196,7 +241,7 @@ def _interp(stamps, T, at):
 def test_in_a_corridor_the_lidar_factors_say_nothing_along_it_and_the_heading_stays_the_gnss_or_better():
     """A drive weaving +-2 m down a corridor between flat walls, its registration seeing 40 % of the motion along the
     corridor (as KISS-ICP there): with the degeneracy-aware factors the heading is better than the GNSS track's; with
-    the fixed sigmas (the degeneracy test off) it is worse than the fused heading and no better than the GNSS's."""
+    the fixed sigmas (the degeneracy and GNSS-consistency tests off) it is worse than the fused heading and no better than the GNSS's."""
     rng = np.random.default_rng(3)
     calib = Rig.from_config(SynthConfig(width=64, height=48)).calib()
     T_lidar_body = invert(calib.T_body_thermal @ calib.T_thermal_lidar)
@@ -236,11 +281,66 @@ def test_in_a_corridor_the_lidar_factors_say_nothing_along_it_and_the_heading_st
         return float(np.median(np.degrees(rotation_angle(R))))
 
     aware = fuse(lo, obs, fixes, thermal, calib, gcfg, FusionConfig(), 0, gnss_only)
-    fixed = fuse(lo, obs, fixes, thermal, calib, gcfg, FusionConfig(lidar_degenerate_ratio=1e-12), 0, gnss_only)
+    fixed = fuse(lo, obs, fixes, thermal, calib, gcfg, FusionConfig(lidar_degenerate_ratio=1e-12, lidar_gnss_chi2=1e12), 0,
+                 gnss_only)
     assert aware.record["lidar_between_degenerate"] == n - 1 and fixed.record["lidar_between_degenerate"] == 0
     e_aware, e_fixed, e_gnss = heading_error(aware.gt), heading_error(fixed.gt), heading_error(gnss_only)
     # measured 2026-12-22: 0.076 deg aware, 0.354 fixed, 0.094 GNSS alone (with 300 sweeps: 0.062, 0.106, 0.102)
     assert e_aware < 0.9 * e_gnss and e_aware < 0.8 * e_fixed, (e_aware, e_fixed, e_gnss)
+
+
+def _checked(n_frames: int = 60, n_sweeps: int = 60):
+    """A fused result and its GNSS-only twin over a straight drive east, the frames and sweeps at the same stamps
+    10 Hz apart, every factor within its bounds: change one part and call self_check."""
+    from thermalbench.ingest.fusion import FusionResult
+    from thermalbench.ingest.gnss import GroundTruth
+
+    stamps = 1_000_000_000 + np.arange(n_frames, dtype=np.int64) * 100_000_000
+    cam = rot_z(-np.pi / 2) @ rot_x(-np.pi / 2)  # the camera's z (forward) east, y down
+    poses = make_transform(np.broadcast_to(cam, (n_frames, 3, 3)), np.c_[np.arange(n_frames) * 1.0, np.zeros((n_frames, 2))])
+
+    def gt(p: np.ndarray, method: str) -> GroundTruth:
+        return GroundTruth(p, np.ones(n_frames, bool), np.full(n_frames, 2), np.full(n_frames, 0.02),
+                           np.full(n_frames, method == "gnss"), EnuOrigin(28.2, 113.0, 40.0), n_frames, n_frames, {},
+                           method=method)
+
+    res = FusionResult(gt(poses.copy(), "lidar-gnss"), {}, Trajectory(stamps[:n_sweeps], poses[:n_sweeps]),
+                       np.full(n_sweeps - 1, 1.0),
+                       {"wall": (np.arange(n_sweeps), np.full(n_sweeps, 1.0), 3),
+                        "ground": (np.arange(n_sweeps), np.full(n_sweeps, 0.5), 3)}, np.zeros(n_sweeps - 1, bool))
+    return res, gt(poses.copy(), "gnss"), stamps
+
+
+def test_the_self_check_names_each_family_that_fails_and_falls_back_over_its_stretch_alone():
+    from thermalbench.ingest.fusion import self_check
+
+    cfg = FusionConfig(check_margin_s=0.2, check_join_s=0.5)
+    res, gnss_only, stamps = _checked()
+    out, stretches = self_check(res, gnss_only, stamps, cfg)
+    assert stretches == [] and out is res.gt  # all within the bounds: the fused truth as it is
+    # a facade that disagrees at sweep 10, an increment 30-31 the GNSS test flagged, the fused heading turned 3 deg over
+    # frames 45-52; and 3 failures of the road planes within 0.4 s, fewer than check_min_pairs: a glitch, no stretch
+    res.family_chi2["wall"][1][6:14] = 40.0
+    res.gnss_flagged[30] = True
+    res.family_chi2["ground"][1][20:23] = 100.0
+    turned = res.gt.poses.copy()
+    turned[45:53, :3, :3] = rot_z(np.radians(3.0)) @ turned[45:53, :3, :3]
+    res = dataclasses.replace(res, gt=dataclasses.replace(res.gt, poses=turned))
+    res.gt.poses[:, 1, 3] += 0.001  # 1 mm off the GNSS-only truth everywhere: the fallback is seen
+    out, stretches = self_check(res, gnss_only, stamps, cfg)
+    said = {st.family: st for st in stretches}
+    assert set(said) == {"wall", "lidar_between", "heading"}, stretches
+    assert (said["wall"].first_frame, said["wall"].last_frame) == (4, 15)  # sweeps 6-13 and 0.2 s either side
+    assert (said["lidar_between"].first_frame, said["lidar_between"].last_frame) == (28, 33)
+    assert said["heading"].first_frame <= 46 and said["heading"].last_frame >= 51
+    assert said["heading"].max_chi2 == pytest.approx(3.0, abs=0.01)
+    assert said["wall"].describe() == ("frames 4-15: 8 sweeps' facades disagree with the solved vertical "
+                                       "(chi-square up to 40, 3 dof)")
+    assert said["heading"].describe().endswith("frames' fused heading departs from the GNSS track's (by up to 3.0 deg)")
+    back = np.zeros(len(stamps), bool)
+    for st in stretches:
+        back[st.first_frame:st.last_frame + 1] = True
+    assert np.allclose(out.poses[back], gnss_only.poses[back]) and np.allclose(out.poses[~back], res.gt.poses[~back])
 
 
 # ------------------------------------------------------------------ ingestion

@@ -90,14 +90,31 @@ class FusionConfig:
     # median per step: 0.06-0.07 deg about the horizontal axes, 0.01-0.02 deg about the vertical)
     lidar_rot_sigma_deg: float = 0.1
     lidar_yaw_sigma_deg: float = 0.03
-    lidar_cross_sigma_m: float = 0.03  # translation across and above the direction of travel, per pair
+    lidar_cross_sigma_m: float = 0.03  # translation across the direction of travel, per pair
+    # and up: the road plane holds it (the residuals' median on the synthetic city, seed 22: 8 mm, i.e. 1.2 cm at
+    # 1 sigma; a street canyon 4 mm, an open road 5 mm; 2026-12-25). 1.5 cm made one of the city's 396 pairs fail the
+    # self-check (chi-square 38)
+    lidar_up_sigma_m: float = 0.02
     lidar_along_sigma_m: float = 0.3  # along it (ICP is nearly degenerate there on a street lined with facades)
     lidar_huber_k: float = 3.0
     # degeneracy: a direction along which a sweep pair's planar normals hold less than this share of their largest
-    # information (a corridor's axis between flat walls: a wall normal's noise of about 1 deg gives 3e-4) gets
-    # lidar_degenerate_sigma_m added to the between-factor's translation sigma there: the registration saw no motion
-    lidar_degenerate_ratio: float = 0.002
+    # information gets lidar_degenerate_sigma_m added to the between-factor's translation sigma there: the
+    # registration saw no motion. Measured on the synthetic scenes (640x480, seed 22, 1st-95th percentile of the
+    # pairs; 2026-12-25): a street canyon 0.0015-0.0024, an open road 0.0004-0.0012, the city 0.44-0.89
+    lidar_degenerate_ratio: float = 0.01
     lidar_degenerate_sigma_m: float = 5.0
+    # and about an axis its planes' moments leave unseen (thermalbench.ingest.fusion.StructureObs.turns: the vertical
+    # over a bare road), this is added to its rotation sigma
+    lidar_degenerate_rot_sigma_deg: float = 5.0
+    # the heading of those sweeps is then the track's (the GNSS-only poses'), at this 1 sigma
+    track_heading_sigma_deg: float = 0.2
+    # an increment whose horizontal translation disagrees with the GNSS-only motion between the same sweeps (chi-square
+    # of 2 dof above this: p = 0.001; thermalbench.ingest.fusion.gnss_disagreements) gets lidar_degenerate_sigma_m
+    # added along the disagreement
+    lidar_gnss_chi2: float = 13.82
+    # above this the registration failed (a 10-sigma disagreement): the factor says nothing, and the self-check counts
+    # the pair as failed
+    lidar_gnss_drop_chi2: float = 100.0
     gnss_default_sigma_m: float = 0.05  # fixes without covariance (vertical: 1.5x)
     gnss_huber_k: float = 2.0
     smooth_jerk_mps3: float = 5.0  # the smoothness prior's 1-sigma jerk
@@ -119,14 +136,24 @@ class FusionConfig:
     max_gap_s: float = 0.25  # no pose between two sweeps further apart than this
     max_position_sigma_m: float = 0.05  # a frame's horizontal 1-sigma (from the graph's marginals) at most this
     max_heading_sigma_deg: float = 2.0  # the graph's heading sigma is conservative (0.4 deg where the truth is 0.06 off)
-    # the self-check after the solve (thermalbench.ingest.fusion.self_check): a LiDAR between-factor whose whitened
-    # residual (chi-square, 6 dof) is above check_chi2 (22.46: p = 0.001) disagrees with the solved motion; at least
+    # the self-check after the solve (thermalbench.ingest.fusion.self_check): a factor of a checked family (the LiDAR's
+    # between-factors, the walls, the road planes) whose whitened residual is above the chi-square bound of its dof at
+    # check_p / the family's factors (Bonferroni: a drive whose sigmas are right fails a family anywhere with a chance
+    # of at most check_p; 36.2 for 400 between-factors of 6 dof, 28.8 for 400 walls of 3) disagrees with the graph; at least
     # check_min_pairs of them, each within check_join_s of the next, make a stretch where the LiDAR is not trusted:
     # its frames, and check_margin_s either side, take the GNSS-only poses. Sweeps swapped for others over 2 s gave two
     # outliers, the jumps in and out (chi-square 157 and 66), and a plausible motion between them, hence the join of
-    # 5 s; the unaltered 12 s drive had none (its 99th percentile 5.9), 2026-12-22
-    check_chi2: float = 22.46
-    check_min_pairs: int = 1
+    # 5 s; the unaltered 12 s drive had none (its 99th percentile 5.9), 2026-12-22. A bound of p = 0.001 per factor
+    # (22.46 for 6 dof) failed 1 to 4 factors of each 40 s city drive (2026-12-25: chi-square 17.5-25, one 112)
+    check_p: float = 0.001
+    # and so does a frame whose fused heading departs from the GNSS track's by more than check_heading_deg, as a
+    # running median over check_heading_window_s (the track's own heading: 0.1-0.3 deg median error where moving)
+    check_heading_deg: float = 1.0
+    check_heading_window_s: float = 1.0
+    # a stretch needs this many failures of one kind (or one pair the GNSS test dropped): a glitch of one sweep gave 1
+    # to 3 (the 40 s city drive of seed 23: KISS-ICP's roll off by 0.6 deg at 3 pairs within 2 s, the facades of one
+    # of them too; the fused truth there 0.047 deg median with the Huber kernel discounting them, 0.050 falling back)
+    check_min_pairs: int = 4
     check_join_s: float = 5.0
     check_margin_s: float = 1.0
 

@@ -5,8 +5,11 @@ point, where KISS-ICP deskews to). The factors:
 
 - **LiDAR between-factors** from consecutive KISS-ICP poses: rotation ``lidar_yaw_sigma_deg`` about the vehicle's up
   axis and ``lidar_rot_sigma_deg`` about the others (a 16-beam LiDAR sees the turn far better than the tilt); translation
-  ``lidar_cross_sigma_m`` across and ``lidar_along_sigma_m`` along the vehicle's forward axis (on a street lined
-  with facades ICP barely sees the along-track motion); Huber kernel.
+  ``lidar_cross_sigma_m`` across, ``lidar_up_sigma_m`` up and ``lidar_along_sigma_m`` along the vehicle's forward
+  axis (on a street lined with facades ICP barely sees the along-track motion); Huber kernel. Each is widened where
+  the registration cannot see (:func:`degenerate_directions` of the sweeps' planes and their moments: a corridor's
+  axis, a bare road's horizontal motion and turn, where the track then gives the heading) and where the GNSS-only
+  motion contradicts it (:func:`gnss_disagreements`).
 - **GNSS position factors** at each gated fix's time: the antenna (lever arm ``T_thermal_gnss`` in the LiDAR frame)
   interpolated linearly between the two poses around the fix; the fix's covariance (or
   ``gnss_default_sigma_m``); Huber kernel against multipath.
@@ -59,6 +62,11 @@ class FusionError(ThermalBenchError):
     """The LiDAR and GNSS cannot be fused into a trajectory."""
 
 
+# the factor families whose residuals the self-check tests per factor besides the LiDAR's between-factors: what a
+# sweep's structure says (a GNSS outlier is the GNSS-only truth's too; the smoothness prior is bent at every turn)
+CHECKED_FAMILIES = ("wall", "ground")
+
+
 @dataclass(frozen=True)
 class StructureObs:
     """What one sweep says of the vertical, in the LiDAR frame: ``wall (3, 3)`` the mean ``n n^T`` of its vertical
@@ -77,6 +85,9 @@ class StructureObs:
     # the translation, per unit of residual; an eigenvalue near zero is a direction the sweep cannot see motion along
     # (a corridor's axis between flat walls). None: not measured
     planes: NDArray[np.float64] | None = None
+    # the mean (p x n)(p x n)^T over the planar voxels (p their centre), over the mean |p|^2: the same information
+    # about the rotation; near zero about an axis the sweep cannot see a turn about (the vertical, over a bare road)
+    turns: NDArray[np.float64] | None = None
 
 
 def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionConfig) -> StructureObs:
@@ -94,7 +105,7 @@ def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionC
     xyz = np.asarray(points[:, :3], np.float64)
     r = np.linalg.norm(xyz, axis=1)
     xyz = xyz[np.isfinite(r) & (r >= cfg.structure_min_range_m) & (r <= cfg.structure_max_range_m)]
-    empty = StructureObs(np.zeros((3, 3)), 0, None, np.zeros((3, 3)))
+    empty = StructureObs(np.zeros((3, 3)), 0, None, np.zeros((3, 3)), np.zeros((3, 3)))
     if len(xyz) < 50:
         return empty
     key = np.floor(xyz / cfg.structure_voxel_m).astype(np.int64)
@@ -116,29 +127,58 @@ def structure(points: NDArray[np.float32], up: NDArray[np.float64], cfg: FusionC
     nb = vox[nn] - vox[nn].mean(axis=1, keepdims=True)
     cov = np.einsum("mki,mkj->mij", nb, nb) / k
     lam, vec = np.linalg.eigh(cov)  # ascending
-    planar = lam[:, 0] < 0.05 * lam[:, 1]
+    # planar: thin across and spread in two directions (a ring of points on the road is a line: its normal is any)
+    planar = (lam[:, 0] < 0.05 * lam[:, 1]) & (lam[:, 1] > 0.1 * lam[:, 2])
     n = vec[:, :, 0]
     cos_up = n @ up
     wall = planar & (np.abs(cos_up) < np.sin(np.radians(10.0)))
     ground_sel = planar & (np.abs(cos_up) > np.cos(np.radians(10.0))) & (vox @ up < -cfg.ground_below_m)
-    W = np.einsum("mi,mj->ij", n[wall], n[wall]) / max(int(wall.sum()), 1)
-    W -= np.linalg.eigvalsh(W)[0] * np.eye(3)
+    # the walls' information less its floor (the smallest eigenvalue, or lidar_degenerate_ratio of the largest:
+    # facades along one street only leave two axes unseen, and neither may tilt the vertical)
+    M = np.einsum("mi,mj->ij", n[wall], n[wall]) / max(int(wall.sum()), 1)
+    lam_w, vec_w = np.linalg.eigh(M)
+    floor = max(float(lam_w[0]), cfg.lidar_degenerate_ratio * float(lam_w[-1]))
+    W = (vec_w * np.maximum(lam_w - floor, 0.0)) @ vec_w.T
     g = _road_plane(vox[ground_sel], up, cfg.ground_inlier_m) if ground_sel.sum() >= 20 else None
     nw = int(wall.sum())
     P = np.einsum("mi,mj->ij", n[planar], n[planar]) / max(int(planar.sum()), 1)
-    return StructureObs(W, nw, g, P) if nw >= 10 else StructureObs(np.zeros((3, 3)), 0, g, P)
+    m = np.cross(vox[planar], n[planar])
+    T = np.einsum("mi,mj->ij", m, m) / max(float(np.einsum("mi,mi->", vox[planar], vox[planar])), 1e-9)
+    return StructureObs(W, nw, g, P, T) if nw >= 10 else StructureObs(np.zeros((3, 3)), 0, g, P, T)
 
 
 def degenerate_directions(planes: NDArray[np.float64] | None, ratio: float) -> NDArray[np.float64]:
-    """The unit directions ``(K, 3)`` along which a sweep's planes (:attr:`StructureObs.planes`) hold less than
-    ``ratio`` of their largest information: where its registration cannot see the motion (K = 0 where it can, or
-    where nothing was measured)."""
+    """The unit directions ``(K, 3)`` along which a sweep's planes (:attr:`StructureObs.planes`, or the axes about
+    which :attr:`StructureObs.turns`) hold less than ``ratio`` of their largest information: where its registration
+    cannot see the motion (K = 0 where it can, or where nothing was measured)."""
     if planes is None or not np.isfinite(planes).all():
         return np.zeros((0, 3))
     lam, vec = np.linalg.eigh(planes)
     if lam[-1] <= 0:
         return np.zeros((0, 3))
     return np.asarray(vec[:, lam < ratio * lam[-1]].T, np.float64)
+
+
+def gnss_disagreements(rel: list[NDArray[np.float64]], T_wl0: NDArray[np.float64], std_m: NDArray[np.float64],
+                       have: NDArray[np.bool_], covs: list[NDArray[np.float64]], cfg: FusionConfig
+                       ) -> list[tuple[int, NDArray[np.float64], float]]:
+    """The LiDAR increments ``rel[k]`` (``T_lidar_k_lidar_k+1``) that the GNSS-only poses ``T_wl0 (N, 4, 4)`` (horizontal
+    sigma ``std_m (N,)``, where ``have``) disagree with: the horizontal translation in the world (rotated by the GNSS
+    pose's orientation) against the GNSS displacement, whitened by the factor's translation covariance ``covs[k]``
+    plus both positions' variance; above ``cfg.lidar_gnss_chi2`` (2 dof). Returns ``(k, unit direction of the
+    disagreement in the LiDAR frame, chi-square)`` for each."""
+    out = []
+    for k in np.flatnonzero(have[:-1] & have[1:]):
+        R = T_wl0[k, :3, :3]
+        r = (R @ rel[k][:3, 3] - (T_wl0[k + 1, :3, 3] - T_wl0[k, :3, 3]))[:2]
+        var_g = float(np.nan_to_num(std_m[k], nan=cfg.gnss_default_sigma_m) ** 2
+                      + np.nan_to_num(std_m[k + 1], nan=cfg.gnss_default_sigma_m) ** 2)
+        C = (R @ covs[k][3:, 3:] @ R.T)[:2, :2] + var_g * np.eye(2)
+        chi2 = float(r @ np.linalg.solve(C, r))
+        if chi2 > cfg.lidar_gnss_chi2:
+            d = R.T @ np.array([r[0], r[1], 0.0])
+            out.append((int(k), d / np.linalg.norm(d), chi2))
+    return out
 
 
 def _road_plane(pts: NDArray[np.float64], up: NDArray[np.float64], inlier_m: float,
@@ -192,6 +232,11 @@ class FusionResult:
     # (n - 1,) each LiDAR between-factor's whitened squared residual at the solution (chi-square with 6 dof where
     # the LiDAR's sigmas hold; NaN where no factor links the two sweeps)
     between_chi2: NDArray[np.float64] | None = None
+    # the walls' and road planes' factors (CHECKED_FAMILIES): family -> (each factor's sweep, its whitened squared
+    # residual without the robust kernel, the factor's dimension)
+    family_chi2: dict[str, tuple[NDArray[np.int64], NDArray[np.float64], int]] = dataclasses.field(default_factory=dict)
+    # (n - 1,) the increments the GNSS consistency test flagged (down-weighted or dropped: gnss_disagreements)
+    gnss_flagged: NDArray[np.bool_] | None = None
 
 
 def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: list[Fix],
@@ -252,10 +297,12 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     X = gtsam.symbol_shorthand.X
     graph = gtsam.NonlinearFactorGraph()
     kinds: list[str] = []
+    at_sweep: list[int] = []  # the sweep each factor belongs to (its first), for the self-check's stretches
 
-    def add(kind: str, factor: Any) -> None:
+    def add(kind: str, factor: Any, k: int = -1) -> None:
         graph.add(factor)
         kinds.append(kind)
+        at_sweep.append(k)
 
     values = gtsam.Values()
     for k in range(n):
@@ -266,25 +313,54 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     up = T_body_lidar[:3, :3].T[:, 2]  # the vehicle's up in the LiDAR frame
     cov = np.zeros((6, 6))
     cov[:3, :3] = np.eye(3) * rs**2 + (ys**2 - rs**2) * np.outer(up, up)
-    cov[3:, 3:] = np.eye(3) * cs**2 + (al**2 - cs**2) * np.outer(fwd, fwd)
+    cov[3:, 3:] = (np.eye(3) * cs**2 + (al**2 - cs**2) * np.outer(fwd, fwd)
+                   + (cfg.lidar_up_sigma_m**2 - cs**2) * np.outer(up, up))
     lidar_huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.lidar_huber_k)
     between_noise = gtsam.noiseModel.Robust.Create(lidar_huber, gtsam.noiseModel.Gaussian.Covariance(cov))
     # degeneracy: along a direction that both sweeps' planes leave unseen (lidar_degenerate_ratio of their largest
     # information), the registration's translation says nothing: lidar_degenerate_sigma_m is added there
     covs = [cov] * max(n - 1, 0)
     degenerate = 0
+    rot_degenerate = 0
+    blind_yaw = np.zeros(n, bool)  # sweeps of a pair that cannot see a turn about the vertical
     for k in range(n - 1):
         if sweep_structure is not None:
-            a, b = sweep_structure[k].planes, sweep_structure[k + 1].planes
-            dirs = degenerate_directions(None if a is None or b is None else (a + b) / 2, cfg.lidar_degenerate_ratio)
-            if len(dirs):
-                c = cov.copy()
-                c[3:, 3:] += cfg.lidar_degenerate_sigma_m**2 * dirs.T @ dirs
-                covs[k] = c
-                degenerate += 1
+            pair = sweep_structure[k], sweep_structure[k + 1]
+            c = cov
+            for attr, block, sigma in (("planes", slice(3, 6), cfg.lidar_degenerate_sigma_m),
+                                       ("turns", slice(0, 3), np.radians(cfg.lidar_degenerate_rot_sigma_deg))):
+                a, b = (getattr(o, attr) for o in pair)
+                dirs = degenerate_directions(None if a is None or b is None else (a + b) / 2, cfg.lidar_degenerate_ratio)
+                if len(dirs):
+                    c = c.copy() if c is cov else c
+                    c[block, block] += sigma**2 * dirs.T @ dirs
+                    degenerate += attr == "planes"
+                    rot_degenerate += attr == "turns"
+                    if attr == "turns" and np.any(np.abs(dirs @ up) > 0.9):
+                        blind_yaw[k:k + 2] = True
+            covs[k] = c
+    # consistency with the GNSS: an increment whose horizontal translation the GNSS-only motion between the same two
+    # sweeps does not allow (chi-square, 2 dof, above lidar_gnss_chi2) saw no motion, or a wrong one, along the
+    # disagreement: lidar_degenerate_sigma_m is added there too
+    # disagreement (its rotation is kept); above lidar_gnss_drop_chi2 the registration failed: the factor says nothing
+    # (every sigma grown) and the self-check counts it as failed
+    inconsistent = 0
+    dropped = np.zeros(max(n - 1, 0), bool)
+    flagged = np.zeros(max(n - 1, 0), bool)
+    for k, r_lidar, chi2 in gnss_disagreements(rel, T_wl0, at_nodes.std_m, have, covs, cfg):
+        c = covs[k].copy()
+        if chi2 > cfg.lidar_gnss_drop_chi2:
+            c += np.diag([np.radians(cfg.lidar_degenerate_rot_sigma_deg) ** 2] * 3 + [cfg.lidar_degenerate_sigma_m**2] * 3)
+            dropped[k] = True
+        else:
+            c[3:, 3:] += cfg.lidar_degenerate_sigma_m**2 * np.outer(r_lidar, r_lidar)
+            inconsistent += 1
+        flagged[k] = True
+        covs[k] = c
+    for k in range(n - 1):
         noise = between_noise if covs[k] is cov else gtsam.noiseModel.Robust.Create(
             lidar_huber, gtsam.noiseModel.Gaussian.Covariance(covs[k]))
-        add("lidar_between", gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(rel[k]), noise))
+        add("lidar_between", gtsam.BetweenFactorPose3(X(k), X(k + 1), gtsam.Pose3(rel[k]), noise), k)
     # GNSS position factors: the antenna interpolated between the two poses around the fix
     huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.gnss_huber_k)
     enu = _fixes_enu(good, gnss_gt)  # one conversion for every fix, not one per factor
@@ -298,7 +374,7 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
         w = 0.0 if hi == lo else float((t - t_node[lo]) / (t_node[hi] - t_node[lo]))
         sig = _fix_sigma(f, cfg)
         add("gnss", _gnss_factor(gtsam, X(lo), X(hi), w, z, arm, gtsam.noiseModel.Robust.Create(
-            huber, gtsam.noiseModel.Diagonal.Sigmas(sig))))
+            huber, gtsam.noiseModel.Diagonal.Sigmas(sig))), lo)
     # smoothness: the LiDAR's third difference of position over four near-evenly spaced sweeps (jerk)
     if cfg.smooth_jerk_mps3 > 0:
         smooth_huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.smooth_huber_k)
@@ -309,7 +385,7 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
                 continue  # a missing sweep: the difference would not be the jerk's
             jerk_sigma = cfg.smooth_jerk_mps3 * float(h.mean()) ** 3
             add("smoothness", _jerk_factor(gtsam, [X(k), X(k + 1), X(k + 2), X(k + 3)], gtsam.noiseModel.Robust.Create(
-                smooth_huber, gtsam.noiseModel.Isotropic.Sigma(3, jerk_sigma))))
+                smooth_huber, gtsam.noiseModel.Isotropic.Sigma(3, jerk_sigma))), k)
     # structure factors: the walls per sweep; the road plane as a slowly bending latent slope L(k) per sweep that
     # each sweep's plane observes and that contains the direction of travel
     if sweep_structure is not None:
@@ -329,9 +405,9 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
                                                        np.radians(cfg.crossfall_sigma_deg)))
         for k, obs in enumerate(sweep_structure):
             if obs.walls:
-                add("wall", _wall_factor(gtsam, X(k), _sqrtm_psd(obs.wall), np.radians(cfg.wall_sigma_deg)))
+                add("wall", _wall_factor(gtsam, X(k), _sqrtm_psd(obs.wall), np.radians(cfg.wall_sigma_deg)), k)
             if obs.ground is not None:
-                add("ground", _ground_factor(gtsam, X(k), L(k), obs.ground, np.radians(cfg.road_plane_sigma_deg)))
+                add("ground", _ground_factor(gtsam, X(k), L(k), obs.ground, np.radians(cfg.road_plane_sigma_deg)), k)
     # attitude topic and the weak prior on the derived orientation
     if attitudes:
         from thermalbench.ingest.gnss import _attitude_at
@@ -350,6 +426,9 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     prior = gtsam.noiseModel.Isotropic.Sigma(3, np.radians(cfg.prior_sigma_deg))
     for j in np.flatnonzero(have):
         add("orientation_prior", gtsam.PoseRotationPrior3D(X(int(j)), gtsam.Rot3(T_wl0[j][:3, :3]), prior))
+    # where the LiDAR cannot see a turn about the vertical, the heading is the track's (track_heading_sigma_deg)
+    for j in np.flatnonzero(have & blind_yaw):
+        add("track_heading", _yaw_factor(gtsam, X(int(j)), T_wl0[j][:3, :3], np.radians(cfg.track_heading_sigma_deg)))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
     params.setRelativeErrorTol(1e-6)
@@ -366,6 +445,17 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     by_kind: dict[str, float] = {}
     for i, kind in enumerate(kinds):
         by_kind[kind] = by_kind.get(kind, 0.0) + float(graph.at(i).error(result))
+    # each checked family's factors: their sweep and whitened squared residual without the robust kernel
+    family_chi2: dict[str, tuple[NDArray[np.int64], NDArray[np.float64], int]] = {}
+    for family in CHECKED_FAMILIES:
+        idx = [i for i, kind in enumerate(kinds) if kind == family]
+        if idx:
+            chi = []
+            for i in idx:
+                factor: Any = graph.at(i)  # a noise-model factor, which gtsam's stubs do not say
+                w = factor.noiseModel().unweightedWhiten(factor.unwhitenedError(result))
+                chi.append(float(w @ w))
+            family_chi2[family] = (np.array([at_sweep[i] for i in idx], np.int64), np.array(chi), int(graph.at(idx[0]).dim()))
     marg = gtsam.Marginals(graph, result)
     T_wl = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
     # each between-factor's residual, Logmap(measured^-1 solved) as gtsam's own (rotation, translation), whitened
@@ -392,6 +482,8 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     record: dict[str, Any] = {
         "method": "lidar-gnss", "sweeps": n, "deskewed": odo.deskewed,
         "factors": {k: kinds.count(k) for k in sorted(set(kinds))}, "lidar_between_degenerate": degenerate,
+        "lidar_between_turn_degenerate": rot_degenerate,
+        "lidar_between_gnss_inconsistent": inconsistent, "lidar_between_gnss_dropped": int(dropped.sum()),
         "iterations": iterations, "converged": converged, "error_initial": round(error0, 3),
         "error_final": round(error1, 3), "error_final_by_factor": {k: round(v, 3) for k, v in sorted(by_kind.items())},
         "position_sigma_m": {"median": _r(np.median(pos_sig)), "max": _r(pos_sig.max())},
@@ -400,57 +492,93 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
                                  "frames": int(len(yaw_diff))},
         "valid_poses": int(out.valid.sum()), "valid_poses_gnss_only": int(gnss_gt.valid.sum()),
     }
-    return FusionResult(out, record, Trajectory(t_node, T_wl), between_chi2)
+    return FusionResult(out, record, Trajectory(t_node, T_wl), between_chi2, family_chi2, flagged)
+
+
+# what a failed factor of each family says, for the self-check's one line per stretch
+_FAILED = {"lidar_between": "LiDAR increments disagree with the solved motion",
+           "wall": "sweeps' facades disagree with the solved vertical",
+           "ground": "sweeps' road planes disagree with the solved road",
+           "heading": "frames' fused heading departs from the GNSS track's"}
 
 
 @dataclass(frozen=True)
 class Stretch:
-    """A stretch of the drive where the LiDAR odometry disagrees with the solved motion: the first and last thermal
-    frame that fall back to the GNSS-only truth, the sweep pairs whose between-factor failed the check, and the
-    largest chi-square among them."""
+    """A stretch of the drive where the self-check failed: the first and last thermal frame that fall back to the
+    GNSS-only truth, what failed (``family``: a factor family of the graph, or ``heading``), how many of its factors
+    (or frames), and the largest chi-square among them (for ``heading``: the largest departure, degrees)."""
 
     first_frame: int
     last_frame: int
     pairs: int
     max_chi2: float
+    family: str = "lidar_between"
+    dof: int = 6
 
     def describe(self) -> str:
-        return (f"frames {self.first_frame}-{self.last_frame}: {self.pairs} LiDAR increments disagree with the solved "
-                f"motion (chi-square up to {self.max_chi2:.0f}, 6 dof)")
+        worst = (f"by up to {self.max_chi2:.1f} deg" if self.family == "heading"
+                 else f"chi-square up to {self.max_chi2:.0f}, {self.dof} dof")
+        return f"frames {self.first_frame}-{self.last_frame}: {self.pairs} {_FAILED[self.family]} ({worst})"
+
+
+def _groups(t: NDArray[np.int64], join_ns: float) -> list[list[int]]:
+    """Indices into the sorted times ``t`` grouped where each is within ``join_ns`` of the previous."""
+    groups: list[list[int]] = []
+    for i in range(len(t)):
+        if groups and t[i] - t[groups[-1][-1]] <= join_ns:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    return groups
 
 
 def self_check(res: FusionResult, gnss_gt: GroundTruth, stamps_ns: NDArray[np.int64], cfg: FusionConfig
                ) -> tuple[GroundTruth, list[Stretch]]:
-    """The solved graph checked against itself: where at least ``cfg.check_min_pairs`` LiDAR between-factors, each
-    within ``cfg.check_join_s`` of the next, have a whitened residual above ``cfg.check_chi2`` (the odometry said a
-    motion the GNSS and the rest of the graph do not allow: a corrupted or degenerate registration), the frames of
-    that stretch and ``cfg.check_margin_s`` either side take the GNSS-only truth (its poses, validity, status and
-    sigma), so the fused truth is nowhere built on odometry that failed the check. Returns the ground truth with
-    those frames replaced and the stretches (none: ``res.gt`` unchanged)."""
-    chi2 = res.between_chi2
-    if chi2 is None or not len(chi2):
-        return res.gt, []
+    """The solved graph checked against itself and the track. It fails where
+
+    - a LiDAR between-factor's whitened residual is above its bound (:func:`family_bound`: the odometry said a motion
+      the GNSS and the rest of the graph do not allow, a corrupted registration), or the GNSS consistency test
+      flagged it (:func:`gnss_disagreements`: down-weighting it keeps it out of the solve, and the stretch around it
+      out of the truth);
+    - a sweep's wall or road-plane factor (:data:`CHECKED_FAMILIES`) is above its bound (the structure fitted is not
+      the solved vertical or road);
+    - the fused heading, as a running median over ``cfg.check_heading_window_s``, departs from the GNSS-only track's by
+      more than ``cfg.check_heading_deg``.
+
+    Failures of one kind within ``cfg.check_join_s`` of each other make a stretch where there are at least
+    ``cfg.check_min_pairs`` of them (fewer are a glitch that the robust kernels discount), or one of them is a pair the
+    GNSS test flagged: its frames, and ``cfg.check_margin_s`` either side, take the GNSS-only truth
+    (its poses, validity, status and sigma), so the fused truth is nowhere built on what failed the check. Returns the
+    ground truth with those frames replaced and the stretches (none: ``res.gt`` unchanged)."""
+
     t = res.lidar.stamps_ns
-    bad = np.flatnonzero(np.nan_to_num(chi2, nan=0.0) > cfg.check_chi2)
-    groups: list[list[int]] = []
-    for k in bad:
-        if groups and (t[k] - t[groups[-1][-1] + 1]) <= cfg.check_join_s * 1e9:
-            groups[-1].append(int(k))
-        else:
-            groups.append([int(k)])
     stamps = np.asarray(stamps_ns, np.int64)
+    join, margin = cfg.check_join_s * 1e9, int(cfg.check_margin_s * 1e9)
+    # (family, start and end time of each failure, its figure, dof, whether it makes a stretch on its own)
+    failures: list[tuple[str, NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], int, NDArray[np.bool_]]] = []
+    chi2 = res.between_chi2
+    if chi2 is not None and len(chi2):
+        flagged = res.gnss_flagged if res.gnss_flagged is not None else np.zeros(len(chi2), bool)
+        k = np.flatnonzero((np.nan_to_num(chi2, nan=0.0) > family_bound(cfg, int(np.isfinite(chi2).sum()), 6)) | flagged)
+        failures.append(("lidar_between", t[k], t[k + 1], np.where(np.isfinite(chi2[k]), chi2[k], 0.0), 6, flagged[k]))
+    for family, (sweep, chi, dim) in res.family_chi2.items():
+        k = np.flatnonzero(chi > family_bound(cfg, len(chi), dim))
+        failures.append((family, t[sweep[k]], t[sweep[k]], chi[k], dim, np.zeros(len(k), bool)))
+    dev = _heading_departure(res.gt, gnss_gt, stamps, cfg)
+    k = np.flatnonzero(np.abs(dev) > cfg.check_heading_deg)
+    failures.append(("heading", stamps[k], stamps[k], np.abs(dev[k]), 0, np.zeros(len(k), bool)))
     back = np.zeros(len(stamps), bool)
     stretches = []
-    margin = int(cfg.check_margin_s * 1e9)
-    for g in groups:
-        if len(g) < cfg.check_min_pairs:
-            continue
-        inside = (stamps >= t[g[0]] - margin) & (stamps <= t[g[-1] + 1] + margin)
-        if not inside.any():
-            continue
-        idx = np.flatnonzero(inside)
-        back |= inside
-        stretches.append(Stretch(int(idx[0]), int(idx[-1]), len(g), float(chi2[g].max())))
+    for family, t0, t1, fig, dof, alone in failures:
+        for g in _groups(t0, join):
+            if len(g) < cfg.check_min_pairs and not alone[g].any():
+                continue
+            inside = (stamps >= t0[g[0]] - margin) & (stamps <= t1[g[-1]] + margin)
+            if not inside.any():
+                continue
+            idx = np.flatnonzero(inside)
+            back |= inside
+            stretches.append(Stretch(int(idx[0]), int(idx[-1]), len(g), float(fig[g].max()), family, dof))
     if not stretches:
         return res.gt, []
     f = res.gt
@@ -459,7 +587,51 @@ def self_check(res: FusionResult, gnss_gt: GroundTruth, stamps_ns: NDArray[np.in
         status=np.where(back, gnss_gt.status, f.status), std_m=np.where(back, gnss_gt.std_m, f.std_m),
         derived=np.where(back, gnss_gt.derived, f.derived),
         heading_std_deg=None if f.heading_std_deg is None else np.where(back, np.nan, f.heading_std_deg))
-    return out, stretches
+    return out, sorted(stretches, key=lambda st: st.first_frame)
+
+
+def family_bound(cfg: FusionConfig, factors: int, dof: int) -> float:
+    """The self-check's bound on one factor's whitened squared residual in a family of ``factors`` factors of ``dof``
+    degrees of freedom: the chi-square quantile at ``cfg.check_p / factors`` (Bonferroni)."""
+    from scipy.stats import chi2 as chi2_dist
+
+    return float(chi2_dist.isf(cfg.check_p / max(factors, 1), dof))
+
+
+def family_summary(res: FusionResult, cfg: FusionConfig) -> dict[str, dict[str, Any]]:
+    """Per checked family (the LiDAR's between-factors and :data:`CHECKED_FAMILIES`): how many factors, their mean
+    whitened squared residual per degree of freedom (1 where the sigmas are right, less where they are conservative)
+    and how many are above the self-check's bound."""
+
+    out: dict[str, dict[str, Any]] = {}
+    if res.between_chi2 is not None and np.isfinite(res.between_chi2).any():
+        c = res.between_chi2[np.isfinite(res.between_chi2)]
+        out["lidar_between"] = {"factors": int(len(c)), "chi2_per_dof": _r(float(c.mean()) / 6),
+                                "bound": _r(family_bound(cfg, len(c), 6)),
+                                "above_bound": int(np.sum(c > family_bound(cfg, len(c), 6)))}
+    for family, (_, chi, dim) in res.family_chi2.items():
+        out[family] = {"factors": int(len(chi)), "chi2_per_dof": _r(float(chi.mean()) / dim),
+                       "bound": _r(family_bound(cfg, len(chi), dim)),
+                       "above_bound": int(np.sum(chi > family_bound(cfg, len(chi), dim)))}
+    return out
+
+
+def _heading_departure(fused: GroundTruth, gnss_gt: GroundTruth, stamps: NDArray[np.int64], cfg: FusionConfig
+                       ) -> NDArray[np.float64]:
+    """``(N,)`` the running median (over ``cfg.check_heading_window_s``) of the fused heading less the GNSS-only
+    truth's (the track's, or the attitude topic's), degrees, at each frame where both have a pose (0 elsewhere)."""
+    both = fused.valid & gnss_gt.valid & ~np.all(gnss_gt.poses == np.eye(4), axis=(1, 2))
+    out = np.zeros(len(stamps))
+    if not both.any():
+        return out
+    # the camera's forward axis (z) projected on the horizontal: its heading in each
+    a, b = fused.poses[both, :2, 2], gnss_gt.poses[both, :2, 2]
+    d = np.degrees(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.einsum("ni,ni->n", a, b)))
+    ts = stamps[both]
+    half = cfg.check_heading_window_s * 0.5e9
+    lo, hi = np.searchsorted(ts, ts - half, "left"), np.searchsorted(ts, ts + half, "right")
+    out[both] = [float(np.median(d[i:j])) for i, j in zip(lo, hi)]
+    return out
 
 
 def _attitude_sigmas(attitudes: list[Attitude], fallback_rad: float) -> NDArray[np.float64]:
