@@ -34,6 +34,8 @@ def _no_recording(out):
     (["--jobs", "0"], "--jobs must be >= 1"),
     (["--block-spacing", "20"], r"block_spacing_m must be in \[30, 200\] metres \(or unset\), got 20.0"),
     (["--duration", "soon"], "argument --duration: invalid float value"),
+    (["--scene", "moon"], r"unknown scene 'moon' \(choose one of: city, canyon, open_road, sparse, hill\)"),
+    (["--scene", "hill", "--turns", "both"], "the 'hill' scene is one straight road"),
 ])
 def test_bad_options_give_one_line_and_exit_2(tmp_path, capsys, args, match):
     out = tmp_path / "out"

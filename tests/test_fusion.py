@@ -3,7 +3,6 @@ and ingestion with it: the default where sweeps carry per-point time, each fallb
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import numpy as np
@@ -307,7 +306,8 @@ def _checked(n_frames: int = 60, n_sweeps: int = 60):
     res = FusionResult(gt(poses.copy(), "lidar-gnss"), {}, Trajectory(stamps[:n_sweeps], poses[:n_sweeps]),
                        np.full(n_sweeps - 1, 1.0),
                        {"wall": (np.arange(n_sweeps), np.full(n_sweeps, 1.0), 3),
-                        "ground": (np.arange(n_sweeps), np.full(n_sweeps, 0.5), 3)}, np.zeros(n_sweeps - 1, bool))
+                        "ground": (np.arange(n_sweeps), np.full(n_sweeps, 0.5), 3)}, np.zeros(n_sweeps - 1, bool),
+                       np.full(n_frames, 0.2))  # the fused heading 0.2 deg off the GNSS-only one everywhere
     return res, gt(poses.copy(), "gnss"), stamps
 
 
@@ -323,16 +323,15 @@ def test_the_self_check_names_each_family_that_fails_and_falls_back_over_its_str
     res.family_chi2["wall"][1][6:14] = 40.0
     res.gnss_flagged[30] = True
     res.family_chi2["ground"][1][20:23] = 100.0
-    turned = res.gt.poses.copy()
-    turned[45:53, :3, :3] = rot_z(np.radians(3.0)) @ turned[45:53, :3, :3]
-    res = dataclasses.replace(res, gt=dataclasses.replace(res.gt, poses=turned))
+    res.heading_vs_gnss[45:53] = 3.0
+    res.heading_vs_gnss[55] = -4.0  # one frame alone: the running median over 1 s does not follow it
     res.gt.poses[:, 1, 3] += 0.001  # 1 mm off the GNSS-only truth everywhere: the fallback is seen
     out, stretches = self_check(res, gnss_only, stamps, cfg)
     said = {st.family: st for st in stretches}
     assert set(said) == {"wall", "lidar_between", "heading"}, stretches
     assert (said["wall"].first_frame, said["wall"].last_frame) == (4, 15)  # sweeps 6-13 and 0.2 s either side
     assert (said["lidar_between"].first_frame, said["lidar_between"].last_frame) == (28, 33)
-    assert said["heading"].first_frame <= 46 and said["heading"].last_frame >= 51
+    assert said["heading"].first_frame <= 46 and 51 <= said["heading"].last_frame <= 54
     assert said["heading"].max_chi2 == pytest.approx(3.0, abs=0.01)
     assert said["wall"].describe() == ("frames 4-15: 8 sweeps' facades disagree with the solved vertical "
                                        "(chi-square up to 40, 3 dof)")

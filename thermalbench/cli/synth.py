@@ -25,10 +25,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="the tour: every corner a left turn (default), laps turning left and laps turning right, or "
                         "--blocks blocks in a row with one revisit each")
     p.add_argument("--blocks", type=int, default=1, help="blocks of the blocks tour, 1-20 (default 1)")
+    # the names are thermalbench.synth.config.SCENES, which SynthConfig checks (importing it here would load the
+    # renderer for every verb: 0.47 s to 1.36 s for thermalbench --version)
     p.add_argument("--scene", default="city",
-                   help="the city's road grid (default), or one straight road where LiDAR odometry is weak: "
-                        "canyon (flat walls), open_road (no facades), sparse, hill (6 %% up, 8 %% down); "
-                        "thermalbench.synth.config.SCENES lists them")
+                   help="the city's road grid (default), or one straight road where LiDAR odometry is weak "
+                        "(docs/synthetic-data.md; an unknown name is refused with the list)")
     p.add_argument("--no-lidar", action="store_true", help="no LiDAR topic (a thermal + GNSS rig)")
     p.add_argument("--no-rgb", action="store_true", help="no RGB camera topic")
     p.add_argument("--gps-time", action="store_true", help="stamp GNSS messages in GPS time (18 s ahead of UTC)")

@@ -144,7 +144,7 @@ class FusionConfig:
     # its frames, and check_margin_s either side, take the GNSS-only poses. Sweeps swapped for others over 2 s gave two
     # outliers, the jumps in and out (chi-square 157 and 66), and a plausible motion between them, hence the join of
     # 5 s; the unaltered 12 s drive had none (its 99th percentile 5.9), 2026-12-22. A bound of p = 0.001 per factor
-    # (22.46 for 6 dof) failed 1 to 4 factors of each 40 s city drive (2026-12-25: chi-square 17.5-25, one 112)
+    # (22.46 for 6 dof) failed 1 to 8 factors of each 40 s city drive (2026-12-25: chi-square 17.5 to 112)
     check_p: float = 0.001
     # and so does a frame whose fused heading departs from the GNSS track's by more than check_heading_deg, as a
     # running median over check_heading_window_s (the track's own heading: 0.1-0.3 deg median error where moving)

@@ -237,6 +237,9 @@ class FusionResult:
     family_chi2: dict[str, tuple[NDArray[np.int64], NDArray[np.float64], int]] = dataclasses.field(default_factory=dict)
     # (n - 1,) the increments the GNSS consistency test flagged (down-weighted or dropped: gnss_disagreements)
     gnss_flagged: NDArray[np.bool_] | None = None
+    # (N,) at the thermal stamps: the fused heading less the GNSS-only truth's, degrees (the vehicle's forward axes,
+    # signed); NaN where either has no pose or the GNSS-only one is not moving
+    heading_vs_gnss: NDArray[np.float64] | None = None
 
 
 def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: list[Fix],
@@ -341,9 +344,8 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
             covs[k] = c
     # consistency with the GNSS: an increment whose horizontal translation the GNSS-only motion between the same two
     # sweeps does not allow (chi-square, 2 dof, above lidar_gnss_chi2) saw no motion, or a wrong one, along the
-    # disagreement: lidar_degenerate_sigma_m is added there too
-    # disagreement (its rotation is kept); above lidar_gnss_drop_chi2 the registration failed: the factor says nothing
-    # (every sigma grown) and the self-check counts it as failed
+    # disagreement: lidar_degenerate_sigma_m is added there too (its rotation is kept); above lidar_gnss_drop_chi2 the
+    # registration failed: the factor says nothing (every sigma grown). The self-check counts both as failed
     inconsistent = 0
     dropped = np.zeros(max(n - 1, 0), bool)
     flagged = np.zeros(max(n - 1, 0), bool)
@@ -445,9 +447,10 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
     by_kind: dict[str, float] = {}
     for i, kind in enumerate(kinds):
         by_kind[kind] = by_kind.get(kind, 0.0) + float(graph.at(i).error(result))
-    # each checked family's factors: their sweep and whitened squared residual without the robust kernel
+    # each checked factor's residual at the solution, whitened by its noise model without the robust kernel: a
+    # chi-square of the factor's dof where its sigmas hold (a between-factor's is Logmap(measured^-1 solved))
     family_chi2: dict[str, tuple[NDArray[np.int64], NDArray[np.float64], int]] = {}
-    for family in CHECKED_FAMILIES:
+    for family in ("lidar_between", *CHECKED_FAMILIES):
         idx = [i for i, kind in enumerate(kinds) if kind == family]
         if idx:
             chi = []
@@ -456,15 +459,12 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
                 w = factor.noiseModel().unweightedWhiten(factor.unwhitenedError(result))
                 chi.append(float(w @ w))
             family_chi2[family] = (np.array([at_sweep[i] for i in idx], np.int64), np.array(chi), int(graph.at(idx[0]).dim()))
+    between_chi2 = np.full(max(n - 1, 0), np.nan)
+    if "lidar_between" in family_chi2:
+        pairs, pair_chi2, _ = family_chi2.pop("lidar_between")
+        between_chi2[pairs] = pair_chi2
     marg = gtsam.Marginals(graph, result)
     T_wl = np.array([result.atPose3(X(k)).matrix() for k in range(n)])
-    # each between-factor's residual, Logmap(measured^-1 solved) as gtsam's own (rotation, translation), whitened
-    # with its covariance but without the Huber kernel: a chi-square of 6 dof where the LiDAR's sigmas hold
-    between_chi2 = np.full(max(n - 1, 0), np.nan)
-    for k in range(n - 1):
-        solved = gtsam.Pose3(invert(T_wl[k]) @ T_wl[k + 1])
-        r = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(rel[k]).between(solved)), np.float64)
-        between_chi2[k] = float(r @ np.linalg.solve(covs[k], r))
     pos_sig = np.empty(n)
     head_sig = np.empty(n)
     for k in range(n):
@@ -478,7 +478,9 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
                      good, t_fix, gnss_gt)
     # the solved heading against the track's, where moving: a wrong extrinsic or a bad source shows here
     moving = gnss_gt.valid & out.valid & ~np.all(gnss_gt.poses == np.eye(4), axis=(1, 2))
-    yaw_diff = _yaw_difference(out.poses[moving], gnss_gt.poses[moving], calib)
+    heading_vs_gnss = np.full(len(stamps_ns), np.nan)
+    heading_vs_gnss[moving] = _yaw_difference(out.poses[moving], gnss_gt.poses[moving], calib)
+    yaw_diff = np.abs(heading_vs_gnss[moving])
     record: dict[str, Any] = {
         "method": "lidar-gnss", "sweeps": n, "deskewed": odo.deskewed,
         "factors": {k: kinds.count(k) for k in sorted(set(kinds))}, "lidar_between_degenerate": degenerate,
@@ -492,7 +494,7 @@ def fuse(odo: LidarOdometry, sweep_structure: list[StructureObs] | None, fixes: 
                                  "frames": int(len(yaw_diff))},
         "valid_poses": int(out.valid.sum()), "valid_poses_gnss_only": int(gnss_gt.valid.sum()),
     }
-    return FusionResult(out, record, Trajectory(t_node, T_wl), between_chi2, family_chi2, flagged)
+    return FusionResult(out, record, Trajectory(t_node, T_wl), between_chi2, family_chi2, flagged, heading_vs_gnss)
 
 
 # what a failed factor of each family says, for the self-check's one line per stretch
@@ -559,12 +561,12 @@ def self_check(res: FusionResult, gnss_gt: GroundTruth, stamps_ns: NDArray[np.in
     chi2 = res.between_chi2
     if chi2 is not None and len(chi2):
         flagged = res.gnss_flagged if res.gnss_flagged is not None else np.zeros(len(chi2), bool)
-        k = np.flatnonzero((np.nan_to_num(chi2, nan=0.0) > family_bound(cfg, int(np.isfinite(chi2).sum()), 6)) | flagged)
+        k = np.flatnonzero(between_failures(res, cfg))
         failures.append(("lidar_between", t[k], t[k + 1], np.where(np.isfinite(chi2[k]), chi2[k], 0.0), 6, flagged[k]))
     for family, (sweep, chi, dim) in res.family_chi2.items():
         k = np.flatnonzero(chi > family_bound(cfg, len(chi), dim))
         failures.append((family, t[sweep[k]], t[sweep[k]], chi[k], dim, np.zeros(len(k), bool)))
-    dev = _heading_departure(res.gt, gnss_gt, stamps, cfg)
+    dev = _heading_departure(res.heading_vs_gnss, stamps, cfg)
     k = np.flatnonzero(np.abs(dev) > cfg.check_heading_deg)
     failures.append(("heading", stamps[k], stamps[k], np.abs(dev[k]), 0, np.zeros(len(k), bool)))
     back = np.zeros(len(stamps), bool)
@@ -616,17 +618,28 @@ def family_summary(res: FusionResult, cfg: FusionConfig) -> dict[str, dict[str, 
     return out
 
 
-def _heading_departure(fused: GroundTruth, gnss_gt: GroundTruth, stamps: NDArray[np.int64], cfg: FusionConfig
+def between_failures(res: FusionResult, cfg: FusionConfig) -> NDArray[np.bool_]:
+    """``(n - 1,)`` the LiDAR increments that fail the self-check: whitened residual above the family's bound
+    (:func:`family_bound`), or flagged by the GNSS consistency test."""
+    chi2 = res.between_chi2 if res.between_chi2 is not None else np.zeros(0)
+    bad = np.nan_to_num(chi2, nan=0.0) > family_bound(cfg, int(np.isfinite(chi2).sum()), 6)
+    if res.gnss_flagged is not None and len(res.gnss_flagged) == len(bad):
+        bad |= res.gnss_flagged
+    return np.asarray(bad, bool)
+
+
+def _heading_departure(heading_vs_gnss: NDArray[np.float64] | None, stamps: NDArray[np.int64], cfg: FusionConfig
                        ) -> NDArray[np.float64]:
-    """``(N,)`` the running median (over ``cfg.check_heading_window_s``) of the fused heading less the GNSS-only
-    truth's (the track's, or the attitude topic's), degrees, at each frame where both have a pose (0 elsewhere)."""
-    both = fused.valid & gnss_gt.valid & ~np.all(gnss_gt.poses == np.eye(4), axis=(1, 2))
+    """``(N,)`` the running median (over ``cfg.check_heading_window_s``) of :attr:`FusionResult.heading_vs_gnss` (the
+    fused heading less the GNSS-only truth's: the track's, or the attitude topic's), degrees, where it is known (0
+    elsewhere)."""
     out = np.zeros(len(stamps))
+    if heading_vs_gnss is None:
+        return out
+    both = np.isfinite(heading_vs_gnss)
     if not both.any():
         return out
-    # the camera's forward axis (z) projected on the horizontal: its heading in each
-    a, b = fused.poses[both, :2, 2], gnss_gt.poses[both, :2, 2]
-    d = np.degrees(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.einsum("ni,ni->n", a, b)))
+    d = heading_vs_gnss[both]
     ts = stamps[both]
     half = cfg.check_heading_window_s * 0.5e9
     lo, hi = np.searchsorted(ts, ts - half, "left"), np.searchsorted(ts, ts + half, "right")
@@ -822,15 +835,16 @@ def _at_stamps(T_wl: NDArray[np.float64], t_node: NDArray[np.int64], pos_sig: ND
 
 
 def _yaw_difference(P: NDArray[np.float64], Q: NDArray[np.float64], calib: Calib) -> NDArray[np.float64]:
-    """Absolute heading differences (deg) of the body x axes of two sets of ``T_world_thermal``."""
+    """Heading differences (deg, signed, P less Q) of the body x axes of two sets of ``T_world_thermal``."""
     if len(P) == 0:
         return np.zeros(0)
     T_thermal_body = invert(calib.T_body_thermal)
     a = (P @ T_thermal_body)[:, :3, 0]
     b = (Q @ T_thermal_body)[:, :3, 0]
     d = np.arctan2(a[:, 1], a[:, 0]) - np.arctan2(b[:, 1], b[:, 0])
-    return np.asarray(np.abs(np.degrees(np.arctan2(np.sin(d), np.cos(d)))))
+    return np.asarray(np.degrees(np.arctan2(np.sin(d), np.cos(d))))
 
 
-__all__ = ["FusionError", "FusionResult", "Stretch", "StructureObs", "degenerate_directions", "fuse", "self_check",
+__all__ = ["CHECKED_FAMILIES", "FusionError", "FusionResult", "Stretch", "StructureObs", "between_failures",
+           "degenerate_directions", "family_bound", "family_summary", "fuse", "gnss_disagreements", "self_check",
            "structure"]

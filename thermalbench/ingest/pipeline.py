@@ -785,7 +785,7 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
         FusionError: it fails and ``gnss.fusion: lidar-gnss`` was asked for.
     """
     from thermalbench.groundtruth.lidar_odometry import LidarOdometryConfig, register_sweeps, sweep_frames
-    from thermalbench.ingest.fusion import FusionError, family_bound, family_summary, fuse, self_check
+    from thermalbench.ingest.fusion import FusionError, between_failures, family_summary, fuse, self_check
 
     fc = cfg.fusion
     lid = np.where(plan.lidar_idx >= 0, plan.lidar_stamps[np.maximum(plan.lidar_idx, 0)], MISSING_INT)
@@ -840,10 +840,7 @@ def _fused(root: Path, plan: FramePlan, sc: _Scan, calib: Calib, cfg: IngestConf
         return None
     checked, stretches = self_check(res, gt, plan.stamps, cfg.fusion)
     chi2 = res.between_chi2 if res.between_chi2 is not None else np.zeros(0)
-    failed = np.nan_to_num(chi2, nan=0.0) > family_bound(cfg.fusion, int(np.isfinite(chi2).sum()), 6)
-    if res.gnss_flagged is not None and len(res.gnss_flagged) == len(failed):
-        failed |= res.gnss_flagged  # the GNSS consistency test's
-    rec["self_check"] = {"lidar_outliers": int(failed.sum()),
+    rec["self_check"] = {"lidar_outliers": int(between_failures(res, cfg.fusion).sum()),
                          "chi2_median": round(float(np.nanmedian(chi2)), 3) if np.isfinite(chi2).any() else None,
                          "families": family_summary(res, cfg.fusion),
                          "failed": {f: sum(st.pairs for st in stretches if st.family == f)
